@@ -1,0 +1,160 @@
+"""The ``fsai`` command line: parses options, calls the library, prints summaries.
+
+No algorithms live here. Every :class:`~fsai_tools.errors.FsaiError` is turned into a
+one-line ``error:`` message and its exit code in :func:`main`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from fsai_tools import __version__
+from fsai_tools.errors import FsaiError, UsageError
+
+
+def _write_json(path: Path | None, data: object) -> None:
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=2, default=str))
+
+
+@click.group(context_settings={'help_option_names': ['-h', '--help'], 'max_content_width': 100})
+@click.version_option(__version__, prog_name='fsai')
+def cli() -> None:
+    """fsai: datasets, depth, detection and SLAM evaluation for Formula Student Driverless.
+
+    A team records ROS bags on the car or in a simulator; `fsai ingest` turns them into a
+    dataset that later commands read and never change. Run `fsai COMMAND --help` for each.
+    """
+
+
+@cli.command()
+@click.argument('sources', nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Dataset folder to create.')
+@click.option('--rig', type=click.Path(path_type=Path), help='Rig YAML (else camera_info + /tf_static, else the default ZED 2i + VLP16 rig).')
+@click.option('--map', 'map_csv', type=click.Path(path_type=Path), help='Surveyed cone map: EUFS CSV (x, y) or tag,latitude,longitude.')
+@click.option('--labels', type=click.Path(path_type=Path), help='Box labels: YOLO folder, COCO JSON or FSOCO/Supervisely folder; files named by frame number or left stamp (ns).')
+@click.option('--static', 'static_csv', type=click.Path(path_type=Path), help='Static-test CSV of measured cones: class and x,y or range_m,bearing_deg (vehicle frame).')
+@click.option('--left', help='Left image topic (default: found by type and name).')
+@click.option('--right', help='Right image topic.')
+@click.option('--lidar', help='PointCloud2 topic.')
+@click.option('--odom', help='Odometry topic (nav_msgs/Odometry).')
+@click.option('--truth-pose', help='Ground-truth pose topic (Odometry or EUFS CarState).')
+@click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
+@click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
+@click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
+@click.option('--force', is_flag=True, help='Replace an existing dataset.')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
+           labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
+           lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
+           require: str, skip_bad: bool, force: bool, json_path: Path | None, quiet: bool) -> None:
+    """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
+
+    \b
+    Examples:
+      fsai ingest run1.mcap --out data/run1
+      fsai ingest day2/ --out data/day2 --map survey.csv --require right,lidar
+      fsai ingest fsoco_subset/ --out data/fsoco
+    """
+    from fsai_tools.datasets.ingest import IngestOptions
+    from fsai_tools.datasets.ingest import ingest as run_ingest
+
+    req = tuple(r.strip() for r in require.split(',') if r.strip())
+    bad = [r for r in req if r not in ('right', 'lidar')]
+    if bad:
+        raise UsageError(f'--require: unknown {bad[0]!r}; use right and/or lidar')
+    opts = IngestOptions(out=out, rig=rig, map_csv=map_csv, labels=labels, static_csv=static_csv,
+                         overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
+                                    'truth_pose': truth_pose},
+                         tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
+                         progress=not quiet)
+    report = run_ingest(list(sources), opts)
+    click.echo('\n'.join(report.lines()))
+    _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),
+                            'topics': report.topics, 'notes': report.notes})
+
+
+@cli.command()
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--frames', help='Frames to draw, e.g. "0,10,20-25" (default: 10 spread over the run).')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder for the pictures.')
+def show(dataset: Path, frames: str | None, out: Path) -> None:
+    """Overlay pictures: boxes with class and true range, keypoints, LiDAR points by range.
+
+    \b
+    Example:
+      fsai show data/run1 --frames 0,50-55 --out look/
+    """
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.overlay import parse_frames
+    from fsai_tools.overlay import show as run_show
+
+    ds = Dataset(dataset)
+    sel = parse_frames(frames, [int(f) for f in ds.frames['frame']])
+    if not sel:
+        raise UsageError(f'--frames {frames!r}: none of these frames is in {dataset}')
+    paths = run_show(ds, sel, out)
+    click.echo(f'wrote {len(paths)} pictures to {out}')
+
+
+@cli.command()
+@click.argument('fmt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum']))
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create.')
+@click.option('--force', is_flag=True, help='Replace an existing folder.')
+def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
+    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely or TUM trajectories.
+
+    \b
+    Examples:
+      fsai export yolo data/run1 --out yolo_run1     # images/, labels/, data.yaml
+      fsai export tum data/run1 --out traj           # odometry.tum, truth.tum
+    """
+    from fsai_tools.datasets.export import export as run_export
+
+    path = run_export(fmt, dataset, out, force=force)
+    click.echo(f'exported {dataset} as {fmt} to {path}')
+
+
+@cli.command()
+@click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
+@click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
+@click.option('--seed', default=0, show_default=True, help='Seed of the recording.')
+def demo(out: Path, work: Path, seed: int) -> None:
+    """The whole job on the bundled default track: record, ingest, evaluate, print the tables."""
+    from fsai_tools.demo import run_demo
+
+    for line in run_demo(out, work, seed):
+        click.echo(line)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the CLI, turning toolkit errors into one-line messages."""
+    try:
+        cli.main(args=argv, prog_name='fsai', standalone_mode=False)
+    except FsaiError as err:
+        click.echo(f'error: {err}', err=True)
+        return err.exit_code
+    except click.exceptions.Abort:
+        click.echo('aborted', err=True)
+        return 130
+    except click.ClickException as err:
+        err.show()
+        return 2
+    except KeyboardInterrupt:
+        click.echo('interrupted', err=True)
+        return 130
+    except OSError as err:
+        click.echo(f'error: {err}', err=True)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

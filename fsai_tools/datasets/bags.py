@@ -1,0 +1,226 @@
+"""Opening recordings: ROS1 ``.bag``, rosbag2 folders, bare ``.db3`` and ``.mcap`` files.
+
+:class:`BagSource` reads any mix of them as one time-ordered stream of deserialized
+messages. Recordings cut off mid-write are recovered (see :mod:`recovery`).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from fsai_tools.datasets import recovery
+from fsai_tools.datasets.msgtypes import typestore
+from fsai_tools.errors import FsaiError
+
+
+class BagError(FsaiError):
+    """A recording cannot be read."""
+
+
+@dataclass
+class TopicInfo:
+    """A topic found in the recordings."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass
+class Message:
+    """One deserialized message."""
+
+    topic: str
+    msgtype: str
+    t_ns: int
+    msg: Any
+
+
+@dataclass
+class SourceStats:
+    """What reading cost: bad messages skipped, recoveries done."""
+
+    bad_messages: int = 0
+    bad_examples: list[str] = field(default_factory=list)
+    recovered: list[str] = field(default_factory=list)
+
+
+def normalize_type(msgtype: str) -> str:
+    """'pkg/Type' (as some MCAP writers name schemas) to rosbags' 'pkg/msg/Type'."""
+    parts = msgtype.split('/')
+    return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else msgtype
+
+
+def _is_ros1(path: Path) -> bool:
+    return path.suffix == '.bag'
+
+
+def _storage_files(path: Path) -> list[Path]:
+    if path.is_dir():
+        return sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
+    return [path]
+
+
+class _Group:
+    """One AnyReader over bags of the same ROS version, or recovery scans of them."""
+
+    def __init__(self, paths: list[Path], ros1: bool, stats: SourceStats) -> None:
+        self.paths = paths
+        self.ros1 = ros1
+        self.stats = stats
+        self.reader: AnyReader | None = None
+        self.scans: list[tuple[recovery.Recovered, list[tuple[int, int, bytes]] | None]] = []
+        self.topics: dict[str, TopicInfo] = {}
+        self._typestores: dict[str, Any] = {}
+        try:
+            self.reader = AnyReader(paths, default_typestore=typestore(ros1))
+            self.reader.open()
+        except (AnyReaderError, FileNotFoundError, OSError, KeyError, ValueError) as err:
+            self.reader = None
+            self._recover(err)
+            return
+        for conn in self.reader.connections:
+            info = self.topics.setdefault(conn.topic, TopicInfo(conn.topic,
+                                                                normalize_type(conn.msgtype), 0))
+            info.count += conn.msgcount
+
+    def _recover(self, err: Exception) -> None:
+        files = [f for p in self.paths for f in (_storage_files(p) if not self.ros1 else [p])]
+        for f in files:
+            if not f.exists():
+                msg = f'{f}: no such file or folder'
+                raise BagError(msg)
+            rec = recovery.Recovered(f)
+            if f.suffix == '.bag':
+                scan = recovery.scan_ros1
+            elif f.suffix == '.mcap':
+                scan = recovery.scan_mcap
+            else:
+                msg = f'{f}: cannot be read ({err}); only .mcap and ROS1 .bag files can be recovered'
+                raise BagError(msg) from None
+            # Connections are defined before their messages: one pass to list the topics.
+            count: dict[int, int] = {}
+            last = 0
+            for cid, t_ns, _ in scan(f, rec):
+                count[cid] = count.get(cid, 0) + 1
+                last = max(last, t_ns)
+            if not rec.connections:
+                msg = f'{f}: not a readable bag ({err}) and no message could be recovered'
+                raise BagError(msg) from None
+            for cid, conn in rec.connections.items():
+                info = self.topics.setdefault(conn.topic, TopicInfo(conn.topic, conn.msgtype, 0))
+                info.count += count.get(cid, 0)
+            n = sum(count.values())
+            self.stats.recovered.append(
+                f'{f.name}: {rec.note}; {n} complete messages recovered, the last at '
+                f't={last / 1e9:.3f} s; what was being written after it is lost')
+            self.scans.append((rec, None))
+
+    def _deserializer(self, conn: recovery.RawConnection) -> Any:
+        ts = self._typestores.get(conn.topic)
+        if ts is None:
+            ts = typestore(conn.ros1)
+            if conn.msgtype not in ts.types and conn.msgdef:
+                ts = get_typestore(Stores.EMPTY)
+                ts.register(get_types_from_msg(conn.msgdef, conn.msgtype))
+            self._typestores[conn.topic] = ts
+        return ts
+
+    def raw(self, topics: set[str]) -> Iterator[tuple[int, str, str, Any, Any, bool]]:
+        """Yield (t_ns, topic, msgtype, raw, typestore, is_ros1) in time order."""
+        if self.reader is not None:
+            conns = [c for c in self.reader.connections if c.topic in topics]
+            ts = self.reader.typestore
+            for conn, t_ns, raw in self.reader.messages(connections=conns):
+                yield t_ns, conn.topic, conn.msgtype, raw, ts, self.ros1
+            return
+        streams = []
+        for rec, _ in self.scans:
+            scan = recovery.scan_ros1 if rec.path.suffix == '.bag' else recovery.scan_mcap
+            fresh = recovery.Recovered(rec.path)
+
+            def gen(scan: Any = scan, fresh: recovery.Recovered = fresh) -> Iterator[Any]:
+                for cid, t_ns, raw in scan(fresh.path, fresh):
+                    conn = fresh.connections[cid]
+                    if conn.topic in topics:
+                        yield (t_ns, conn.topic, conn.msgtype, raw, self._deserializer(conn),
+                               conn.ros1)
+
+            streams.append(gen())
+        yield from heapq.merge(*streams, key=lambda item: item[0])
+
+
+class BagSource:
+    """Several recordings read as one time-ordered stream."""
+
+    def __init__(self, paths: Iterable[Path | str], skip_bad: bool = False) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.skip_bad = skip_bad
+        self.stats = SourceStats()
+        for p in self.paths:
+            if not p.exists():
+                msg = f'{p}: no such bag file or folder'
+                raise BagError(msg)
+            if p.is_dir() and not (p / 'metadata.yaml').exists() and not _storage_files(p):
+                msg = f'{p}: a folder without metadata.yaml, .mcap or .db3 files is not a bag'
+                raise BagError(msg)
+        ros1 = [p for p in self.paths if _is_ros1(p)]
+        ros2 = [p for p in self.paths if not _is_ros1(p)]
+        self.groups = []
+        for paths, is1 in ((ros1, True), (ros2, False)):
+            if paths:
+                self.groups.append(_Group(paths, is1, self.stats))
+        self.topics: dict[str, TopicInfo] = {}
+        for g in self.groups:
+            for name, info in g.topics.items():
+                have = self.topics.get(name)
+                if have is None:
+                    self.topics[name] = TopicInfo(name, info.msgtype, info.count)
+                else:
+                    have.count += info.count
+
+    def close(self) -> None:
+        """Close the underlying readers."""
+        for g in self.groups:
+            if g.reader is not None:
+                g.reader.close()
+
+    def __enter__(self) -> BagSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
+        """Deserialized messages of the given topics, merged in time order.
+
+        A message that fails to deserialize raises :class:`BagError`, or with
+        ``skip_bad`` is skipped and counted.
+        """
+        wanted = set(topics)
+        streams = [g.raw(wanted) for g in self.groups]
+        for t_ns, topic, msgtype, raw, ts, is1 in heapq.merge(*streams, key=lambda item: item[0]):
+            typ = msgtype if msgtype in ts.types else normalize_type(msgtype)
+            try:
+                if is1:
+                    msg = ts.deserialize_ros1(raw, typ)
+                else:
+                    msg = ts.deserialize_cdr(memoryview(raw), typ)
+            except Exception as err:  # noqa: BLE001 - any decode failure is a bad message
+                self.stats.bad_messages += 1
+                where = f'{topic} at t={t_ns / 1e9:.3f} s'
+                if len(self.stats.bad_examples) < 5:
+                    self.stats.bad_examples.append(f'{where}: {type(err).__name__}')
+                if not self.skip_bad:
+                    msg_ = (f'{self.paths[0]}: message on {where} cannot be decoded '
+                            f'({type(err).__name__}: {err}); pass --skip-bad to skip such messages')
+                    raise BagError(msg_) from None
+                continue
+            yield Message(topic, normalize_type(msgtype), t_ns, msg)

@@ -1,0 +1,219 @@
+"""The dataset on disk: create (atomically), open, validate.
+
+A dataset is written into a temporary sibling folder and renamed into place when
+complete, so a failed ingest leaves nothing behind. It is never changed afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from fsai_tools import __version__
+from fsai_tools.datasets.decode import CLOUD_DTYPE, to_bgr
+from fsai_tools.errors import FsaiError
+from fsai_tools.rig import Rig, RigError, load_rig, save_rig
+
+SCHEMA_VERSION = 1
+KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
+LABEL_COLUMNS = {
+    'frame': 'int64', 'label': 'int64', 'cls': 'object', 'x1': 'float64', 'y1': 'float64',
+    'x2': 'float64', 'y2': 'float64', 'rx1': 'float64', 'ry1': 'float64', 'rx2': 'float64',
+    'ry2': 'float64', **{c: 'float64' for c in KP_COLS}, 'pos_x': 'float64', 'pos_y': 'float64',
+    'pos_z': 'float64', 'cone_id': 'int64', 'visible_fraction': 'float64',
+    'knocked_over': 'bool', 'truncated': 'bool', 'occluded': 'float64', 'displaced': 'bool',
+    'source': 'object',
+}
+FRAME_COLUMNS = ['frame', 't_ns', 'left', 'left_encoding', 'right', 'right_encoding', 'cloud',
+                 'dt_right_ms', 'dt_cloud_ms', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
+                 'true_yaw']
+ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz',
+                'var_x', 'var_y', 'var_yaw']
+
+
+class DatasetError(FsaiError):
+    """A dataset is missing, incomplete or of another schema."""
+
+
+def empty_labels() -> pd.DataFrame:
+    """An empty labels table with the schema's columns and types."""
+    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in LABEL_COLUMNS.items()})
+
+
+def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
+    """Fill missing label columns with their defaults and fix the types."""
+    df = pd.DataFrame(rows) if not isinstance(rows, pd.DataFrame) else rows.copy()
+    defaults = {'int64': -1, 'float64': np.nan, 'bool': False, 'object': ''}
+    for col, typ in LABEL_COLUMNS.items():
+        if col not in df:
+            df[col] = defaults[typ]
+    df = df[list(LABEL_COLUMNS)]
+    if len(df):
+        df['label'] = np.arange(len(df))
+    return df.astype(LABEL_COLUMNS)
+
+
+@dataclass
+class DatasetWriter:
+    """Builds a dataset in a temporary folder; :meth:`commit` renames it into place."""
+
+    out: Path
+    force: bool = False
+    tmp: Path = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        if self.out.exists() and not self.force:
+            msg = f'{self.out}: exists already; pass --force to replace it'
+            raise DatasetError(msg)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.out.parent / f'.{self.out.name}.tmp-{os.getpid()}-{time.monotonic_ns()}'
+        for sub in ('images/left', 'images/right', 'clouds'):
+            (self.tmp / sub).mkdir(parents=True)
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def path(self, rel: str) -> Path:
+        """Absolute path of a file inside the dataset being written."""
+        return self.tmp / rel
+
+    def commit(self, meta: dict[str, Any], frames: pd.DataFrame, labels: pd.DataFrame,
+               odometry: pd.DataFrame, rig: Rig | None) -> Path:
+        """Write the tables and dataset.json, then rename into place."""
+        frames = frames.reindex(columns=FRAME_COLUMNS)
+        frames.to_parquet(self.tmp / 'frames.parquet', index=False)
+        normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
+        odometry.reindex(columns=ODOM_COLUMNS).to_parquet(self.tmp / 'odometry.parquet',
+                                                          index=False)
+        if rig is not None:
+            save_rig(rig, self.tmp / 'rig.yaml')
+        meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}',
+                'created_unix': round(time.time(), 3), **meta}
+        (self.tmp / 'dataset.json').write_text(json.dumps(meta, indent=2, default=str))
+        if self.out.exists():
+            trash = self.out.parent / f'.{self.out.name}.old-{os.getpid()}'
+            self.out.rename(trash)
+            self.tmp.rename(self.out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            self.tmp.rename(self.out)
+        return self.out
+
+
+class Dataset:
+    """A dataset opened for reading."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+        meta_path = self.root / 'dataset.json'
+        if not meta_path.is_file():
+            msg = f'{self.root}: not a dataset (no dataset.json); create one with fsai ingest'
+            raise DatasetError(msg)
+        try:
+            self.meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as err:
+            msg = f'{meta_path}: not valid JSON ({err})'
+            raise DatasetError(msg) from None
+        version = self.meta.get('schema_version')
+        if version != SCHEMA_VERSION:
+            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads {SCHEMA_VERSION}; '
+                   're-run fsai ingest with this version')
+            raise DatasetError(msg)
+        for name in ('frames.parquet', 'labels.parquet', 'odometry.parquet'):
+            if not (self.root / name).is_file():
+                msg = f'{self.root / name}: missing; the dataset is incomplete, ingest it again'
+                raise DatasetError(msg)
+        self.frames = pd.read_parquet(self.root / 'frames.parquet')
+        self._labels: pd.DataFrame | None = None
+        self._odometry: pd.DataFrame | None = None
+        self._rig: Rig | None | bool = False
+
+    @property
+    def labels(self) -> pd.DataFrame:
+        """labels.parquet (read on first use)."""
+        if self._labels is None:
+            self._labels = pd.read_parquet(self.root / 'labels.parquet')
+        return self._labels
+
+    @property
+    def odometry(self) -> pd.DataFrame:
+        """odometry.parquet (read on first use)."""
+        if self._odometry is None:
+            self._odometry = pd.read_parquet(self.root / 'odometry.parquet')
+        return self._odometry
+
+    @property
+    def rig(self) -> Rig | None:
+        """The rig the dataset was ingested with, or None for image sets without one."""
+        if self._rig is False:
+            path = self.root / 'rig.yaml'
+            try:
+                self._rig = load_rig(path) if path.is_file() else None
+            except RigError as err:
+                raise DatasetError(str(err)) from None
+        return self._rig  # type: ignore[return-value]
+
+    def map(self) -> pd.DataFrame | None:
+        """The ground-truth cone map (EUFS CSV columns) or None."""
+        from fsai_tools.datasets.mapcsv import read_map
+
+        path = self.root / 'map.csv'
+        return read_map(path) if path.is_file() else None
+
+    def image_path(self, frame: int, side: str = 'left') -> Path | None:
+        """Path of a frame's image, or None when it has none."""
+        rel = self.frames.loc[self.frames['frame'] == frame, side]
+        if rel.empty or not isinstance(rel.iloc[0], str) or not rel.iloc[0]:
+            return None
+        return self.root / rel.iloc[0]
+
+    def load_image(self, frame: int, side: str = 'left') -> np.ndarray | None:
+        """A frame's image as BGR uint8 (mono stays 2-D), or None."""
+        row = self.frames.loc[self.frames['frame'] == frame]
+        if row.empty:
+            msg = f'{self.root}: no frame {frame}'
+            raise DatasetError(msg)
+        rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
+        if not isinstance(rel, str) or not rel:
+            return None
+        return read_image(self.root / rel, enc)
+
+    def load_cloud(self, frame: int) -> np.ndarray | None:
+        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None."""
+        row = self.frames.loc[self.frames['frame'] == frame]
+        rel = row.iloc[0]['cloud'] if not row.empty else ''
+        if not isinstance(rel, str) or not rel:
+            return None
+        arr = np.load(self.root / rel)
+        return arr.astype(CLOUD_DTYPE, copy=False)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for a human summary."""
+        f = self.frames
+        return {'frames': len(f), 'with_right': int((f['right'].fillna('') != '').sum()),
+                'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
+
+
+def read_image(path: Path, encoding: str) -> np.ndarray:
+    """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding)."""
+    if path.suffix == '.npy':
+        return np.ascontiguousarray(to_bgr(np.load(path), encoding))
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        msg = f'{path}: cannot be decoded as an image'
+        raise DatasetError(msg)
+    return img

@@ -1,0 +1,158 @@
+"""Turning deserialized ROS messages into numpy data (no file I/O)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
+
+CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
+                        ('ring', '<u2'), ('time', '<f4')])
+
+# sensor_msgs/PointField datatypes
+_PF = {1: 'i1', 2: 'u1', 3: 'i2', 4: 'u2', 5: 'i4', 6: 'u4', 7: 'f4', 8: 'f8'}
+_CHANNELS = {'bgr8': 3, 'rgb8': 3, 'bgra8': 4, 'rgba8': 4, 'mono8': 1, '8UC1': 1, '8UC3': 3,
+             '8UC4': 4}
+
+
+class DecodeError(ValueError):
+    """A message whose content is unusable (the caller counts and skips it)."""
+
+
+def stamp_ns(header: object) -> int:
+    """Header stamp in integer nanoseconds (ROS1 and ROS2 field names)."""
+    st = header.stamp
+    sec = getattr(st, 'sec', None)
+    if sec is None:
+        sec = st.secs
+        nsec = st.nsecs
+    else:
+        nsec = st.nanosec if hasattr(st, 'nanosec') else st.nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def image_array(msg: object) -> tuple[np.ndarray, str]:
+    """A ``sensor_msgs/Image`` as an (h, w[, c]) uint8 view and its encoding."""
+    enc = msg.encoding
+    if enc not in _CHANNELS:
+        msg_ = f'image encoding {enc!r} is not supported (bgr8, rgb8, bgra8, rgba8, mono8)'
+        raise DecodeError(msg_)
+    ch = _CHANNELS[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if h == 0 or w == 0 or data.size < h * step or step < w * ch:
+        msg_ = f'image {w}x{h} step {step} does not fit its {data.size} bytes'
+        raise DecodeError(msg_)
+    arr = data[:h * step].reshape(h, step)[:, :w * ch]
+    return (arr.reshape(h, w) if ch == 1 else arr.reshape(h, w, ch)), enc
+
+
+def to_bgr(arr: np.ndarray, encoding: str) -> np.ndarray:
+    """Convert a raw image array of a ROS encoding to BGR (mono stays one channel)."""
+    if encoding in ('rgb8',):
+        return arr[..., ::-1]
+    if encoding in ('bgra8',):
+        return arr[..., :3]
+    if encoding in ('rgba8',):
+        return arr[..., 2::-1]
+    return arr
+
+
+def compressed_kind(data: bytes | memoryview | np.ndarray) -> str | None:
+    """'jpg' or 'png' from the payload's magic bytes; None when neither."""
+    head = bytes(np.asarray(data[:8], dtype=np.uint8)) if not isinstance(data, bytes) else data[:8]
+    if head[:3] == b'\xff\xd8\xff':
+        return 'jpg'
+    if head[:8] == b'\x89PNG\r\n\x1a\n':
+        return 'png'
+    return None
+
+
+def cloud_array(msg: object) -> tuple[np.ndarray, int]:
+    """A ``sensor_msgs/PointCloud2`` parsed by its fields into :data:`CLOUD_DTYPE`.
+
+    Points with a non-finite coordinate (organized clouds' empty returns) are dropped;
+    returns the points and the number dropped. Missing fields are filled with zeros;
+    a time field in integer nanoseconds (``t``) is converted to seconds.
+    """
+    fields = {f.name: f for f in msg.fields}
+    for req in ('x', 'y', 'z'):
+        if req not in fields:
+            msg_ = f'point cloud has no {req!r} field (fields: {", ".join(fields)})'
+            raise DecodeError(msg_)
+    order = '>' if msg.is_bigendian else '<'
+    names, formats, offsets = [], [], []
+    for f in msg.fields:
+        if f.datatype not in _PF or f.count != 1:
+            continue
+        names.append(f.name)
+        formats.append(order + _PF[f.datatype])
+        offsets.append(f.offset)
+    step = int(msg.point_step)
+    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': step})
+    h, w, row_step = int(msg.height), int(msg.width), int(msg.row_step)
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if h * w == 0:
+        return np.zeros(0, CLOUD_DTYPE), 0
+    if data.size < h * row_step or row_step < w * step:
+        msg_ = f'point cloud {w}x{h} with row_step {row_step} does not fit its {data.size} bytes'
+        raise DecodeError(msg_)
+    rows = data[:h * row_step].reshape(h, row_step)[:, :w * step]
+    pts = np.ascontiguousarray(rows).view(dtype).ravel()
+    out = np.zeros(pts.size, CLOUD_DTYPE)
+    for name in ('x', 'y', 'z', 'intensity', 'ring'):
+        if name in pts.dtype.names:
+            out[name] = pts[name]
+    for tname, scale in (('time', 1.0), ('t', 1e-9), ('timestamp', None)):
+        if tname in pts.dtype.names:
+            t = pts[tname].astype(np.float64)
+            out['time'] = (t - t.min()) if scale is None else t * scale
+            break
+    finite = np.isfinite(out['x']) & np.isfinite(out['y']) & np.isfinite(out['z'])
+    return out[finite], int((~finite).sum())
+
+
+def odometry_row(msg: object) -> dict[str, float]:
+    """Pose and twist of a ``nav_msgs/Odometry`` (or EUFS ``CarState``) as a flat row."""
+    p = msg.pose.pose.position
+    o = msg.pose.pose.orientation
+    q = np.array([o.x, o.y, o.z, o.w])
+    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+    cov = np.asarray(msg.pose.covariance, dtype=float)
+    tw = msg.twist.twist
+    return {'x': p.x, 'y': p.y, 'z': p.z, 'qx': q[0], 'qy': q[1], 'qz': q[2], 'qw': q[3],
+            'yaw': yaw_of_quat(q), 'vx': tw.linear.x, 'vy': tw.linear.y, 'wz': tw.angular.z,
+            'var_x': cov[0] if cov.size == 36 else np.nan,
+            'var_y': cov[7] if cov.size == 36 else np.nan,
+            'var_yaw': cov[35] if cov.size == 36 else np.nan}
+
+
+def pose_row(pose: object) -> dict[str, float]:
+    """A ``geometry_msgs/Pose`` as a flat row with yaw."""
+    p, o = pose.position, pose.orientation
+    q = np.array([o.x, o.y, o.z, o.w])
+    return {'x': p.x, 'y': p.y, 'z': p.z, 'qx': q[0], 'qy': q[1], 'qz': q[2], 'qw': q[3],
+            'yaw': yaw_of_quat(q), 'vx': np.nan, 'vy': np.nan, 'wz': np.nan,
+            'var_x': np.nan, 'var_y': np.nan, 'var_yaw': np.nan}
+
+
+def transform_matrix(tf: object) -> np.ndarray:
+    """4x4 matrix of a ``geometry_msgs/Transform``."""
+    r = tf.rotation
+    t = tf.translation
+    out = np.eye(4)
+    out[:3, :3] = quat_to_matrix(np.array([r.x, r.y, r.z, r.w]))
+    out[:3, 3] = [t.x, t.y, t.z]
+    return out
+
+
+def cone_array_rows(msg: object) -> list[tuple[str, float, float]]:
+    """(class, x, y) of every cone in an EUFS ``ConeArrayWithCovariance``."""
+    from fsai_tools.cones import EUFS_ARRAYS
+
+    rows = []
+    for cls, attr in EUFS_ARRAYS.items():
+        for cone in getattr(msg, attr, []):
+            rows.append((cls, float(cone.point.x), float(cone.point.y)))
+    return rows

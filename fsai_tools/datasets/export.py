@@ -1,0 +1,186 @@
+"""``fsai export``: a dataset in the formats other tools read (YOLO, COCO, FSOCO, TUM)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import yaml
+
+from fsai_tools.cones import CLASS_ID, CLASSES, FSOCO_NAMES, KEYPOINT_NAMES
+from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
+from fsai_tools.errors import FsaiError
+
+FORMATS = ('yolo', 'coco', 'fsoco', 'tum')
+
+
+class ExportError(FsaiError):
+    """The export cannot be written."""
+
+
+def _boxed(labels: pd.DataFrame) -> pd.DataFrame:
+    ok = labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)
+    return labels[ok & (labels['x2'] > labels['x1']) & (labels['y2'] > labels['y1'])]
+
+
+def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]:
+    """Copy (or encode, for raw frames) a left image; returns file name and size."""
+    row = ds.frames.loc[ds.frames['frame'] == frame].iloc[0]
+    src = ds.root / row['left']
+    if src.suffix in ('.jpg', '.png'):
+        name = f'{frame:06d}{src.suffix}'
+        shutil.copyfile(src, dest_dir / name)
+        img = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
+    else:
+        img = read_image(src, row['left_encoding'])
+        name = f'{frame:06d}.png'
+        cv2.imwrite(str(dest_dir / name), img)
+    return name, int(img.shape[1]), int(img.shape[0])
+
+
+def _atomic(out: Path, force: bool, build: Callable[[Path], None]) -> Path:
+    if out.exists() and not force:
+        msg = f'{out}: exists already; pass --force to replace it'
+        raise ExportError(msg)
+    tmp = out.parent / f'.{out.name}.tmp'
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        build(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return out
+
+
+def export_yolo(ds: Dataset, out: Path) -> None:
+    """ultralytics layout: images/, labels/ (one txt per image stem), data.yaml."""
+    (out / 'images').mkdir()
+    (out / 'labels').mkdir()
+    labels = _boxed(ds.labels)
+    for frame in ds.frames['frame']:
+        name, w, h = _image_file(ds, int(frame), out / 'images')
+        lab = labels[labels['frame'] == frame]
+        lines = []
+        for r in lab.itertuples():
+            x1, y1, x2, y2 = np.clip([r.x1, r.y1, r.x2, r.y2], 0, [w, h, w, h])
+            if x2 <= x1 or y2 <= y1:
+                continue
+            lines.append(f'{CLASS_ID[r.cls]} {(x1 + x2) / 2 / w:.6f} {(y1 + y2) / 2 / h:.6f} '
+                         f'{(x2 - x1) / w:.6f} {(y2 - y1) / h:.6f}')
+        (out / 'labels' / f'{Path(name).stem}.txt').write_text(''.join(f'{ln}\n' for ln in lines))
+    data = {'path': '.', 'train': 'images', 'val': 'images', 'nc': len(CLASSES),
+            'names': {i: n for i, n in enumerate(CLASSES)}}
+    (out / 'data.yaml').write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def coco_dict(ds: Dataset, image_dir: Path | None) -> dict:
+    """COCO detection JSON of a dataset (category ids 1..5 in toolkit class order)."""
+    labels = _boxed(ds.labels)
+    images, anns = [], []
+    for frame in ds.frames['frame']:
+        frame = int(frame)
+        if image_dir is not None:
+            name, w, h = _image_file(ds, frame, image_dir)
+            name = f'images/{name}'
+        else:
+            img = ds.load_image(frame)
+            name, w, h = f'{frame:06d}', img.shape[1], img.shape[0]
+        images.append({'id': frame, 'file_name': name, 'width': w, 'height': h})
+        for r in labels[labels['frame'] == frame].itertuples():
+            bw, bh = r.x2 - r.x1, r.y2 - r.y1
+            ann = {'id': len(anns) + 1, 'image_id': frame, 'category_id': CLASS_ID[r.cls] + 1,
+                   'bbox': [round(float(v), 3) for v in (r.x1, r.y1, bw, bh)],
+                   'area': round(float(bw * bh), 3), 'iscrowd': 0,
+                   'attributes': {'knocked_over': bool(r.knocked_over),
+                                  'truncated': bool(r.truncated), 'occluded': float(r.occluded),
+                                  'cone_id': int(r.cone_id)}}
+            kp = [getattr(r, f'kp{i}_{a}') for i in range(7) for a in ('u', 'v')]
+            if np.all(np.isfinite(kp)):
+                ann['keypoints'] = [v for i in range(7) for v in (round(kp[2 * i], 2),
+                                                                  round(kp[2 * i + 1], 2), 2)]
+                ann['num_keypoints'] = 7
+            anns.append(ann)
+    cats = [{'id': i + 1, 'name': n, 'supercategory': 'cone', 'keypoints': list(KEYPOINT_NAMES)}
+            for i, n in enumerate(CLASSES)]
+    return {'info': {'description': f'fsai export of {ds.root.name}'}, 'images': images,
+            'annotations': anns, 'categories': cats}
+
+
+def export_coco(ds: Dataset, out: Path) -> None:
+    """One annotations.json beside images/."""
+    (out / 'images').mkdir()
+    (out / 'annotations.json').write_text(json.dumps(coco_dict(ds, out / 'images')))
+
+
+def export_fsoco(ds: Dataset, out: Path) -> None:
+    """Supervisely: meta.json and <dataset>/img, <dataset>/ann/<image>.json."""
+    name = ds.root.name
+    (out / name / 'img').mkdir(parents=True)
+    (out / name / 'ann').mkdir()
+    labels = _boxed(ds.labels)
+    for frame in ds.frames['frame']:
+        img_name, w, h = _image_file(ds, int(frame), out / name / 'img')
+        objs = []
+        for r in labels[labels['frame'] == frame].itertuples():
+            tags = [{'name': t, 'value': None} for t, on in (('knocked_over', r.knocked_over),
+                                                            ('truncated', r.truncated)) if on]
+            objs.append({'classTitle': FSOCO_NAMES[r.cls], 'geometryType': 'rectangle',
+                         'tags': tags, 'description': '',
+                         'points': {'exterior': [[round(r.x1), round(r.y1)],
+                                                 [round(r.x2), round(r.y2)]], 'interior': []}})
+        ann = {'description': '', 'tags': [], 'size': {'height': h, 'width': w}, 'objects': objs}
+        (out / name / 'ann' / f'{img_name}.json').write_text(json.dumps(ann))
+    meta = {'classes': [{'title': FSOCO_NAMES[c], 'shape': 'rectangle'} for c in CLASSES],
+            'tags': [{'name': t, 'value_type': 'none'} for t in ('knocked_over', 'truncated')]}
+    (out / 'meta.json').write_text(json.dumps(meta, indent=1))
+
+
+def tum_lines(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+              q: np.ndarray) -> list[str]:
+    """TUM trajectory lines: 'timestamp tx ty tz qx qy qz qw'."""
+    return [f'{t / 1e9:.9f} {a:.6f} {b:.6f} {c:.6f} {q_[0]:.9f} {q_[1]:.9f} {q_[2]:.9f} {q_[3]:.9f}'
+            for t, a, b, c, q_ in zip(t_ns, x, y, z, q)]
+
+
+def export_tum(ds: Dataset, out: Path) -> None:
+    """odometry.tum, truth.tum and recorded.tum (those the dataset has)."""
+    odo = ds.odometry
+    written = 0
+    for src, name in (('odom', 'odometry'), ('truth', 'truth'), ('recorded', 'recorded')):
+        sel = odo[odo['source'] == src].sort_values('t_ns') if len(odo) else odo
+        if not len(sel):
+            continue
+        yaw = sel['yaw'].to_numpy(float)
+        q = sel[['qx', 'qy', 'qz', 'qw']].to_numpy(float, copy=True)
+        bad = ~np.isfinite(q).all(axis=1)
+        q[bad] = np.stack([np.zeros(bad.sum()), np.zeros(bad.sum()), np.sin(yaw[bad] / 2),
+                           np.cos(yaw[bad] / 2)], axis=1)
+        z = sel['z'].fillna(0.0).to_numpy(float)
+        lines = tum_lines(sel['t_ns'].to_numpy(), sel['x'].to_numpy(float),
+                          sel['y'].to_numpy(float), z, q)
+        (out / f'{name}.tum').write_text('\n'.join(lines) + '\n')
+        written += 1
+    if not written:
+        msg = f'{ds.root}: no odometry or true poses to export as TUM'
+        raise ExportError(msg)
+
+
+def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
+    """Export a dataset; written to a temporary folder, then renamed."""
+    if fmt not in FORMATS:
+        msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
+        raise ExportError(msg)
+    ds = Dataset(dataset)
+    if fmt != 'tum' and not len(ds.frames):
+        raise DatasetError(f'{dataset}: no frames to export')
+    fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}[fmt]
+    return _atomic(Path(out), force, lambda tmp: fn(ds, tmp))

@@ -1,0 +1,518 @@
+"""``fsai ingest``: bags and image sets into a dataset (see DESIGN.md, "The dataset on disk")."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from fsai_tools import cones as cone_defs
+from fsai_tools.datasets import decode
+from fsai_tools.datasets import msgtypes as mt
+from fsai_tools.datasets.bags import BagError, BagSource
+from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels
+from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
+from fsai_tools.datasets.mapcsv import read_map, write_map
+from fsai_tools.datasets.sync import FrameSync, PendingFrame
+from fsai_tools.datasets.topics import TopicPlan, plan_topics
+from fsai_tools.datasets.truth import TruthBuilder
+from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.geometry import geodetic_to_enu, interpolate_poses, yaw_of_quat
+from fsai_tools.rig import (Camera, Lidar, Rig, RigError, baseline_from_info, camera_from_info,
+                            default_rig, load_rig)
+from fsai_tools.geometry import make_T
+
+ROLES = ('left', 'right', 'lidar', 'odom', 'truth_pose')
+
+
+@dataclass
+class IngestOptions:
+    """What ``fsai ingest`` was asked to do."""
+
+    out: Path
+    rig: Path | None = None
+    map_csv: Path | None = None
+    labels: Path | None = None
+    static_csv: Path | None = None
+    overrides: dict[str, str | None] = field(default_factory=dict)
+    tolerance_ms: float = 20.0
+    require: tuple[str, ...] = ()
+    skip_bad: bool = False
+    force: bool = False
+    progress: bool = True
+    label_range_m: float = 40.0
+
+
+@dataclass
+class IngestReport:
+    """What was found, used and skipped."""
+
+    out: Path
+    counts: Counter = field(default_factory=Counter)
+    topics: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        """A human summary."""
+        c = self.counts
+        out = [f'dataset {self.out}: {c["frames"]} frames ({c["frames_with_right"]} with right '
+               f'image, {c["frames_with_cloud"]} with cloud), {c["labels"]} labels, '
+               f'{c["odometry"]} odometry and {c["truth_poses"]} true poses']
+        for role, topic in self.topics.items():
+            out.append(f'  {role:12s} {topic}')
+        skipped = {k: v for k, v in c.items() if k.startswith(('skipped_', 'dropped_', 'bad_',
+                                                                'empty_', 'recovered'))
+                   and v}
+        for k, v in sorted(skipped.items()):
+            out.append(f'  {k.replace("_", " ")}: {v}')
+        out += [f'  note: {n}' for n in self.notes]
+        return out
+
+
+class IngestError(FsaiError):
+    """Ingest cannot produce a dataset from this input."""
+
+
+def _tf_tree(transforms: dict[tuple[str, str], np.ndarray], root: str) -> dict[str, np.ndarray]:
+    """T_root_frame for every frame reachable from root through parent->child edges."""
+    edges: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for (parent, child), t in transforms.items():
+        edges.setdefault(parent, []).append((child, t))
+        edges.setdefault(child, []).append((parent, np.linalg.inv(t)))
+    out = {root: np.eye(4)}
+    todo = [root]
+    while todo:
+        frame = todo.pop()
+        for nxt, t in edges.get(frame, []):
+            if nxt not in out:
+                out[nxt] = out[frame] @ t
+                todo.append(nxt)
+    return out
+
+
+class _BagIngest:
+    """State of one bag ingest."""
+
+    def __init__(self, sources: list[Path], opts: IngestOptions) -> None:
+        self.opts = opts
+        self.report = IngestReport(opts.out)
+        self.c = self.report.counts
+        self.source = BagSource(sources, skip_bad=opts.skip_bad)
+        self.plan: TopicPlan = plan_topics(self.source.topics, opts.overrides)
+        self.report.topics = self.plan.describe()
+        if self.plan.left is None:
+            have = ', '.join(f'{n} ({t.msgtype})' for n, t in self.source.topics.items()) or 'none'
+            msg = (f'{sources[0]}: no image topic (sensor_msgs/Image or CompressedImage) found; '
+                   f'topics: {have}; name one with --left')
+            raise BagError(msg)
+        for req in opts.require:
+            role = {'right': self.plan.right, 'lidar': self.plan.lidar}.get(req, 'x')
+            if role is None:
+                msg = f'{sources[0]}: --require {req} but the bag has no {req} topic'
+                raise BagError(msg)
+        self.infos: dict[str, Any] = {}
+        self.tf: dict[tuple[str, str], np.ndarray] = {}
+        self.cloud_frame = ''
+        self.sizes: dict[str, tuple[int, int]] = {}
+        self.odom_rows: list[dict[str, Any]] = []
+        self.label_msgs: dict[int, list[Any]] = {}
+        self.truth_cones: list[tuple[int, list[tuple[str, float, float]]]] = []
+        self.map_rows: list[tuple[str, float, float]] | None = None
+        self.stack_rows: list[dict[str, Any]] = []
+        self.stack_map: list[tuple[str, float, float]] | None = None
+        self.fixes: list[tuple[int, float, float, float]] = []
+        self.imu: list[tuple[int, float]] = []
+        self.frames: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------ per message
+    def _image_item(self, side: str, m: Any) -> tuple[str, Any] | None:
+        if m.msgtype == mt.COMPRESSED:
+            kind = decode.compressed_kind(m.msg.data)
+            if kind is None:
+                self.c[f'bad_{side}_images'] += 1
+                return None
+            if side not in self.sizes:
+                img = cv2.imdecode(np.asarray(m.msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    self.c[f'bad_{side}_images'] += 1
+                    return None
+                self.sizes[side] = (img.shape[1], img.shape[0])
+            return kind, m.msg.data
+        try:
+            arr, enc = decode.image_array(m.msg)
+        except decode.DecodeError:
+            self.c[f'bad_{side}_images'] += 1
+            return None
+        self.sizes.setdefault(side, (arr.shape[1], arr.shape[0]))
+        return enc, arr
+
+    def _on_message(self, m: Any, sync: FrameSync) -> None:
+        p, msg = self.plan, m.msg
+        if m.topic == p.left:
+            item = self._image_item('left', m)
+            if item is not None:
+                sync.add_left(decode.stamp_ns(msg.header), item)
+        elif m.topic == p.right:
+            item = self._image_item('right', m)
+            if item is not None:
+                sync.add('right', decode.stamp_ns(msg.header), item)
+        elif m.topic == p.lidar:
+            try:
+                pts, dropped = decode.cloud_array(msg)
+            except decode.DecodeError:
+                self.c['bad_clouds'] += 1
+                return
+            self.cloud_frame = self.cloud_frame or msg.header.frame_id
+            self.c['dropped_nan_points'] += dropped
+            if len(pts) == 0:
+                self.c['empty_clouds'] += 1
+            sync.add('cloud', decode.stamp_ns(msg.header), pts)
+        elif m.topic in (p.left_info, p.right_info):
+            self.infos.setdefault('left' if m.topic == p.left_info else 'right', msg)
+        elif m.topic == p.tf_static:
+            for tr in msg.transforms:
+                self.tf[(tr.header.frame_id.lstrip('/'), tr.child_frame_id.lstrip('/'))] = \
+                    decode.transform_matrix(tr.transform)
+        elif m.topic in (p.odom, p.truth_pose, p.stack_pose):
+            source = {p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
+            if m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
+                pose = msg.pose.pose if m.msgtype == mt.POSE_COV_STAMPED else msg.pose
+                row = decode.pose_row(pose)
+            else:
+                row = decode.odometry_row(msg)
+            self.odom_rows.append({'t_ns': decode.stamp_ns(msg.header), 'source': source, **row})
+        elif m.topic == p.labels:
+            self.label_msgs[decode.stamp_ns(msg.header)] = list(msg.labels)
+        elif m.topic == p.truth_map:
+            if m.msgtype == mt.FSDS_TRACK:
+                self.map_rows = [(cone_defs.class_from_fsds(c.color), c.location.x, c.location.y)
+                                 for c in msg.track]
+            else:
+                self.map_rows = decode.cone_array_rows(msg)
+        elif m.topic == p.truth_cones:
+            self.truth_cones.append((decode.stamp_ns(msg.header), decode.cone_array_rows(msg)))
+        elif m.topic == p.stack_map:
+            self.stack_map = decode.cone_array_rows(msg)
+        elif m.topic in p.stack_cones:
+            t = decode.stamp_ns(msg.header)
+            for cls, x, y in decode.cone_array_rows(msg):
+                self.stack_rows.append({'t_ns': t, 'topic': m.topic, 'cls': cls, 'x': x, 'y': y,
+                                        'frame_id': msg.header.frame_id})
+        elif m.topic == p.navsat:
+            if msg.status.status >= 0 and math.isfinite(msg.latitude):
+                self.fixes.append((decode.stamp_ns(msg.header), msg.latitude, msg.longitude,
+                                   msg.altitude))
+        elif m.topic == p.imu:
+            o = msg.orientation
+            self.imu.append((decode.stamp_ns(msg.header), yaw_of_quat((o.x, o.y, o.z, o.w))))
+
+    # ------------------------------------------------------------------ frames
+    def _write_image(self, writer: DatasetWriter, side: str, frame: int, item: tuple[str, Any]
+                     ) -> tuple[str, str]:
+        enc, data = item
+        if enc in ('jpg', 'png'):
+            rel = f'images/{side}/{frame:06d}.{enc}'
+            np.asarray(data, dtype=np.uint8).tofile(writer.path(rel))
+            return rel, enc
+        rel = f'images/{side}/{frame:06d}.npy'
+        np.save(writer.path(rel), data)
+        return rel, enc
+
+    def _finish_frame(self, writer: DatasetWriter, f: PendingFrame) -> None:
+        has_right, has_cloud = 'right' in f.best, 'cloud' in f.best
+        if ('right' in self.opts.require and not has_right) or (
+                'lidar' in self.opts.require and not has_cloud):
+            self.c['dropped_incomplete_frames'] += 1
+            return
+        idx = len(self.frames)
+        left, left_enc = self._write_image(writer, 'left', idx, f.left)
+        row = {'frame': idx, 't_ns': f.t_ns, 'left': left, 'left_encoding': left_enc,
+               'right': '', 'right_encoding': '', 'cloud': '', 'dt_right_ms': np.nan,
+               'dt_cloud_ms': np.nan}
+        if has_right:
+            row['right'], row['right_encoding'] = self._write_image(writer, 'right', idx,
+                                                                    f.best['right'][2])
+            row['dt_right_ms'] = f.best['right'][1] / 1e6
+            self.c['frames_with_right'] += 1
+        if has_cloud:
+            rel = f'clouds/{idx:06d}.npy'
+            np.save(writer.path(rel), f.best['cloud'][2])
+            row['cloud'] = rel
+            row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
+            self.c['frames_with_cloud'] += 1
+        self.frames.append(row)
+
+    # ------------------------------------------------------------------ rig
+    def _rig(self) -> Rig:
+        if self.opts.rig is not None:
+            rig = load_rig(self.opts.rig)
+            src = f'--rig {self.opts.rig}'
+        elif 'left' in self.infos:
+            rig = self._rig_from_bag()
+            src = 'the bag'
+        else:
+            rig = default_rig()
+            src = 'the default rig'
+            self.report.notes.append('no camera_info in the bag: using the default ZED 2i + VLP16 '
+                                     'rig; pass --rig RIG.yaml with the real calibration')
+        for side, (w, h) in self.sizes.items():
+            if getattr(rig, side) is None:
+                if side == 'right':
+                    self.report.notes.append(f'rig from {src} has no right camera: right images '
+                                             'are kept but stereo steps will skip')
+                continue
+            rig.check_image_size(side, w, h, f'{self.plan.left if side == "left" else self.plan.right}')
+        return rig
+
+    def _rig_from_bag(self) -> Rig:
+        tree = _tf_tree(self.tf, 'base_link')
+        if len(tree) == 1 and 'base_footprint' in {f for pair in self.tf for f in pair}:
+            tree = _tf_tree(self.tf, 'base_footprint')
+        rig = Rig(name='from-bag')
+        info = self.infos['left']
+        fid = info.header.frame_id.lstrip('/')
+        if fid not in tree:
+            msg = (f'{self.plan.left_info}: no /tf_static chain from base_link to camera frame '
+                   f'{fid!r}; pass --rig RIG.yaml')
+            raise RigError(msg)
+        rig.left = camera_from_info(info, tree[fid], fid)
+        if 'right' in self.infos:
+            rinfo = self.infos['right']
+            rfid = rinfo.header.frame_id.lstrip('/')
+            if rfid in tree and rfid != fid:
+                t_right = tree[rfid]
+            else:
+                b = baseline_from_info(rinfo)
+                if b <= 0:
+                    msg = (f'{self.plan.right_info}: no tf for {rfid!r} and P[3] gives no baseline; '
+                           'pass --rig RIG.yaml')
+                    raise RigError(msg)
+                t_right = tree[fid] @ make_T(np.eye(3), [b, 0.0, 0.0])
+            rig.right = camera_from_info(rinfo, t_right, rfid)
+        lid = self.cloud_frame.lstrip('/')
+        if lid and lid in tree:
+            rig.lidar = Lidar(tree[lid], 'VLP16', lid)
+        elif self.plan.lidar:
+            self.report.notes.append(f'no /tf_static chain from base_link to LiDAR frame {lid!r}: '
+                                     'the rig has no LiDAR; pass --rig to use the clouds')
+        return rig
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> IngestReport:
+        opts = self.opts
+        total = sum(self.source.topics[t].count for t in self.plan.topics())
+        sync = FrameSync(int(opts.tolerance_ms * 1e6))
+        with DatasetWriter(opts.out, force=opts.force) as writer:
+            bar = tqdm(total=total, unit='msg', desc='ingest', disable=not opts.progress,
+                       leave=False)
+            with self.source:
+                for m in self.source.messages(self.plan.topics()):
+                    self._on_message(m, sync)
+                    for f in sync.release(m.t_ns):
+                        self._finish_frame(writer, f)
+                    bar.update()
+                for f in sync.release(None):
+                    self._finish_frame(writer, f)
+            bar.close()
+            self.c['duplicate_left_stamps'] += sync.duplicates
+            if not self.frames:
+                msg = f'{self.source.paths[0]}: no usable frame on {self.plan.left}'
+                raise IngestError(msg)
+            rig = self._rig()
+            frames = pd.DataFrame(self.frames)
+            odom = self._odometry()
+            self._frame_poses(frames, odom)
+            labels = self._labels(frames, rig, writer)
+            self._stack_outputs(frames, writer)
+            self.c['frames'] = len(frames)
+            self.c['labels'] = len(labels)
+            self.c['odometry'] = int((odom['source'] == 'odom').sum()) if len(odom) else 0
+            self.c['truth_poses'] = int((odom['source'] == 'truth').sum()) if len(odom) else 0
+            self.c['recovered_files'] = len(self.source.stats.recovered)
+            self.c['bad_messages_skipped'] = self.source.stats.bad_messages
+            self.report.notes += [f'recovered {r}' for r in self.source.stats.recovered]
+            meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
+                    'topics': self.report.topics, 'counts': dict(self.c),
+                    'notes': self.report.notes, 'tolerance_ms': opts.tolerance_ms,
+                    'truth': self.truth_sources}
+            writer.commit(meta, frames, labels, odom, rig)
+        return self.report
+
+    def _odometry(self) -> pd.DataFrame:
+        rows = list(self.odom_rows)
+        if self.fixes:
+            fx = np.array(self.fixes, dtype=float)
+            origin = (fx[0, 1], fx[0, 2], fx[0, 3])
+            self.enu_origin = origin
+            enu = geodetic_to_enu(fx[:, 1], fx[:, 2], fx[:, 3], origin)
+            if self.imu:
+                im = np.array(self.imu, dtype=float)
+                idx = np.clip(np.searchsorted(im[:, 0], fx[:, 0]), 0, len(im) - 1)
+                yaw = im[idx, 1]
+            else:
+                yaw = np.full(len(fx), np.nan)
+                self.report.notes.append('NavSatFix without an orientation source: true heading '
+                                         'unknown')
+            for i in range(len(fx)):
+                rows.append({'t_ns': int(fx[i, 0]), 'source': 'truth', 'x': enu[i, 0],
+                             'y': enu[i, 1], 'z': enu[i, 2], 'yaw': yaw[i]})
+        df = pd.DataFrame(rows)
+        if df.empty:
+            return pd.DataFrame(columns=['t_ns', 'source'])
+        return df.sort_values(['source', 't_ns'], kind='stable').reset_index(drop=True)
+
+    def _frame_poses(self, frames: pd.DataFrame, odom: pd.DataFrame) -> None:
+        for src, prefix in (('odom', 'odom'), ('truth', 'true')):
+            sel = odom[odom['source'] == src] if len(odom) else odom
+            poses = interpolate_poses(frames['t_ns'].to_numpy(), sel['t_ns'].to_numpy() if len(sel)
+                                      else np.array([]), *(sel[k].to_numpy() if len(sel)
+                                                           else np.array([])
+                                                           for k in ('x', 'y', 'yaw')))
+            frames[f'{prefix}_x'], frames[f'{prefix}_y'], frames[f'{prefix}_yaw'] = poses.T
+
+    def _labels(self, frames: pd.DataFrame, rig: Rig, writer: DatasetWriter) -> pd.DataFrame:
+        builder = TruthBuilder(rig, self.opts.label_range_m)
+        self.truth_sources: list[str] = []
+        if self.label_msgs:
+            self.truth_sources.append(f'labels topic {self.plan.labels}')
+            rows = builder.from_label_msgs(frames, self.label_msgs)
+            self.c['skipped_label_msgs_without_frame'] = builder.unmatched
+        else:
+            cone_map = self._map()
+            if cone_map is not None:
+                write_map(writer.path('map.csv'), cone_map)
+            boxes = None
+            if self.opts.labels is not None:
+                boxes = read_labels(self.opts.labels)
+                self.truth_sources.append(f'boxes from {self.opts.labels}')
+            static = None
+            if self.opts.static_csv is not None:
+                static = builder.read_static(self.opts.static_csv)
+                self.truth_sources.append(f'static distances from {self.opts.static_csv}')
+            if cone_map is not None:
+                self.truth_sources.append('map + true pose')
+            elif self.truth_cones:
+                self.truth_sources.append(f'visible cones topic {self.plan.truth_cones}')
+            rows = builder.from_positions(frames, cone_map, static, self.truth_cones, boxes)
+            self.c['skipped_label_files_without_frame'] = builder.unmatched
+        if self.map_rows is not None and self.label_msgs:
+            write_map(writer.path('map.csv'), self._map())
+        return normalize_labels(rows)
+
+    def _map(self) -> pd.DataFrame | None:
+        if self.opts.map_csv is not None:
+            cone_map = read_map(self.opts.map_csv)
+            if 'lat' in cone_map:
+                if not self.fixes:
+                    msg = f'{self.opts.map_csv}: a latitude/longitude map needs a NavSatFix topic'
+                    raise IngestError(msg)
+                enu = geodetic_to_enu(cone_map['lat'], cone_map['lon'],
+                                      np.full(len(cone_map), self.enu_origin[2]), self.enu_origin)
+                cone_map['x'], cone_map['y'] = enu[:, 0], enu[:, 1]
+            return cone_map
+        if self.map_rows is not None:
+            return pd.DataFrame({'cone_id': np.arange(len(self.map_rows)),
+                                 'cls': [r[0] for r in self.map_rows],
+                                 'x': [r[1] for r in self.map_rows],
+                                 'y': [r[2] for r in self.map_rows]})
+        return None
+
+    def _stack_outputs(self, frames: pd.DataFrame, writer: DatasetWriter) -> None:
+        if self.stack_rows:
+            df = pd.DataFrame(self.stack_rows)
+            t = frames['t_ns'].to_numpy()
+            idx = np.clip(np.searchsorted(t, df['t_ns'].to_numpy()), 1, len(t) - 1) if len(t) > 1 \
+                else np.zeros(len(df), int)
+            if len(t) > 1:
+                prev_closer = np.abs(t[idx - 1] - df['t_ns'].to_numpy()) < np.abs(
+                    t[idx] - df['t_ns'].to_numpy())
+                idx = np.where(prev_closer, idx - 1, idx)
+            df['frame'] = frames['frame'].to_numpy()[idx]
+            df['dt_ms'] = (df['t_ns'].to_numpy() - t[idx]) / 1e6
+            df.to_parquet(writer.path('recorded_cones.parquet'), index=False)
+            self.c['recorded_cones'] = len(df)
+        if self.stack_map:
+            write_map(writer.path('recorded_map.csv'), pd.DataFrame(
+                self.stack_map, columns=['cls', 'x', 'y']))
+            self.c['recorded_map_cones'] = len(self.stack_map)
+
+
+# ---------------------------------------------------------------------- image sets
+
+def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
+    report = IngestReport(opts.out)
+    recs: list[LabelledImage] = read_labels(source)
+    rig = load_rig(opts.rig) if opts.rig else None
+    frames, rows = [], []
+    with DatasetWriter(opts.out, force=opts.force) as writer:
+        for rec in tqdm(recs, desc='ingest', unit='img', disable=not opts.progress, leave=False):
+            if rec.image is None or not rec.image.is_file():
+                report.counts['skipped_labels_without_image'] += 1
+                continue
+            data = rec.image.read_bytes()
+            kind = decode.compressed_kind(data)
+            if kind is None:
+                img = cv2.imread(str(rec.image))
+                if img is None:
+                    report.counts['bad_left_images'] += 1
+                    continue
+                kind = 'png'
+                data = cv2.imencode('.png', img)[1].tobytes()
+            idx = len(frames)
+            rel = f'images/left/{idx:06d}.{kind}'
+            writer.path(rel).write_bytes(data)
+            if rig is not None:
+                rig.check_image_size('left', rec.width, rec.height, str(rec.image))
+            frames.append({'frame': idx, 't_ns': idx, 'left': rel, 'left_encoding': kind,
+                           'right': '', 'right_encoding': '', 'cloud': '', 'source_image':
+                           rec.image.name})
+            for b in rec.boxes:
+                rows.append({'frame': idx, 'source': 'labels', **b})
+        if not frames:
+            msg = f'{source}: no labelled image could be read'
+            raise IngestError(msg)
+        df = pd.DataFrame(frames)
+        labels = normalize_labels(rows)
+        report.counts.update({'frames': len(df), 'labels': len(labels)})
+        meta = {'kind': 'image-set', 'sources': [str(source)], 'counts': dict(report.counts),
+                'image_names': df['source_image'].tolist()}
+        writer.commit(meta, df, labels, pd.DataFrame(columns=['t_ns', 'source']), rig)
+    report.topics = {'images': str(source)}
+    return report
+
+
+def is_image_set(path: Path) -> bool:
+    """Whether a source is an image set (FSOCO, YOLO or COCO) rather than a bag."""
+    if path.is_file():
+        return path.suffix == '.json'
+    if not path.is_dir() or (path / 'metadata.yaml').exists():
+        return False
+    if any(path.glob('*.mcap')) or any(path.glob('*.db3')):
+        return False
+    return (path / 'ann').is_dir() or any(path.glob('*/ann')) or (path / 'images').is_dir() or any(
+        p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir())
+
+
+def ingest(sources: list[Path], opts: IngestOptions) -> IngestReport:
+    """Ingest bags (any mix of ROS1/ROS2) or one image set into a new dataset."""
+    if not sources:
+        msg = 'give at least one SOURCE (bag file, rosbag2 folder or image set)'
+        raise UsageError(msg)
+    for s in sources:
+        if not Path(s).exists():
+            msg = f'{s}: no such file or folder'
+            raise IngestError(msg)
+    sets = [s for s in sources if is_image_set(Path(s))]
+    if sets:
+        if len(sources) > 1:
+            msg = 'an image set is ingested on its own; give it as the only SOURCE'
+            raise UsageError(msg)
+        return _image_set(Path(sources[0]), opts)
+    return _BagIngest([Path(s) for s in sources], opts).run()

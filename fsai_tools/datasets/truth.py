@@ -1,0 +1,206 @@
+"""Per-frame labels from whatever truth a recording has.
+
+Label messages written by ``fsai simulate`` are taken as they are. Otherwise cone
+positions in the vehicle frame come from a map and the true pose, a static-test CSV
+or EUFS's visible-cones topic; boxes from ``--labels`` are matched to those cones by
+projecting each cone's extent into the left image.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+
+from fsai_tools.cones import CLASSES, model_for, normalize_class
+from fsai_tools.datasets.labels import LabelledImage
+from fsai_tools.errors import FsaiError
+from fsai_tools.geometry import invert_T, project, transform_points, world_to_vehicle
+from fsai_tools.rig import Rig
+
+MATCH_IOU = 0.3
+
+
+class TruthError(FsaiError):
+    """Truth input (static CSV, labels) is unusable."""
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix between (N, 4) and (M, 4) boxes x1 y1 x2 y2."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
+    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+class TruthBuilder:
+    """Builds label rows for the frames of one ingest."""
+
+    def __init__(self, rig: Rig, max_range_m: float) -> None:
+        self.rig = rig
+        self.max_range = max_range_m
+        self.unmatched = 0
+
+    def from_label_msgs(self, frames: pd.DataFrame, msgs: dict[int, list[Any]]
+                        ) -> list[dict[str, Any]]:
+        """Rows from the simulator's per-frame label messages, keyed by the left stamp."""
+        t = frames['t_ns'].to_numpy()
+        rows = []
+        for stamp, labels in msgs.items():
+            i = int(np.searchsorted(t, stamp))
+            cand = [j for j in (i - 1, i) if 0 <= j < len(t) and abs(t[j] - stamp) <= 1_000_000]
+            if not cand:
+                self.unmatched += 1
+                continue
+            frame = int(frames['frame'].iloc[cand[0]])
+            for lab in labels:
+                bl, br = np.asarray(lab.box_left, float), np.asarray(lab.box_right, float)
+                kp = np.asarray(lab.keypoints_left, float)
+                row = {'frame': frame, 'cls': CLASSES[min(int(lab.cone_class), 4)],
+                       'x1': bl[0], 'y1': bl[1], 'x2': bl[2], 'y2': bl[3],
+                       'rx1': br[0], 'ry1': br[1], 'rx2': br[2], 'ry2': br[3],
+                       'pos_x': lab.position.x, 'pos_y': lab.position.y, 'pos_z': lab.position.z,
+                       'cone_id': int(lab.cone_id), 'visible_fraction': float(lab.visible_fraction),
+                       'knocked_over': bool(lab.knocked_over), 'truncated': bool(lab.truncated),
+                       'occluded': 1.0 - float(lab.visible_fraction),
+                       'displaced': bool(lab.displaced), 'source': 'bag'}
+                for k in range(7):
+                    row[f'kp{k}_u'], row[f'kp{k}_v'] = kp[2 * k], kp[2 * k + 1]
+                rows.append(row)
+        return rows
+
+    @staticmethod
+    def read_static(path: Path) -> pd.DataFrame:
+        """A static-test CSV: class plus x, y (vehicle frame, m) or range_m, bearing_deg."""
+        try:
+            df = pd.read_csv(path)
+        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
+            msg = f'{path}: not a CSV ({err})'
+            raise TruthError(msg) from None
+        df.columns = [c.strip().lower() for c in df.columns]
+        cls_col = 'class' if 'class' in df else 'cls' if 'cls' in df else 'tag' if 'tag' in df else None
+        if cls_col is None:
+            msg = f'{path}: needs a class column and x,y or range_m,bearing_deg'
+            raise TruthError(msg)
+        if {'x', 'y'} <= set(df):
+            x, y = df['x'].astype(float), df['y'].astype(float)
+        elif {'range_m', 'bearing_deg'} <= set(df):
+            r, b = df['range_m'].astype(float), np.radians(df['bearing_deg'].astype(float))
+            x, y = r * np.cos(b), r * np.sin(b)
+        else:
+            msg = f'{path}: needs columns x,y or range_m,bearing_deg (got {", ".join(df.columns)})'
+            raise TruthError(msg)
+        try:
+            cls = [normalize_class(c) for c in df[cls_col]]
+        except ValueError as err:
+            raise TruthError(f'{path}: {err}') from None
+        return pd.DataFrame({'cone_id': np.arange(len(df)), 'cls': cls, 'x': x, 'y': y})
+
+    def projected_boxes(self, cls: list[str], xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image boxes of cones at vehicle-frame ground points, and whether each is in view."""
+        cam = self.rig.left
+        n = len(cls)
+        boxes = np.full((n, 4), np.nan)
+        visible = np.zeros(n, bool)
+        if cam is None or n == 0:
+            return boxes, visible
+        t_cam_base = invert_T(cam.T_base_cam)
+        for i in range(n):
+            m = model_for(cls[i])
+            hw = m.base_width / 2
+            corners = np.array([[dx, dy, dz] for dx in (-hw, hw) for dy in (-hw, hw)
+                                for dz in (0.0, m.height)]) + [xy[i, 0], xy[i, 1], 0.0]
+            uv, z = project(cam.K, transform_points(t_cam_base, corners))
+            if np.any(z <= 0.3):
+                continue
+            box = np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+            boxes[i] = box
+            rng = math.hypot(*(xy[i] - cam.T_base_cam[:2, 3]))
+            visible[i] = (box[2] > 0 and box[0] < cam.width and box[3] > 0 and box[1] < cam.height
+                          and rng <= self.max_range)
+        return boxes, visible
+
+    def from_positions(self, frames: pd.DataFrame, cone_map: pd.DataFrame | None,
+                       static: pd.DataFrame | None,
+                       truth_cones: list[tuple[int, list[tuple[str, float, float]]]],
+                       boxes: list[LabelledImage] | None) -> list[dict[str, Any]]:
+        """Rows from known cone positions, with boxes matched to them where labels exist."""
+        by_frame: dict[int, LabelledImage] = {}
+        if boxes:
+            lookup = {int(f): int(f) for f in frames['frame']}
+            lookup.update({int(t): int(f) for f, t in zip(frames['frame'], frames['t_ns'])})
+            for rec in boxes:
+                key = int(rec.stem) if rec.stem.isdigit() else None
+                if key is None or key not in lookup:
+                    self.unmatched += 1
+                    continue
+                by_frame[lookup[key]] = rec
+        tc_t = np.array([t for t, _ in truth_cones]) if truth_cones else np.array([])
+        rows: list[dict[str, Any]] = []
+        for _, fr in frames.iterrows():
+            frame = int(fr['frame'])
+            cand = self._candidates(fr, cone_map, static, truth_cones, tc_t)
+            rec = by_frame.get(frame)
+            rows += self._frame_rows(frame, cand, rec)
+        return rows
+
+    def _candidates(self, fr: pd.Series, cone_map: pd.DataFrame | None,
+                    static: pd.DataFrame | None, truth_cones: list[Any], tc_t: np.ndarray
+                    ) -> pd.DataFrame | None:
+        if cone_map is not None:
+            pose = (fr['true_x'], fr['true_y'], fr['true_yaw'])
+            if not np.all(np.isfinite(pose)):
+                return None
+            xy = world_to_vehicle(pose, cone_map[['x', 'y']].to_numpy(float))
+            return pd.DataFrame({'cone_id': cone_map['cone_id'], 'cls': cone_map['cls'],
+                                 'x': xy[:, 0], 'y': xy[:, 1], 'source': 'map'})
+        if static is not None:
+            return static.assign(source='static')
+        if truth_cones:
+            i = int(np.argmin(np.abs(tc_t - fr['t_ns'])))
+            if abs(tc_t[i] - fr['t_ns']) > 100_000_000:
+                return None
+            items = truth_cones[i][1]
+            return pd.DataFrame({'cone_id': -1, 'cls': [c for c, _, _ in items],
+                                 'x': [x for _, x, _ in items], 'y': [y for _, _, y in items],
+                                 'source': 'truth_cones'})
+        return None
+
+    def _frame_rows(self, frame: int, cand: pd.DataFrame | None, rec: LabelledImage | None
+                    ) -> list[dict[str, Any]]:
+        rows = []
+        if cand is not None and len(cand):
+            proj, vis = self.projected_boxes(list(cand['cls']), cand[['x', 'y']].to_numpy(float))
+            cand = cand[vis].reset_index(drop=True)
+            proj = proj[vis]
+        label_boxes = rec.boxes if rec else []
+        matched_label: dict[int, int] = {}
+        if cand is not None and len(cand) and label_boxes:
+            lb = np.array([[b['x1'], b['y1'], b['x2'], b['y2']] for b in label_boxes])
+            iou = box_iou(proj, lb)
+            ri, ci = linear_sum_assignment(-iou)
+            matched_label = {int(c): int(r) for r, c in zip(ri, ci) if iou[r, c] >= MATCH_IOU}
+        used = set(matched_label.values())
+        for j, b in enumerate(label_boxes):
+            row = {'frame': frame, **{k: v for k, v in b.items() if k != 'score'},
+                   'source': 'labels'}
+            if j in matched_label:
+                c = cand.iloc[matched_label[j]]
+                row.update({'pos_x': c['x'], 'pos_y': c['y'], 'pos_z': 0.0,
+                            'cone_id': int(c['cone_id']), 'source': f'labels+{c["source"]}'})
+            rows.append(row)
+        if cand is not None:
+            for i, c in cand.iterrows():
+                if i in used:
+                    continue
+                rows.append({'frame': frame, 'cls': c['cls'], 'pos_x': c['x'], 'pos_y': c['y'],
+                             'pos_z': 0.0, 'cone_id': int(c['cone_id']), 'source': c['source']})
+        return rows

@@ -1,0 +1,174 @@
+"""Rigid transforms, projection and frame conventions (pure numpy, no I/O).
+
+Conventions (REP-103): ``base_link`` x forward, y left, z up, origin on the ground;
+camera optical frames z forward, x right, y down. ``T_a_b`` is a 4x4 matrix mapping
+points from frame b into frame a.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# Rotation from a camera's body frame (x forward, y left, z up) to its optical frame.
+R_OPTICAL_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion given as (x, y, z, w)."""
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0."""
+    m = np.asarray(r, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def matrix_to_rpy(r: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (radians) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
+    return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
+
+
+def yaw_of_quat(q: np.ndarray) -> float:
+    """Heading (rotation about z) of a quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def make_T(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """4x4 transform from a 3x3 rotation and a translation."""
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = translation
+    return t
+
+
+def invert_T(t: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    inv = np.eye(4)
+    inv[:3, :3] = t[:3, :3].T
+    inv[:3, 3] = -t[:3, :3].T @ t[:3, 3]
+    return inv
+
+
+def transform_points(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to an (N, 3) array of points."""
+    pts = np.asarray(pts, dtype=float)
+    return pts @ t[:3, :3].T + t[:3, 3]
+
+
+def project(k: np.ndarray, pts_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of optical-frame points; returns (N, 2) pixels and z (depth)."""
+    pts_cam = np.asarray(pts_cam, dtype=float)
+    z = pts_cam[:, 2]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        u = k[0, 0] * pts_cam[:, 0] / z + k[0, 2]
+        v = k[1, 1] * pts_cam[:, 1] / z + k[1, 2]
+    return np.stack([u, v], axis=1), z
+
+
+def se2(x: float, y: float, yaw: float) -> np.ndarray:
+    """3x3 homogeneous SE(2) matrix."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
+
+
+def world_to_vehicle(pose: tuple[float, float, float], pts_xy: np.ndarray) -> np.ndarray:
+    """Express (N, 2) world points in the vehicle frame of pose (x, y, yaw)."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = np.asarray(pts_xy, dtype=float) - np.array([x, y])
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      yaw: np.ndarray, max_gap_ns: int = 200_000_000) -> np.ndarray:
+    """Linear pose interpolation (yaw unwrapped) at query times.
+
+    Returns (N, 3) with NaN rows for queries outside the samples or across a gap
+    longer than ``max_gap_ns``.
+    """
+    out = np.full((len(t_query), 3), np.nan)
+    if len(t) == 0:
+        return out
+    order = np.argsort(t, kind='stable')
+    t, x, y = np.asarray(t)[order], np.asarray(x)[order], np.asarray(y)[order]
+    yaw_u = np.unwrap(np.asarray(yaw)[order])
+    tq = np.asarray(t_query)
+    idx = np.searchsorted(t, tq)
+    lo = np.clip(idx - 1, 0, len(t) - 1)
+    hi = np.clip(idx, 0, len(t) - 1)
+    exact = t[hi] == tq
+    lo = np.where(exact, hi, lo)
+    valid = (tq >= t[0]) & (tq <= t[-1]) & ((t[hi] - t[lo]) <= max_gap_ns)
+    span = (t[hi] - t[lo]).astype(float)
+    w = np.where(span > 0, (tq - t[lo]) / np.where(span > 0, span, 1.0), 0.0)
+    out[:, 0] = x[lo] + w * (x[hi] - x[lo])
+    out[:, 1] = y[lo] + w * (y[hi] - y[lo])
+    out[:, 2] = wrap_angle(yaw_u[lo] + w * (yaw_u[hi] - yaw_u[lo]))
+    out[~valid] = np.nan
+    return out
+
+
+def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt: np.ndarray,
+                    origin: tuple[float, float, float]) -> np.ndarray:
+    """WGS-84 latitude/longitude/altitude to local ENU metres about ``origin``."""
+
+    def ecef(la: np.ndarray, lo: np.ndarray, h: np.ndarray) -> np.ndarray:
+        la, lo = np.radians(la), np.radians(lo)
+        n = WGS84_A / np.sqrt(1 - WGS84_E2 * np.sin(la) ** 2)
+        return np.stack([(n + h) * np.cos(la) * np.cos(lo), (n + h) * np.cos(la) * np.sin(lo),
+                         (n * (1 - WGS84_E2) + h) * np.sin(la)], axis=-1)
+
+    lat0, lon0, h0 = origin
+    d = ecef(np.asarray(lat_deg, float), np.asarray(lon_deg, float), np.asarray(alt, float)) - ecef(
+        np.array(lat0), np.array(lon0), np.array(h0))
+    la, lo = math.radians(lat0), math.radians(lon0)
+    r = np.array([[-math.sin(lo), math.cos(lo), 0.0],
+                  [-math.sin(la) * math.cos(lo), -math.sin(la) * math.sin(lo), math.cos(la)],
+                  [math.cos(la) * math.cos(lo), math.cos(la) * math.sin(lo), math.sin(la)]])
+    return d @ r.T

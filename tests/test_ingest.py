@@ -1,0 +1,167 @@
+"""fsai ingest on real bags of every format."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from bagfactory import TRACK, messages, scene_points, write_bag
+
+from fsai_tools.cli import main
+from fsai_tools.datasets.dataset import Dataset
+
+BAGS = ['drive.bag', 'drive_sqlite3', 'drive_mcap', 'drive_mcap_ros2.mcap',
+        'drive_sqlite3/drive_sqlite3.db3', 'drive_mcap/drive_mcap.mcap']
+
+
+@pytest.mark.parametrize('name', BAGS)
+def test_every_format_ingests_the_same(bag_dir: Path, tmp_path: Path, name: str) -> None:
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag_dir / name), '--out', str(out), '--quiet']) == 0
+    ds = Dataset(out)
+    f = ds.frames
+    assert len(f) == 10
+    assert (f['right'] != '').all() and (f['cloud'] != '').all()
+    assert np.allclose(f['dt_cloud_ms'], 3.0)
+    rig = ds.rig
+    assert rig.left.width == 320 and rig.left.fx == pytest.approx(132.5)
+    assert rig.baseline == pytest.approx(0.12, abs=1e-6)
+    assert rig.lidar is not None and rig.T_cam_lidar.shape == (4, 4)
+    # the true pose at frame 0 is x = 0.1 (2 odometry steps of 5 cm); labels from the map
+    assert f['true_x'].iloc[0] == pytest.approx(0.1)
+    lab = ds.labels[ds.labels['frame'] == 0].sort_values('cone_id')
+    order = ['blue', 'yellow', 'orange', 'large_orange']  # the EUFS message groups by colour
+    track = sorted(TRACK, key=lambda c: order.index(c[0]))
+    expect = {i: (x - 0.1, y) for i, (_, x, y) in enumerate(track)}
+    for r in lab.itertuples():
+        assert (r.pos_x, r.pos_y) == pytest.approx(expect[r.cone_id])
+    cloud = ds.load_cloud(0)
+    ref = scene_points()
+    assert np.allclose(cloud['x'], ref['x']) and np.array_equal(cloud['ring'], ref['ring'])
+    img = ds.load_image(0)
+    assert img.shape == (180, 320, 3)
+    assert (out / 'map.csv').is_file()
+    meta = json.loads((out / 'dataset.json').read_text())
+    assert meta['schema_version'] == 1 and meta['counts']['frames'] == 10
+
+
+@pytest.mark.parametrize('enc', ['bgr8', 'rgb8', 'bgra8', 'mono8'])
+def test_raw_images_kept_without_encoding(tmp_path: Path, enc: str) -> None:
+    bag = write_bag(tmp_path / 'raw', 'mcap', messages(False, n_frames=3, raw=enc))
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag), '--out', str(out), '--quiet']) == 0
+    ds = Dataset(out)
+    assert ds.frames['left'].str.endswith('.npy').all()
+    ref = cv2.imdecode(__import__('bagfactory')._jpeg(0), cv2.IMREAD_COLOR)
+    img = ds.load_image(0)
+    if enc == 'mono8':
+        assert np.array_equal(img, cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY))
+    else:
+        assert np.array_equal(img, ref)
+
+
+def test_old_32_byte_and_organized_clouds(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / 'old.bag', 'ros1', messages(True, n_frames=2, layout='xyzir32'))
+    assert main(['ingest', str(bag), '--out', str(tmp_path / 'a'), '--quiet']) == 0
+    c = Dataset(tmp_path / 'a').load_cloud(1)
+    ref = scene_points()
+    assert np.allclose(c['z'], ref['z']) and np.allclose(c['intensity'], 10.0)
+    msgs = messages(False, n_frames=2, organized=True)
+    for _, typ, _, m in msgs:  # NaN rows as an organized VLP16 cloud has
+        if typ.endswith('PointCloud2'):
+            arr = m.data.view(np.uint8).copy()
+            pts = arr.view(np.dtype({'names': ['x'], 'formats': ['<f4'], 'offsets': [0],
+                                     'itemsize': 22}))
+            pts['x'][:32] = np.nan
+            m.data = arr
+    bag = write_bag(tmp_path / 'org', 'mcap', msgs)
+    assert main(['ingest', str(bag), '--out', str(tmp_path / 'b'), '--quiet', '--json',
+                 str(tmp_path / 'b.json')]) == 0
+    assert len(Dataset(tmp_path / 'b').load_cloud(0)) == len(ref) - 32
+    assert json.loads((tmp_path / 'b.json').read_text())['counts']['dropped_nan_points'] == 64
+
+
+def test_split_recordings_and_mixed_ros_versions_read_as_one(tmp_path: Path) -> None:
+    msgs1, msgs2 = messages(True), messages(False)
+    half = len(msgs1) // 2
+    a = write_bag(tmp_path / 'part1.bag', 'ros1', msgs1[:half])
+    b = write_bag(tmp_path / 'part2', 'mcap', msgs2[half:])
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(a), str(b), '--out', str(out), '--quiet']) == 0
+    assert len(Dataset(out).frames) == 10
+
+
+@pytest.mark.parametrize('kind', ['ros1', 'mcap'])
+def test_cut_off_recording_is_recovered(tmp_path: Path, kind: str, capsys) -> None:
+    from bagfactory import _jpeg
+
+    bag = write_bag(tmp_path / ('b.bag' if kind == 'ros1' else 'b'), kind,
+                    messages(kind == 'ros1', n_frames=30))
+    f = bag if kind == 'ros1' else next(bag.glob('*.mcap'))
+    data = f.read_bytes()
+    cut = int(len(data) * 0.6)
+    (tmp_path / f'cut{f.suffix}').write_bytes(data[:cut])
+    # left images whose bytes lie wholly before the cut (each JPEG is unique)
+    complete = 0
+    for i in range(30):
+        payload = _jpeg(i).tobytes()
+        pos = data.find(payload)
+        assert pos > 0
+        complete += pos + len(payload) + 64 <= cut
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(tmp_path / f'cut{f.suffix}'), '--out', str(out), '--quiet']) == 0
+    text = capsys.readouterr().out
+    assert 'cut short' in text and 'recovered' in text
+    n = len(Dataset(out).frames)
+    assert complete - 1 <= n <= complete + 1 and n < 30
+
+
+def test_require_drops_incomplete_frames(tmp_path: Path) -> None:
+    msgs = [m for m in messages(False) if not (m[0] == '/velodyne_points' and m[2] % 3 == 0)]
+    bag = write_bag(tmp_path / 'b', 'mcap', msgs)
+    n_clouds = sum(1 for m in msgs if m[0] == '/velodyne_points')
+    assert main(['ingest', str(bag), '--out', str(tmp_path / 'all'), '--quiet']) == 0
+    assert main(['ingest', str(bag), '--out', str(tmp_path / 'req'), '--require', 'right,lidar',
+                 '--quiet']) == 0
+    assert len(Dataset(tmp_path / 'all').frames) == 10
+    assert len(Dataset(tmp_path / 'req').frames) == n_clouds < 10
+
+
+def test_recorded_stack_outputs_are_kept(tmp_path: Path) -> None:
+    from bagfactory import Msgs
+
+    m = Msgs(False)
+    msgs = messages(False)
+    t0 = msgs[0][2]
+    for i in range(5):
+        t = t0 + 20_000_000 + i * 100_000_000
+        msgs.append(('/fusion/cones', 'eufs_msgs/msg/ConeArrayWithCovariance', t,
+                     m.cone_array(t, 'base_link', [('blue', 4.9, 2.1)])))
+    msgs.append(('/slam/map', 'eufs_msgs/msg/ConeArrayWithCovariance', t0 + 10**9,
+                 m.cone_array(t0 + 10**9, 'map', TRACK[:3])))
+    msgs.sort(key=lambda x: x[2])
+    bag = write_bag(tmp_path / 'b', 'mcap', msgs)
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag), '--out', str(out), '--quiet']) == 0
+    rec = pd.read_parquet(out / 'recorded_cones.parquet')
+    assert len(rec) == 5 and list(rec['frame']) == [0, 1, 2, 3, 4]
+    assert len(pd.read_csv(out / 'recorded_map.csv')) == 3
+
+
+def test_streaming_sync_memory_is_bounded() -> None:
+    from fsai_tools.datasets.sync import FrameSync
+
+    sync = FrameSync(20_000_000)
+    released = peak = 0
+    for i in range(3000):
+        t = i * 100_000_000
+        sync.add_left(t, i)
+        sync.add('cloud', t + 5_000_000, i)
+        released += sum(1 for _ in sync.release(t))
+        peak = max(peak, len(sync.pending) + sum(len(q) for q in sync.recent.values()))
+    released += sum(1 for _ in sync.release(None))
+    assert released == 3000 and peak < 40
