@@ -154,7 +154,8 @@ class _Group:
                                conn.ros1)
 
             streams.append(gen())
-        yield from heapq.merge(*streams, key=lambda item: item[0])
+        yield from (streams[0] if len(streams) == 1 else
+                    heapq.merge(*streams, key=lambda item: item[0]))
 
 
 class BagSource:
@@ -206,7 +207,8 @@ class BagSource:
         """
         wanted = set(topics)
         streams = [g.raw(wanted) for g in self.groups]
-        for t_ns, topic, msgtype, raw, ts, is1 in heapq.merge(*streams, key=lambda item: item[0]):
+        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda i: i[0])
+        for t_ns, topic, msgtype, raw, ts, is1 in merged:
             typ = msgtype if msgtype in ts.types else normalize_type(msgtype)
             try:
                 if is1:

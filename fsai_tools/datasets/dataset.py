@@ -10,6 +10,8 @@ import json
 import os
 import shutil
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +53,9 @@ def empty_labels() -> pd.DataFrame:
 
 def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
     """Fill missing label columns with their defaults and fix the types."""
+    if isinstance(rows, pd.DataFrame) and list(rows.columns) == list(LABEL_COLUMNS) and all(
+            str(rows[c].dtype) == t for c, t in LABEL_COLUMNS.items()):
+        return rows
     df = pd.DataFrame(rows) if not isinstance(rows, pd.DataFrame) else rows.copy()
     defaults = {'int64': -1, 'float64': np.nan, 'bool': False, 'object': ''}
     for col, typ in LABEL_COLUMNS.items():
@@ -69,6 +74,9 @@ class DatasetWriter:
     out: Path
     force: bool = False
     tmp: Path = field(init=False)
+    max_pending: int = 48
+    _pool: ThreadPoolExecutor = field(init=False, repr=False)
+    _pending: deque[Future] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -79,13 +87,35 @@ class DatasetWriter:
         self.tmp = self.out.parent / f'.{self.out.name}.tmp-{os.getpid()}-{time.monotonic_ns()}'
         for sub in ('images/left', 'images/right', 'clouds'):
             (self.tmp / sub).mkdir(parents=True)
+        # File writes run beside the bag reading; at most max_pending buffers are held.
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='fsai-write')
+        self._pending = deque()
 
     def __enter__(self) -> DatasetWriter:
         return self
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
         if self.tmp.exists():
             shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def _submit(self, fn: object, *args: object) -> None:
+        while len(self._pending) >= self.max_pending:
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(fn, *args))
+
+    def write_bytes(self, rel: str, data: object) -> None:
+        """Write a byte buffer (bytes, memoryview or uint8 array) in the background."""
+        self._submit(_write_buffer, self.tmp / rel, data)
+
+    def save_array(self, rel: str, arr: np.ndarray) -> None:
+        """np.save an array in the background."""
+        self._submit(np.save, self.tmp / rel, arr)
+
+    def flush(self) -> None:
+        """Wait for every background write; re-raise the first failure."""
+        while self._pending:
+            self._pending.popleft().result()
 
     def path(self, rel: str) -> Path:
         """Absolute path of a file inside the dataset being written."""
@@ -94,6 +124,7 @@ class DatasetWriter:
     def commit(self, meta: dict[str, Any], frames: pd.DataFrame, labels: pd.DataFrame,
                odometry: pd.DataFrame, rig: Rig | None) -> Path:
         """Write the tables and dataset.json, then rename into place."""
+        self.flush()
         frames = frames.reindex(columns=FRAME_COLUMNS)
         frames.to_parquet(self.tmp / 'frames.parquet', index=False)
         normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
@@ -206,6 +237,11 @@ class Dataset:
         f = self.frames
         return {'frames': len(f), 'with_right': int((f['right'].fillna('') != '').sum()),
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
+
+
+def _write_buffer(path: Path, data: object) -> None:
+    with path.open('wb') as fh:
+        fh.write(memoryview(np.ascontiguousarray(data, dtype=np.uint8)))
 
 
 def read_image(path: Path, encoding: str) -> np.ndarray:

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
+
 import numpy as np
 
 from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
 
+# The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
 CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
                         ('ring', '<u2'), ('time', '<f4')])
 
+_VLP16 = np.dtype({'names': ['x', 'y', 'z', 'intensity', 'ring', 'time'],
+                   'formats': ['<f4'] * 4 + ['<u2', '<f4'], 'offsets': [0, 4, 8, 12, 16, 18],
+                   'itemsize': 22})
 # sensor_msgs/PointField datatypes
 _PF = {1: 'i1', 2: 'u1', 3: 'i2', 4: 'u2', 5: 'i4', 6: 'u4', 7: 'f4', 8: 'f8'}
 _CHANNELS = {'bgr8': 3, 'rgb8': 3, 'bgra8': 4, 'rgba8': 4, 'mono8': 1, '8UC1': 1, '8UC3': 3,
@@ -68,6 +75,15 @@ def compressed_kind(data: bytes | memoryview | np.ndarray) -> str | None:
     return None
 
 
+@lru_cache(maxsize=64)
+def _cloud_dtype(fields: tuple[tuple[str, int, int, int], ...], step: int, big: bool) -> np.dtype:
+    order = '>' if big else '<'
+    used = [(n, o, d) for n, o, d, c in fields if d in _PF and c == 1]
+    return np.dtype({'names': [n for n, _, _ in used],
+                     'formats': [order + _PF[d] for _, _, d in used],
+                     'offsets': [o for _, o, _ in used], 'itemsize': step})
+
+
 def cloud_array(msg: object) -> tuple[np.ndarray, int]:
     """A ``sensor_msgs/PointCloud2`` parsed by its fields into :data:`CLOUD_DTYPE`.
 
@@ -80,16 +96,9 @@ def cloud_array(msg: object) -> tuple[np.ndarray, int]:
         if req not in fields:
             msg_ = f'point cloud has no {req!r} field (fields: {", ".join(fields)})'
             raise DecodeError(msg_)
-    order = '>' if msg.is_bigendian else '<'
-    names, formats, offsets = [], [], []
-    for f in msg.fields:
-        if f.datatype not in _PF or f.count != 1:
-            continue
-        names.append(f.name)
-        formats.append(order + _PF[f.datatype])
-        offsets.append(f.offset)
     step = int(msg.point_step)
-    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': step})
+    dtype = _cloud_dtype(tuple((f.name, f.offset, f.datatype, f.count) for f in msg.fields),
+                         step, bool(msg.is_bigendian))
     h, w, row_step = int(msg.height), int(msg.width), int(msg.row_step)
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if h * w == 0:
@@ -97,8 +106,16 @@ def cloud_array(msg: object) -> tuple[np.ndarray, int]:
     if data.size < h * row_step or row_step < w * step:
         msg_ = f'point cloud {w}x{h} with row_step {row_step} does not fit its {data.size} bytes'
         raise DecodeError(msg_)
-    rows = data[:h * row_step].reshape(h, row_step)[:, :w * step]
-    pts = np.ascontiguousarray(rows).view(dtype).ravel()
+    if row_step == w * step:
+        pts = data[:h * row_step].view(dtype)
+    else:
+        rows = data[:h * row_step].reshape(h, row_step)[:, :w * step]
+        pts = np.ascontiguousarray(rows).view(dtype).ravel()
+    if dtype == _VLP16:  # the velodyne layout is the stored layout: no conversion
+        if msg.is_dense:
+            return pts, 0
+        finite = np.isfinite(pts['x']) & np.isfinite(pts['y']) & np.isfinite(pts['z'])
+        return (pts if finite.all() else pts[finite]), int((~finite).sum())
     out = np.zeros(pts.size, CLOUD_DTYPE)
     for name in ('x', 'y', 'z', 'intensity', 'ring'):
         if name in pts.dtype.names:
@@ -114,27 +131,25 @@ def cloud_array(msg: object) -> tuple[np.ndarray, int]:
 
 def odometry_row(msg: object) -> dict[str, float]:
     """Pose and twist of a ``nav_msgs/Odometry`` (or EUFS ``CarState``) as a flat row."""
-    p = msg.pose.pose.position
-    o = msg.pose.pose.orientation
-    q = np.array([o.x, o.y, o.z, o.w])
-    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-        q = np.array([0.0, 0.0, 0.0, 1.0])
-    cov = np.asarray(msg.pose.covariance, dtype=float)
+    row = pose_row(msg.pose.pose)
+    cov = msg.pose.covariance
     tw = msg.twist.twist
-    return {'x': p.x, 'y': p.y, 'z': p.z, 'qx': q[0], 'qy': q[1], 'qz': q[2], 'qw': q[3],
-            'yaw': yaw_of_quat(q), 'vx': tw.linear.x, 'vy': tw.linear.y, 'wz': tw.angular.z,
-            'var_x': cov[0] if cov.size == 36 else np.nan,
-            'var_y': cov[7] if cov.size == 36 else np.nan,
-            'var_yaw': cov[35] if cov.size == 36 else np.nan}
+    row.update(vx=tw.linear.x, vy=tw.linear.y, wz=tw.angular.z)
+    if len(cov) == 36:
+        row.update(var_x=float(cov[0]), var_y=float(cov[7]), var_yaw=float(cov[35]))
+    return row
 
 
 def pose_row(pose: object) -> dict[str, float]:
     """A ``geometry_msgs/Pose`` as a flat row with yaw."""
     p, o = pose.position, pose.orientation
-    q = np.array([o.x, o.y, o.z, o.w])
+    q = (o.x, o.y, o.z, o.w)
+    if not all(math.isfinite(v) for v in q) or sum(v * v for v in q) < 1e-18:
+        q = (0.0, 0.0, 0.0, 1.0)
+    nan = math.nan
     return {'x': p.x, 'y': p.y, 'z': p.z, 'qx': q[0], 'qy': q[1], 'qz': q[2], 'qw': q[3],
-            'yaw': yaw_of_quat(q), 'vx': np.nan, 'vy': np.nan, 'wz': np.nan,
-            'var_x': np.nan, 'var_y': np.nan, 'var_yaw': np.nan}
+            'yaw': yaw_of_quat(q), 'vx': nan, 'vy': nan, 'wz': nan, 'var_x': nan,
+            'var_y': nan, 'var_yaw': nan}
 
 
 def transform_matrix(tf: object) -> np.ndarray:

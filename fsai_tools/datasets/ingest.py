@@ -219,10 +219,10 @@ class _BagIngest:
         enc, data = item
         if enc in ('jpg', 'png'):
             rel = f'images/{side}/{frame:06d}.{enc}'
-            np.asarray(data, dtype=np.uint8).tofile(writer.path(rel))
+            writer.write_bytes(rel, data)
             return rel, enc
         rel = f'images/{side}/{frame:06d}.npy'
-        np.save(writer.path(rel), data)
+        writer.save_array(rel, data)
         return rel, enc
 
     def _finish_frame(self, writer: DatasetWriter, f: PendingFrame) -> None:
@@ -243,7 +243,7 @@ class _BagIngest:
             self.c['frames_with_right'] += 1
         if has_cloud:
             rel = f'clouds/{idx:06d}.npy'
-            np.save(writer.path(rel), f.best['cloud'][2])
+            writer.save_array(rel, f.best['cloud'][2])
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
@@ -313,11 +313,15 @@ class _BagIngest:
             bar = tqdm(total=total, unit='msg', desc='ingest', disable=not opts.progress,
                        leave=False)
             with self.source:
+                n = 0
                 for m in self.source.messages(self.plan.topics()):
                     self._on_message(m, sync)
-                    for f in sync.release(m.t_ns):
-                        self._finish_frame(writer, f)
-                    bar.update()
+                    if sync.pending and sync.pending[0].t_ns < m.t_ns - sync.tol_ns - sync.slack_ns:
+                        for f in sync.release(m.t_ns):
+                            self._finish_frame(writer, f)
+                    n += 1
+                    if n % 64 == 0:
+                        bar.update(64)
                 for f in sync.release(None):
                     self._finish_frame(writer, f)
             bar.close()
@@ -404,7 +408,7 @@ class _BagIngest:
             self.c['skipped_label_files_without_frame'] = builder.unmatched
         if self.map_rows is not None and self.label_msgs:
             write_map(writer.path('map.csv'), self._map())
-        return normalize_labels(rows)
+        return normalize_labels(rows)  # commit keeps an already normal table as it is
 
     def _map(self) -> pd.DataFrame | None:
         if self.opts.map_csv is not None:

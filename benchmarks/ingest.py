@@ -1,0 +1,146 @@
+"""Ingest throughput against a plain rosbags read+deserialize loop over the same bag.
+
+Writes reports/ingest.json, reports/ingest.md and reports/ingest.png. Run:
+    .venv/bin/python benchmarks/ingest.py [--frames 120]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tests'))
+
+from bagfactory import Msgs, scene_points, small_rig  # noqa: E402
+from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
+
+from fsai_tools.datasets.ingest import IngestOptions, ingest  # noqa: E402
+from fsai_tools.datasets.msgtypes import typestore  # noqa: E402
+from fsai_tools.rig import Camera, save_rig  # noqa: E402
+
+
+def _frame(i: int, rng: np.random.Generator) -> np.ndarray:
+    img = cv2.resize((rng.random((90, 160, 3)) * 255).astype(np.uint8), (1280, 720))
+    cv2.putText(img, f'{i}', (600, 360), cv2.FONT_HERSHEY_SIMPLEX, 4, (255, 255, 255), 8)
+    return img
+
+
+def write(path: Path, n: int, raw: bool) -> Path:
+    """A 10 Hz stereo + VLP16 recording with 100 Hz odometry, HD720 images."""
+    m = Msgs(False)
+    ts = typestore()
+    rng = np.random.default_rng(0)
+    pts = np.tile(scene_points(), 28)  # about 28.7k points, as a VLP16 sweep
+    t0 = 1_700_000_000 * 10**9
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = {}
+
+        def put(topic: str, typ: str, t: int, msg: object) -> None:
+            if topic not in c:
+                c[topic] = w.add_connection(topic, typ, typestore=ts)
+            w.write(c[topic], t, ts.serialize_cdr(msg, typ))
+
+        for i in range(n):
+            t = t0 + i * 100_000_000
+            for k in range(10):
+                put('/odom', 'nav_msgs/msg/Odometry', t + k * 10**7, m.odom(t + k * 10**7, 0.5 * i, 0, 0))
+            img = _frame(i, rng)
+            for side in ('left', 'right'):
+                if raw:
+                    put(f'/zed/{side}/image_rect_color', 'sensor_msgs/msg/Image', t,
+                        m.image(t, side, img, 'bgr8'))
+                else:
+                    data = cv2.imencode('.jpg', img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].ravel()
+                    put(f'/zed/{side}/image_rect_color/compressed',
+                        'sensor_msgs/msg/CompressedImage', t, m.compressed(t, side, data))
+            put('/velodyne_points', 'sensor_msgs/msg/PointCloud2', t + 3_000_000,
+                m.cloud(t + 3_000_000, 'velodyne', pts))
+    return path
+
+
+def plain_loop(path: Path) -> float:
+    """Read and deserialize every message (memoryview, zero-copy), as a bare script would."""
+    start = time.perf_counter()
+    with AnyReader([path], default_typestore=typestore()) as r:
+        for conn, _, raw in r.messages():
+            r.typestore.deserialize_cdr(memoryview(raw), conn.msgtype)
+    return time.perf_counter() - start
+
+
+def fsai_ingest(path: Path, rig: Path, out: Path) -> float:
+    start = time.perf_counter()
+    ingest([path], IngestOptions(out=out, rig=rig, progress=False, force=True))
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--frames', type=int, default=300)
+    ap.add_argument('--repeat', type=int, default=3)
+    args = ap.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        rig = small_rig()
+        k = np.array([[530.0, 0, 640], [0, 530, 360], [0, 0, 1]])
+        rig.left = Camera(1280, 720, k, np.zeros(5), 'plumb_bob', rig.left.T_base_cam, 'left')
+        rig.right = Camera(1280, 720, k.copy(), np.zeros(5), 'plumb_bob', rig.right.T_base_cam,
+                           'right')
+        save_rig(rig, tmp / 'rig.yaml')
+        for kind, raw in (('compressed', False), ('raw', True)):
+            n = args.frames if not raw else max(20, args.frames // 2)
+            bag = write(tmp / f'bag_{kind}', n, raw)
+            size = sum(f.stat().st_size for f in bag.iterdir())
+            base, ours = [], []
+            for _ in range(args.repeat):
+                base.append(plain_loop(bag))
+                ours.append(fsai_ingest(bag, tmp / 'rig.yaml', tmp / 'ds'))
+                shutil.rmtree(tmp / 'ds', ignore_errors=True)
+            b, o = statistics.median(base), statistics.median(ours)
+            results[kind] = {'frames': n, 'bag_mb': round(size / 1e6, 1),
+                             'plain_loop_s': round(b, 3), 'fsai_ingest_s': round(o, 3),
+                             'plain_mb_per_s': round(size / 1e6 / b, 1),
+                             'fsai_mb_per_s': round(size / 1e6 / o, 1),
+                             'throughput_ratio': round(b / o, 3),
+                             'goal': 0.7 if kind == 'compressed' else 0.5}
+            print(kind, results[kind])
+            shutil.rmtree(bag)
+    reports = ROOT / 'reports'
+    reports.mkdir(exist_ok=True)
+    (reports / 'ingest.json').write_text(json.dumps(results, indent=2))
+    lines = ['# Ingest throughput', '',
+             'fsai ingest against a plain rosbags loop (read + deserialize with memoryview) over '
+             'the same MCAP bag, same run; median of repeats. Ratio = plain time / ingest time.', '',
+             '| images | frames | bag MB | plain MB/s | fsai MB/s | ratio | goal |',
+             '|---|---|---|---|---|---|---|']
+    for kind, r in results.items():
+        lines.append(f'| {kind} | {r["frames"]} | {r["bag_mb"]} | {r["plain_mb_per_s"]} | '
+                     f'{r["fsai_mb_per_s"]} | {r["throughput_ratio"]} | ≥ {r["goal"]} |')
+    (reports / 'ingest.md').write_text('\n'.join(lines) + '\n')
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5, 3))
+    kinds = list(results)
+    ax.bar(kinds, [results[k]['throughput_ratio'] for k in kinds], color=['tab:blue', 'tab:orange'])
+    for i, k in enumerate(kinds):
+        ax.hlines(results[k]['goal'], i - 0.4, i + 0.4, colors='k', linestyles='--')
+    ax.set_ylabel('ingest / plain-loop throughput')
+    ax.set_title('fsai ingest speed (dashed: goal)')
+    fig.tight_layout()
+    fig.savefig(reports / 'ingest.png', dpi=120)
+
+
+if __name__ == '__main__':
+    main()
