@@ -123,6 +123,57 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 
 
 @cli.command()
+@click.option('--track', default='small_track', show_default=True, help='Bundled track (small_track, FSDS_Training, peanut, acceleration, skidpad), an EUFS/FSDS CSV, or random:SEED.')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='rosbag2 folder to write (metadata.yaml + .mcap).')
+@click.option('--seed', default=0, show_default=True, help='Seed of every random choice: same seed, same bag.')
+@click.option('--duration', type=float, help='Seconds to record (default: the laps or the event).')
+@click.option('--laps', default=1, show_default=True, help='Laps of a loop track.')
+@click.option('--rig', 'rig_path', type=click.Path(path_type=Path), help='Rig YAML the scene is rendered with (default: ZED 2i + VLP16).')
+@click.option('--advertise-rig', type=click.Path(path_type=Path), help='Fault: write this rig into camera_info and /tf_static instead (a stale calibration).')
+@click.option('--time-offset-ms', default=0.0, show_default=True, help='Fault: shift the camera stamps against the LiDAR by this much.')
+@click.option('--stack-output', is_flag=True, help='Also record a simulated online stack: noisy cones in base_link and a drifting pose.')
+@click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
+@click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
+@click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--force', is_flag=True, help='Replace an existing bag.')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
+             rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
+             stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
+             force: bool, quiet: bool) -> None:
+    """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
+
+    \b
+    Examples:
+      fsai simulate --track small_track --out runs/sim0 --seed 0
+      fsai simulate --track random:7 --out runs/r7 --duration 60 --stack-output
+      fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
+    """
+    from fsai_tools.datasets.sim.scene import SceneConfig
+    from fsai_tools.datasets.sim.simulate import SimOptions
+    from fsai_tools.datasets.sim.simulate import simulate as run_sim
+    from fsai_tools.rig import default_rig, load_rig
+
+    for name, share in (('--knocked-share', knocked_share), ('--displaced-share', displaced_share)):
+        if not 0 <= share <= 1:
+            raise UsageError(f'{name} {share}: must lie between 0 and 1')
+    if duration is not None and duration <= 0.5:
+        raise UsageError(f'--duration {duration}: record at least one second')
+    opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps,
+                      rig=load_rig(rig_path) if rig_path else default_rig(),
+                      advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
+                      time_offset_ms=time_offset_ms, stack_output=stack_output,
+                      motion_blur=motion_blur, force=force, progress=not quiet,
+                      scene=SceneConfig(knocked_share=knocked_share,
+                                        displaced_share=displaced_share))
+    summary = run_sim(opts)
+    click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
+               f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '
+               f'{summary["labels"]} cone labels ({summary["cones"]} cones, '
+               f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
+
+
+@cli.command()
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
 @click.option('--seed', default=0, show_default=True, help='Seed of the recording.')

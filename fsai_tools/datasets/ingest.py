@@ -406,8 +406,11 @@ class _BagIngest:
                 self.truth_sources.append(f'visible cones topic {self.plan.truth_cones}')
             rows = builder.from_positions(frames, cone_map, static, self.truth_cones, boxes)
             self.c['skipped_label_files_without_frame'] = builder.unmatched
-        if self.map_rows is not None and self.label_msgs:
-            write_map(writer.path('map.csv'), self._map())
+        if self.label_msgs and (self.map_rows is not None or self.opts.map_csv is not None):
+            cone_map = self._map()
+            if self.opts.map_csv is None:
+                cone_map = builder.remap_map_ids(rows, frames, cone_map)
+            write_map(writer.path('map.csv'), cone_map)
         return normalize_labels(rows)  # commit keeps an already normal table as it is
 
     def _map(self) -> pd.DataFrame | None:

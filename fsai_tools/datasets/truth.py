@@ -78,6 +78,43 @@ class TruthBuilder:
         return rows
 
     @staticmethod
+    def remap_map_ids(rows: list[dict[str, Any]], frames: pd.DataFrame, cone_map: pd.DataFrame
+                      ) -> pd.DataFrame:
+        """Give map cones the track ids that the labels carry, by position.
+
+        A map from a ConeArrayWithCovariance topic loses the track order; labelled cones
+        seen from a known true pose recover it. Unmatched map cones keep ids above all
+        label ids.
+        """
+        from scipy.spatial import cKDTree
+
+        lab = pd.DataFrame(rows)
+        if lab.empty or 'cone_id' not in lab or (lab['cone_id'] < 0).all():
+            return cone_map
+        pose = frames.set_index('frame')[['true_x', 'true_y', 'true_yaw']]
+        lab = lab.join(pose, on='frame').dropna(subset=['true_x', 'pos_x'])
+        if lab.empty:
+            return cone_map
+        c, s = np.cos(lab['true_yaw']), np.sin(lab['true_yaw'])
+        wx = lab['true_x'] + c * lab['pos_x'] - s * lab['pos_y']
+        wy = lab['true_y'] + s * lab['pos_x'] + c * lab['pos_y']
+        dist, idx = cKDTree(cone_map[['x', 'y']].to_numpy(float)).query(np.column_stack([wx, wy]))
+        votes = pd.DataFrame({'map': idx, 'id': lab['cone_id'].to_numpy(), 'd': dist})
+        votes = votes[votes['d'] < 0.25]
+        best = votes.groupby('map')['id'].agg(lambda v: v.mode().iloc[0])
+        out = cone_map.copy()
+        next_id = int(max(lab['cone_id'].max(), -1)) + 1
+        ids = []
+        for i in range(len(out)):
+            if i in best.index:
+                ids.append(int(best[i]))
+            else:
+                ids.append(next_id)
+                next_id += 1
+        out['cone_id'] = ids
+        return out.sort_values('cone_id', kind='stable').reset_index(drop=True)
+
+    @staticmethod
     def read_static(path: Path) -> pd.DataFrame:
         """A static-test CSV: class plus x, y (vehicle frame, m) or range_m, bearing_deg."""
         try:

@@ -1,0 +1,83 @@
+"""``fsai demo``: the whole job on the bundled default, as a team would run it.
+
+Simulate a bundled track, ingest it, and run each evaluation that exists, printing the
+tables. The bag and dataset are cached in ``--work`` (keyed by seed and tool version);
+``--out`` is owned and replaced by the demo.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from fsai_tools import __version__
+from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.export import export
+from fsai_tools.datasets.ingest import IngestOptions, ingest
+from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+from fsai_tools.overlay import show
+
+DEMO_TRACK = 'small_track'
+DEMO_SECONDS = 30.0
+
+
+def _label_table(ds: Dataset) -> list[str]:
+    lab = ds.labels
+    cam = ds.rig.left.T_base_cam[:2, 3]
+    rng = np.hypot(lab['pos_x'] - cam[0], lab['pos_y'] - cam[1])
+    bins = [0, 5, 10, 15, 20, np.inf]
+    names = ['0-5', '5-10', '10-15', '15-20', '20+']
+    lines = ['| range (m) | labels | knocked over | truncated | occluded > 10 % |',
+             '|---|---|---|---|---|']
+    for lo, hi, name in zip(bins[:-1], bins[1:], names):
+        sel = lab[(rng >= lo) & (rng < hi)]
+        lines.append(f'| {name} | {len(sel)} | {int(sel["knocked_over"].sum())} | '
+                     f'{int(sel["truncated"].sum())} | {int((sel["occluded"] > 0.1).sum())} |')
+    return lines
+
+
+def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
+    """Run the demo, yielding the lines it prints."""
+    start = time.perf_counter()
+    cache = Path(work) / f'v{__version__}-{DEMO_TRACK}-seed{seed}'
+    bag, data = cache / 'bag', cache / 'dataset'
+    if not (bag / 'metadata.yaml').exists():
+        yield f'simulating {DEMO_SECONDS:.0f} s on {DEMO_TRACK} (seed {seed}) -> {bag}'
+        s = simulate(SimOptions(track=DEMO_TRACK, out=bag, seed=seed, duration=DEMO_SECONDS,
+                                stack_output=True, force=True))
+        yield (f'  {s["frames"]} stereo frames, {s["clouds"]} clouds, {s["labels"]} labels, '
+               f'{s["knocked_over"]} cones knocked over, {s["displaced"]} displaced')
+    else:
+        yield f'reusing the cached recording {bag}'
+    if not (data / 'dataset.json').exists():
+        report = ingest([bag], IngestOptions(out=data, force=True, progress=True))
+        yield from report.lines()
+    else:
+        yield f'reusing the cached dataset {data}'
+    ds = Dataset(data)
+    tmp = out.parent / f'.{out.name}.tmp'
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    frames = [int(f) for f in ds.frames['frame']]
+    show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
+    export('tum', data, tmp / 'tum', force=True)
+    table = _label_table(ds)
+    summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
+               'evaluations': ['ingest', 'show', 'export tum']}
+    (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
+    (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    yield ''
+    yield 'Labelled cones by range (ground truth of the simulated run):'
+    yield from table
+    yield ''
+    yield ('Depth tiers (Table 1), detection, keypoints, SLAM and calib-check are not built yet: '
+           'the demo runs what exists (simulate, ingest, show, export).')
+    yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
