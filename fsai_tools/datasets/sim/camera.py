@@ -108,8 +108,13 @@ class Renderer:
         return cv2.blendLinear(ground, sky, weight, 1.0 - weight)
 
     def render(self, cam: Camera, t_map_base: np.ndarray, exposure: float = 1.0,
-               blur_px: float = 0.0) -> tuple[np.ndarray, list[ConeView]]:
-        """Image (BGR uint8) and the view of every cone with enough visible pixels."""
+               blur_px: float = 0.0, skip: frozenset[int] = frozenset()
+               ) -> tuple[np.ndarray, list[ConeView]]:
+        """Image (BGR uint8) and the view of every cone with enough visible pixels.
+
+        ``skip`` leaves cones (by index) out; ``self.last_ids`` holds the id buffer
+        (cone index + 1 per pixel, 0 for ground and sky) of the last render.
+        """
         t_map_cam = t_map_base @ cam.T_base_cam
         t_cam_map = invert_T(t_map_cam)
         cam_pos = t_map_cam[:3, 3]
@@ -125,6 +130,8 @@ class Renderer:
         k = cam.K
         drawn: dict[int, tuple[np.ndarray, int]] = {}
         for i in order:
+            if int(i) in skip:
+                continue
             verts, faces, normals, colours = self.world[i]
             vc = verts @ t_cam_map[:3, :3].T + t_cam_map[:3, 3]
             if vc[:, 2].min() < 0.2:
@@ -146,6 +153,7 @@ class Renderer:
                 cv2.fillConvexPoly(img, off, colours[f].tolist(), cv2.LINE_8, 4)
                 cv2.fillConvexPoly(ids, off, int(i) + 1, cv2.LINE_8, 4)
             drawn[int(i)] = (lo, int(mask.sum()))
+        self.last_ids = ids
         views = []
         for i, (lo, full) in drawn.items():
             view = self._view(cam, ids, i, lo, full, t_cam_map, cam_pos)
