@@ -173,6 +173,122 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
 
 
+@cli.command('fit-curve')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', type=click.Path(path_type=Path), help='Write the curve as JSON (for eval-depth --curve).')
+@click.option('--plot', type=click.Path(path_type=Path), help='PNG of the points, the curve and the residuals.')
+@click.option('--by-class', is_flag=True, help='Also fit a curve per cone class.')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the fit and the held-out table as JSON.')
+def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: bool,
+                  json_path: Path | None) -> None:
+    """Fit the monocular depth curve z = a*h^b on upright, fully visible cones.
+
+    h is the box height in pixels and z the optical-axis depth of the cone. The fit is in
+    log space with a robust loss; points over 3 robust sigmas off are rejected and counted.
+    It is fitted on the even of 6 contiguous time blocks and judged on the odd ones. Large
+    orange cones get their own curve when there are enough of them.
+
+    \b
+    Example:
+      fsai fit-curve data/sim0 --out curve.json --plot curve.png
+    """
+    from fsai_tools.evals.depth import run_fit_curve
+    from fsai_tools.report import _f
+
+    rep = run_fit_curve(dataset, by_class=by_class)
+    c = rep.curve
+    js = c.to_json()
+    click.echo(f'z = {c.small.a:.4f} * h^{c.small.b:.4f}   (h normalized by image height: '
+               f'z = {js["small"]["a_normalized_height"]:.4f} * h^{c.small.b:.4f})')
+    click.echo(f'  fitted on {c.small.n} cones, {c.small.n_rejected} rejected as outliers; '
+               f'log residual std {c.small.residual_std_log:.4f}')
+    if c.large is not None:
+        click.echo(f'  large orange: z = {c.large.a:.4f} * h^{c.large.b:.4f} ({c.large.n} cones)')
+    for k, v in c.per_class.items():
+        click.echo(f'  {k}: z = {v.a:.4f} * h^{v.b:.4f} ({v.n} cones)')
+    h = rep.heldout
+    click.echo(f'held out ({rep.n_heldout} cones): avg error {_f(h["avg_error_pct"])} %, median '
+               f'{_f(h["median_error_pct"])} %, <5 % {_f(h["pct_lt5"], 1)}, <10 % '
+               f'{_f(h["pct_lt10"], 1)}, <20 % {_f(h["pct_lt20"], 1)}')
+    for name, b in h['by_distance'].items():
+        if b['n']:
+            click.echo(f'  {name:>6} m: {b["n"]:5d} cones, avg error {_f(b["avg_error_pct"])} %')
+    if out is not None:
+        c.save(out)
+        click.echo(f'curve written to {out}')
+    if plot is not None:
+        from fsai_tools.evals.depth import plot_curve
+        plot_curve(rep, plot)
+    _write_json(json_path, {'curve': js, 'heldout': h})
+
+
+@cli.command('eval-depth')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
+@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
+@click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
+@click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
+@click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights.')
+@click.option('--box-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
+@click.option('--keypoint-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth keypoints.')
+@click.option('--seed', default=0, show_default=True)
+@click.option('--max-frames', type=int, help='Evaluate only the first N labelled frames.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+@click.option('--quiet', is_flag=True)
+def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, boxes: str,
+               keypoints: str, box_noise_px: float, keypoint_noise_px: float, seed: int,
+               max_frames: int | None, force: bool, quiet: bool) -> None:
+    """Run every depth tier on every labelled cone and write Table 1.
+
+    \b
+    Writes table1.md, table1.tex, table1.csv, table1.json, summary.json, estimates.parquet,
+    error_vs_distance.png and error_hist.png into --out.
+    \b
+    Examples:
+      fsai eval-depth data/sim0 --out runs/depth0
+      fsai eval-depth data/sim0 --out runs/depth1 --curve curve.json --tiers lidar,mono-bbox
+      fsai eval-depth data/sim0 --out runs/det --boxes runs/yolo/detections.parquet
+    """
+    from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, run_eval_depth
+    from fsai_tools.report import table1_markdown
+
+    names = tuple(t.strip() for t in tiers.split(',')) if tiers else DEFAULT_TIERS
+    if keypoints != 'gt':
+        raise UsageError('--keypoints WEIGHTS needs RekTNet, which is not built yet; use gt')
+    for name, v in (('--box-noise-px', box_noise_px), ('--keypoint-noise-px', keypoint_noise_px)):
+        if v < 0:
+            raise UsageError(f'{name} {v}: must be 0 or more')
+    res = run_eval_depth(DepthOptions(dataset=dataset, out=out, tiers=names, curve=curve,
+                                      boxes=boxes, keypoints=keypoints, box_noise_px=box_noise_px,
+                                      keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
+                                      progress=not quiet, max_frames=max_frames))
+    click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
+    bad = [c for c in res['checks'] if not c['ok']]
+    click.echo(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold'
+               + (''.join(f'\n  NOT: {c["check"]} in {c["bin"]} m' for c in bad)))
+    click.echo(f'run written to {out} ({res["wall_s"]} s)')
+
+
+@cli.command()
+@click.argument('run_a', type=click.Path(path_type=Path))
+@click.argument('run_b', type=click.Path(path_type=Path))
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the comparison as JSON.')
+def compare(run_a: Path, run_b: Path, json_path: Path | None) -> None:
+    """Two eval-depth (or eval-slam) runs side by side: each row's change with a bootstrap
+    95 % interval, and which changes are outside the noise.
+
+    \b
+    Example:
+      fsai compare runs/before runs/after
+    """
+    from fsai_tools.evals.compare import compare_runs
+
+    res = compare_runs(run_a, run_b)
+    for line in res['lines']:
+        click.echo(line)
+    _write_json(json_path, res)
+
+
 @cli.command()
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')

@@ -172,3 +172,31 @@ def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt: np.ndarray,
                   [-math.sin(la) * math.cos(lo), -math.sin(la) * math.sin(lo), math.cos(la)],
                   [math.cos(la) * math.cos(lo), math.cos(la) * math.sin(lo), math.sin(la)]])
     return d @ r.T
+
+
+def ground_point_from_depth(k: np.ndarray, t_base_cam: np.ndarray, u: float, z: float
+                            ) -> np.ndarray:
+    """base_link point on the ground (z = 0) whose image column is u and optical depth z.
+
+    The optical point is (x, y, z) with x = (u - cx) z / fx and y chosen so that the
+    point lies on the ground plane; returns (x, y) in base_link, NaN when impossible.
+    """
+    x_c = (u - k[0, 2]) * z / k[0, 0]
+    r, t = t_base_cam[:3, :3], t_base_cam[:3, 3]
+    # base z of (x_c, y_c, z) = r[2,0] x_c + r[2,1] y_c + r[2,2] z + t[2] = 0
+    if abs(r[2, 1]) < 1e-9:
+        return np.array([np.nan, np.nan])
+    y_c = -(r[2, 0] * x_c + r[2, 2] * z + t[2]) / r[2, 1]
+    p = r @ np.array([x_c, y_c, z]) + t
+    return p[:2]
+
+
+def camera_range(t_base_cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Horizontal distance from the camera's optical centre, dropped to the ground, to points."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return np.hypot(xy[:, 0] - t_base_cam[0, 3], xy[:, 1] - t_base_cam[1, 3])
+
+
+def optical_depth(t_base_cam: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Optical-axis depth (camera z) of base_link points (N, 3)."""
+    return transform_points(invert_T(t_base_cam), xyz)[:, 2]

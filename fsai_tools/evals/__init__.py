@@ -1,0 +1,1 @@
+"""Evaluation runners: load a dataset, run pipelines, score with metrics/, write reports."""

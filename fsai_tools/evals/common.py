@@ -1,0 +1,60 @@
+"""Helpers shared by the evaluation runners."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fsai_tools.errors import FsaiError
+from fsai_tools.geometry import interpolate_poses
+
+
+class EvalError(FsaiError):
+    """An evaluation cannot run on this dataset."""
+
+
+def time_blocks(t_ns: np.ndarray, n_blocks: int = 6) -> np.ndarray:
+    """Contiguous time-block index (0..n_blocks-1) of each time stamp."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    if len(t) == 0:
+        return np.zeros(0, int)
+    edges = np.linspace(t.min(), t.max() + 1, n_blocks + 1)
+    return np.clip(np.searchsorted(edges, t, side='right') - 1, 0, n_blocks - 1)
+
+
+def odometry_interpolator(odometry: pd.DataFrame, source: str = 'odom') -> Callable | None:
+    """pose_at(t_ns array) -> (N, 3) from the dataset's odometry rows of one source."""
+    sel = odometry[odometry['source'] == source] if len(odometry) else odometry
+    if not len(sel):
+        return None
+    sel = sel.sort_values('t_ns')
+    t, x, y, yaw = (sel[c].to_numpy() for c in ('t_ns', 'x', 'y', 'yaw'))
+
+    def pose_at(tq: np.ndarray) -> np.ndarray:
+        return interpolate_poses(np.asarray(tq, dtype=np.int64), t, x, y, yaw)
+
+    return pose_at
+
+
+def write_atomic(out: Path, force: bool, build: Callable[[Path], None]) -> Path:
+    """Build a run folder in a temporary sibling, then rename; refuse to overwrite."""
+    out = Path(out)
+    if out.exists() and not force:
+        msg = f'{out}: exists already; pass --force to replace it'
+        raise EvalError(msg)
+    tmp = out.parent / f'.{out.name}.tmp'
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        build(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return out

@@ -1,0 +1,1 @@
+"""Pure metric functions (numpy only, no I/O)."""

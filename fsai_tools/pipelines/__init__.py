@@ -1,0 +1,1 @@
+"""Perception and SLAM pipelines (use geometry, rig and cones; never the CLI)."""

@@ -1,0 +1,128 @@
+"""The one interface of the depth tiers.
+
+A tier gets a :class:`FrameInput` (images, cloud, rig, boxes of one frame) and returns,
+per box, the cone's ground position in base_link or no estimate with the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from fsai_tools.errors import FsaiError
+from fsai_tools.geometry import ground_point_from_depth
+from fsai_tools.rig import Rig
+
+KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
+
+
+class DepthError(FsaiError):
+    """A depth tier cannot run on this input (bad curve file, missing sensor)."""
+
+
+@dataclass
+class Estimate:
+    """One box's result: (x, y) in base_link and the optical depth z, or a reason."""
+
+    box_id: int
+    x: float = float('nan')
+    y: float = float('nan')
+    z: float = float('nan')
+    reason: str = ''
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Whether there is an estimate."""
+        return not self.reason and np.isfinite(self.x) and np.isfinite(self.y)
+
+
+@dataclass
+class FrameInput:
+    """Everything one frame offers the tiers; images and cloud are loaded on first use."""
+
+    frame: int
+    t_ns: int
+    rig: Rig
+    boxes: pd.DataFrame               # box_id, cls, x1 y1 x2 y2, optional kp columns
+    loader: Any = None                # object with load_image(frame, side), load_cloud(frame)
+    cloud_dt_ns: int | None = None    # cloud stamp minus left stamp
+    odometry: Any = None              # callable t_ns -> (x, y, yaw) for deskewing
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    @cached_property
+    def left(self) -> np.ndarray | None:
+        """Left image (BGR)."""
+        return None if self.loader is None else self.loader.load_image(self.frame, 'left')
+
+    @cached_property
+    def right(self) -> np.ndarray | None:
+        """Right image (BGR) or None."""
+        if self.loader is None or self.rig.right is None:
+            return None
+        return self.loader.load_image(self.frame, 'right')
+
+    @cached_property
+    def left_gray(self) -> np.ndarray | None:
+        """Left image, grey."""
+        return _gray(self.left)
+
+    @cached_property
+    def right_gray(self) -> np.ndarray | None:
+        """Right image, grey."""
+        return _gray(self.right)
+
+    @cached_property
+    def cloud(self) -> np.ndarray | None:
+        """The frame's point cloud, or None."""
+        return None if self.loader is None else self.loader.load_cloud(self.frame)
+
+
+def _gray(img: np.ndarray | None) -> np.ndarray | None:
+    if img is None:
+        return None
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+
+class Tier(Protocol):
+    """What every depth tier implements."""
+
+    name: str
+
+    def estimate(self, frame: FrameInput) -> list[Estimate]:
+        """One estimate (or reason) per row of frame.boxes."""
+
+
+def check_box(row: Any, width: int, height: int) -> tuple[np.ndarray | None, str]:
+    """The box clipped to the image, or None and why it is unusable."""
+    box = np.array([row.x1, row.y1, row.x2, row.y2], float)
+    if not np.isfinite(box).all():
+        return None, 'no box'
+    if box[3] - box[1] <= 0 or box[2] - box[0] <= 0:
+        return None, 'zero-size box'
+    clipped = np.array([max(box[0], 0), max(box[1], 0), min(box[2], width), min(box[3], height)])
+    if clipped[2] - clipped[0] < 1 or clipped[3] - clipped[1] < 1:
+        return None, 'box outside the image'
+    return clipped, ''
+
+
+def keypoints_of(row: Any) -> np.ndarray | None:
+    """(7, 2) keypoints of a box row, or None when any is unknown."""
+    vals = [getattr(row, c, np.nan) for c in KP_COLS]
+    kp = np.asarray(vals, float).reshape(7, 2)
+    return kp if np.isfinite(kp).all() else None
+
+
+def from_depth(rig: Rig, box_id: int, u: float, z: float, **extra: Any) -> Estimate:
+    """An estimate from an image column and an optical depth, on the ground plane."""
+    if not np.isfinite(z) or z <= 0:
+        return Estimate(box_id, reason='no valid depth')
+    xy = ground_point_from_depth(rig.left.K, rig.left.T_base_cam, u, z)
+    if not np.isfinite(xy).all():
+        return Estimate(box_id, reason='depth does not meet the ground')
+    return Estimate(box_id, float(xy[0]), float(xy[1]), float(z), extra=extra)

@@ -1,0 +1,228 @@
+"""LiDAR-camera fusion tiers: ``lidar`` (mean of the cone's points in the box) and
+``lidar-centroid`` (the cluster's axis, fitted with the cone's known radius).
+
+Per frame, once: deskew the sweep to the left image's time with odometry, remove the
+ground with Open3D's RANSAC plane, cluster with Open3D's DBSCAN, keep clusters of cone
+height, project them into the left image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from fsai_tools.cones import model_for
+from fsai_tools.geometry import invert_T, optical_depth, transform_points
+from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box
+
+
+@dataclass
+class LidarConfig:
+    """Segmentation parameters (metres)."""
+
+    ground_threshold: float = 0.06
+    ransac_iterations: int = 200
+    dbscan_eps: float = 0.35
+    dbscan_min_points: int = 2
+    max_range: float = 40.0
+    max_cluster_height: float = 0.65
+    max_cluster_width: float = 0.6
+    deskew: bool = True
+
+
+@dataclass
+class Clusters:
+    """A frame's cone clusters in base_link at the image time, and their image projection."""
+
+    xyz: np.ndarray        # (N, 3) cluster points
+    label: np.ndarray      # (N,) cluster index
+    uv: np.ndarray         # (N, 2) pixels in the left image
+    z_cam: np.ndarray      # (N,) optical depth
+
+
+def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: int,
+           pose_at) -> np.ndarray:
+    """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time."""
+    xyz = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(float)
+    base = transform_points(t_base_lidar, xyz)
+    if pose_at is None:
+        return base
+    times = stamp_ns + np.round(cloud['time'].astype(float) * 1e9).astype(np.int64)
+    uniq, inv = np.unique(times, return_inverse=True)
+    poses = pose_at(np.append(uniq, ref_ns))
+    if not np.isfinite(poses).all():
+        return base
+    ref = poses[-1]
+    p = poses[:-1][inv]
+    # T_ref^-1 T_i applied to each point (SE(2), z unchanged)
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    wx = p[:, 0] + c * base[:, 0] - s * base[:, 1]
+    wy = p[:, 1] + s * base[:, 0] + c * base[:, 1]
+    cr, sr = math.cos(ref[2]), math.sin(ref[2])
+    dx, dy = wx - ref[0], wy - ref[1]
+    return np.stack([cr * dx + sr * dy, -sr * dx + cr * dy, base[:, 2]], axis=1)
+
+
+def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
+                 ) -> tuple[np.ndarray, float]:
+    """Least-squares refit of a RANSAC plane on its inliers until they settle.
+
+    Open3D's parallel RANSAC can return slightly different planes run to run; the refit
+    makes the ground (and so every estimate) the same for the same cloud. Returns the
+    upward unit normal and offset (height = p . n + offset).
+    """
+    n = plane[:3] / np.linalg.norm(plane[:3])
+    d = plane[3] / np.linalg.norm(plane[:3])
+    if n[2] < 0:
+        n, d = -n, -d
+    prev = None
+    for _ in range(5):
+        inl = np.abs(xyz @ n + d) < threshold
+        if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
+            break
+        prev = inl
+        c = xyz[inl].mean(axis=0)
+        _, _, vt = np.linalg.svd(xyz[inl] - c, full_matrices=False)
+        n = vt[-1] if vt[-1][2] >= 0 else -vt[-1]
+        d = -float(n @ c)
+    return n, float(d)
+
+
+def segment(xyz: np.ndarray, cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Ground removal (RANSAC plane) and DBSCAN; returns cone-cluster points and labels."""
+    keep = np.hypot(xyz[:, 0], xyz[:, 1]) < cfg.max_range
+    xyz = xyz[keep]
+    if len(xyz) < 10:
+        return np.zeros((0, 3)), np.zeros(0, int)
+    o3d.utility.random.seed(0)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    plane, _ = pc.segment_plane(cfg.ground_threshold, 3, cfg.ransac_iterations)
+    normal, offset = refine_plane(xyz, np.asarray(plane, float), cfg.ground_threshold)
+    height = xyz @ normal + offset
+    mask = (height > cfg.ground_threshold) & (height < 1.0)
+    rest = xyz[mask]
+    h_rest = height[mask]
+    if len(rest) == 0:
+        return np.zeros((0, 3)), np.zeros(0, int)
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest)).cluster_dbscan(
+        cfg.dbscan_eps, cfg.dbscan_min_points))
+    ok = labels >= 0
+    rest, labels, h_rest = rest[ok], labels[ok], h_rest[ok]
+    if not len(labels):
+        return np.zeros((0, 3)), np.zeros(0, int)
+    n = labels.max() + 1
+    hmax = np.full(n, -np.inf)
+    np.maximum.at(hmax, labels, h_rest)
+    lo = np.full((n, 2), np.inf)
+    hi = np.full((n, 2), -np.inf)
+    np.minimum.at(lo, labels, rest[:, :2])
+    np.maximum.at(hi, labels, rest[:, :2])
+    width = np.hypot(*(hi - lo).T)
+    good = (hmax <= cfg.max_cluster_height) & (width <= cfg.max_cluster_width)
+    sel = good[labels]
+    return rest[sel], labels[sel]
+
+
+def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
+    """The frame's clusters (cached on the frame), or the reason there are none."""
+    key = 'lidar_clusters'
+    if key in frame.cache:
+        return frame.cache[key]
+    rig = frame.rig
+    if rig.lidar is None:
+        out: Clusters | str = 'rig has no LiDAR'
+    elif frame.cloud is None:
+        out = 'frame has no cloud'
+    elif len(frame.cloud) == 0:
+        out = 'empty cloud'
+    else:
+        stamp = frame.t_ns + (frame.cloud_dt_ns or 0)
+        xyz = deskew(frame.cloud, rig.lidar.T_base_lidar, stamp, frame.t_ns,
+                     frame.odometry if cfg.deskew else None)
+        pts, lab = segment(xyz, cfg)
+        cam = transform_points(invert_T(rig.left.T_base_cam), pts)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            uv = np.stack([rig.left.K[0, 0] * cam[:, 0] / cam[:, 2] + rig.left.K[0, 2],
+                           rig.left.K[1, 1] * cam[:, 1] / cam[:, 2] + rig.left.K[1, 2]], axis=1)
+        front = cam[:, 2] > 0.5
+        out = Clusters(pts[front], lab[front], uv[front], cam[front, 2])
+    frame.cache[key] = out
+    return out
+
+
+def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
+    """Cone axis (x, y) from surface points and the model's radius at each point's height.
+
+    Gauss-Newton on sum (|p - c| - r(z))^2, started behind the points' mean by pi/4 of
+    the mean radius (the mean of a visible half circle).
+    """
+    model = model_for(cls)
+    r = model.body_radius(np.clip(points[:, 2], model.plate_thickness + 1e-3, model.height))
+    xy = points[:, :2]
+    mean = xy.mean(axis=0)
+    away = mean - sensor_xy
+    away /= max(np.linalg.norm(away), 1e-9)
+    c = mean + away * (math.pi / 4) * float(np.mean(r))
+    if len(points) < 3:
+        return c
+    for _ in range(10):
+        d = xy - c
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+        res = dist - r
+        jac = -d / dist[:, None]
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        c = c + step
+        if np.linalg.norm(step) < 1e-5:
+            break
+    # the axis lies behind the visible surface: otherwise keep the simple correction
+    if np.dot(c - mean, away) < 0 or np.linalg.norm(c - mean) > 2 * model.body_base_radius:
+        c = mean + away * (math.pi / 4) * float(np.mean(r))
+    return c
+
+
+class LidarTier:
+    """``lidar`` (mode 'mean') or ``lidar-centroid`` (mode 'centroid')."""
+
+    def __init__(self, mode: str = 'mean', cfg: LidarConfig | None = None) -> None:
+        self.mode = mode
+        self.name = 'lidar' if mode == 'mean' else 'lidar-centroid'
+        self.cfg = cfg or LidarConfig()
+
+    def estimate(self, frame: FrameInput) -> list[Estimate]:
+        """Per box: the cluster with most points inside it."""
+        cl = clusters_for(frame, self.cfg)
+        rig = frame.rig
+        out = []
+        for row in frame.boxes.itertuples():
+            if isinstance(cl, str):
+                out.append(Estimate(row.box_id, reason=cl))
+                continue
+            box, why = check_box(row, rig.left.width, rig.left.height)
+            if box is None:
+                out.append(Estimate(row.box_id, reason=why))
+                continue
+            inside = ((cl.uv[:, 0] >= box[0]) & (cl.uv[:, 0] <= box[2]) & (cl.uv[:, 1] >= box[1])
+                      & (cl.uv[:, 1] <= box[3]))
+            if not inside.any():
+                out.append(Estimate(row.box_id, reason='no LiDAR points in the box'))
+                continue
+            labs, counts = np.unique(cl.label[inside], return_counts=True)
+            # most points in the box; ties go to the nearest cluster (DBSCAN's ids are
+            # assigned in thread order, so they must not decide)
+            depth = np.array([cl.z_cam[inside & (cl.label == k)].mean() for k in labs])
+            best = labs[np.lexsort((depth, -counts))[0]]
+            sel = inside & (cl.label == best)
+            pts = cl.xyz[sel]
+            if self.mode == 'mean':
+                xy = pts[:, :2].mean(axis=0)
+                z = float(cl.z_cam[sel].mean())
+            else:
+                whole = cl.xyz[cl.label == best]
+                xy = fit_axis(whole, row.cls, rig.lidar.T_base_lidar[:2, 3])
+                z = float(optical_depth(rig.left.T_base_cam, np.array([[xy[0], xy[1], 0.0]]))[0])
+            out.append(Estimate(row.box_id, float(xy[0]), float(xy[1]), z,
+                                extra={'lidar_points': int(sel.sum())}))
+        return out

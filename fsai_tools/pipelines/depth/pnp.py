@@ -1,0 +1,48 @@
+"""``mono-pnp``: solvePnP on the 7 keypoints against the cone model's 3D keypoints."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fsai_tools.cones import model_for
+from fsai_tools.pipelines.depth.base import Estimate, FrameInput, keypoints_of
+from fsai_tools.rig import Camera
+
+
+def solve_cone_pnp(kp: np.ndarray, cls: str, cam: Camera) -> tuple[np.ndarray, np.ndarray] | None:
+    """(rvec, tvec) of the cone's planar keypoint model in the camera; tvec is its ground point."""
+    obj = model_for(cls).keypoints_image_model()
+    ok, rvec, tvec = cv2.solvePnP(obj, kp.astype(np.float64), cam.K, cam.D,
+                                  flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        return None
+    ok, rvec, tvec = cv2.solvePnP(obj, kp.astype(np.float64), cam.K, cam.D, rvec, tvec, True,
+                                  flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok or tvec[2, 0] <= 0:
+        return None
+    return rvec, tvec
+
+
+class PnPTier:
+    """Position from PnP on the keypoints."""
+
+    name = 'mono-pnp'
+
+    def estimate(self, frame: FrameInput) -> list[Estimate]:
+        """Per box: the cone's ground point from its pose."""
+        cam = frame.rig.left
+        out = []
+        for row in frame.boxes.itertuples():
+            kp = keypoints_of(row)
+            if kp is None:
+                out.append(Estimate(row.box_id, reason='no keypoints'))
+                continue
+            sol = solve_cone_pnp(kp, row.cls, cam)
+            if sol is None:
+                out.append(Estimate(row.box_id, reason='PnP failed'))
+                continue
+            t = sol[1].ravel()
+            p = cam.T_base_cam[:3, :3] @ t + cam.T_base_cam[:3, 3]
+            out.append(Estimate(row.box_id, float(p[0]), float(p[1]), float(t[2])))
+        return out

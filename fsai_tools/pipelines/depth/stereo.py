@@ -1,0 +1,240 @@
+"""Stereo SIFT tiers: ``stereo-{full,slender}-{top1,top2}``.
+
+PnP on the left keypoints places the cone; its 3D extent projected into the right
+camera places the right box (without keypoints, the box height gives the first guess).
+SIFT runs on the full left box or a slender central strip and on the right box; matches
+are gated by the epipolar row and the expected disparity; the best 1 or 2 matches give
+the disparity d and depth = f * B / d.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fsai_tools.cones import model_for
+from fsai_tools.geometry import invert_T, transform_points
+from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box, from_depth, keypoints_of
+from fsai_tools.pipelines.depth.pnp import solve_cone_pnp
+
+SLENDER_WIDTH = 0.5      # share of the box width kept around the centre
+ROW_GATE_PX = 1.5
+TARGET_CROP_H = 40       # crops are scaled to about this height (small ones up, big down)
+MAX_UPSCALE = 3.0
+RATIO = 0.8
+
+_SIFT = None
+
+
+def _sift() -> cv2.SIFT:
+    global _SIFT
+    if _SIFT is None:
+        _SIFT = cv2.SIFT_create()
+    return _SIFT
+
+
+def _cone_depth_guess(row, box: np.ndarray, frame: FrameInput) -> tuple[float, np.ndarray | None]:
+    """Optical depth of the cone and its PnP pose (rvec, tvec) when keypoints exist."""
+    cam = frame.rig.left
+    kp = keypoints_of(row)
+    if kp is not None:
+        sol = solve_cone_pnp(kp, row.cls, cam)
+        if sol is not None:
+            return float(sol[1][2, 0]), sol
+    h = box[3] - box[1]
+    return cam.fx * model_for(row.cls).height / max(h, 1.0), None
+
+
+def right_box(row, box: np.ndarray, frame: FrameInput) -> tuple[np.ndarray, float] | None:
+    """The cone's box in the right image and the expected disparity."""
+    rig = frame.rig
+    z, pose = _cone_depth_guess(row, box, frame)
+    d0 = rig.left.fx * rig.baseline / max(z, 0.5)
+    t_r_l = invert_T(rig.T_left_right)
+    if pose is not None:
+        m = model_for(row.cls)
+        hw = m.base_width / 2
+        # the cone's extent in its PnP frame (x right, y down, z toward the camera)
+        pts = np.array([[x, -y, zz] for x in (-hw, hw) for y in (0.0, m.height) for zz in (-hw, hw)])
+        r, _ = cv2.Rodrigues(pose[0])
+        in_left = pts @ r.T + pose[1].ravel()
+        in_right = transform_points(t_r_l, in_left)
+        k = rig.right.K
+        u = k[0, 0] * in_right[:, 0] / in_right[:, 2] + k[0, 2]
+        v = k[1, 1] * in_right[:, 1] / in_right[:, 2] + k[1, 2]
+        rb = np.array([u.min(), v.min(), u.max(), v.max()])
+    else:
+        rb = box - np.array([d0, 0, d0, 0])
+    margin = 0.35 * d0 + 4
+    rb = rb + np.array([-margin, -3, margin, 3])
+    w, h = rig.right.width, rig.right.height
+    rb = np.array([max(rb[0], 0), max(rb[1], 0), min(rb[2], w), min(rb[3], h)])
+    if rb[2] - rb[0] < 2 or rb[3] - rb[1] < 2:
+        return None
+    return rb, d0
+
+
+PAD = 8                  # reflected border around each crop in the mosaic
+
+
+class _Mosaic:
+    """Crops packed into one image so SIFT's fixed cost is paid once per frame and side."""
+
+    def __init__(self) -> None:
+        self.crops: list[tuple[np.ndarray, tuple[int, int], float]] = []
+        self.tiles: list[tuple[int, int, np.ndarray, tuple[float, float], float]] = []
+
+    def add(self, gray: np.ndarray, box: np.ndarray, scale: float) -> int | None:
+        x1, y1 = int(np.floor(box[0])), int(np.floor(box[1]))
+        x2, y2 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+        crop = gray[y1:y2, x1:x2]
+        if crop.size == 0:
+            return None
+        if scale != 1.0:
+            crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+        tile = cv2.copyMakeBorder(crop, PAD, PAD, PAD, PAD, cv2.BORDER_REFLECT_101)
+        self.crops.append((tile, (x1, y1), scale))
+        return len(self.crops) - 1
+
+    def _pack(self) -> None:
+        """Shelf packing, tallest first, into a roughly square canvas."""
+        area = sum(t.shape[0] * t.shape[1] for t, _, _ in self.crops)
+        width = max(int(1.15 * np.sqrt(area)), max(t.shape[1] for t, _, _ in self.crops))
+        order = sorted(range(len(self.crops)), key=lambda i: -self.crops[i][0].shape[0])
+        placed: dict[int, tuple] = {}
+        x = y = row_h = 0
+        for i in order:
+            tile, origin, scale = self.crops[i]
+            h, w = tile.shape
+            if x + w > width and x > 0:
+                x, y, row_h = 0, y + row_h, 0
+            placed[i] = (x, y, tile, origin, scale)
+            x += w
+            row_h = max(row_h, h)
+        self.tiles = [placed[i] for i in range(len(self.crops))]
+
+    def features(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """Per crop: keypoint positions in image pixels and their descriptors."""
+        if not self.crops:
+            return []
+        self._pack()
+        width = max(max(t[0] + t[2].shape[1] for t in self.tiles), 1)
+        height = max(t[1] + t[2].shape[0] for t in self.tiles)
+        canvas = np.zeros((height, width), np.uint8)
+        for x, y, tile, _, _ in self.tiles:
+            canvas[y:y + tile.shape[0], x:x + tile.shape[1]] = tile
+        kps, desc = _sift().detectAndCompute(canvas, None)
+        pts = np.array([k.pt for k in kps]) if kps else np.zeros((0, 2))
+        out = []
+        for x, y, tile, (ox, oy), scale in self.tiles:
+            h, w = tile.shape
+            inner = ((pts[:, 0] >= x + PAD) & (pts[:, 0] < x + w - PAD) & (pts[:, 1] >= y + PAD)
+                     & (pts[:, 1] < y + h - PAD))
+            p = (pts[inner] - [x + PAD, y + PAD]) / scale + [ox, oy]
+            out.append((p, desc[inner] if desc is not None and inner.any() else None))
+        return out
+
+
+def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
+    """SIFT on every box's full left crop and right search crop, in two mosaics (cached)."""
+    key = 'stereo_features'
+    if key in frame.cache:
+        return frame.cache[key]
+    rig = frame.rig
+    result: dict[int, tuple | str] = {}
+    if rig.right is None or frame.right_gray is None:
+        why = 'rig has no right camera' if rig.right is None else 'frame has no right image'
+        result = {int(r.box_id): why for r in frame.boxes.itertuples()}
+        frame.cache[key] = result
+        return result
+    left, right = _Mosaic(), _Mosaic()
+    pending = {}
+    for row in frame.boxes.itertuples():
+        box, why = check_box(row, rig.left.width, rig.left.height)
+        rb = right_box(row, box, frame) if box is not None else None
+        if box is None:
+            result[int(row.box_id)] = why
+            continue
+        if rb is None:
+            result[int(row.box_id)] = 'right box outside the right image'
+            continue
+        rbox, d0 = rb
+        scale = float(np.clip(TARGET_CROP_H / max(box[3] - box[1], 1), 0.5, MAX_UPSCALE))
+        li, ri = left.add(frame.left_gray, box, scale), right.add(frame.right_gray, rbox, scale)
+        if li is None or ri is None:
+            result[int(row.box_id)] = 'empty crop'
+            continue
+        pending[int(row.box_id)] = (box, d0, li, ri)
+    fl, fr = left.features(), right.features()
+    for box_id, (box, d0, li, ri) in pending.items():
+        (pl, dl), (pr, dr) = fl[li], fr[ri]
+        if dl is None or dr is None or len(pl) == 0 or len(pr) < 2:
+            result[box_id] = 'no SIFT features'
+        else:
+            result[box_id] = (box, d0, pl, dl, pr, dr)
+    frame.cache[key] = result
+    return result
+
+
+def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
+    """Gated match disparities of one box, best first (cached per frame), or a reason.
+
+    ``slender`` keeps the left features inside a central strip of the box (SIFT is run
+    on the whole box so that descriptors near the strip's edges are not cut).
+    """
+    key = ('stereo', int(row.box_id), variant)
+    if key in frame.cache:
+        return frame.cache[key]
+    feats = _frame_features(frame).get(int(row.box_id), 'box not seen')
+    if isinstance(feats, str):
+        result = (np.zeros(0), feats)
+    else:
+        box, d0, pl, dl, pr, dr = feats
+        if variant == 'slender':
+            cx = (box[0] + box[2]) / 2
+            half = max((box[2] - box[0]) * SLENDER_WIDTH, 6.0) / 2
+            sel = np.abs(pl[:, 0] - cx) <= half
+            pl, dl = pl[sel], dl[sel]
+        if len(pl) == 0:
+            result = (np.zeros(0), 'no SIFT features in the slender strip')
+        else:
+            pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
+            good = []
+            for p in pairs:
+                if len(p) < 2 or p[0].distance > RATIO * p[1].distance:
+                    continue
+                a, b = pl[p[0].queryIdx], pr[p[0].trainIdx]
+                d = a[0] - b[0]
+                if abs(a[1] - b[1]) <= ROW_GATE_PX and 0.3 * d0 < d < 2.5 * d0 + 2:
+                    good.append((p[0].distance, d))
+            good.sort()
+            result = ((np.array([d for _, d in good]), '') if good
+                      else (np.zeros(0), 'no SIFT match passed the epipolar gate'))
+    frame.cache[key] = result
+    return result
+
+
+class StereoTier:
+    """One of the four stereo variants."""
+
+    def __init__(self, variant: str = 'slender', top: int = 1) -> None:
+        self.variant = variant
+        self.top = top
+        self.name = f'stereo-{variant}-top{top}'
+
+    def estimate(self, frame: FrameInput) -> list[Estimate]:
+        """Per box: depth from the best matches' disparity."""
+        rig = frame.rig
+        out = []
+        for row in frame.boxes.itertuples():
+            d, why = disparities(frame, row, self.variant)
+            if why:
+                out.append(Estimate(row.box_id, reason=why))
+                continue
+            disp = float(np.mean(d[:self.top]))
+            z_feat = rig.left.fx * rig.baseline / disp
+            # matches lie on the cone's front surface; its axis is about a radius behind
+            z = z_feat + 0.6 * model_for(row.cls).body_base_radius
+            out.append(from_depth(rig, row.box_id, (row.x1 + row.x2) / 2, z,
+                                  disparity=disp, matches=int(len(d))))
+        return out

@@ -1,0 +1,174 @@
+"""Tables (Markdown, LaTeX booktabs, CSV, JSON) and figures for the evaluations."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fsai_tools.metrics.depth import BINS
+
+FLAT = ['tier', 'pipeline', 'method', 'variant', 'n', 'n_estimated', 'coverage', 'avg_error_pct',
+        'avg_error_pct_excl_outliers', 'median_error_pct', 'pct_lt5', 'pct_lt10', 'pct_lt20',
+        'pct_lt5_all', 'pct_lt10_all', 'pct_lt20_all']
+
+
+def _f(v: Any, nd: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '–'
+    return f'{v:.{nd}f}' if isinstance(v, float) else str(v)
+
+
+def table1_markdown(result: dict[str, Any]) -> str:
+    """Table 1 as Markdown, with the by-distance table, checks and notes."""
+    rows = result['rows']
+    lines = ['# Table 1: relative error in depth estimation', '',
+             f'Dataset `{result["dataset"]}`, {result["n_cones"]} labelled cones in '
+             f'{result["n_frames"]} frames; boxes: {result["boxes"]}'
+             + (f' (box noise σ {result["box_noise_px"]} px, keypoint noise σ '
+                f'{result["keypoint_noise_px"]} px)' if result['boxes'] == 'gt' else '') + '.',
+             f'Curve: {result["curve"]}.', '',
+             '| Pipeline | Method | Variant | Avg. error (%) | excl. outliers | median | < 5 % | '
+             '< 10 % | < 20 % | coverage | < 10 % of all |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append(f'| {r["pipeline"]} | {r["method"]} | {r["variant"]} | '
+                     f'{_f(r["avg_error_pct"])} | {_f(r["avg_error_pct_excl_outliers"])} | '
+                     f'{_f(r["median_error_pct"])} | {_f(r["pct_lt5"], 1)} | {_f(r["pct_lt10"], 1)} | '
+                     f'{_f(r["pct_lt20"], 1)} | {_f(100 * r["coverage"], 1)} % | '
+                     f'{_f(r["pct_lt10_all"], 1)} |')
+    lines += ['', 'Percentages of cones are of the cones with an estimate; "of all" counts a '
+              'missing estimate as a failure. Average error includes outliers (> 20 %).', '',
+              '## Average error (%) by true range (m)', '',
+              '| tier | ' + ' | '.join(b[2] for b in BINS) + ' |',
+              '|---|' + '---|' * len(BINS)]
+    for r in rows:
+        cells = []
+        for _, _, name in BINS:
+            b = r['by_distance'][name]
+            cells.append(f'{_f(b["avg_error_pct"])} ({b["n_estimated"]}/{b["n"]})')
+        lines.append(f'| {r["tier"]} | ' + ' | '.join(cells) + ' |')
+    lines += ['', '## Good and bad cones (avg error %, coverage)', '',
+              '| tier | good | bad | bearing error (deg, mean abs) | z error (m, mean ± std) | '
+              'ms/frame |', '|---|---|---|---|---|---|']
+    for r in rows:
+        g, b = r['good_cones'], r['bad_cones']
+        lines.append(f'| {r["tier"]} | {_f(g["avg_error_pct"])} ({_f(100 * g["coverage"], 0)} %) | '
+                     f'{_f(b["avg_error_pct"])} ({_f(100 * b["coverage"], 0)} %) | '
+                     f'{_f(r["bearing_error_deg_mean_abs"])} | {_f(r["z_error_m_mean"], 3)} ± '
+                     f'{_f(r["z_error_m_std"], 3)} | {_f(r["ms_per_frame"], 1)} |')
+    judge = next((r['bad_cone_judgement'] for r in rows if 'bad_cone_judgement' in r), None)
+    if judge:
+        lines += ['', f'mono-stereo\'s run-time bad-cone judgement against the true flags: '
+                  f'precision {_f(judge["precision"], 3)}, recall {_f(judge["recall"], 3)} '
+                  f'(tp {judge["tp"]}, fp {judge["fp"]}, fn {judge["fn"]}).']
+    if result.get('detections'):
+        d = result['detections']
+        lines += ['', f'Detections: {d["detections"]}, matched to labels {d["matched"]}, false '
+                  f'detections {d["false_detections"]}, missed cones {d["missed_cones"]}.']
+    lines += ['', '## Coverage: why estimates are missing', '']
+    for r in rows:
+        if r['missing_reasons']:
+            why = ', '.join(f'{k}: {v}' for k, v in sorted(r['missing_reasons'].items(),
+                                                            key=lambda kv: -kv[1]))
+            lines.append(f'- {r["tier"]}: {why}')
+    lines += ['', '## Checks', '']
+    for c in result['checks']:
+        mark = 'yes' if c['ok'] else 'NO'
+        lines.append(f'- {c["check"]} in {c["bin"]} m: {mark}')
+    return '\n'.join(lines) + '\n'
+
+
+def table1_latex(result: dict[str, Any]) -> str:
+    """Table 1 in booktabs, laid out like the paper's."""
+    out = [r'\begin{table*}[t]', r'\centering', r'\begin{tabular}{lllrrrrr}', r'\toprule',
+           r'Pipeline & Method & Variant & Avg.\ error (\%) & $<$5\% & $<$10\% & $<$20\% & '
+           r'Coverage (\%) \\', r'\midrule']
+    prev = None
+    for r in result['rows']:
+        pipe = r['pipeline'] if r['pipeline'] != prev else ''
+        prev = r['pipeline']
+        esc = [str(x).replace('%', r'\%').replace('_', r'\_').replace('^', r'\^{}')
+               for x in (pipe, r['method'], r['variant'])]
+        out.append(f'{esc[0]} & {esc[1]} & {esc[2]} & {_f(r["avg_error_pct"])} & '
+                   f'{_f(r["pct_lt5"])} & {_f(r["pct_lt10"])} & {_f(r["pct_lt20"])} & '
+                   f'{_f(100 * r["coverage"], 1)} \\\\')
+    out += [r'\bottomrule', r'\end{tabular}',
+            r'\caption{Relative error in depth estimation (' + str(result['n_cones'])
+            + r' cones; average with outliers included)}', r'\label{table:1}', r'\end{table*}']
+    return '\n'.join(out) + '\n'
+
+
+def table1_csv(result: dict[str, Any]) -> pd.DataFrame:
+    """One row per tier: the flat fields and the average error per distance bin."""
+    recs = []
+    for r in result['rows']:
+        rec = {k: r[k] for k in FLAT}
+        lo, hi = r['avg_error_pct_ci95']
+        rec['avg_error_pct_ci95_low'], rec['avg_error_pct_ci95_high'] = lo, hi
+        for _, _, name in BINS:
+            rec[f'avg_error_pct_{name}m'] = r['by_distance'][name]['avg_error_pct']
+            rec[f'n_{name}m'] = r['by_distance'][name]['n']
+        recs.append(rec)
+    return pd.DataFrame(recs)
+
+
+def depth_figures(out: Path, est: pd.DataFrame) -> None:
+    """Relative error against distance per tier, and the error histogram."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    e = est[np.isfinite(est['rel_error'])].copy()
+    if e.empty:
+        return
+    tiers = list(dict.fromkeys(e['tier']))
+    fig, ax = plt.subplots(figsize=(9, 5))
+    edges = np.arange(0, 42, 2.5)
+    for t in tiers:
+        s = e[e['tier'] == t]
+        centres, med = [], []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            v = s[(s['true_range'] >= lo) & (s['true_range'] < hi)]['rel_error']
+            if len(v) >= 3:
+                centres.append((lo + hi) / 2)
+                med.append(100 * v.median())
+        ax.plot(centres, med, marker='o', ms=3, label=t)
+    ax.set_yscale('log')
+    ax.set_xlabel('true range (m)')
+    ax.set_ylabel('median relative error (%)')
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title('depth error against distance')
+    fig.tight_layout()
+    fig.savefig(out / 'error_vs_distance.png', dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    bins = np.linspace(0, 40, 41)
+    for t in tiers:
+        v = 100 * e[e['tier'] == t]['rel_error'].clip(upper=0.399)
+        ax.hist(v, bins=bins, histtype='step', label=t, density=True)
+    ax.set_xlabel('relative error (%) (clipped at 40)')
+    ax.set_ylabel('density')
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title('error histogram')
+    fig.tight_layout()
+    fig.savefig(out / 'error_hist.png', dpi=110)
+    plt.close(fig)
+
+
+def write_table1(out: Path, result: dict[str, Any], est: pd.DataFrame) -> None:
+    """table1.md/.tex/.csv/.json, summary.json and the figures into out."""
+    (out / 'table1.json').write_text(json.dumps(result['rows'], indent=2, default=float))
+    meta = {k: v for k, v in result.items() if k != 'rows'}
+    (out / 'summary.json').write_text(json.dumps(meta, indent=2, default=float))
+    (out / 'table1.md').write_text(table1_markdown(result))
+    (out / 'table1.tex').write_text(table1_latex(result))
+    table1_csv(result).to_csv(out / 'table1.csv', index=False)
+    if 'true_range' not in est:
+        return
+    depth_figures(out, est)
