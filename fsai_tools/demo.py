@@ -41,6 +41,13 @@ def _label_table(ds: Dataset) -> list[str]:
     return lines
 
 
+def _checks_lines(depth: dict) -> list[str]:
+    bad = [c for c in depth['checks'] if not c['ok']]
+    out = [f'checks: {len(depth["checks"]) - len(bad)} of {len(depth["checks"])} hold']
+    out += [f'  not: {c["check"]} in {c["bin"]} m' for c in bad]
+    return out
+
+
 def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     """Run the demo, yielding the lines it prints."""
     start = time.perf_counter()
@@ -67,8 +74,24 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
     export('tum', data, tmp / 'tum', force=True)
     table = _label_table(ds)
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth, run_fit_curve
+    from fsai_tools.report import table1_markdown
+
+    rep = run_fit_curve(data)
+    rep.curve.save(tmp / 'curve.json')
+    from fsai_tools.evals.depth import plot_curve
+    plot_curve(rep, tmp / 'curve.png')
+    c = rep.curve.small
+    yield ''
+    yield (f'fit-curve: z = {c.a:.4g} * h^{c.b:.4g} on {c.n} cones ({c.n_rejected} rejected); '
+           f'held-out average error {rep.heldout["avg_error_pct"]:.2f} %')
+    depth = run_eval_depth(DepthOptions(data, tmp / 'depth', force=True, progress=True))
+    md = table1_markdown(depth)
+    yield ''
+    yield from md.split('\n## Average error')[0].rstrip().splitlines()
+    yield from _checks_lines(depth)
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
-               'evaluations': ['ingest', 'show', 'export tum']}
+               'evaluations': ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():
@@ -78,6 +101,6 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from table
     yield ''
-    yield ('Depth tiers (Table 1), detection, keypoints, SLAM and calib-check are not built yet: '
-           'the demo runs what exists (simulate, ingest, show, export).')
+    yield ('Detection (YOLOv5), keypoints (RekTNet), SLAM and calib-check are not built yet: '
+           'the demo runs what exists (simulate, ingest, show, export, fit-curve, eval-depth).')
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'

@@ -13,13 +13,17 @@ from fsai_tools.rig import Camera
 def solve_cone_pnp(kp: np.ndarray, cls: str, cam: Camera) -> tuple[np.ndarray, np.ndarray] | None:
     """(rvec, tvec) of the cone's planar keypoint model in the camera; tvec is its ground point."""
     obj = model_for(cls).keypoints_image_model()
-    ok, rvec, tvec = cv2.solvePnP(obj, kp.astype(np.float64), cam.K, cam.D,
-                                  flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
+    img = kp.astype(np.float64)
+    # IPPE suits the planar model but can return NaN on noise-free symmetric points: SQPnP then
+    for flag in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+        ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, cam.D, flags=flag)
+        if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
+            break
+    else:
         return None
-    ok, rvec, tvec = cv2.solvePnP(obj, kp.astype(np.float64), cam.K, cam.D, rvec, tvec, True,
+    ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, cam.D, rvec, tvec, True,
                                   flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok or tvec[2, 0] <= 0:
+    if not ok or not np.isfinite(tvec).all() or tvec[2, 0] <= 0:
         return None
     return rvec, tvec
 

@@ -1,0 +1,124 @@
+"""Depth tier speed. Writes reports/depth.{json,md}.
+
+- per-frame time of each tier (one process, the same frames);
+- the lidar tier against Open3D's bare segment_plane + cluster_dbscan on the same clouds;
+- stereo throughput (cones per second);
+- eval-depth over a 600-frame simulated dataset, all tiers, wall time.
+
+    .venv/bin/python benchmarks/depth.py [--seconds 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.ingest import IngestOptions, ingest
+from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+from fsai_tools.evals.common import odometry_interpolator
+from fsai_tools.evals.depth import DepthOptions, run_eval_depth, usable_labels
+from fsai_tools.pipelines.depth import build_tiers
+from fsai_tools.pipelines.depth.base import FrameInput
+from fsai_tools.pipelines.depth.curve import fit_curve
+from fsai_tools.pipelines.depth.lidar import LidarConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bare_open3d(ds: Dataset, frames: list[int], cfg: LidarConfig) -> float:
+    """The bare calls the lidar tier is built on: RANSAC plane, then DBSCAN."""
+    t = 0.0
+    for f in frames:
+        c = ds.load_cloud(f)
+        start = time.perf_counter()
+        xyz = np.stack([c['x'], c['y'], c['z']], axis=1).astype(float)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+        _, inl = pc.segment_plane(cfg.ground_threshold, 3, cfg.ransac_iterations)
+        rest = pc.select_by_index(inl, invert=True)
+        np.asarray(rest.cluster_dbscan(cfg.dbscan_eps, cfg.dbscan_min_points))
+        t += time.perf_counter() - start
+    return t / len(frames)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--frames', type=int, default=80, help='frames for the per-tier timing')
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        simulate(SimOptions(track='FSDS_Training', out=d / 'bag', seed=0, duration=args.seconds,
+                            progress=False))
+        ingest([d / 'bag'], IngestOptions(out=d / 'ds', progress=False))
+        ds = Dataset(d / 'ds')
+        lab = usable_labels(ds)
+        pts = lab[~lab['knocked_over'] & ~lab['truncated']]
+        curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], ds.rig.left)
+        names = ['lidar', 'lidar-centroid', 'mono-bbox', 'mono-pnp', 'stereo-full-top1',
+                 'stereo-full-top2', 'stereo-slender-top1', 'stereo-slender-top2', 'mono-stereo',
+                 '3-tier']
+        tiers = build_tiers(names, curve)
+        frames = sorted(lab['frame'].unique())[:args.frames]
+        pose_at = odometry_interpolator(ds.odometry)
+        fr = ds.frames.set_index('frame')
+        per = {n: 0.0 for n in names}
+        lidar_only = 0.0
+        n_cones = 0
+        for f in frames:
+            boxes = lab[lab['frame'] == f].assign(box_id=lambda x: x['label'])
+            n_cones += len(boxes)
+            dt = fr.loc[f, 'dt_cloud_ms']
+            # the lidar tier alone on a fresh frame (its own clustering included)
+            inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds, int(dt * 1e6), pose_at)
+            inp.cloud  # noqa: B018 - load before timing, as the bare calls get a loaded cloud
+            t0 = time.perf_counter()
+            tiers[0].estimate(inp)
+            lidar_only += time.perf_counter() - t0
+            inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds, int(dt * 1e6), pose_at)
+            inp.left_gray, inp.right_gray, inp.cloud  # noqa: B018 - decode outside the timing
+            for t in tiers:
+                t0 = time.perf_counter()
+                inp.cache[('tier', t.name)] = t.estimate(inp)
+                per[t.name] += time.perf_counter() - t0
+        bare = bare_open3d(ds, frames, LidarConfig())
+        lidar_ms = 1000 * lidar_only / len(frames)
+        stereo_s = (per['stereo-full-top1'] + per['stereo-full-top2'] + per['stereo-slender-top1']
+                    + per['stereo-slender-top2'])
+        n_frames_all = len(ds.frames)
+        t0 = time.perf_counter()
+        run_eval_depth(DepthOptions(d / 'ds', d / 'run', progress=False))
+        eval_s = time.perf_counter() - t0
+    res = {'frames_timed': len(frames), 'cones_timed': n_cones,
+           'ms_per_frame': {k: round(1000 * v / len(frames), 2) for k, v in per.items()},
+           'lidar_tier_ms': round(lidar_ms, 2), 'bare_open3d_ms': round(1000 * bare, 2),
+           'lidar_over_bare_open3d': round(lidar_ms / (1000 * bare), 3),
+           'stereo_cones_per_s_all_four_variants': round(n_cones / stereo_s, 1),
+           'eval_depth_frames': n_frames_all, 'eval_depth_all_tiers_s': round(eval_s, 1),
+           'goals': {'lidar_over_bare_open3d': '<= 1.5', 'stereo_cones_per_s': '>= 200',
+                     'eval_depth_600_frames_s': '< 60'}}
+    print(json.dumps(res, indent=2))
+    (ROOT / 'reports').mkdir(exist_ok=True)
+    (ROOT / 'reports' / 'depth.json').write_text(json.dumps(res, indent=2))
+    lines = ['# Depth tier speed', '', f'{len(frames)} frames ({n_cones} cones) of a simulated '
+             'FSDS_Training run, HD720 stereo + VLP16, one process on the 2-core machine.', '',
+             '| tier | ms per frame |', '|---|---|']
+    lines += [f'| {k} | {v} |' for k, v in res['ms_per_frame'].items()]
+    lines += ['', f'- lidar tier {res["lidar_tier_ms"]} ms against Open3D\'s bare segment_plane + '
+              f'cluster_dbscan {res["bare_open3d_ms"]} ms on the same clouds: '
+              f'{res["lidar_over_bare_open3d"]}x (goal <= 1.5x)',
+              f'- stereo, the four variants together: {res["stereo_cones_per_s_all_four_variants"]}'
+              ' cones/s (they share one SIFT pass per box; goal >= 200)',
+              f'- eval-depth, all tiers, {n_frames_all} frames: {res["eval_depth_all_tiers_s"]} s '
+              '(goal < 60 s)']
+    (ROOT / 'reports' / 'depth.md').write_text('\n'.join(lines) + '\n')
+
+
+if __name__ == '__main__':
+    main()
