@@ -269,6 +269,60 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
     click.echo(f'run written to {out} ({res["wall_s"]} s)')
 
 
+@cli.command('eval-slam')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
+@click.option('--variants', default=None, help='Comma-separated: ekf-nn, ekf-nn-maha, ekf-jcbb, mrpt-nn, mrpt-jcbb, recorded (default: all that can run).')
+@click.option('--cones', default='gt', show_default=True, help='gt (true labels with the noise below), a depth tier name, or an estimates.parquet from eval-depth.')
+@click.option('--cones-tier', default='3-tier', show_default=True, help='Which tier of an estimates.parquet to use.')
+@click.option('--range-noise', default=0.15, show_default=True, help='Range sigma (m) for --cones gt.')
+@click.option('--bearing-noise', default=1.0, show_default=True, help='Bearing sigma (deg) for --cones gt.')
+@click.option('--miss-rate', default=0.1, show_default=True, help='Share of visible cones not observed (--cones gt).')
+@click.option('--false-per-frame', default=0.3, show_default=True, help='Mean false cones per frame (--cones gt).')
+@click.option('--max-range', default=20.0, show_default=True, help='Observations beyond this range are dropped (m).')
+@click.option('--latency-ms', default=0.0, show_default=True, help='Measurement-update latency L.')
+@click.option('--schedule', type=click.Choice(['serial', 'parallel']), default='parallel', show_default=True, help='How motion and measurement updates share time (see README).')
+@click.option('--seed', default=0, show_default=True)
+@click.option('--mrpt-timeout', default=300.0, show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_tier: str,
+              range_noise: float, bearing_noise: float, miss_rate: float, false_per_frame: float,
+              max_range: float, latency_ms: float, schedule: str, seed: int, mrpt_timeout: float,
+              force: bool) -> None:
+    """Run every SLAM variant on the same observations and score it against the truth.
+
+    \b
+    Writes slam.json, slam.md, truth.tum and <variant>.tum (evo reads them), the estimated
+    maps as EUFS CSV, trajectories.png, error_over_time.png and map_error_vs_cones.png.
+    \b
+    Examples:
+      fsai eval-slam data/sim0 --out runs/slam0
+      fsai eval-slam data/sim0 --out runs/slam1 --range-noise 0.3 --bearing-noise 2
+      fsai eval-slam data/sim0 --out runs/slam2 --cones 3-tier --latency-ms 60 --schedule serial
+    """
+    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+    from fsai_tools.pipelines.slam import VARIANTS
+    from fsai_tools.report import slam_markdown
+
+    names = tuple(v.strip() for v in variants.split(',')) if variants else None
+    if names:
+        bad = [v for v in names if v not in VARIANTS]
+        if bad:
+            raise UsageError(f'--variants: unknown {bad[0]!r}; choose from {", ".join(VARIANTS)}')
+    for name, v in (('--range-noise', range_noise), ('--bearing-noise', bearing_noise),
+                    ('--latency-ms', latency_ms)):
+        if v < 0:
+            raise UsageError(f'{name} {v}: must be 0 or more')
+    res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=names, cones=cones,
+                                    cones_tier=cones_tier, range_noise=range_noise,
+                                    bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
+                                    false_per_frame=false_per_frame, max_range=max_range,
+                                    latency_ms=latency_ms, schedule=schedule, seed=seed,
+                                    force=force, mrpt_timeout_s=mrpt_timeout))
+    click.echo(slam_markdown(res).rstrip())
+    click.echo(f'run written to {out}')
+
+
 @cli.command()
 @click.argument('run_a', type=click.Path(path_type=Path))
 @click.argument('run_b', type=click.Path(path_type=Path))

@@ -172,3 +172,108 @@ def write_table1(out: Path, result: dict[str, Any], est: pd.DataFrame) -> None:
     if 'true_range' not in est:
         return
     depth_figures(out, est)
+
+
+SLAM_COLUMNS = [('variant', 'variant'), ('ate_rmse_m', 'ATE (m)'), ('ate_rmse_aligned_m', 'ATE aligned'),
+                ('rpe_rmse_m', 'RPE 1 m'), ('map_rmse_m', 'map RMSE'), ('n_landmarks', 'landmarks'),
+                ('n_true_cones', 'true'), ('n_missed', 'missed'), ('n_duplicates', 'dup.'),
+                ('colour_accuracy', 'colour'), ('assoc_precision', 'assoc. P'),
+                ('assoc_recall', 'assoc. R'), ('runtime_s', 'runtime (s)'),
+                ('realtime_factor', 'x real time')]
+
+
+def slam_markdown(result: dict[str, Any]) -> str:
+    """The SLAM table as Markdown."""
+    lines = ['# SLAM', '', f'Dataset `{result["dataset"]}`, {result["duration_s"]} s; cones: '
+             f'{result["cones"]}; measurement latency {result["latency_ms"]} ms, schedule '
+             f'{result["schedule"]}.']
+    if result.get('noise'):
+        n = result['noise']
+        lines.append(f'Observations from the true labels with range σ {n["range_m"]} m, bearing σ '
+                     f'{n["bearing_deg"]}°, {100 * n["miss_rate"]:.0f} % missed, '
+                     f'{n["false_per_frame"]} false cones per frame, up to {n["max_range_m"]} m.')
+    o = result['observations']
+    lines += [f'{o["observations"]} observations ({o["false_positives"]} false, {o["missed"]} '
+              f'missed, {o["nan_dropped"]} dropped as NaN).', '',
+              '| ' + ' | '.join(h for _, h in SLAM_COLUMNS) + ' |',
+              '|' + '---|' * len(SLAM_COLUMNS)]
+    for r in result['rows']:
+        cells = []
+        for k, _ in SLAM_COLUMNS:
+            v = r.get(k)
+            cells.append(_f(v, 3) if isinstance(v, float) else str(v))
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    for v, why in result.get('skipped_variants', {}).items():
+        lines.append(f'\n{v} skipped: {why}')
+    lines += ['', 'ATE: translation APE RMSE in the map frame, the filter started at the true first '
+              'pose; aligned: after Umeyama SE(2) alignment; RPE over 1 m of the true path; map '
+              'RMSE after one-to-one assignment within 1 m. TUM files are in this folder: '
+              '`evo_ape tum truth.tum ekf-jcbb.tum` checks them.']
+    return '\n'.join(lines) + '\n'
+
+
+def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: np.ndarray,
+                 cone_map: pd.DataFrame) -> None:
+    """Trajectories over the true map with landmark ellipses, error over time, map error
+    against cones observed."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+
+    from fsai_tools.geometry import interpolate_poses
+    from fsai_tools.metrics.mapping import map_scores
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    colours = {'blue': 'tab:blue', 'yellow': 'gold', 'orange': 'tab:orange',
+               'large_orange': 'tab:red', 'unknown': 'grey'}
+    for c, g in cone_map.groupby('cls'):
+        ax.scatter(g['x'], g['y'], s=25, c=colours.get(c, 'grey'), edgecolors='k', lw=0.3,
+                   zorder=2)
+    ax.plot(truth[:, 0], truth[:, 1], 'k-', lw=1.2, label='truth')
+    for name, r in runs.items():
+        ax.plot(r['pose'][:, 0], r['pose'][:, 1], lw=0.9, label=name)
+        if r.get('cov') is not None and name == 'ekf-jcbb':
+            for (x, y), cov in zip(r['lms'], r['cov']):
+                w, v = np.linalg.eigh(cov)
+                ang = np.degrees(np.arctan2(v[1, 1], v[0, 1]))
+                ax.add_patch(Ellipse((x, y), 2 * 2.45 * np.sqrt(max(w[1], 0)),
+                                     2 * 2.45 * np.sqrt(max(w[0], 0)), angle=ang, fill=False,
+                                     color='tab:purple', lw=0.6))
+            ax.scatter(r['lms'][:, 0], r['lms'][:, 1], marker='+', c='tab:purple', s=18,
+                       label='ekf-jcbb map (95 % ellipses)')
+    ax.set_aspect('equal')
+    ax.legend(fontsize=7)
+    ax.set_title('trajectories over the true map')
+    fig.tight_layout()
+    fig.savefig(out / 'trajectories.png', dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for name, r in runs.items():
+        ref = interpolate_poses(r['t'], truth_t, *truth.T)
+        err = np.hypot(*(r['pose'][:, :2] - ref[:, :2]).T)
+        ax.plot((r['t'] - truth_t[0]) / 1e9, err, lw=0.8, label=name)
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('position error (m)')
+    ax.legend(fontsize=7)
+    ax.set_title('error over time')
+    fig.tight_layout()
+    fig.savefig(out / 'error_over_time.png', dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    true_xy = cone_map[['x', 'y']].to_numpy(float)
+    for name, r in runs.items():
+        run = r.get('run')
+        if run is None or not run.map_over_time:
+            continue
+        n_obs = [len(m) for _, m in run.map_over_time]
+        err = [map_scores(m, ['unknown'] * len(m), true_xy, ['unknown'] * len(true_xy))['map_rmse_m']
+               for _, m in run.map_over_time]
+        ax.plot(n_obs, err, marker='.', lw=0.8, label=name)
+    ax.set_xlabel('landmarks in the map')
+    ax.set_ylabel('map RMSE (m)')
+    ax.legend(fontsize=7)
+    ax.set_title('map error against cones observed')
+    fig.tight_layout()
+    fig.savefig(out / 'map_error_vs_cones.png', dpi=110)
+    plt.close(fig)

@@ -83,8 +83,8 @@ class TruthBuilder:
         """Give map cones the track ids that the labels carry, by position.
 
         A map from a ConeArrayWithCovariance topic loses the track order; labelled cones
-        seen from a known true pose recover it. Unmatched map cones keep ids above all
-        label ids.
+        seen from a known true pose recover it. Map cones no label saw take the ids left
+        over, so that a cone's row in map.csv is its track id.
         """
         from scipy.spatial import cKDTree
 
@@ -103,16 +103,14 @@ class TruthBuilder:
         votes = votes[votes['d'] < 0.25]
         best = votes.groupby('map')['id'].agg(lambda v: v.mode().iloc[0])
         out = cone_map.copy()
-        next_id = int(max(lab['cone_id'].max(), -1)) + 1
-        ids = []
-        for i in range(len(out)):
-            if i in best.index:
-                ids.append(int(best[i]))
-            else:
-                ids.append(next_id)
-                next_id += 1
-        out['cone_id'] = ids
-        return out.sort_values('cone_id', kind='stable').reset_index(drop=True)
+        # cones no label saw take the ids no label used, so that row index == track id
+        used = {int(v) for v in best.to_numpy()}
+        free = iter(i for i in range(max(len(out), max(used, default=-1) + 1)) if i not in used)
+        out['cone_id'] = [int(best[i]) if i in best.index else next(free) for i in range(len(out))]
+        out = out.sort_values('cone_id', kind='stable').reset_index(drop=True)
+        if not np.array_equal(out['cone_id'].to_numpy(), np.arange(len(out))):
+            return cone_map  # ids out of the map's range: keep the topic's order
+        return out
 
     @staticmethod
     def read_static(path: Path) -> pd.DataFrame:

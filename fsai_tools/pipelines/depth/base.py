@@ -6,6 +6,7 @@ per box, the cone's ground position in base_link or no estimate with the reason.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Protocol
@@ -19,6 +20,8 @@ from fsai_tools.geometry import ground_point_from_depth
 from fsai_tools.rig import Rig
 
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
+ROW_COLUMNS = ['box_id', 'cls', 'x1', 'y1', 'x2', 'y2', *KP_COLS, 'pos_x', 'pos_y', 'score']
+BoxRow = namedtuple('BoxRow', ROW_COLUMNS)
 
 
 class DepthError(FsaiError):
@@ -54,6 +57,14 @@ class FrameInput:
     cloud_dt_ns: int | None = None    # cloud stamp minus left stamp
     odometry: Any = None              # callable t_ns -> (x, y, yaw) for deskewing
     cache: dict[str, Any] = field(default_factory=dict)
+
+    @cached_property
+    def rows(self) -> list[Any]:
+        """The boxes as light row objects with the columns tiers read, built once."""
+        n = len(self.boxes)
+        arrays = [self.boxes[c].to_numpy() if c in self.boxes.columns else np.full(n, np.nan)
+                  for c in ROW_COLUMNS]
+        return [BoxRow(*vals) for vals in zip(*arrays)]
 
     @cached_property
     def left(self) -> np.ndarray | None:

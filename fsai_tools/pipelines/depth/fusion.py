@@ -24,7 +24,7 @@ class MonoStereoTier:
         mono = _cached(frame, self.mono)
         stereo = _cached(frame, self.stereo)
         out = []
-        for i, row in enumerate(frame.boxes.itertuples()):
+        for i, row in enumerate(frame.rows):
             bad, _ = judge_bad(row, cam.width, cam.height, frame.boxes)
             # a bad cone that stereo cannot place still gets the curve's estimate
             pick, via = ((stereo[i], 'stereo') if bad and stereo[i].ok else (mono[i], 'mono'))
@@ -48,7 +48,7 @@ class ThreeTier:
         mono = _cached(frame, self.mono)
         stereo = _cached(frame, self.stereo)
         out = []
-        for i, row in enumerate(frame.boxes.itertuples()):
+        for i, row in enumerate(frame.rows):
             if lid[i].ok:
                 pick, via = lid[i], 'lidar'
             else:

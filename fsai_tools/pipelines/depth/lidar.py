@@ -44,19 +44,22 @@ class Clusters:
 
 
 def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: int,
-           pose_at) -> np.ndarray:
-    """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time."""
-    xyz = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(float)
-    base = transform_points(t_base_lidar, xyz)
+           pose_at, base: np.ndarray | None = None) -> np.ndarray:
+    """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time.
+
+    ``base`` may give the points already in base_link (at their firing poses).
+    """
+    if base is None:
+        xyz = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(float)
+        base = transform_points(t_base_lidar, xyz)
     if pose_at is None:
         return base
     times = stamp_ns + np.round(cloud['time'].astype(float) * 1e9).astype(np.int64)
-    uniq, inv = np.unique(times, return_inverse=True)
-    poses = pose_at(np.append(uniq, ref_ns))
+    poses = pose_at(np.append(times, ref_ns))
     if not np.isfinite(poses).all():
         return base
     ref = poses[-1]
-    p = poses[:-1][inv]
+    p = poses[:-1]
     # T_ref^-1 T_i applied to each point (SE(2), z unchanged)
     c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
     wx = p[:, 0] + c * base[:, 0] - s * base[:, 1]
@@ -79,20 +82,27 @@ def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
     if n[2] < 0:
         n, d = -n, -d
     prev = None
-    for _ in range(5):
-        inl = np.abs(xyz @ n + d) < threshold
+    sub = xyz[::4]  # a fixed subsample: enough for a plane, and the same every run
+    for _ in range(4):
+        inl = np.abs(sub @ n + d) < threshold
         if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
             break
         prev = inl
-        c = xyz[inl].mean(axis=0)
-        _, _, vt = np.linalg.svd(xyz[inl] - c, full_matrices=False)
-        n = vt[-1] if vt[-1][2] >= 0 else -vt[-1]
+        pts = sub[inl]
+        c = pts.mean(axis=0)
+        cov = (pts - c).T @ (pts - c)
+        _, vecs = np.linalg.eigh(cov)      # smallest eigenvalue first: the normal
+        n = vecs[:, 0] if vecs[2, 0] >= 0 else -vecs[:, 0]
         d = -float(n @ c)
     return n, float(d)
 
 
-def segment(xyz: np.ndarray, cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Ground removal (RANSAC plane) and DBSCAN; returns cone-cluster points and labels."""
+def segment(xyz: np.ndarray, cfg: LidarConfig, motion=None) -> tuple[np.ndarray, np.ndarray]:
+    """Ground removal (RANSAC plane) and DBSCAN; returns cone-cluster points and labels.
+
+    ``motion(mask)`` deskews the points left after ground removal (the car moves in the
+    ground plane, so the ground is found on the raw sweep and only the rest is moved).
+    """
     keep = np.hypot(xyz[:, 0], xyz[:, 1]) < cfg.max_range
     xyz = xyz[keep]
     if len(xyz) < 10:
@@ -103,7 +113,7 @@ def segment(xyz: np.ndarray, cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     normal, offset = refine_plane(xyz, np.asarray(plane, float), cfg.ground_threshold)
     height = xyz @ normal + offset
     mask = (height > cfg.ground_threshold) & (height < 1.0)
-    rest = xyz[mask]
+    rest = xyz[mask] if motion is None else motion(np.nonzero(keep)[0][mask])
     h_rest = height[mask]
     if len(rest) == 0:
         return np.zeros((0, 3)), np.zeros(0, int)
@@ -140,9 +150,15 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
         out = 'empty cloud'
     else:
         stamp = frame.t_ns + (frame.cloud_dt_ns or 0)
-        xyz = deskew(frame.cloud, rig.lidar.T_base_lidar, stamp, frame.t_ns,
-                     frame.odometry if cfg.deskew else None)
-        pts, lab = segment(xyz, cfg)
+        c = frame.cloud
+        raw = transform_points(rig.lidar.T_base_lidar,
+                               np.stack([c['x'], c['y'], c['z']], axis=1).astype(float))
+
+        def motion(idx: np.ndarray) -> np.ndarray:
+            return deskew(c[idx], rig.lidar.T_base_lidar, stamp, frame.t_ns, frame.odometry,
+                          base=raw[idx])
+
+        pts, lab = segment(raw, cfg, motion if cfg.deskew and frame.odometry else None)
         cam = transform_points(invert_T(rig.left.T_base_cam), pts)
         with np.errstate(divide='ignore', invalid='ignore'):
             uv = np.stack([rig.left.K[0, 0] * cam[:, 0] / cam[:, 2] + rig.left.K[0, 2],
@@ -196,7 +212,7 @@ class LidarTier:
         cl = clusters_for(frame, self.cfg)
         rig = frame.rig
         out = []
-        for row in frame.boxes.itertuples():
+        for row in frame.rows:
             if isinstance(cl, str):
                 out.append(Estimate(row.box_id, reason=cl))
                 continue

@@ -19,7 +19,7 @@ class MonoBBoxTier:
         """Per box: z from its height."""
         cam = frame.rig.left
         out = []
-        for row in frame.boxes.itertuples():
+        for row in frame.rows:
             box, why = check_box(row, cam.width, cam.height)
             if box is None:
                 out.append(Estimate(row.box_id, reason=why))

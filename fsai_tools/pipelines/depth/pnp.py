@@ -37,7 +37,7 @@ class PnPTier:
         """Per box: the cone's ground point from its pose."""
         cam = frame.rig.left
         out = []
-        for row in frame.boxes.itertuples():
+        for row in frame.rows:
             kp = keypoints_of(row)
             if kp is None:
                 out.append(Estimate(row.box_id, reason='no keypoints'))

@@ -22,7 +22,7 @@ class RecordedTier:
         """Per box: the nearest recorded cone of its class to the box's cone (needs truth)."""
         rec = self.by_frame.get(frame.frame)
         out = []
-        for row in frame.boxes.itertuples():
+        for row in frame.rows:
             tx, ty = getattr(row, 'pos_x', np.nan), getattr(row, 'pos_y', np.nan)
             if rec is None or not len(rec):
                 out.append(Estimate(row.box_id, reason='no recorded cones in this frame'))

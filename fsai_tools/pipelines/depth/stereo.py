@@ -144,12 +144,12 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
     result: dict[int, tuple | str] = {}
     if rig.right is None or frame.right_gray is None:
         why = 'rig has no right camera' if rig.right is None else 'frame has no right image'
-        result = {int(r.box_id): why for r in frame.boxes.itertuples()}
+        result = {int(r.box_id): why for r in frame.rows}
         frame.cache[key] = result
         return result
     left, right = _Mosaic(), _Mosaic()
     pending = {}
-    for row in frame.boxes.itertuples():
+    for row in frame.rows:
         box, why = check_box(row, rig.left.width, rig.left.height)
         rb = right_box(row, box, frame) if box is not None else None
         if box is None:
@@ -226,7 +226,7 @@ class StereoTier:
         """Per box: depth from the best matches' disparity."""
         rig = frame.rig
         out = []
-        for row in frame.boxes.itertuples():
+        for row in frame.rows:
             d, why = disparities(frame, row, self.variant)
             if why:
                 out.append(Estimate(row.box_id, reason=why))

@@ -1,0 +1,186 @@
+"""Data association for range-bearing landmark SLAM (pure numpy).
+
+- ``nn``: Euclidean nearest neighbour in the map frame, no covariance (the paper's method),
+  one-to-one, within a distance gate.
+- ``nn-maha``: individual compatibility (Mahalanobis, chi-square gate), greedy best-first,
+  one-to-one (MRPT's assocNN).
+- ``jcbb``: Neira and Tardos's joint compatibility branch and bound, with the joint
+  chi-square gate on every hypothesis (which MRPT's JCBB lacks); bounded in nodes, falling
+  back to ``nn-maha`` when the bound is hit (the caller counts it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+IC_QUANTILE = 0.99
+JOINT_QUANTILE = 0.99
+
+
+@dataclass
+class Candidates:
+    """Everything association needs for k observations against n landmarks.
+
+    ``nu[i, j]`` innovation (2,), ``S[i, j]`` its covariance (2, 2), ``d2[i, j]``
+    individual Mahalanobis distance, ``H`` per pair the (2, 3+2n) Jacobian is not stored:
+    joint covariances come from ``joint_S`` (a callable over a hypothesis).
+    """
+
+    nu: np.ndarray        # (k, n, 2)
+    d2: np.ndarray        # (k, n)
+    joint_S: object       # callable(list[(i, j)]) -> (2m, 2m)
+
+
+def gate_ic(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
+    """Individually compatible pairs."""
+    return d2 < chi2.ppf(quantile, 2)
+
+
+def nn_euclidean(obs_xy: np.ndarray, lm_xy: np.ndarray, gate_m: float = 1.0) -> np.ndarray:
+    """Greedy one-to-one nearest neighbour by map-frame distance; -1 = new."""
+    k = len(obs_xy)
+    out = np.full(k, -1)
+    if k == 0 or len(lm_xy) == 0:
+        return out
+    d = np.linalg.norm(obs_xy[:, None, :] - lm_xy[None, :, :], axis=2)
+    order = np.dstack(np.unravel_index(np.argsort(d, axis=None), d.shape))[0]
+    used_o, used_l = set(), set()
+    for i, j in order:
+        if d[i, j] > gate_m:
+            break
+        if i in used_o or j in used_l:
+            continue
+        out[i] = j
+        used_o.add(i)
+        used_l.add(j)
+    return out
+
+
+def nn_mahalanobis(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
+    """Greedy best-first one-to-one over individually compatible pairs; -1 = new."""
+    k, n = d2.shape
+    out = np.full(k, -1)
+    if k == 0 or n == 0:
+        return out
+    ok = gate_ic(d2, quantile)
+    pairs = sorted((d2[i, j], i, j) for i, j in zip(*np.nonzero(ok)))
+    used_o, used_l = set(), set()
+    for _, i, j in pairs:
+        if i in used_o or j in used_l:
+            continue
+        out[i] = j
+        used_o.add(i)
+        used_l.add(j)
+    return out
+
+
+def joint_d2(nu: np.ndarray, joint_S, hyp: list[tuple[int, int]]) -> float:
+    """Joint Mahalanobis distance of a hypothesis (list of (obs, landmark))."""
+    if not hyp:
+        return 0.0
+    v = np.concatenate([nu[i, j] for i, j in hyp])
+    s = joint_S(hyp)
+    try:
+        c = np.linalg.cholesky(s)
+    except np.linalg.LinAlgError:
+        return float('inf')
+    y = np.linalg.solve(c, v)
+    return float(y @ y)
+
+
+@dataclass
+class JCBBResult:
+    """JCBB's answer and whether it fell back."""
+
+    assignment: np.ndarray
+    joint_d2: float
+    nodes: int
+    fell_back: bool
+
+
+def visit_order(ok: np.ndarray) -> list[int]:
+    """JCBB's observation order: fewest candidates first, so bounds tighten early."""
+    return sorted(range(ok.shape[0]), key=lambda i: (int(ok[i].sum()), i))
+
+
+def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
+         ic_quantile: float = IC_QUANTILE, joint_quantile: float = JOINT_QUANTILE) -> JCBBResult:
+    """Joint compatibility branch and bound: most pairings, ties by smallest joint distance."""
+    k, n = d2.shape
+    if k == 0 or n == 0:
+        return JCBBResult(np.full(k, -1), 0.0, 0, False)
+    ok = gate_ic(d2, ic_quantile)
+    order = visit_order(ok)
+    cands = {i: sorted(np.nonzero(ok[i])[0], key=lambda j: d2[i, j]) for i in order}
+    thresholds = {m: chi2.ppf(joint_quantile, 2 * m) for m in range(1, k + 1)}
+    best: dict = {'pairs': [], 'd2': float('inf'), 'count': 0}
+    nodes = 0
+    exhausted = False
+
+    def recurse(pos: int, hyp: list[tuple[int, int]], used: set[int], hyp_d2: float) -> None:
+        nonlocal nodes, exhausted
+        if exhausted:
+            return
+        nodes += 1
+        if nodes > max_nodes:
+            exhausted = True
+            return
+        if pos == len(order):
+            if len(hyp) > best['count'] or (len(hyp) == best['count'] and hyp_d2 < best['d2']):
+                best.update(pairs=list(hyp), d2=hyp_d2, count=len(hyp))
+            return
+        remaining = len(order) - pos
+        if len(hyp) + remaining < best['count']:
+            return
+        if len(hyp) + remaining == best['count'] and hyp_d2 >= best['d2']:
+            return
+        i = order[pos]
+        for j in cands[i]:
+            if j in used:
+                continue
+            trial = hyp + [(i, j)]
+            jd = joint_d2(nu, joint_S, trial)
+            if jd < thresholds[len(trial)]:
+                used.add(j)
+                recurse(pos + 1, trial, used, jd)
+                used.discard(j)
+        # the observation as new (or spurious)
+        recurse(pos + 1, hyp, used, hyp_d2)
+
+    recurse(0, [], set(), 0.0)
+    if exhausted:
+        return JCBBResult(nn_mahalanobis(d2, ic_quantile), float('nan'), nodes, True)
+    out = np.full(k, -1)
+    for i, j in best['pairs']:
+        out[i] = j
+    return JCBBResult(out, best['d2'] if best['pairs'] else 0.0, nodes, False)
+
+
+def brute_force(nu: np.ndarray, d2: np.ndarray, joint_S, ic_quantile: float = IC_QUANTILE,
+                joint_quantile: float = JOINT_QUANTILE) -> tuple[np.ndarray, float]:
+    """Every injective hypothesis of IC pairs checked (small cases only, for tests)."""
+    import itertools
+
+    k, n = d2.shape
+    ok = gate_ic(d2, ic_quantile)
+    best, best_d2 = np.full(k, -1), 0.0
+    best_count = 0
+    for choice in itertools.product(*[[-1, *np.nonzero(ok[i])[0]] for i in range(k)]):
+        js = [j for j in choice if j >= 0]
+        if len(js) != len(set(js)):
+            continue
+        rank = {i: r for r, i in enumerate(visit_order(ok))}
+        hyp = sorted(((i, j) for i, j in enumerate(choice) if j >= 0), key=lambda p: rank[p[0]])
+        jd = joint_d2(nu, joint_S, hyp)
+        if hyp and jd >= chi2.ppf(joint_quantile, 2 * len(hyp)):
+            continue
+        # every prefix must pass too: JCBB builds hypotheses one pairing at a time, in its order
+        if any(joint_d2(nu, joint_S, hyp[:m]) >= chi2.ppf(joint_quantile, 2 * m)
+               for m in range(1, len(hyp))):
+            continue
+        if len(hyp) > best_count or (len(hyp) == best_count and jd < best_d2):
+            best, best_d2, best_count = np.array(choice), jd, len(hyp)
+    return best, best_d2

@@ -1,0 +1,252 @@
+"""MRPT's ``kf-slam`` (Debian package mrpt-apps) run on the toolkit's observations.
+
+The odometry and observations are written as an MRPT rawlog (actions and sensory frames
+alternating, every landmark id -1 so kf-slam's own association runs), with an ini for
+the 2D filter (assocNN or assocJCBB, sensor noise from the data). kf-slam runs headless;
+the trajectory comes from its per-step "Mean pose" lines, the association from
+``data_association.log``, and the landmark positions are rebuilt by averaging each
+landmark's projected observations (kf-slam writes no landmark means as text). Colour is
+restored from the classes of the observations associated to each landmark.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import struct
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fsai_tools.errors import FsaiError
+from fsai_tools.pipelines.slam.runner import Frame, relative
+
+KF_SLAM = 'kf-slam'
+EPOCH_1601 = 116444736000000000
+
+
+class MrptError(FsaiError):
+    """kf-slam is missing, failed, or gave output that cannot be trusted."""
+
+
+def kf_slam_path() -> str | None:
+    """The kf-slam executable, or None when MRPT is not installed."""
+    return shutil.which(KF_SLAM)
+
+
+def install_hint() -> str:
+    """How to get kf-slam."""
+    return 'kf-slam not found: install it with "sudo apt-get install mrpt-apps" (Debian/Ubuntu)'
+
+
+# ---------------------------------------------------------------------- rawlog writer
+
+def _obj(name: str, version: int, payload: bytes) -> bytes:
+    raw = name.encode('ascii')
+    return struct.pack('<B', 0x80 | len(raw)) + raw + struct.pack('<B', version) + payload + b'\x88'
+
+
+def _ts(t_ns: int) -> int:
+    return int(t_ns // 100) + EPOCH_1601
+
+
+def _pose2d(x: float, y: float, phi: float) -> bytes:
+    return _obj('CPose2D', 1, struct.pack('<3d', x, y, phi))
+
+
+def _pose3d_identity() -> bytes:
+    return _obj('CPose3D', 3, struct.pack('<3d', 0, 0, 0) + struct.pack('<9d', *np.eye(3).ravel()))
+
+
+@dataclass
+class OdoNoise:
+    """MRPT's Gaussian odometry model: sigma = min + a * |motion|."""
+
+    a1: float = 0.02       # xy per metre
+    a2: float = 0.0        # xy per radian
+    a3: float = 0.002      # phi per metre
+    a4: float = 0.02       # phi per radian
+    min_std_xy: float = 0.005
+    min_std_phi: float = math.radians(0.2)
+
+
+def action(delta: np.ndarray, t_ns: int, noise: OdoNoise) -> bytes:
+    """A CActionCollection holding one CActionRobotMovement2D (odometry increment)."""
+    payload = struct.pack('<I', 0) + _pose2d(*delta) + struct.pack('<I', 0)
+    payload += struct.pack('<6f', noise.a1, noise.a2, noise.a3, noise.a4, noise.min_std_xy,
+                           noise.min_std_phi)
+    payload += struct.pack('<I', 100) + struct.pack('<6f', 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)
+    payload += struct.pack('<??Q', False, False, _ts(t_ns))
+    mov = _obj('CActionRobotMovement2D', 7, payload)
+    return _obj('CActionCollection', 0, struct.pack('<I', 1) + mov)
+
+
+def sensory_frame(z: np.ndarray, t_ns: int, std_range: float, std_yaw: float,
+                  max_range: float) -> bytes:
+    """A CSensoryFrame holding one CObservationBearingRange (ids -1)."""
+    payload = struct.pack('<4f', 0.0, max_range, math.pi, 0.0) + _pose3d_identity()
+    payload += struct.pack('<Q?', _ts(t_ns), False) + struct.pack('<3f', std_range, std_yaw, 0.0)
+    payload += struct.pack('<I', len(z))
+    for r, b in z:
+        payload += struct.pack('<3fi', r, b, 0.0, -1)
+    label = b'CONES'
+    payload += struct.pack('<I', len(label)) + label
+    obs = _obj('CObservationBearingRange', 3, payload)
+    return _obj('CSensoryFrame', 2, struct.pack('<I', 1) + obs)
+
+
+def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray, noise: OdoNoise,
+                 std_range: float, std_yaw: float, max_range: float) -> None:
+    """Actions and sensory frames alternating; the action before frame k is the odometry
+    increment from frame k-1 (zero before the first)."""
+    with open(path, 'wb') as fh:
+        if not len(frames):
+            return
+        prev = frame_poses[0]
+        for f, pose in zip(frames, frame_poses):
+            fh.write(action(relative(prev, pose), f.t_ns, noise))
+            fh.write(sensory_frame(f.z, f.t_ns, std_range, std_yaw, max_range))
+            prev = pose
+
+
+def write_ini(path: Path, rawlog: Path, out_dir: Path, method: str, std_range: float,
+              std_yaw_deg: float) -> None:
+    """The kf-slam configuration (2D filter, no per-step files)."""
+    path.write_text(f"""[MappingApplication]
+kf_implementation = CRangeBearingKFSLAM2D
+rawlog_file = {rawlog}
+rawlog_offset = 0
+logOutput_dir = {out_dir}
+SAVE_LOG_FREQUENCY = 100000000
+SAVE_DA_LOG = true
+SAVE_3D_SCENES = false
+SAVE_MAP_REPRESENTATIONS = false
+SHOW_3D_LIVE = false
+CAMERA_3DSCENE_FOLLOWS_ROBOT = false
+
+[RangeBearingKFSLAM]
+std_sensor_range = {std_range}
+std_sensor_yaw_deg = {std_yaw_deg}
+stds_Q_no_odo = [0.10 0.10 4.0]
+quantiles_3D_representation = 3
+create_simplemap = false
+data_assoc_method = {'assocJCBB' if method == 'jcbb' else 'assocNN'}
+data_assoc_metric = metricMaha
+data_assoc_IC_metric = metricMaha
+data_assoc_IC_chi2_thres = 0.99
+data_assoc_IC_ml_threshold = 0
+
+[RangeBearingKFSLAM_KalmanFilter]
+method = kfEKFNaive
+verbosity_level = 1
+use_analytic_transition_jacobian = true
+use_analytic_observation_jacobian = true
+""")
+
+
+# ---------------------------------------------------------------------- run and parse
+
+MEAN_POSE = re.compile(r'Mean pose:\s*\(\s*([-\d.eE+]+)\s*,\s*([-\d.eE+]+)\s*,\s*([-\d.eE+]+)\s*deg')
+
+
+@dataclass
+class MrptResult:
+    """What kf-slam gave back."""
+
+    poses: np.ndarray            # (steps, 3) per frame
+    landmarks: np.ndarray        # (n, 2) rebuilt
+    landmark_classes: list[str]
+    associations: list[dict]
+    runtime_s: float
+    timed_out: bool
+    stdout_tail: str
+
+
+def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_range: float,
+                std_bearing_deg: float, max_range: float, noise: OdoNoise | None = None,
+                timeout_s: float = 300.0, workdir: Path | None = None) -> MrptResult:
+    """Write the rawlog and ini, run kf-slam, read and check its output."""
+    exe = kf_slam_path()
+    if exe is None:
+        raise MrptError(install_hint())
+    noise = noise or OdoNoise()
+    tmp_ctx = tempfile.TemporaryDirectory(prefix='fsai-mrpt-') if workdir is None else None
+    work = Path(tmp_ctx.name) if tmp_ctx else Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        rawlog, ini, out = work / 'cones.rawlog', work / 'kf-slam.ini', work / 'OUT'
+        write_rawlog(rawlog, frames, frame_poses, noise, std_range, math.radians(std_bearing_deg),
+                     max_range)
+        write_ini(ini, rawlog, out, method, std_range, std_bearing_deg)
+        t0 = time.perf_counter()
+        timed_out = False
+        try:
+            proc = subprocess.run([exe, str(ini), str(rawlog)], cwd=work, capture_output=True,
+                                  text=True, stdin=subprocess.DEVNULL, timeout=timeout_s,
+                                  env={'PATH': '/usr/bin:/bin', 'HOME': str(work)})
+            stdout, rc = proc.stdout, proc.returncode
+        except subprocess.TimeoutExpired as err:
+            stdout = err.stdout.decode() if isinstance(err.stdout, bytes) else (err.stdout or '')
+            rc, timed_out = 0, True
+        runtime = time.perf_counter() - t0
+        if rc != 0:
+            tail = (stdout + (proc.stderr or ''))[-800:]
+            raise MrptError(f'kf-slam exited with {rc}: {tail.strip().splitlines()[-1] if tail.strip() else "no output"}')
+        poses = np.array([[float(a), float(b), math.radians(float(c))]
+                          for a, b, c in MEAN_POSE.findall(stdout)])
+        if len(poses) == 0:
+            raise MrptError('kf-slam ran but reported no pose (its output was checked, not '
+                            'trusted): the rawlog may hold no action/observation pairs')
+        if not timed_out and len(poses) < len(frames) - 1:
+            raise MrptError(f'kf-slam processed {len(poses)} of {len(frames)} frames')
+        assocs, lms, classes = _rebuild(out / 'data_association.log', frames, poses)
+        return MrptResult(poses, lms, classes, assocs, runtime, timed_out, stdout[-2000:])
+    finally:
+        if tmp_ctx:
+            tmp_ctx.cleanup()
+
+
+def _rebuild(log: Path, frames: list[Frame], poses: np.ndarray
+             ) -> tuple[list[dict], np.ndarray, list[str]]:
+    """Associations and landmark means from data_association.log and the per-step poses."""
+    if not log.is_file():
+        raise MrptError(f'kf-slam wrote no {log.name}; cannot rebuild its map')
+    by_ts = {f.t_ns / 1e9: k for k, f in enumerate(frames)}   # the log prints unix seconds
+    stamps = np.array(sorted(by_ts))
+    assocs = []
+    pts: dict[int, list[np.ndarray]] = {}
+    cls: dict[int, list[str]] = {}
+    seen_ids: set[int] = set()
+    for line in log.read_text().splitlines():
+        if not line.strip() or line.lstrip().startswith('%'):
+            continue
+        parts = line.split()
+        ts, idx, lid = float(parts[0]), int(parts[1]), int(parts[2])
+        j = int(np.argmin(np.abs(stamps - ts)))
+        k = by_ts[stamps[j]]
+        f = frames[k]
+        created = lid >= 0 and lid not in seen_ids
+        seen_ids.add(lid)
+        assocs.append({'t_ns': f.t_ns, 'obs': idx, 'landmark': lid, 'created': created,
+                       'true_id': int(f.true_id[idx]) if idx < len(f.true_id) else -1,
+                       'cls': str(f.cls[idx]) if idx < len(f.cls) else 'unknown'})
+        # one "Mean pose" per action/frame pair, printed after that frame's update
+        step = min(k, len(poses) - 1)
+        if lid >= 0 and idx < len(f.z):
+            x, y, th = poses[step]
+            r, b = f.z[idx]
+            pts.setdefault(lid, []).append(np.array([x + r * math.cos(th + b),
+                                                     y + r * math.sin(th + b)]))
+            cls.setdefault(lid, []).append(str(f.cls[idx]))
+    ids = sorted(pts)
+    lms = np.array([np.mean(pts[i], axis=0) for i in ids]) if ids else np.zeros((0, 2))
+    classes = [max(set(cls[i]), key=cls[i].count) if cls[i] else 'unknown' for i in ids]
+    remap = {lid: n for n, lid in enumerate(ids)}
+    for a in assocs:
+        a['landmark'] = remap.get(a['landmark'], -1)
+    return assocs, lms, classes

@@ -1,0 +1,141 @@
+"""Running a SLAM filter over a recording: odometry at its rate, cone frames as they come.
+
+The filter itself runs without latency; what planning would receive is derived from it:
+
+- ``serial``: motion and measurement updates take turns. While a measurement update of
+  latency L runs, no pose is published (the last one repeats), then the filter catches up.
+- ``parallel`` (the paper's): motion updates keep publishing while the measurement update
+  runs; when it finishes, its correction at capture time is carried forward by the
+  odometry since.
+
+A frame that arrives while the previous update is still running is skipped (counted).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
+
+
+@dataclass
+class Frame:
+    """One frame of cone observations in the vehicle frame."""
+
+    t_ns: int
+    z: np.ndarray          # (k, 2) range, bearing
+    cls: np.ndarray        # (k,)
+    true_id: np.ndarray    # (k,) true cone id, -1 for false positives / unknown
+
+
+@dataclass
+class SlamRun:
+    """What a run produced."""
+
+    t_ns: np.ndarray                 # odometry-rate times
+    poses: np.ndarray                # (N, 3) zero-latency filter poses at t_ns
+    output: np.ndarray               # (N, 3) what planning receives (schedule + latency)
+    landmarks: np.ndarray            # (n, 2)
+    landmark_cov: np.ndarray         # (n, 2, 2)
+    landmark_classes: list[str]
+    associations: list[dict]         # per observation: frame, obs, landmark, created, true_id
+    frame_ms: list[float]            # measurement update wall time per processed frame
+    assoc_ms: list[float]
+    landmarks_over_time: list[tuple[int, int]]   # (t_ns, n landmarks)
+    map_over_time: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    skipped_frames: int = 0
+    fallbacks: int = 0
+    runtime_s: float = 0.0
+    pose_cov: np.ndarray | None = None   # (N, 3, 3) zero-latency covariance
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Increment from pose a to pose b in a's frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy,
+                     (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi])
+
+
+def compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """a (+) d."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1],
+                     (a[2] + d[2] + math.pi) % (2 * math.pi) - math.pi])
+
+
+def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
+            cfg: EKFConfig, latency_ms: float = 0.0, schedule: str = 'parallel',
+            keep_cov: bool = False, map_every: int = 0) -> SlamRun:
+    """Run the EKF; odometry given as dead-reckoned poses whose increments drive it."""
+    start = time.perf_counter()
+    ekf = EKFSlam(tuple(pose0), cfg)
+    lat = int(latency_ms * 1e6)
+    n = len(odo_t)
+    poses = np.zeros((n, 3))
+    covs = np.zeros((n, 3, 3)) if keep_cov else None
+    fi = 0
+    busy_until = -1
+    updates = []          # (t_capture, pre pose, post pose)
+    assocs: list[dict] = []
+    frame_ms, assoc_ms, lm_time, map_time = [], [], [], []
+    skipped = 0
+    for k in range(n):
+        if k > 0:
+            ekf.predict(relative(odo_pose[k - 1], odo_pose[k]))
+        while fi < len(frames) and frames[fi].t_ns <= odo_t[k]:
+            f = frames[fi]
+            fi += 1
+            if f.t_ns < busy_until:
+                skipped += 1
+                continue
+            busy_until = f.t_ns + lat
+            pre = ekf.mu[:3].copy()
+            t0 = time.perf_counter()
+            st = ekf.update(f.z, f.cls)
+            frame_ms.append(1000 * (time.perf_counter() - t0))
+            assoc_ms.append(st.assoc_ms)
+            updates.append((f.t_ns, pre, ekf.mu[:3].copy()))
+            created = set(st.new_landmarks)
+            for o in range(len(f.z)):
+                assocs.append({'t_ns': f.t_ns, 'obs': o, 'landmark': int(st.assignment[o]),
+                               'created': int(st.assignment[o]) in created,
+                               'true_id': int(f.true_id[o]), 'cls': str(f.cls[o])})
+            lm_time.append((f.t_ns, ekf.n))
+            if map_every and len(updates) % map_every == 0:
+                map_time.append((f.t_ns, ekf.landmarks.copy()))
+        poses[k] = ekf.mu[:3]
+        if covs is not None:
+            covs[k] = ekf.P[:3, :3]
+    n_lm = ekf.n
+    cov = np.stack([ekf.P[3 + 2 * i:5 + 2 * i, 3 + 2 * i:5 + 2 * i] for i in range(n_lm)]) \
+        if n_lm else np.zeros((0, 2, 2))
+    out = delayed_output(odo_t, poses, updates, lat, schedule)
+    return SlamRun(odo_t, poses, out, ekf.landmarks.copy(), cov, ekf.landmark_classes(), assocs,
+                   frame_ms, assoc_ms, lm_time, map_time, skipped, ekf.fallbacks,
+                   time.perf_counter() - start, covs)
+
+
+def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: int,
+                   schedule: str) -> np.ndarray:
+    """What planning receives at each odometry time, given the update latency."""
+    out = poses.copy()
+    if latency_ns <= 0:
+        return out
+    for t_c, pre, post in updates:
+        win = np.nonzero((t >= t_c) & (t < t_c + latency_ns))[0]
+        if not len(win):
+            continue
+        if schedule == 'serial':
+            # nothing is published while the update runs: the pose at capture time repeats
+            out[win] = out[win[0] - 1] if win[0] > 0 else pre
+        else:
+            # the old estimate carried by the odometry since capture: pose(t) is
+            # post (+) odo(t_c -> t), so the published one is pre (+) (post^-1 (+) pose(t))
+            for i in win:
+                out[i] = compose(pre, relative(post, poses[i]))
+    return out

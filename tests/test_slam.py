@@ -1,0 +1,208 @@
+"""SLAM: association against brute force, filter consistency, evo agreement, real kf-slam."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsai_tools.cli import main
+from fsai_tools.datasets.sim.track import load_track
+from fsai_tools.datasets.sim.vehicle import drive
+from fsai_tools.metrics import trajectory
+from fsai_tools.pipelines.slam import association as assoc
+from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
+from fsai_tools.pipelines.slam.mrpt import MrptError, kf_slam_path, run_kf_slam
+from fsai_tools.pipelines.slam.runner import Frame, compose, relative, run_ekf
+from scipy.stats import chi2
+
+
+def _scenario(seed: int, std_r: float, std_b_deg: float, odo_noise: bool = True,
+              max_range: float = 15.0):
+    """A lap of small_track: true poses at 100 Hz, white-noise odometry, 10 Hz cone frames."""
+    rng = np.random.default_rng(seed)
+    tr = load_track('small_track')
+    traj = drive(tr, 20.0, 1, 0)
+    t = traj.t_ns[::2]
+    true = traj.pose_at(t)
+    cfg = EKFConfig(std_range=std_r, std_bearing_deg=std_b_deg, max_range=max_range)
+    ekf = EKFSlam((0, 0, 0), cfg)
+    odo = [true[0]]
+    for k in range(1, len(t)):
+        d = relative(true[k - 1], true[k])
+        if odo_noise:
+            d = d + rng.multivariate_normal(np.zeros(3), ekf.odometry_cov(d))
+        odo.append(compose(odo[-1], d))
+    odo = np.array(odo)
+    cones = tr.cones[['x', 'y']].to_numpy()
+    frames = []
+    for k in range(0, len(t), 10):
+        x, y, yaw = true[k]
+        d = cones - [x, y]
+        r = np.hypot(d[:, 0], d[:, 1])
+        b = (np.arctan2(d[:, 1], d[:, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi
+        vis = (r < max_range) & (np.abs(b) < 1.2)
+        z = np.stack([r[vis] + rng.normal(0, std_r, vis.sum()),
+                      b[vis] + rng.normal(0, math.radians(std_b_deg), vis.sum())], axis=1)
+        frames.append(Frame(int(t[k]), z, tr.cones['cls'].to_numpy()[vis], np.nonzero(vis)[0]))
+    return t, true, odo, frames, cfg, tr
+
+
+def _random_case(rng, k: int, n: int):
+    """k observations against n landmarks of a small EKF state."""
+    ekf = EKFSlam((0, 0, 0), EKFConfig(std_range=0.3, std_bearing_deg=3))
+    for _ in range(n):
+        z = np.array([rng.uniform(3, 10), rng.uniform(-0.8, 0.8)])
+        ekf._add_landmark(z, np.eye(5)[0])
+    ekf.P[:3, :3] += np.diag([0.05, 0.05, 0.002])
+    zs = []
+    for j in rng.permutation(n)[:k]:
+        d = ekf.landmarks[j] - ekf.mu[:2]
+        zs.append([np.hypot(*d) + rng.normal(0, 0.3), math.atan2(d[1], d[0]) + rng.normal(0, 0.05)])
+    nu, d2, joint_S, near = ekf._candidates(np.array(zs))
+    return nu, d2, joint_S
+
+
+def test_jcbb_equals_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        k, n = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+        nu, d2, joint_S = _random_case(rng, min(k, n), n)
+        res = assoc.jcbb(nu, d2, joint_S)
+        bf, bf_d2 = assoc.brute_force(nu, d2, joint_S)
+        assert not res.fell_back
+        assert (res.assignment >= 0).sum() == (bf >= 0).sum()
+        assert res.joint_d2 == pytest.approx(bf_d2, abs=1e-9)
+        assert np.array_equal(res.assignment, bf)
+
+
+def test_jcbb_bound_falls_back_and_counts() -> None:
+    rng = np.random.default_rng(1)
+    nu, d2, joint_S = _random_case(rng, 4, 4)
+    res = assoc.jcbb(nu, d2, joint_S, max_nodes=2)
+    assert res.fell_back
+    assert np.array_equal(res.assignment, assoc.nn_mahalanobis(d2))
+
+
+def test_nn_is_one_to_one_within_the_gate() -> None:
+    obs = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0]])
+    lms = np.array([[0.05, 0.0], [3.0, 3.0]])
+    a = assoc.nn_euclidean(obs, lms, gate_m=1.0)
+    assert sorted(a.tolist()) == [-1, -1, 0]
+
+
+def test_ekf_nees_inside_95_percent_bounds() -> None:
+    t, true, odo, frames, cfg, _ = _scenario(0, 0.1, 1.0)
+    run = run_ekf(t, odo, frames, true[0], cfg, keep_cov=True)
+    err = run.poses - true
+    err[:, 2] = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    n = trajectory.nees(err[1:], run.pose_cov[1:])
+    lo, hi = chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)
+    inside = np.mean((n >= lo) & (n <= hi))
+    assert inside >= 0.90, inside
+
+
+def test_latency_schedules() -> None:
+    t, true, odo, frames, cfg, _ = _scenario(1, 0.1, 1.0)
+    zero = run_ekf(t, odo, frames, true[0], cfg)
+    par = run_ekf(t, odo, frames, true[0], cfg, latency_ms=60, schedule='parallel')
+    ser = run_ekf(t, odo, frames, true[0], cfg, latency_ms=60, schedule='serial')
+    e = {k: np.hypot(*(r.output[:, :2] - true[:, :2]).T).mean()
+         for k, r in (('zero', zero), ('par', par), ('ser', ser))}
+    assert np.allclose(zero.poses, par.poses)       # the filter itself is the same
+    assert e['zero'] <= e['par'] < e['ser']         # serial publishes stale poses
+    slow = run_ekf(t, odo, frames, true[0], cfg, latency_ms=150)
+    assert slow.skipped_frames > 0
+
+
+def test_eval_slam_agrees_with_evo_and_jcbb_beats_nn(sim_dataset: Path, tmp_path: Path) -> None:
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    out = tmp_path / 'slam'
+    assert main(['eval-slam', str(sim_dataset), '--out', str(out), '--variants',
+                 'ekf-nn,ekf-jcbb,recorded', '--range-noise', '0.3', '--bearing-noise', '2']) == 0
+    rows = {r['variant']: r for r in json.loads((out / 'slam.json').read_text())}
+    fields = {'variant', 'ate_rmse_m', 'ate_rmse_aligned_m', 'rpe_rmse_m', 'map_rmse_m',
+              'n_landmarks', 'n_true_cones', 'n_missed', 'n_duplicates', 'colour_accuracy',
+              'assoc_precision', 'assoc_recall', 'runtime_s', 'realtime_factor'}
+    for r in rows.values():
+        assert fields <= set(r)
+    ref = file_interface.read_tum_trajectory_file(str(out / 'truth.tum'))
+    est = file_interface.read_tum_trajectory_file(str(out / 'ekf-jcbb.tum'))
+    ref, est = sync.associate_trajectories(ref, est)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    assert rows['ekf-jcbb']['ate_rmse_m'] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), abs=1e-6)
+    est_a = file_interface.read_tum_trajectory_file(str(out / 'ekf-jcbb.tum'))
+    ref_a = file_interface.read_tum_trajectory_file(str(out / 'truth.tum'))
+    ref_a, est_a = sync.associate_trajectories(ref_a, est_a)
+    est_a.align(ref_a)
+    ape_a = metrics.APE(metrics.PoseRelation.translation_part)
+    ape_a.process_data((ref_a, est_a))
+    assert rows['ekf-jcbb']['ate_rmse_aligned_m'] == pytest.approx(
+        ape_a.get_statistic(metrics.StatisticsType.rmse), abs=1e-5)
+    rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.meters,
+                      pairs_from_reference=True)
+    rpe.process_data((ref, est))
+    assert rows['ekf-jcbb']['rpe_rmse_m'] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), abs=1e-6)
+    assert rows['ekf-jcbb']['assoc_precision'] >= rows['ekf-nn']['assoc_precision'] + 0.05
+    assert rows['ekf-jcbb']['ate_rmse_m'] < 0.5
+    j = rows['ekf-jcbb']
+    assert abs(j['n_landmarks'] - j['n_observed_cones']) <= 0.2 * j['n_observed_cones']
+    assert j['n_missed_observed'] <= 0.1 * j['n_observed_cones']
+    assert 'recorded' in rows and rows['recorded']['ate_rmse_m'] < 1.0
+    for name in ('slam.md', 'trajectories.png', 'error_over_time.png', 'map_error_vs_cones.png',
+                 'ekf-jcbb_map.csv'):
+        assert (out / name).is_file(), name
+
+
+@pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
+@pytest.mark.parametrize('method', ['nn', 'jcbb'])
+def test_real_kf_slam_tracks_and_maps(method: str, tmp_path: Path) -> None:
+    t, true, odo, frames, cfg, tr = _scenario(2, 0.02, 0.2, odo_noise=False, max_range=12.0)
+    frames = frames[:120]
+    f_t = np.array([f.t_ns for f in frames])
+    f_true = true[np.searchsorted(t, f_t)]
+    res = run_kf_slam(frames, f_true, method, 0.05, 0.3, 12.0, workdir=tmp_path / 'work',
+                      timeout_s=200)
+    poses = np.array([compose(f_true[0], p) for p in res.poses])
+    ate = np.sqrt(np.mean(np.sum((poses[:, :2] - f_true[:len(poses), :2]) ** 2, axis=1)))
+    assert ate < 0.15, ate
+    lms = np.array([compose(f_true[0], np.array([x, y, 0.0]))[:2] for x, y in res.landmarks])
+    seen = np.unique(np.concatenate([f.true_id for f in frames]))
+    assert abs(len(lms) - len(seen)) <= 0.1 * len(seen) + 1
+    from fsai_tools.metrics.mapping import map_scores
+    ms = map_scores(lms, res.landmark_classes, tr.cones[['x', 'y']].to_numpy()[seen],
+                    list(tr.cones['cls'].to_numpy()[seen]))
+    assert ms['map_rmse_m'] < 0.2 and ms['colour_accuracy'] == 1.0
+
+
+@pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
+def test_kf_slam_that_finds_nothing_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(MrptError, match='no pose'):
+        run_kf_slam([], np.zeros((0, 3)), 'nn', 0.1, 1.0, 20.0, workdir=tmp_path)
+
+
+def test_bad_input(sim_dataset: Path, tmp_path: Path) -> None:
+    import shutil
+
+    import pandas as pd
+
+    bad = tmp_path / 'gap'
+    shutil.copytree(sim_dataset, bad)
+    odo = pd.read_parquet(bad / 'odometry.parquet')
+    keep = ~((odo['source'] == 'odom') & (odo['t_ns'] > odo['t_ns'].min() + 2_000_000_000)
+             & (odo['t_ns'] < odo['t_ns'].min() + 4_000_000_000))
+    odo[keep].to_parquet(bad / 'odometry.parquet', index=False)
+    assert main(['eval-slam', str(bad), '--out', str(tmp_path / 'x'), '--variants', 'ekf-nn']) == 1
+    assert not (tmp_path / 'x').exists()
+    # NaN ranges are dropped and counted, not fused
+    ekf = EKFSlam((0, 0, 0))
+    st = ekf.update(np.array([[np.nan, 0.1], [5.0, 0.0]]), np.array(['blue', 'blue']))
+    assert st.assignment[0] == -1 and np.isfinite(ekf.mu).all()
+    assert main(['eval-slam', str(sim_dataset), '--out', str(tmp_path / 'y'), '--variants',
+                 'ekf-warp']) == 2
