@@ -90,8 +90,15 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield ''
     yield from md.split('\n## Average error')[0].rstrip().splitlines()
     yield from _checks_lines(depth)
+    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+    from fsai_tools.report import slam_markdown
+
+    slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
+    yield ''
+    yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
-               'evaluations': ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth']}
+               'evaluations': ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth',
+                               'eval-slam']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():
@@ -101,6 +108,6 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from table
     yield ''
-    yield ('Detection (YOLOv5), keypoints (RekTNet), SLAM and calib-check are not built yet: '
-           'the demo runs what exists (simulate, ingest, show, export, fit-curve, eval-depth).')
+    yield ('Detection (YOLOv5), keypoints (RekTNet) and calib-check are not built yet: the demo '
+           'runs what exists (simulate, ingest, show, export, fit-curve, eval-depth, eval-slam).')
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'

@@ -63,17 +63,20 @@ def _random_case(rng, k: int, n: int):
         d = ekf.landmarks[j] - ekf.mu[:2]
         zs.append([np.hypot(*d) + rng.normal(0, 0.3), math.atan2(d[1], d[0]) + rng.normal(0, 0.05)])
     nu, d2, joint_S, near = ekf._candidates(np.array(zs))
-    return nu, d2, joint_S
+    return nu, d2, joint_S, ekf._block, ekf.R
 
 
 def test_jcbb_equals_brute_force() -> None:
     rng = np.random.default_rng(3)
     for _ in range(40):
         k, n = int(rng.integers(1, 5)), int(rng.integers(1, 5))
-        nu, d2, joint_S = _random_case(rng, min(k, n), n)
+        nu, d2, joint_S, block, R = _random_case(rng, min(k, n), n)
         res = assoc.jcbb(nu, d2, joint_S)
+        fast = assoc.jcbb(nu, d2, joint_S, block=block, R=R)   # incremental Cholesky path
         bf, bf_d2 = assoc.brute_force(nu, d2, joint_S)
         assert not res.fell_back
+        assert np.array_equal(fast.assignment, res.assignment)
+        assert fast.joint_d2 == pytest.approx(res.joint_d2, rel=1e-9, abs=1e-12)
         assert (res.assignment >= 0).sum() == (bf >= 0).sum()
         assert res.joint_d2 == pytest.approx(bf_d2, abs=1e-9)
         assert np.array_equal(res.assignment, bf)
@@ -81,7 +84,7 @@ def test_jcbb_equals_brute_force() -> None:
 
 def test_jcbb_bound_falls_back_and_counts() -> None:
     rng = np.random.default_rng(1)
-    nu, d2, joint_S = _random_case(rng, 4, 4)
+    nu, d2, joint_S, _, _ = _random_case(rng, 4, 4)
     res = assoc.jcbb(nu, d2, joint_S, max_nodes=2)
     assert res.fell_back
     assert np.array_equal(res.assignment, assoc.nn_mahalanobis(d2))

@@ -13,7 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from functools import lru_cache
+
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.stats import chi2
 
 IC_QUANTILE = 0.99
@@ -34,9 +37,15 @@ class Candidates:
     joint_S: object       # callable(list[(i, j)]) -> (2m, 2m)
 
 
+@lru_cache(maxsize=256)
+def chi2_threshold(quantile: float, dof: int) -> float:
+    """chi-square quantile (cached: association asks for the same ones every frame)."""
+    return float(chi2.ppf(quantile, dof))
+
+
 def gate_ic(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
     """Individually compatible pairs."""
-    return d2 < chi2.ppf(quantile, 2)
+    return d2 < chi2_threshold(quantile, 2)
 
 
 def nn_euclidean(obs_xy: np.ndarray, lm_xy: np.ndarray, gate_m: float = 1.0) -> np.ndarray:
@@ -106,21 +115,72 @@ def visit_order(ok: np.ndarray) -> list[int]:
     return sorted(range(ok.shape[0]), key=lambda i: (int(ok[i].sum()), i))
 
 
+def _chol2(c: np.ndarray) -> np.ndarray | None:
+    """Cholesky factor of a 2x2 symmetric matrix, None when not positive definite."""
+    a = c[0, 0]
+    if a <= 0:
+        return None
+    l00 = np.sqrt(a)
+    l10 = c[1, 0] / l00
+    d = c[1, 1] - l10 * l10
+    if d <= 0:
+        return None
+    return np.array([[l00, 0.0], [l10, np.sqrt(d)]])
+
+
+def _lsolve2(lc: np.ndarray, x: np.ndarray) -> np.ndarray:
+    w0 = x[0] / lc[0, 0]
+    return np.array([w0, (x[1] - lc[1, 0] * w0) / lc[1, 1]])
+
+
+def _extend(state: tuple, new: tuple[int, int], nu: np.ndarray, block, R: np.ndarray,
+            pairs: list[tuple[int, int]]) -> tuple | None:
+    """Grow the Cholesky factor of S_H by one pairing; (L, v, d2) or None if not positive."""
+    L, v, d2_h = state
+    i, j = new
+    c = block(j, j) + R
+    if L is None:
+        lc = _chol2(c)
+        if lc is None:
+            return None
+        w = _lsolve2(lc, nu[i, j])
+        return lc, w, float(w @ w)
+    b = np.concatenate([block(jt, j) for _, jt in pairs])          # (2m, 2)
+    y = solve_triangular(L, b, lower=True, check_finite=False)
+    lc = _chol2(c - y.T @ y)
+    if lc is None:
+        return None
+    w = _lsolve2(lc, nu[i, j] - y.T @ v)
+    m2 = L.shape[0]
+    Ln = np.zeros((m2 + 2, m2 + 2))
+    Ln[:m2, :m2] = L
+    Ln[m2:, :m2] = y.T
+    Ln[m2:, m2:] = lc
+    return Ln, np.concatenate([v, w]), d2_h + float(w @ w)
+
+
 def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
-         ic_quantile: float = IC_QUANTILE, joint_quantile: float = JOINT_QUANTILE) -> JCBBResult:
-    """Joint compatibility branch and bound: most pairings, ties by smallest joint distance."""
+         ic_quantile: float = IC_QUANTILE, joint_quantile: float = JOINT_QUANTILE,
+         block=None, R: np.ndarray | None = None) -> JCBBResult:
+    """Joint compatibility branch and bound: most pairings, ties by smallest joint distance.
+
+    With ``block(a, b)`` (H_a P H_b^T of two candidate landmarks) and ``R``, the joint
+    distance of each hypothesis is grown from its parent's Cholesky factor in O(m^2);
+    otherwise it is recomputed from ``joint_S`` (the reference path the tests compare).
+    """
     k, n = d2.shape
     if k == 0 or n == 0:
         return JCBBResult(np.full(k, -1), 0.0, 0, False)
     ok = gate_ic(d2, ic_quantile)
     order = visit_order(ok)
     cands = {i: sorted(np.nonzero(ok[i])[0], key=lambda j: d2[i, j]) for i in order}
-    thresholds = {m: chi2.ppf(joint_quantile, 2 * m) for m in range(1, k + 1)}
+    thresholds = {m: chi2_threshold(joint_quantile, 2 * m) for m in range(1, k + 1)}
     best: dict = {'pairs': [], 'd2': float('inf'), 'count': 0}
     nodes = 0
     exhausted = False
 
-    def recurse(pos: int, hyp: list[tuple[int, int]], used: set[int], hyp_d2: float) -> None:
+    def recurse(pos: int, hyp: list[tuple[int, int]], used: set[int], hyp_d2: float,
+                state: tuple = (None, None, 0.0)) -> None:
         nonlocal nodes, exhausted
         if exhausted:
             return
@@ -142,13 +202,19 @@ def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
             if j in used:
                 continue
             trial = hyp + [(i, j)]
-            jd = joint_d2(nu, joint_S, trial)
+            if block is not None:
+                grown = _extend(state, (i, j), nu, block, R, hyp)
+                if grown is None:
+                    continue
+                jd = grown[2]
+            else:
+                grown, jd = state, joint_d2(nu, joint_S, trial)
             if jd < thresholds[len(trial)]:
                 used.add(j)
-                recurse(pos + 1, trial, used, jd)
+                recurse(pos + 1, trial, used, jd, grown)
                 used.discard(j)
         # the observation as new (or spurious)
-        recurse(pos + 1, hyp, used, hyp_d2)
+        recurse(pos + 1, hyp, used, hyp_d2, state)
 
     recurse(0, [], set(), 0.0)
     if exhausted:

@@ -166,17 +166,37 @@ class EKFSlam:
         Sinv = np.linalg.inv(S)
         d2 = np.einsum('knj,njl,knl->kn', nu, Sinv, nu)
 
+        R = self.R
+        # H P H^T for every candidate landmark pair at once: block(a, b) is then a slice
+        cand = np.nonzero(assoc.gate_ic(d2).any(axis=0))[0] if self.cfg.association == 'jcbb' \
+            else np.zeros(0, int)
+        pos = {int(a): t for t, a in enumerate(cand)}
+        if len(cand):
+            c = len(cand)
+            cols = np.concatenate([[0, 1, 2], np.stack([li[cand], li[cand] + 1], 1).ravel()])
+            H = np.zeros((2 * c, 3 + 2 * c))
+            for t, a in enumerate(cand):
+                H[2 * t:2 * t + 2, :3] = Hr[a]
+                H[2 * t:2 * t + 2, 3 + 2 * t:5 + 2 * t] = Hl[a]
+            S_all = H @ P[np.ix_(cols, cols)] @ H.T
+        else:
+            S_all = np.zeros((0, 0))
+
+        def block(a: int, b: int) -> np.ndarray:
+            """H_a P H_b^T of two candidate landmarks."""
+            ta, tb = 2 * pos[a], 2 * pos[b]
+            return S_all[ta:ta + 2, tb:tb + 2]
+
         def joint_S(hyp: list[tuple[int, int]]) -> np.ndarray:
             m = len(hyp)
-            H = np.zeros((2 * m, 3 + 2 * m))
-            cols = [0, 1, 2]
-            for t, (_, j) in enumerate(hyp):
-                H[2 * t:2 * t + 2, :3] = Hr[j]
-                H[2 * t:2 * t + 2, 3 + 2 * t:5 + 2 * t] = Hl[j]
-                cols += [li[j], li[j] + 1]
-            sub = P[np.ix_(cols, cols)]
-            return H @ sub @ H.T + np.kron(np.eye(m), self.R)
+            out = np.empty((2 * m, 2 * m))
+            for t, (_, a) in enumerate(hyp):
+                for u, (_, b) in enumerate(hyp):
+                    out[2 * t:2 * t + 2, 2 * u:2 * u + 2] = block(a, b)
+                out[2 * t:2 * t + 2, 2 * t:2 * t + 2] += R
+            return out
 
+        self._block = block
         return nu, d2, joint_S, near
 
     def update(self, z: np.ndarray, cls: np.ndarray) -> UpdateStats:
@@ -198,7 +218,8 @@ class EKFSlam:
             elif method == 'nn-maha':
                 a = assoc.nn_mahalanobis(d2)
             else:
-                res = assoc.jcbb(nu, d2, joint_S, self.cfg.jcbb_max_nodes)
+                res = assoc.jcbb(nu, d2, joint_S, self.cfg.jcbb_max_nodes, block=self._block,
+                                 R=self.R)
                 a, fell_back = res.assignment, res.fell_back
                 self.fallbacks += int(fell_back)
             a = np.where(a >= 0, near[np.maximum(a, 0)], -1)

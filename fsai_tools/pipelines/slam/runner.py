@@ -71,7 +71,21 @@ def compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
 def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
             cfg: EKFConfig, latency_ms: float = 0.0, schedule: str = 'parallel',
             keep_cov: bool = False, map_every: int = 0) -> SlamRun:
-    """Run the EKF; odometry given as dead-reckoned poses whose increments drive it."""
+    """Run the EKF; odometry given as dead-reckoned poses whose increments drive it.
+
+    BLAS runs single-threaded here: the filter's matrices are small, and threaded BLAS
+    spends more time waking threads than computing (2.4x slower on two cores).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _run_ekf(odo_t, odo_pose, frames, pose0, cfg, latency_ms, schedule, keep_cov,
+                        map_every)
+
+
+def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
+             cfg: EKFConfig, latency_ms: float, schedule: str, keep_cov: bool,
+             map_every: int) -> SlamRun:
     start = time.perf_counter()
     ekf = EKFSlam(tuple(pose0), cfg)
     lat = int(latency_ms * 1e6)
