@@ -323,6 +323,60 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
     click.echo(f'run written to {out}')
 
 
+@cli.command('calib-check')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--rig', 'rig_path', type=click.Path(path_type=Path), help='Rig to check (default: the dataset\'s rig.yaml).')
+@click.option('--curve', type=click.Path(path_type=Path), help='Stored curve.json to check for drift.')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the report as JSON.')
+@click.option('--write-rig', type=click.Path(path_type=Path), help='Save the corrected rig as YAML.')
+@click.option('--tol-rotation-deg', default=0.5, show_default=True)
+@click.option('--tol-translation-cm', default=2.0, show_default=True)
+@click.option('--tol-time-ms', default=10.0, show_default=True)
+@click.option('--tol-vertical-disparity-px', default=0.7, show_default=True)
+@click.option('--tol-stereo-scale-pct', default=2.0, show_default=True)
+@click.option('--tol-curve-drift-pct', default=2.0, show_default=True, help='Points of average error the stored curve may lose against a fresh fit.')
+@click.option('--min-cones', default=30, show_default=True, help='Cones seen by both sensors needed to judge.')
+def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_path: Path | None,
+                write_rig: Path | None, tol_rotation_deg: float, tol_translation_cm: float,
+                tol_time_ms: float, tol_vertical_disparity_px: float, tol_stereo_scale_pct: float,
+                tol_curve_drift_pct: float, min_cones: int) -> None:
+    """After a sensor remount: is the rig still calibrated, and what to fix.
+
+    \b
+    Checks LiDAR-to-camera (reprojection of LiDAR cone clusters against the image, with the
+    estimated extrinsic correction and camera height), the camera-LiDAR time offset, stereo
+    rectification and scale against the LiDAR, and a stored monocular curve's drift.
+    Exit 0 when every check passes, 1 when one fails, 3 when the data cannot tell.
+    \b
+    Example:
+      fsai calib-check data/after_remount --curve curve.json --write-rig fixed.yaml
+    """
+    from fsai_tools.evals.calib import Tolerances, run_calib_check
+    from fsai_tools.rig import rig_to_dict, save_rig
+
+    tol = Tolerances(rotation_deg=tol_rotation_deg, translation_cm=tol_translation_cm,
+                     time_offset_ms=tol_time_ms, vertical_disparity_px=tol_vertical_disparity_px,
+                     stereo_scale_pct=tol_stereo_scale_pct, curve_drift_pct=tol_curve_drift_pct,
+                     min_cones=min_cones)
+    res = run_calib_check(dataset, rig_path, curve, tol)
+    width = max(len(c['name']) for c in res['checks']) if res['checks'] else 10
+    for c in res['checks']:
+        click.echo(f'{c["status"].upper():12s} {c["name"]:{width}s}  {c["value"]}  '
+                   f'(tolerance {c["tolerance"]})')
+        if c['detail'].get('why'):
+            click.echo(f'{"":12s} {"":{width}s}  {c["detail"]["why"]}')
+    click.echo(f'overall: {res["overall"]}')
+    rig = res.pop('corrected_rig')
+    if write_rig is not None:
+        if rig is None:
+            raise FsaiError('--write-rig: no correction could be estimated from this data')
+        save_rig(rig, write_rig)
+        click.echo(f'corrected rig written to {write_rig}')
+    _write_json(json_path, {**res, 'corrected_rig': rig_to_dict(rig) if rig else None})
+    if res['overall'] != 'pass':
+        raise SystemExit(1 if res['overall'] == 'fail' else 3)
+
+
 @cli.command()
 @click.argument('run_a', type=click.Path(path_type=Path))
 @click.argument('run_b', type=click.Path(path_type=Path))
@@ -368,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     except click.ClickException as err:
         err.show()
         return 2
+    except SystemExit as err:
+        return int(err.code or 0)
     except KeyboardInterrupt:
         click.echo('interrupted', err=True)
         return 130
