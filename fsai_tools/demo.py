@@ -96,9 +96,19 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
     yield ''
     yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
+    from fsai_tools.evals.calib import run_calib_check
+
+    cal = run_calib_check(data, curve_path=tmp / 'curve.json')
+    cal.pop('corrected_rig')
+    (tmp / 'calib.json').write_text(json.dumps(cal, indent=2, default=float))
+    yield ''
+    yield 'calib-check (the rig the run was recorded with):'
+    for c in cal['checks']:
+        yield f'  {c["status"].upper():12s} {c["name"]:13s} {c["value"]}'
+    yield f'  overall: {cal["overall"]}'
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
                'evaluations': ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth',
-                               'eval-slam']}
+                               'eval-slam', 'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():
@@ -108,6 +118,7 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from table
     yield ''
-    yield ('Detection (YOLOv5), keypoints (RekTNet) and calib-check are not built yet: the demo '
-           'runs what exists (simulate, ingest, show, export, fit-curve, eval-depth, eval-slam).')
+    yield ('Detection (YOLOv5) and keypoints (RekTNet) are not built yet: the demo runs what '
+           'exists (simulate, ingest, show, export, fit-curve, eval-depth, eval-slam, '
+           'calib-check); Table 1 uses ground-truth boxes and keypoints with pixel noise.')
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'

@@ -165,3 +165,71 @@ def test_streaming_sync_memory_is_bounded() -> None:
         peak = max(peak, len(sync.pending) + sum(len(q) for q in sync.recent.values()))
     released += sum(1 for _ in sync.release(None))
     assert released == 3000 and peak < 40
+
+
+def test_gnss_ins_truth_and_a_latitude_longitude_map(tmp_path: Path) -> None:
+    """NavSatFix + Imu become the true pose in a local ENU frame; a lat/lon map joins them."""
+    import math as m
+
+    from bagfactory import Msgs
+
+    from fsai_tools.geometry import geodetic_to_enu
+
+    g = Msgs(False)
+    T = g.T
+    msgs = [x for x in messages(False, with_truth=False)]
+    lat0, lon0 = 52.0, 5.0
+    t0 = msgs[0][2]
+    for k in range(110):
+        t = t0 + k * 10_000_000
+        x_east = 0.05 * k                       # driving east
+        lat = lat0
+        lon = lon0 + x_east / (111320.0 * m.cos(m.radians(lat0)))
+        st = T['sensor_msgs/msg/NavSatStatus'](status=0, service=1)
+        fix = T['sensor_msgs/msg/NavSatFix'](header=g.header(t, 'gnss'), status=st, latitude=lat,
+                                             longitude=lon, altitude=10.0,
+                                             position_covariance=np.zeros(9),
+                                             position_covariance_type=0)
+        q = T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0)   # yaw 0 = east (ENU)
+        v3 = T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.0)
+        imu = T['sensor_msgs/msg/Imu'](header=g.header(t, 'imu'), orientation=q,
+                                       orientation_covariance=np.zeros(9), angular_velocity=v3,
+                                       angular_velocity_covariance=np.zeros(9),
+                                       linear_acceleration=v3,
+                                       linear_acceleration_covariance=np.zeros(9))
+        msgs += [('/gnss/fix', 'sensor_msgs/msg/NavSatFix', t, fix),
+                 ('/ins/imu', 'sensor_msgs/msg/Imu', t, imu)]
+    msgs.sort(key=lambda x: x[2])
+    bag = write_bag(tmp_path / 'b', 'mcap', msgs)
+    # a surveyed cone 6 m east and 2 m north of the first fix
+    d_lat = 2.0 / 111320.0
+    d_lon = 6.0 / (111320.0 * m.cos(m.radians(lat0)))
+    (tmp_path / 'survey.csv').write_text(f'tag,latitude,longitude\nblue,{lat0 + d_lat},{lon0 + d_lon}\n')
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag), '--out', str(out), '--map', str(tmp_path / 'survey.csv'),
+                 '--quiet']) == 0
+    ds = Dataset(out)
+    f0 = ds.frames.iloc[0]
+    assert f0['true_x'] == pytest.approx(0.1, abs=0.02) and abs(f0['true_y']) < 0.02
+    lab = ds.labels[ds.labels['frame'] == 0]
+    assert len(lab) == 1
+    assert lab['pos_x'].iloc[0] == pytest.approx(6.0 - 0.1, abs=0.05)
+    assert lab['pos_y'].iloc[0] == pytest.approx(2.0, abs=0.05)
+    e = geodetic_to_enu(np.array([lat0 + d_lat]), np.array([lon0 + d_lon]), np.array([10.0]),
+                        (lat0, lon0, 10.0))
+    assert e[0, 0] == pytest.approx(6.0, abs=0.05)  # the test builds lat/lon with 111.32 km/deg
+
+
+def test_static_test_csv(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / 'static_bag', 'mcap', messages(False, with_truth=False))
+    (tmp_path / 'static.csv').write_text('class,range_m,bearing_deg\nblue,5.0,10\nyellow,8.0,-5\n')
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag), '--out', str(out), '--static',
+                 str(tmp_path / 'static.csv'), '--quiet']) == 0
+    lab = Dataset(out).labels
+    first = lab[lab['frame'] == 0].sort_values('cone_id')
+    assert list(first['cls']) == ['blue', 'yellow']
+    assert first['pos_x'].iloc[0] == pytest.approx(5.0 * np.cos(np.radians(10)))
+    (tmp_path / 'bad.csv').write_text('class,distance\nblue,5\n')
+    assert main(['ingest', str(bag), '--out', str(tmp_path / 'x'), '--static',
+                 str(tmp_path / 'bad.csv'), '--quiet']) == 1
