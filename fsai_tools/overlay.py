@@ -10,7 +10,7 @@ import numpy as np
 
 from fsai_tools.cones import BODY_BGR
 from fsai_tools.datasets.dataset import Dataset
-from fsai_tools.geometry import invert_T, project, transform_points
+from fsai_tools.geometry import project, transform_points
 
 
 def range_colour(r: np.ndarray, max_range: float = 30.0) -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 from fsai_tools.datasets.decode import CLOUD_DTYPE
 from fsai_tools.datasets.msgtypes import typestore
 from fsai_tools.geometry import matrix_to_quat
-from fsai_tools.rig import Camera, Rig, default_rig, mount_pose
+from fsai_tools.rig import Camera, Rig, default_rig
 
 W, H = 320, 180
 

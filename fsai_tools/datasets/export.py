@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -15,6 +14,7 @@ import yaml
 from fsai_tools.cones import CLASS_ID, CLASSES, FSOCO_NAMES, KEYPOINT_NAMES
 from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
 from fsai_tools.errors import FsaiError
+from fsai_tools.outputs import write_atomic
 
 FORMATS = ('yolo', 'coco', 'fsoco', 'tum')
 
@@ -41,24 +41,6 @@ def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]
         name = f'{frame:06d}.png'
         cv2.imwrite(str(dest_dir / name), img)
     return name, int(img.shape[1]), int(img.shape[0])
-
-
-def _atomic(out: Path, force: bool, build: Callable[[Path], None]) -> Path:
-    if out.exists() and not force:
-        msg = f'{out}: exists already; pass --force to replace it'
-        raise ExportError(msg)
-    tmp = out.parent / f'.{out.name}.tmp'
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
-        build(tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    return out
 
 
 def export_yolo(ds: Dataset, out: Path) -> None:
@@ -183,4 +165,4 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
     fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}[fmt]
-    return _atomic(Path(out), force, lambda tmp: fn(ds, tmp))
+    return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)

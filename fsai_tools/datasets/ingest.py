@@ -25,12 +25,9 @@ from fsai_tools.datasets.topics import TopicPlan, plan_topics
 from fsai_tools.datasets.truth import TruthBuilder
 from fsai_tools.errors import FsaiError, UsageError
 from fsai_tools.geometry import geodetic_to_enu, interpolate_poses, yaw_of_quat
-from fsai_tools.rig import (Camera, Lidar, Rig, RigError, baseline_from_info, camera_from_info,
+from fsai_tools.rig import (Lidar, Rig, RigError, baseline_from_info, camera_from_info,
                             default_rig, load_rig)
 from fsai_tools.geometry import make_T
-
-ROLES = ('left', 'right', 'lidar', 'odom', 'truth_pose')
-
 
 @dataclass
 class IngestOptions:

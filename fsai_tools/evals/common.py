@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import pandas as pd
 
 from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import interpolate_poses
+from fsai_tools.outputs import write_atomic as _write_atomic
 
 
 class EvalError(FsaiError):
@@ -41,20 +41,5 @@ def odometry_interpolator(odometry: pd.DataFrame, source: str = 'odom') -> Calla
 
 
 def write_atomic(out: Path, force: bool, build: Callable[[Path], None]) -> Path:
-    """Build a run folder in a temporary sibling, then rename; refuse to overwrite."""
-    out = Path(out)
-    if out.exists() and not force:
-        msg = f'{out}: exists already; pass --force to replace it'
-        raise EvalError(msg)
-    tmp = out.parent / f'.{out.name}.tmp'
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
-        build(tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    return out
+    """A run folder written atomically (see :func:`fsai_tools.outputs.write_atomic`)."""
+    return _write_atomic(out, force, build, EvalError)

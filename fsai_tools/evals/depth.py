@@ -22,7 +22,6 @@ from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relati
 from fsai_tools.pipelines.depth import PAPER_NAMES, TIERS, build_tiers
 from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput
 from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
-from fsai_tools.pipelines.depth.judge import judge_bad
 from fsai_tools.metrics.matching import match_detections
 
 BAD_OCCLUSION = 0.1

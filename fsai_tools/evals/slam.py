@@ -20,7 +20,7 @@ from fsai_tools.metrics import mapping, trajectory
 from fsai_tools.pipelines.slam import VARIANTS
 from fsai_tools.pipelines.slam.ekf import EKFConfig
 from fsai_tools.pipelines.slam.mrpt import MrptError, kf_slam_path, install_hint, run_kf_slam
-from fsai_tools.pipelines.slam.runner import Frame, compose, relative, run_ekf
+from fsai_tools.pipelines.slam.runner import Frame, compose, run_ekf
 
 
 @dataclass

@@ -216,21 +216,19 @@ def random_track(seed: int, width: float = 3.5, spacing: float = 4.5) -> Track:
         raise TrackError(msg)
     tangent = d1 / np.hypot(*d1.T)[:, None]
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)   # to the left
-    s = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
     rows = []
     for side, cls in ((1.0, 'blue'), (-1.0, 'yellow')):
         edge = path + side * width / 2 * normal
         es = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(edge, axis=0).T))])
         total = es[-1] + float(np.hypot(*(edge[0] - edge[-1])))
         # tighter spacing where the edge curves
-        pos, k = 0.0, 0
+        pos = 0.0
         while pos < total - 1.0:
             i = int(np.searchsorted(es, pos))
             i = min(i, len(edge) - 1)
             rows.append((cls, *edge[i]))
             gap = spacing if curv[i] < 1 / 12 else max(2.5, spacing * 0.6)
             pos += min(gap, 5.0)
-            k += 1
     start = (float(path[0, 0]), float(path[0, 1]), math.atan2(*tangent[0][::-1]))
     for side in (1.0, -1.0):
         p = path[0] + side * (width / 2 + 0.3) * normal[0] - 0.5 * tangent[0]

@@ -107,7 +107,6 @@ def drive(track: Track, duration: float | None, laps: int, seed: int,
     rows = []
     ox, oy, oyaw = x, y, yaw
     t = 0.0
-    prev_yaw = yaw
     while t <= limit + 1e-9:
         # progress along the path: nearest point ahead of the last one
         win = (idx + np.arange(0, 40)) % n if track.closed else np.arange(idx, min(idx + 40, n))
@@ -136,9 +135,7 @@ def drive(track: Track, duration: float | None, laps: int, seed: int,
         ox += v_meas * math.cos(oyaw) * dt
         oy += v_meas * math.sin(oyaw) * dt
         oyaw = float(wrap_angle(oyaw + wz_meas * dt))
-        prev_yaw = yaw
         t += dt
-    del prev_yaw
     a = np.array(rows)
     t_ns = t0_ns + np.round(a[:, 0] * 1e9).astype(np.int64)
     return Trajectory(t_ns, a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], a[:, 7], a[:, 8],

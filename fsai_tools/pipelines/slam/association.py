@@ -55,17 +55,7 @@ def nn_euclidean(obs_xy: np.ndarray, lm_xy: np.ndarray, gate_m: float = 1.0) -> 
     if k == 0 or len(lm_xy) == 0:
         return out
     d = np.linalg.norm(obs_xy[:, None, :] - lm_xy[None, :, :], axis=2)
-    order = np.dstack(np.unravel_index(np.argsort(d, axis=None), d.shape))[0]
-    used_o, used_l = set(), set()
-    for i, j in order:
-        if d[i, j] > gate_m:
-            break
-        if i in used_o or j in used_l:
-            continue
-        out[i] = j
-        used_o.add(i)
-        used_l.add(j)
-    return out
+    return _greedy(d, d <= gate_m)
 
 
 def nn_mahalanobis(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
@@ -74,10 +64,14 @@ def nn_mahalanobis(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
     out = np.full(k, -1)
     if k == 0 or n == 0:
         return out
-    ok = gate_ic(d2, quantile)
-    pairs = sorted((d2[i, j], i, j) for i, j in zip(*np.nonzero(ok)))
+    return _greedy(d2, gate_ic(d2, quantile))
+
+
+def _greedy(cost: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """One-to-one assignment taking the cheapest allowed pair first; -1 = unassigned."""
+    out = np.full(cost.shape[0], -1)
     used_o, used_l = set(), set()
-    for _, i, j in pairs:
+    for _, i, j in sorted((cost[i, j], i, j) for i, j in zip(*np.nonzero(allowed))):
         if i in used_o or j in used_l:
             continue
         out[i] = j
