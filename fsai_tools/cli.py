@@ -323,6 +323,48 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
     click.echo(f'run written to {out}')
 
 
+@cli.command('eval-detect')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights (the model is not built yet).')
+@click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json and pr_curve.png.')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
+def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, out: Path | None,
+                json_path: Path | None) -> None:
+    """Detection mAP@0.5 and mAP@0.5:0.95 by COCO's definition (as pycocotools) and by
+    YOLOv5's, per class, per distance bin and for good against bad cones.
+
+    \b
+    Example:
+      fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
+    """
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.evals.detect import read_yolo_predictions, run_eval_detect, write_report
+
+    if weights is not None:
+        raise UsageError('--weights: the toolkit\'s YOLOv5 is not built yet; run your detector '
+                         'and pass its YOLO-format predictions with --pred')
+    if pred is None:
+        raise UsageError('give --pred DIR (YOLO prediction files)')
+    ds = Dataset(dataset)
+    img = ds.load_image(int(ds.frames['frame'].iloc[0]))
+    det = read_yolo_predictions(pred, ds, img.shape[1], img.shape[0])
+    res = run_eval_detect(dataset, det)
+    c, y = res['coco'], res['yolov5']
+    click.echo(f'{res["n_labels"]} labels, {res["n_detections"]} detections')
+    click.echo(f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}')
+    click.echo(f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}')
+    for k, v in c['per_class'].items():
+        click.echo(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
+                   f'recall@0.5 {v["recall50"]:.3f}')
+    for k, v in res.get('subsets', {}).items():
+        click.echo(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
+    if out is not None:
+        write_report(out, res)
+        click.echo(f'report written to {out}')
+    _write_json(json_path, {k: v for k, v in res.items() if k != 'pr_curve'})
+
+
 @cli.command('calib-check')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--rig', 'rig_path', type=click.Path(path_type=Path), help='Rig to check (default: the dataset\'s rig.yaml).')

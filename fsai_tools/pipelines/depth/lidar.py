@@ -103,7 +103,7 @@ def segment(xyz: np.ndarray, cfg: LidarConfig, motion=None) -> tuple[np.ndarray,
     ``motion(mask)`` deskews the points left after ground removal (the car moves in the
     ground plane, so the ground is found on the raw sweep and only the rest is moved).
     """
-    keep = np.hypot(xyz[:, 0], xyz[:, 1]) < cfg.max_range
+    keep = xyz[:, 0] * xyz[:, 0] + xyz[:, 1] * xyz[:, 1] < cfg.max_range * cfg.max_range
     xyz = xyz[keep]
     if len(xyz) < 10:
         return np.zeros((0, 3)), np.zeros(0, int)
@@ -123,13 +123,19 @@ def segment(xyz: np.ndarray, cfg: LidarConfig, motion=None) -> tuple[np.ndarray,
     rest, labels, h_rest = rest[ok], labels[ok], h_rest[ok]
     if not len(labels):
         return np.zeros((0, 3)), np.zeros(0, int)
+    # per-cluster extremes by sorting once (ufunc.at is slow)
+    order = np.argsort(labels, kind='stable')
+    lab_s = labels[order]
+    starts = np.concatenate([[0], np.nonzero(np.diff(lab_s))[0] + 1])
+    ids = lab_s[starts]
     n = labels.max() + 1
     hmax = np.full(n, -np.inf)
-    np.maximum.at(hmax, labels, h_rest)
+    hmax[ids] = np.maximum.reduceat(h_rest[order], starts)
+    xy = rest[order, :2]
     lo = np.full((n, 2), np.inf)
     hi = np.full((n, 2), -np.inf)
-    np.minimum.at(lo, labels, rest[:, :2])
-    np.maximum.at(hi, labels, rest[:, :2])
+    lo[ids] = np.minimum.reduceat(xy, starts, axis=0)
+    hi[ids] = np.maximum.reduceat(xy, starts, axis=0)
     width = np.hypot(*(hi - lo).T)
     good = (hmax <= cfg.max_cluster_height) & (width <= cfg.max_cluster_width)
     sel = good[labels]
@@ -212,16 +218,21 @@ class LidarTier:
         cl = clusters_for(frame, self.cfg)
         rig = frame.rig
         out = []
-        for row in frame.rows:
-            if isinstance(cl, str):
-                out.append(Estimate(row.box_id, reason=cl))
-                continue
-            box, why = check_box(row, rig.left.width, rig.left.height)
+        if isinstance(cl, str):
+            return [Estimate(row.box_id, reason=cl) for row in frame.rows]
+        boxes = [check_box(row, rig.left.width, rig.left.height) for row in frame.rows]
+        ok = np.array([b is not None for b, _ in boxes], bool)
+        bx = np.array([b if b is not None else np.zeros(4) for b, _ in boxes]).reshape(-1, 4)
+        u, v = cl.uv[:, 0], cl.uv[:, 1]
+        # every box against every cluster point at once
+        inside_all = ((u[None, :] >= bx[:, :1]) & (u[None, :] <= bx[:, 2:3])
+                      & (v[None, :] >= bx[:, 1:2]) & (v[None, :] <= bx[:, 3:4]) & ok[:, None])
+        for k, row in enumerate(frame.rows):
+            box, why = boxes[k]
             if box is None:
                 out.append(Estimate(row.box_id, reason=why))
                 continue
-            inside = ((cl.uv[:, 0] >= box[0]) & (cl.uv[:, 0] <= box[2]) & (cl.uv[:, 1] >= box[1])
-                      & (cl.uv[:, 1] <= box[3]))
+            inside = inside_all[k]
             if not inside.any():
                 out.append(Estimate(row.box_id, reason='no LiDAR points in the box'))
                 continue

@@ -1,0 +1,163 @@
+"""``fsai eval-detect``: detection mAP on a dataset, overall, per class, by distance and for
+good against bad cones, by COCO's and by YOLOv5's definition."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fsai_tools.cones import CLASSES
+from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.evals.common import EvalError
+from fsai_tools.metrics.depth import BINS
+from fsai_tools.metrics.detection import coco_map, yolo_map
+
+
+def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) -> pd.DataFrame:
+    """``<frame>.txt`` files of ``class cx cy w h conf`` (normalized, fsai export yolo ids)."""
+    pred_dir = Path(pred_dir)
+    if not pred_dir.is_dir():
+        raise EvalError(f'{pred_dir}: no such prediction folder')
+    frames = set(int(f) for f in ds.frames['frame'])
+    rows = []
+    files = sorted(pred_dir.glob('*.txt'))
+    if not files:
+        raise EvalError(f'{pred_dir}: no prediction files (<frame>.txt, YOLO format)')
+    for txt in files:
+        if not txt.stem.isdigit() or int(txt.stem) not in frames:
+            raise EvalError(f'{txt}: the dataset has no frame {txt.stem!r} (files are named by '
+                            'frame number, as fsai export yolo names the images)')
+        for n, line in enumerate(txt.read_text().splitlines(), 1):
+            p = line.split()
+            if not p:
+                continue
+            if len(p) != 6:
+                raise EvalError(f'{txt}:{n}: expected "class cx cy w h conf", got {line!r}')
+            c, cx, cy, w, h, s = int(p[0]), *map(float, p[1:])
+            if not 0 <= c < len(CLASSES):
+                raise EvalError(f'{txt}:{n}: class id {c} outside 0..{len(CLASSES) - 1}')
+            rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': s,
+                         'x1': (cx - w / 2) * width, 'y1': (cy - h / 2) * height,
+                         'x2': (cx + w / 2) * width, 'y2': (cy + h / 2) * height})
+    return pd.DataFrame(rows, columns=['frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'])
+
+
+def _per_image(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int], gt_in, dt_in
+               ) -> tuple[list[dict], list[dict]]:
+    gt, dt = [], []
+    by_l = {f: g for f, g in lab.groupby('frame')}
+    by_d = {f: g for f, g in det.groupby('frame')}
+    empty = np.zeros((0, 4))
+    for f in frames:
+        g, d = by_l.get(f), by_d.get(f)
+        gt.append({'boxes': g[['x1', 'y1', 'x2', 'y2']].to_numpy(float) if g is not None else empty,
+                   'cls': g['cls'].to_numpy() if g is not None else np.zeros(0, object),
+                   'ignore': ~gt_in(g) if g is not None else np.zeros(0, bool)})
+        dt.append({'boxes': d[['x1', 'y1', 'x2', 'y2']].to_numpy(float) if d is not None else empty,
+                   'cls': d['cls'].to_numpy() if d is not None else np.zeros(0, object),
+                   'score': d['score'].to_numpy(float) if d is not None else np.zeros(0),
+                   'ignore_unmatched': ~dt_in(d) if d is not None else np.zeros(0, bool)})
+    return gt, dt
+
+
+def run_eval_detect(dataset: Path, det: pd.DataFrame) -> dict[str, Any]:
+    """mAP overall, per class, per distance bin and for good/bad cones."""
+    from fsai_tools.evals.depth import true_bad, usable_labels
+    from fsai_tools.geometry import camera_range
+    from fsai_tools.pipelines.depth.curve import fit_curve
+    from fsai_tools.pipelines.depth.judge import judge_all
+
+    ds = Dataset(dataset)
+    lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)].copy()
+    if lab.empty:
+        raise EvalError(f'{dataset}: no labelled boxes to evaluate against')
+    frames = sorted(int(f) for f in ds.frames['frame'])
+    classes = [c for c in CLASSES if c in set(lab['cls']) | set(det['cls'])]
+    everything = lambda x: np.ones(len(x), bool)  # noqa: E731
+    gt, dt = _per_image(lab, det, frames, everything, everything)
+    out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': int(len(lab)),
+                           'n_detections': int(len(det)), 'coco': coco_map(gt, dt, classes),
+                           'yolov5': yolo_map(gt, dt, classes)}
+    rig = ds.rig
+    # subsets, COCO-style: labels outside ignored, unmatched detections judged on their own
+    lab['bad'] = true_bad(lab)
+    det = det.copy()
+    if rig is not None and rig.left is not None:
+        w, h = rig.left.width, rig.left.height
+        bad_d = np.zeros(len(det), bool)
+        for f, g in det.groupby('frame'):
+            bad_d[det.index.get_indexer(g.index)] = judge_all(g, w, h)
+        det['bad'] = bad_d
+        subsets = {'good': (lambda g: ~g['bad'].to_numpy(), lambda d: ~d['bad'].to_numpy()),
+                   'bad': (lambda g: g['bad'].to_numpy(), lambda d: d['bad'].to_numpy())}
+        usable = usable_labels(ds) if lab['pos_x'].notna().any() else pd.DataFrame()
+        if len(usable) >= 10:
+            lab['range'] = camera_range(rig.left.T_base_cam, lab[['pos_x', 'pos_y']].to_numpy(float))
+            pts = usable[~usable['knocked_over'] & ~usable['truncated']]
+            curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], rig.left)
+            det['range'] = [curve.depth(hh, c) for hh, c in zip(det['y2'] - det['y1'], det['cls'])]
+            for lo, hi, name in BINS:
+                subsets[f'{name} m'] = (
+                    lambda g, lo=lo, hi=hi: (g['range'] >= lo).to_numpy() & (g['range'] < hi).to_numpy(),
+                    lambda d, lo=lo, hi=hi: (d['range'] >= lo).to_numpy() & (d['range'] < hi).to_numpy())
+        out['subsets'] = {}
+        for name, (gi, di) in subsets.items():
+            g2, d2 = _per_image(lab, det, frames, gi, di)
+            r = coco_map(g2, d2, classes)
+            out['subsets'][name] = {'map50': r['map50'], 'map50_95': r['map50_95'],
+                                    'n_labels': int(sum((~x['ignore']).sum() for x in g2))}
+    out['pr_curve'] = _pr(lab, det, frames)
+    return out
+
+
+def _pr(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int]) -> dict[str, list]:
+    """Precision and recall along the score at IoU 0.5, per class (YOLOv5's matching)."""
+    from fsai_tools.metrics.detection import _yolo_tp
+
+    res = {}
+    for c in sorted(set(lab['cls'])):
+        tp, sc = [], []
+        n_l = int((lab['cls'] == c).sum())
+        for f in frames:
+            g = lab[(lab['frame'] == f) & (lab['cls'] == c)]
+            d = det[(det['frame'] == f) & (det['cls'] == c)]
+            if not len(d):
+                continue
+            t = _yolo_tp(g[['x1', 'y1', 'x2', 'y2']].to_numpy(float), g['cls'].to_numpy(),
+                         d[['x1', 'y1', 'x2', 'y2']].to_numpy(float), d['cls'].to_numpy())[:, 0]
+            tp.append(t)
+            sc.append(d['score'].to_numpy())
+        if not tp:
+            continue
+        tp = np.concatenate(tp)[np.argsort(-np.concatenate(sc), kind='stable')]
+        ctp = np.cumsum(tp)
+        res[c] = {'recall': (ctp / max(n_l, 1)).tolist(),
+                  'precision': (ctp / np.arange(1, len(tp) + 1)).tolist()}
+    return res
+
+
+def write_report(out: Path, res: dict[str, Any]) -> None:
+    """metrics.json and pr_curve.png."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'metrics.json').write_text(json.dumps({k: v for k, v in res.items() if k != 'pr_curve'},
+                                                 indent=2, default=float))
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for c, pr in res['pr_curve'].items():
+        ax.plot(pr['recall'], pr['precision'], label=c)
+    ax.set_xlabel('recall')
+    ax.set_ylabel('precision')
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.legend()
+    ax.set_title(f'PR at IoU 0.5 (COCO mAP@0.5 {res["coco"]["map50"]:.3f})')
+    fig.tight_layout()
+    fig.savefig(out / 'pr_curve.png', dpi=110)
+    plt.close(fig)

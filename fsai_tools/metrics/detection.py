@@ -1,0 +1,172 @@
+"""Detection mAP by COCO's definition (as pycocotools) and by YOLOv5's (pure numpy).
+
+Boxes are x1 y1 x2 y2 in pixels. ``gt`` and ``dt`` are lists of per-image dicts:
+``{'boxes': (n, 4), 'cls': (n,), 'ignore': (n,) bool}`` for labels and
+``{'boxes': (m, 4), 'cls': (m,), 'score': (m,), 'ignore_unmatched': (m,) bool}`` for
+detections. ``ignore`` / ``ignore_unmatched`` implement subsets the way COCO treats area
+ranges: labels outside the subset are ignored, detections matched to them are ignored,
+unmatched detections outside it are ignored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+IOU_THRS = np.linspace(0.5, 0.95, 10)
+REC_THRS = np.linspace(0.0, 1.0, 101)
+MAX_DETS = 100
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU between (n, 4) and (m, 4) boxes."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
+    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def _coco_image(gt_b, gt_ig, dt_b, dt_s, dt_ig_un):
+    """pycocotools' evaluateImg for one image and category (no crowd)."""
+    gorder = np.argsort(gt_ig, kind='stable')          # non-ignored labels first
+    gt_b, gt_ig = gt_b[gorder], gt_ig[gorder]
+    dorder = np.argsort(-dt_s, kind='stable')[:MAX_DETS]
+    dt_b, dt_s, dt_ig_un = dt_b[dorder], dt_s[dorder], dt_ig_un[dorder]
+    ious = iou_matrix(dt_b, gt_b)
+    T, D, G = len(IOU_THRS), len(dt_b), len(gt_b)
+    gtm = np.zeros((T, G), bool)
+    dtm = np.zeros((T, D), bool)
+    dt_ig = np.zeros((T, D), bool)
+    for ti, t in enumerate(IOU_THRS):
+        for di in range(D):
+            best = min(t, 1 - 1e-10)
+            m = -1
+            for gi in range(G):
+                if gtm[ti, gi]:
+                    continue
+                if m > -1 and not gt_ig[m] and gt_ig[gi]:
+                    break
+                if ious[di, gi] < best:
+                    continue
+                best = ious[di, gi]
+                m = gi
+            if m == -1:
+                continue
+            dt_ig[ti, di] = gt_ig[m]
+            dtm[ti, di] = True
+            gtm[ti, m] = True
+    dt_ig = dt_ig | (~dtm & dt_ig_un[None, :])
+    return dt_s, dtm, dt_ig, int((~gt_ig).sum())
+
+
+def coco_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
+    """COCO AP per class and mAP@0.5:0.95, mAP@0.5 (101 recall points, mean of samples)."""
+    T, R = len(IOU_THRS), len(REC_THRS)
+    precision = -np.ones((T, R, len(classes)))
+    recall = -np.ones((T, len(classes)))
+    for k, c in enumerate(classes):
+        scores, dtms, dtigs, npig = [], [], [], 0
+        for g, d in zip(gt, dt):
+            gs, ds = g['cls'] == c, d['cls'] == c
+            if not gs.any() and not ds.any():
+                continue
+            s, m, ig, n = _coco_image(g['boxes'][gs], g['ignore'][gs], d['boxes'][ds],
+                                      d['score'][ds], d['ignore_unmatched'][ds])
+            scores.append(s)
+            dtms.append(m)
+            dtigs.append(ig)
+            npig += n
+        if npig == 0:
+            continue
+        s = np.concatenate(scores) if scores else np.zeros(0)
+        order = np.argsort(-s, kind='mergesort')
+        m = np.concatenate(dtms, axis=1)[:, order] if dtms else np.zeros((T, 0), bool)
+        ig = np.concatenate(dtigs, axis=1)[:, order] if dtigs else np.zeros((T, 0), bool)
+        tps = np.cumsum(m & ~ig, axis=1, dtype=float)
+        fps = np.cumsum(~m & ~ig, axis=1, dtype=float)
+        for t in range(T):
+            tp, fp = tps[t], fps[t]
+            nd = len(tp)
+            rc = tp / npig
+            pr = tp / (fp + tp + np.spacing(1))
+            recall[t, k] = rc[-1] if nd else 0.0
+            pr = np.maximum.accumulate(pr[::-1])[::-1] if nd else pr
+            q = np.zeros(R)
+            idx = np.searchsorted(rc, REC_THRS, side='left')
+            ok = idx < nd
+            q[ok] = pr[idx[ok]]
+            precision[t, :, k] = q
+    def mean(x: np.ndarray) -> float:
+        v = x[x > -1]
+        return float(v.mean()) if v.size else float('nan')
+    per_class = {}
+    for k, c in enumerate(classes):
+        if precision[0, 0, k] > -1 or (precision[:, :, k] > -1).any():
+            per_class[c] = {'ap50': mean(precision[0, :, k]), 'ap50_95': mean(precision[:, :, k]),
+                            'recall50': float(recall[0, k])}
+    return {'map50_95': mean(precision), 'map50': mean(precision[0]), 'per_class': per_class}
+
+
+def _yolo_tp(gt_b, gt_c, dt_b, dt_c) -> np.ndarray:
+    """YOLOv5's process_batch: greedy by IoU (not score), same class, per threshold."""
+    tp = np.zeros((len(dt_b), len(IOU_THRS)), bool)
+    if not len(gt_b) or not len(dt_b):
+        return tp
+    iou = iou_matrix(gt_b, dt_b)
+    same = gt_c[:, None] == dt_c[None, :]
+    for ti, t in enumerate(IOU_THRS):
+        li, di = np.nonzero((iou >= t) & same)
+        if not len(li):
+            continue
+        m = np.stack([li, di, iou[li, di]], axis=1)
+        m = m[np.argsort(-m[:, 2], kind='stable')]
+        m = m[np.unique(m[:, 1], return_index=True)[1]]
+        m = m[np.unique(m[:, 0], return_index=True)[1]]
+        tp[m[:, 1].astype(int), ti] = True
+    return tp
+
+
+def compute_ap_yolo(recall: np.ndarray, precision: np.ndarray) -> float:
+    """YOLOv5's compute_ap: precision envelope, 101-point interpolation, trapezoid rule."""
+    mrec = np.concatenate([[0.0], recall, [1.0]])
+    mpre = np.concatenate([[1.0], precision, [0.0]])
+    mpre = np.flip(np.maximum.accumulate(np.flip(mpre)))
+    x = np.linspace(0, 1, 101)
+    return float(np.trapezoid(np.interp(x, mrec, mpre), x))
+
+
+def yolo_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
+    """YOLOv5's mAP@0.5 and mAP@0.5:0.95 (classes present in the labels)."""
+    tps, conf, pcls, tcls = [], [], [], []
+    for g, d in zip(gt, dt):
+        keep = ~g['ignore']
+        tps.append(_yolo_tp(g['boxes'][keep], g['cls'][keep], d['boxes'], d['cls']))
+        conf.append(d['score'])
+        pcls.append(d['cls'])
+        tcls.append(g['cls'][keep])
+    tp = np.concatenate(tps) if tps else np.zeros((0, 10), bool)
+    conf, pcls, tcls = (np.concatenate(x) if x else np.zeros(0) for x in (conf, pcls, tcls))
+    order = np.argsort(-conf, kind='stable')
+    tp, pcls = tp[order], pcls[order]
+    per = {}
+    aps = []
+    for c in classes:
+        n_l = int((tcls == c).sum())
+        if n_l == 0:
+            continue
+        sel = pcls == c
+        ap = np.zeros(len(IOU_THRS))
+        if sel.any():
+            tpc = np.cumsum(tp[sel], axis=0)
+            fpc = np.cumsum(~tp[sel], axis=0)
+            rec = tpc / (n_l + 1e-16)
+            pre = tpc / (tpc + fpc)
+            ap = np.array([compute_ap_yolo(rec[:, j], pre[:, j]) for j in range(len(IOU_THRS))])
+        aps.append(ap)
+        per[c] = {'ap50': float(ap[0]), 'ap50_95': float(ap.mean())}
+    aps = np.array(aps)
+    return {'map50': float(aps[:, 0].mean()) if len(aps) else float('nan'),
+            'map50_95': float(aps.mean()) if len(aps) else float('nan'), 'per_class': per}
