@@ -1,0 +1,1 @@
+"""Cone detection: YOLOv5 in torch (architecture, original checkpoints, NMS, ONNX)."""

@@ -1,0 +1,222 @@
+"""YOLOv5 (v6 layout) in plain torch, with the original's state_dict names.
+
+Conv-BN-SiLU, C3, SPPF, a PAN neck and the anchor-based Detect head, at sizes n and s
+(depth 0.33, width 0.25 / 0.50). ``model.{i}`` indexes the layers exactly as the original
+``DetectionModel.model`` does, so an original checkpoint's weights load into it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+ANCHORS = ((10, 13, 16, 30, 33, 23), (30, 61, 62, 45, 59, 119), (116, 90, 156, 198, 373, 326))
+STRIDES = (8.0, 16.0, 32.0)
+SIZES = {'n': (0.33, 0.25), 's': (0.33, 0.50)}
+
+# (from, repeats, module, args) as in yolov5s.yaml (v6.0+)
+BACKBONE = [(-1, 1, 'Conv', (64, 6, 2, 2)), (-1, 1, 'Conv', (128, 3, 2)), (-1, 3, 'C3', (128,)),
+            (-1, 1, 'Conv', (256, 3, 2)), (-1, 6, 'C3', (256,)), (-1, 1, 'Conv', (512, 3, 2)),
+            (-1, 9, 'C3', (512,)), (-1, 1, 'Conv', (1024, 3, 2)), (-1, 3, 'C3', (1024,)),
+            (-1, 1, 'SPPF', (1024, 5))]
+HEAD = [(-1, 1, 'Conv', (512, 1, 1)), (-1, 1, 'Upsample', ()), ((-1, 6), 1, 'Concat', ()),
+        (-1, 3, 'C3', (512, False)), (-1, 1, 'Conv', (256, 1, 1)), (-1, 1, 'Upsample', ()),
+        ((-1, 4), 1, 'Concat', ()), (-1, 3, 'C3', (256, False)), (-1, 1, 'Conv', (256, 3, 2)),
+        ((-1, 14), 1, 'Concat', ()), (-1, 3, 'C3', (512, False)), (-1, 1, 'Conv', (512, 3, 2)),
+        ((-1, 10), 1, 'Concat', ()), (-1, 3, 'C3', (1024, False)), ((17, 20, 23), 1, 'Detect', ())]
+
+
+def make_divisible(x: float, divisor: int = 8) -> int:
+    """Channels rounded up to a multiple of divisor."""
+    return int(math.ceil(x / divisor) * divisor)
+
+
+class Conv(nn.Module):
+    """Conv2d (no bias) + BatchNorm + SiLU."""
+
+    def __init__(self, c1: int, c2: int, k: int = 1, s: int = 1, p: int | None = None) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(c1, c2, k, s, k // 2 if p is None else p, bias=False)
+        self.bn = nn.BatchNorm2d(c2, eps=1e-3, momentum=0.03)
+        self.act = nn.SiLU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.bn(self.conv(x)))
+
+
+class Bottleneck(nn.Module):
+    """1x1 then 3x3 conv, with a residual when shapes allow."""
+
+    def __init__(self, c1: int, c2: int, shortcut: bool = True, e: float = 0.5) -> None:
+        super().__init__()
+        c_ = int(c2 * e)
+        self.cv1 = Conv(c1, c_, 1, 1)
+        self.cv2 = Conv(c_, c2, 3, 1)
+        self.add = shortcut and c1 == c2
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.cv2(self.cv1(x))
+        return x + y if self.add else y
+
+
+class C3(nn.Module):
+    """CSP bottleneck with 3 convolutions."""
+
+    def __init__(self, c1: int, c2: int, n: int = 1, shortcut: bool = True, e: float = 0.5) -> None:
+        super().__init__()
+        c_ = int(c2 * e)
+        self.cv1 = Conv(c1, c_, 1, 1)
+        self.cv2 = Conv(c1, c_, 1, 1)
+        self.cv3 = Conv(2 * c_, c2, 1)
+        self.m = nn.Sequential(*(Bottleneck(c_, c_, shortcut, e=1.0) for _ in range(n)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.cv3(torch.cat((self.m(self.cv1(x)), self.cv2(x)), 1))
+
+
+class SPPF(nn.Module):
+    """Spatial pyramid pooling, fast."""
+
+    def __init__(self, c1: int, c2: int, k: int = 5) -> None:
+        super().__init__()
+        c_ = c1 // 2
+        self.cv1 = Conv(c1, c_, 1, 1)
+        self.cv2 = Conv(c_ * 4, c2, 1, 1)
+        self.m = nn.MaxPool2d(kernel_size=k, stride=1, padding=k // 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.cv1(x)
+        y1 = self.m(x)
+        y2 = self.m(y1)
+        return self.cv2(torch.cat((x, y1, y2, self.m(y2)), 1))
+
+
+class Concat(nn.Module):
+    """Concatenate along channels."""
+
+    def forward(self, xs: list[torch.Tensor]) -> torch.Tensor:
+        return torch.cat(xs, 1)
+
+
+class Detect(nn.Module):
+    """Anchor-based head: per level a 1x1 conv to na * (nc + 5); decoded as YOLOv5 does."""
+
+    def __init__(self, nc: int, ch: tuple[int, ...]) -> None:
+        super().__init__()
+        self.nc, self.no, self.nl, self.na = nc, nc + 5, len(ANCHORS), len(ANCHORS[0]) // 2
+        self.m = nn.ModuleList(nn.Conv2d(c, self.no * self.na, 1) for c in ch)
+        a = torch.tensor(ANCHORS, dtype=torch.float32).view(self.nl, -1, 2)
+        self.stride = torch.tensor(STRIDES)     # an attribute, not in the state_dict (as upstream)
+        # stored divided by stride, as the original does (m.anchors /= m.stride)
+        self.register_buffer('anchors', a / self.stride.view(-1, 1, 1))
+
+    def forward(self, xs: list[torch.Tensor]) -> list[torch.Tensor]:
+        """Raw maps per level: (b, na, h, w, no)."""
+        out = []
+        for i, x in enumerate(xs):
+            y = self.m[i](x)
+            b, _, h, w = y.shape
+            out.append(y.view(b, self.na, self.no, h, w).permute(0, 1, 3, 4, 2).contiguous())
+        return out
+
+    def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
+        """(b, n, 5 + nc): cx, cy, w, h in input pixels, objectness, class probabilities."""
+        z = []
+        for i, y in enumerate(raw):
+            b, na, h, w, no = y.shape
+            yv, xv = torch.meshgrid(torch.arange(h, device=y.device),
+                                    torch.arange(w, device=y.device), indexing='ij')
+            grid = torch.stack((xv, yv), 2).view(1, 1, h, w, 2).to(y.dtype) - 0.5
+            stride = STRIDES[i]
+            anchor_grid = (self.anchors[i] * stride).view(1, na, 1, 1, 2).to(y.dtype)
+            s = y.sigmoid()
+            xy = (s[..., :2] * 2 + grid) * stride
+            wh = (s[..., 2:4] * 2) ** 2 * anchor_grid
+            z.append(torch.cat((xy, wh, s[..., 4:]), -1).view(b, -1, no))
+        return torch.cat(z, 1)
+
+
+class YOLOv5(nn.Module):
+    """The detection model; ``model`` is the layer list with the original indices."""
+
+    def __init__(self, nc: int = 5, size: str = 's') -> None:
+        super().__init__()
+        if size not in SIZES:
+            raise ValueError(f'YOLOv5 size {size!r}: choose n or s')
+        gd, gw = SIZES[size]
+        self.nc, self.size = nc, size
+        layers: list[nn.Module] = []
+        chans: list[int] = []          # output channels of each layer
+        self.froms: list[int | tuple[int, ...]] = []
+
+        def ch(j: int, i: int) -> int:
+            return (3 if i == 0 else chans[i - 1]) if j == -1 else chans[j]
+
+        for i, (f, n, name, args) in enumerate(BACKBONE + HEAD):
+            n = max(round(n * gd), 1) if n > 1 else n
+            if name in ('Conv', 'C3', 'SPPF'):
+                c1, c2 = ch(f, i), make_divisible(args[0] * gw, 8)
+                m = (Conv(c1, c2, *args[1:]) if name == 'Conv' else
+                     C3(c1, c2, n, *args[1:]) if name == 'C3' else SPPF(c1, c2, *args[1:]))
+            elif name == 'Upsample':
+                m, c2 = nn.Upsample(None, 2, 'nearest'), ch(f, i)
+            elif name == 'Concat':
+                m, c2 = Concat(), sum(ch(j, i) for j in f)
+            else:
+                m, c2 = Detect(nc, tuple(ch(j, i) for j in f)), 0
+            layers.append(m)
+            chans.append(c2)
+            self.froms.append(f)
+        self.model = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Raw head outputs per level (for the loss)."""
+        saved: list[torch.Tensor | None] = []
+        for m, f in zip(self.model, self.froms):
+            if isinstance(f, tuple):
+                x = [x if j == -1 else saved[j] for j in f]
+            x = m(x)
+            saved.append(x)
+        return x
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        """Decoded predictions (b, n, 5 + nc)."""
+        return self.model[-1].decode(self.forward(x))
+
+
+def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float) -> torch.Tensor:
+    """Indices kept by greedy non-maximum suppression (boxes x1 y1 x2 y2), best first."""
+    order = scores.argsort(descending=True)
+    boxes = boxes[order]
+    area = (boxes[:, 2] - boxes[:, 0]).clamp(min=0) * (boxes[:, 3] - boxes[:, 1]).clamp(min=0)
+    lt = torch.max(boxes[:, None, :2], boxes[None, :, :2])
+    rb = torch.min(boxes[:, None, 2:], boxes[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(2)
+    ious = inter / (area[:, None] + area[None, :] - inter + 1e-9)
+    keep = torch.ones(len(boxes), dtype=torch.bool)
+    for i in range(len(boxes)):
+        if keep[i]:
+            keep[i + 1:] &= ious[i, i + 1:] <= iou
+    return order[keep]
+
+
+def postprocess(pred: torch.Tensor, conf: float = 0.25, iou: float = 0.45, max_det: int = 300
+                ) -> list[torch.Tensor]:
+    """Per image (n, 6): x1 y1 x2 y2 score class, after class-aware NMS."""
+    out = []
+    max_wh = 7680.0
+    for p in pred:
+        p = p[p[:, 4] > conf]
+        if not len(p):
+            out.append(torch.zeros((0, 6)))
+            continue
+        scores = p[:, 5:] * p[:, 4:5]
+        s, c = scores.max(1)
+        keep = s > conf
+        p, s, c = p[keep], s[keep], c[keep]
+        b = torch.cat((p[:, :2] - p[:, 2:4] / 2, p[:, :2] + p[:, 2:4] / 2), 1)
+        k = nms(b + c[:, None].float() * max_wh, s, iou)[:max_det]
+        out.append(torch.cat((b[k], s[k, None], c[k, None].float()), 1))
+    return out
