@@ -209,3 +209,13 @@ def test_bad_input(sim_dataset: Path, tmp_path: Path) -> None:
     assert st.assignment[0] == -1 and np.isfinite(ekf.mu).all()
     assert main(['eval-slam', str(sim_dataset), '--out', str(tmp_path / 'y'), '--variants',
                  'ekf-warp']) == 2
+
+
+def test_eval_slam_on_a_depth_tiers_estimates(sim_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'slam'
+    assert main(['eval-slam', str(sim_dataset), '--out', str(out), '--variants', 'ekf-jcbb',
+                 '--cones', 'lidar-centroid']) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    row = json.loads((out / 'slam.json').read_text())[0]
+    assert summary['observations']['observations'] > 200
+    assert row['ate_rmse_m'] < 0.5 and row['assoc_precision'] > 0.9

@@ -136,9 +136,17 @@ def _estimates(ds: Dataset, opts: SlamOptions) -> pd.DataFrame:
     if opts.cones not in TIERS:
         raise EvalError(f'--cones {opts.cones}: not gt, a tier ({", ".join(TIERS)}) or an '
                         'estimates.parquet')
+    from fsai_tools.evals.depth import run_fit_curve
+
     with tempfile.TemporaryDirectory() as tmp:
+        curve = None
+        if opts.cones in ('mono-bbox', 'mono-stereo', '3-tier'):
+            # SLAM needs every frame: the curve is fitted on the whole run (eval-depth alone
+            # would keep half the run for fitting)
+            curve = Path(tmp) / 'curve.json'
+            run_fit_curve(ds.root).curve.save(curve)
         run_eval_depth(DepthOptions(ds.root, Path(tmp) / 'depth', tiers=(opts.cones,),
-                                    progress=False))
+                                    curve=curve, progress=False))
         est = pd.read_parquet(Path(tmp) / 'depth' / 'estimates.parquet')
     return est
 
