@@ -323,14 +323,92 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
     click.echo(f'run written to {out}')
 
 
+@cli.group()
+def train() -> None:
+    """Train the cone detector (yolo); RekTNet comes later."""
+
+
+@train.command('yolo')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder (checkpoints, results.csv, curves.png, split.json).')
+@click.option('--model', 'size', type=click.Choice(['n', 's']), default='n', show_default=True)
+@click.option('--epochs', default=50, show_default=True)
+@click.option('--imgsz', default=640, show_default=True)
+@click.option('--batch', default=16, show_default=True)
+@click.option('--lr0', default=0.01, show_default=True)
+@click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default='sgd', show_default=True)
+@click.option('--schedule', type=click.Choice(['cosine', 'linear']), default='cosine', show_default=True)
+@click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt).')
+@click.option('--device', type=click.Choice(['cpu', 'cuda']), default='cpu', show_default=True)
+@click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
+@click.option('--no-augment', is_flag=True, help='Train without augmentation.')
+@click.option('--seed', default=0, show_default=True)
+@click.option('--force', is_flag=True, help='Write into an existing run folder.')
+def train_yolo(dataset: Path, out: Path, size: str, epochs: int, imgsz: int, batch: int,
+               lr0: float, optimizer: str, schedule: str, weights: Path | None, device: str,
+               resume: bool, no_augment: bool, seed: int, force: bool) -> None:
+    """Train YOLOv5 on a dataset's boxes (held-out: the last of 6 time blocks).
+
+    \b
+    Example:
+      fsai train yolo data/sim0 --out runs/yolo --model n --epochs 100 --imgsz 640
+    """
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.pipelines.detection.train import TrainConfig
+    from fsai_tools.pipelines.detection.train import train as run_train
+
+    if out.exists() and not (force or resume):
+        raise UsageError(f'{out}: exists already; pass --force, or --resume to continue')
+    if imgsz % 32:
+        raise UsageError(f'--imgsz {imgsz}: must be a multiple of 32')
+    cfg = TrainConfig(size=size, epochs=epochs, imgsz=imgsz, batch=batch, lr0=lr0,
+                      optimizer=optimizer, schedule=schedule, device=device, seed=seed,
+                      augment=not no_augment)
+    res = run_train(Dataset(dataset), out, cfg, weights, resume)
+    last = res['log'][-1] if res['log'] else {}
+    click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
+               f'{last.get("map50", float("nan")):.3f}; weights in {out / "best.pt"}')
+
+
+@cli.command()
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt).')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet and labels/<frame>.txt.')
+@click.option('--imgsz', default=640, show_default=True)
+@click.option('--conf', default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
+@click.option('--iou', default=0.6, show_default=True, help='NMS IoU threshold.')
+@click.option('--force', is_flag=True)
+def detect(dataset: Path, weights: Path, out: Path, imgsz: int, conf: float, iou: float,
+           force: bool) -> None:
+    """Detect cones in every frame: detections.parquet (for eval-depth --boxes) and YOLO files.
+
+    \b
+    Example:
+      fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
+    """
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.evals.common import write_atomic
+    from fsai_tools.pipelines.detection.train import detect as run_detect
+
+    ds = Dataset(dataset)
+    box = {}
+
+    def build(tmp: Path) -> None:
+        box['det'] = run_detect(ds, weights, tmp, imgsz, conf, iou)
+
+    write_atomic(out, force, build)
+    click.echo(f'{len(box["det"])} detections in {len(ds.frames)} frames written to {out}')
+
+
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights (the model is not built yet).')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run first.')
+@click.option('--imgsz', default=640, show_default=True, help='Inference size with --weights.')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json and pr_curve.png.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
-def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, out: Path | None,
-                json_path: Path | None) -> None:
+def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: int,
+                out: Path | None, json_path: Path | None) -> None:
     """Detection mAP@0.5 and mAP@0.5:0.95 by COCO's definition (as pycocotools) and by
     YOLOv5's, per class, per distance bin and for good against bad cones.
 
@@ -341,14 +419,18 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, out: Pat
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.detect import read_yolo_predictions, run_eval_detect, write_report
 
-    if weights is not None:
-        raise UsageError('--weights: the toolkit\'s YOLOv5 is not built yet; run your detector '
-                         'and pass its YOLO-format predictions with --pred')
-    if pred is None:
-        raise UsageError('give --pred DIR (YOLO prediction files)')
+    if (weights is None) == (pred is None):
+        raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
     ds = Dataset(dataset)
-    img = ds.load_image(int(ds.frames['frame'].iloc[0]))
-    det = read_yolo_predictions(pred, ds, img.shape[1], img.shape[0])
+    if weights is not None:
+        import tempfile
+
+        from fsai_tools.pipelines.detection.train import detect as run_detect
+        with tempfile.TemporaryDirectory() as tmp:
+            det = run_detect(ds, weights, Path(tmp), imgsz=imgsz).drop(columns=['det_id'])
+    else:
+        img = ds.load_image(int(ds.frames['frame'].iloc[0]))
+        det = read_yolo_predictions(pred, ds, img.shape[1], img.shape[0])
     res = run_eval_detect(dataset, det)
     c, y = res['coco'], res['yolov5']
     click.echo(f'{res["n_labels"]} labels, {res["n_detections"]} detections')
