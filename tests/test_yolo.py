@@ -113,3 +113,15 @@ def test_onnx_export_matches_torch(tmp_path: Path) -> None:
     sess = ort.InferenceSession(str(tmp_path / 'm.onnx'), providers=['CPUExecutionProvider'])
     out = sess.run(None, {'images': x.numpy()})[0]
     assert np.allclose(out, m.predict(x).detach().numpy(), atol=1e-4)
+
+
+def test_fused_inference_model_gives_the_same_predictions() -> None:
+    torch.manual_seed(3)
+    m = yolo.YOLOv5(5, 'n').eval()
+    for mod in m.modules():                      # non-trivial batch-norm statistics
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 1.5)
+    x = torch.rand(1, 3, 128, 128)
+    with torch.no_grad():
+        assert torch.allclose(m.fused().predict(x), m.predict(x), atol=1e-4)

@@ -108,6 +108,7 @@ def predict_frames(model: YOLOv5, samples: Samples, frames: list[int], imgsz: in
             ims.append(im[..., ::-1].transpose(2, 0, 1))
             meta.append((r, pad))
         x = torch.from_numpy(np.ascontiguousarray(np.stack(ims))).float() / 255.0
+        x = x.contiguous(memory_format=torch.channels_last)
         for f, det, (r, (dx, dy)) in zip(chunk, postprocess(model.predict(x), conf, iou), meta):
             for x1, y1, x2, y2, s, c in det.tolist():
                 rows.append({'frame': f, 'cls': CLASSES[int(c)], 'score': s,
@@ -276,6 +277,7 @@ def detect(ds, weights: Path, out: Path, imgsz: int = 640, conf: float = 0.001, 
            progress: bool = True) -> pd.DataFrame:
     """Detections of every frame: detections.parquet and YOLO prediction files in out/labels."""
     model, meta = load_weights(weights)
+    model = model.fused()
     if model.nc != len(CLASSES):
         raise ValueError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
                          f'{len(CLASSES)} ({", ".join(CLASSES)})')

@@ -46,6 +46,26 @@ class Conv(nn.Module):
         return self.act(self.bn(self.conv(x)))
 
 
+def fuse_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+    """A conv with the batch norm folded in (for inference)."""
+    fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                      conv.padding, conv.dilation, conv.groups, bias=True)
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    fused.weight.data = conv.weight.data * scale.view(-1, 1, 1, 1)
+    b = conv.bias.data if conv.bias is not None else torch.zeros_like(bn.running_mean)
+    fused.bias.data = (b - bn.running_mean) * scale + bn.bias
+    return fused.requires_grad_(False)
+
+
+class _FusedConv(nn.Module):
+    def __init__(self, conv: nn.Conv2d, act: nn.Module) -> None:
+        super().__init__()
+        self.conv, self.act = conv, act
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.conv(x))
+
+
 class Bottleneck(nn.Module):
     """1x1 then 3x3 conv, with a residual when shapes allow."""
 
@@ -184,6 +204,18 @@ class YOLOv5(nn.Module):
     def predict(self, x: torch.Tensor) -> torch.Tensor:
         """Decoded predictions (b, n, 5 + nc)."""
         return self.model[-1].decode(self.forward(x))
+
+    def fused(self) -> YOLOv5:
+        """A copy for inference: every Conv-BN folded into one conv, channels-last weights."""
+        import copy
+
+        m = copy.deepcopy(self).eval()
+        for mod in list(m.modules()):
+            for name, child in list(mod.named_children()):
+                if isinstance(child, Conv):
+                    setattr(mod, name, _FusedConv(fuse_conv_bn(child.conv, child.bn), child.act))
+        # channels-last convolutions are about 20 % faster on CPU; inputs may stay as they are
+        return m.to(memory_format=torch.channels_last)
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float) -> torch.Tensor:
