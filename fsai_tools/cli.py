@@ -437,8 +437,10 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     click.echo(f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}')
     click.echo(f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}')
     for k, v in c['per_class'].items():
+        yv = y['per_class'].get(k, {})
         click.echo(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
-                   f'recall@0.5 {v["recall50"]:.3f}')
+                   f'P {yv.get("precision", float("nan")):.3f}  R {yv.get("recall", float("nan")):.3f}'
+                   ' (at the best F1)')
     for k, v in res.get('subsets', {}).items():
         click.echo(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
     if out is not None:

@@ -125,3 +125,14 @@ def test_fused_inference_model_gives_the_same_predictions() -> None:
     x = torch.rand(1, 3, 128, 128)
     with torch.no_grad():
         assert torch.allclose(m.fused().predict(x), m.predict(x), atol=1e-4)
+
+
+def test_weights_of_another_class_count_are_refused(sim_dataset: Path, tmp_path: Path) -> None:
+    from fsai_tools.cli import main
+
+    save_weights(yolo.YOLOv5(80, 'n'), tmp_path / 'coco80.pt')
+    assert main(['detect', str(sim_dataset), '--weights', str(tmp_path / 'coco80.pt'), '--out',
+                 str(tmp_path / 'det')]) == 1
+    assert not (tmp_path / 'det').exists()
+    assert main(['detect', str(sim_dataset), '--weights', str(tmp_path / 'missing.pt'), '--out',
+                 str(tmp_path / 'det')]) == 1

@@ -159,14 +159,20 @@ def yolo_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
             continue
         sel = pcls == c
         ap = np.zeros(len(IOU_THRS))
+        p_best = r_best = 0.0
         if sel.any():
             tpc = np.cumsum(tp[sel], axis=0)
             fpc = np.cumsum(~tp[sel], axis=0)
             rec = tpc / (n_l + 1e-16)
             pre = tpc / (tpc + fpc)
             ap = np.array([compute_ap_yolo(rec[:, j], pre[:, j]) for j in range(len(IOU_THRS))])
+            # precision and recall at the score with the best F1 (IoU 0.5), as YOLOv5 reports
+            f1 = 2 * pre[:, 0] * rec[:, 0] / (pre[:, 0] + rec[:, 0] + 1e-16)
+            k = int(np.argmax(f1))
+            p_best, r_best = float(pre[k, 0]), float(rec[k, 0])
         aps.append(ap)
-        per[c] = {'ap50': float(ap[0]), 'ap50_95': float(ap.mean())}
+        per[c] = {'ap50': float(ap[0]), 'ap50_95': float(ap.mean()), 'precision': p_best,
+                  'recall': r_best}
     aps = np.array(aps)
     return {'map50': float(aps[:, 0].mean()) if len(aps) else float('nan'),
             'map50_95': float(aps.mean()) if len(aps) else float('nan'), 'per_class': per}

@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from fsai_tools.cones import CLASSES
-from fsai_tools.pipelines.detection.checkpoint import load_weights, save_weights
+from fsai_tools.pipelines.detection.checkpoint import CheckpointError, load_weights, save_weights
 from fsai_tools.pipelines.detection.data import Augment, Samples, letterbox, make_batch
 from fsai_tools.pipelines.detection.loss import YoloLoss
 from fsai_tools.pipelines.detection.yolo import YOLOv5, postprocess
@@ -151,7 +151,8 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
     if weights is not None:
         model, _ = load_weights(weights)
         if model.nc != len(CLASSES):
-            raise ValueError(f'{weights}: {model.nc} classes, the toolkit trains {len(CLASSES)}')
+            raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit trains '
+                                  f'{len(CLASSES)} ({", ".join(CLASSES)})')
     else:
         model = YOLOv5(len(CLASSES), cfg.size)
         init_biases(model, cfg.imgsz)
@@ -279,8 +280,8 @@ def detect(ds, weights: Path, out: Path, imgsz: int = 640, conf: float = 0.001, 
     model, meta = load_weights(weights)
     model = model.fused()
     if model.nc != len(CLASSES):
-        raise ValueError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
-                         f'{len(CLASSES)} ({", ".join(CLASSES)})')
+        raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
+                              f'{len(CLASSES)} ({", ".join(CLASSES)})')
     frames = [int(f) for f in ds.frames['frame']]
     samples = Samples.__new__(Samples)
     samples.ds, samples.frames, samples.boxes, samples._cache = ds, frames, {}, {}
