@@ -144,6 +144,8 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
     rng = np.random.default_rng(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
     train_f, val_f = (list(frames), list(frames)) if frames else split_frames(ds, cfg.val_blocks)
+    if not train_f:
+        raise CheckpointError(f'{ds.root}: no frame has labelled boxes to train on')
     (out / 'split.json').write_text(json.dumps({'train': train_f, 'val': val_f,
                                                 'rule': f'last of {cfg.val_blocks} time blocks'}))
     samples = Samples(ds, sorted(set(train_f) | set(val_f)))
