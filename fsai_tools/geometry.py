@@ -200,3 +200,15 @@ def camera_range(t_base_cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def optical_depth(t_base_cam: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     """Optical-axis depth (camera z) of base_link points (N, 3)."""
     return transform_points(invert_T(t_base_cam), xyz)[:, 2]
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix between (N, 4) and (M, 4) boxes x1 y1 x2 y2."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
+    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)

@@ -19,7 +19,7 @@ from scipy.optimize import linear_sum_assignment
 from fsai_tools.cones import CLASSES, model_for, normalize_class
 from fsai_tools.datasets.labels import LabelledImage
 from fsai_tools.errors import FsaiError
-from fsai_tools.geometry import invert_T, project, transform_points, world_to_vehicle
+from fsai_tools.geometry import box_iou, invert_T, project, transform_points, world_to_vehicle
 from fsai_tools.rig import Rig
 
 MATCH_IOU = 0.3
@@ -27,18 +27,6 @@ MATCH_IOU = 0.3
 
 class TruthError(FsaiError):
     """Truth input (static CSV, labels) is unusable."""
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU matrix between (N, 4) and (M, 4) boxes x1 y1 x2 y2."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
 
 class TruthBuilder:

@@ -12,21 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsai_tools.geometry import box_iou
+
 IOU_THRS = np.linspace(0.5, 0.95, 10)
 REC_THRS = np.linspace(0.0, 1.0, 101)
 MAX_DETS = 100
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU between (n, 4) and (m, 4) boxes."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
 
 def _coco_image(gt_b, gt_ig, dt_b, dt_s, dt_ig_un):
@@ -35,7 +25,7 @@ def _coco_image(gt_b, gt_ig, dt_b, dt_s, dt_ig_un):
     gt_b, gt_ig = gt_b[gorder], gt_ig[gorder]
     dorder = np.argsort(-dt_s, kind='stable')[:MAX_DETS]
     dt_b, dt_s, dt_ig_un = dt_b[dorder], dt_s[dorder], dt_ig_un[dorder]
-    ious = iou_matrix(dt_b, gt_b)
+    ious = box_iou(dt_b, gt_b)
     T, D, G = len(IOU_THRS), len(dt_b), len(gt_b)
     gtm = np.zeros((T, G), bool)
     dtm = np.zeros((T, D), bool)
@@ -115,7 +105,7 @@ def _yolo_tp(gt_b, gt_c, dt_b, dt_c) -> np.ndarray:
     tp = np.zeros((len(dt_b), len(IOU_THRS)), bool)
     if not len(gt_b) or not len(dt_b):
         return tp
-    iou = iou_matrix(gt_b, dt_b)
+    iou = box_iou(gt_b, dt_b)
     same = gt_c[:, None] == dt_c[None, :]
     for ti, t in enumerate(IOU_THRS):
         li, di = np.nonzero((iou >= t) & same)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from fsai_tools.datasets.truth import box_iou
+from fsai_tools.geometry import box_iou
 
 MATCH_IOU = 0.5
 
