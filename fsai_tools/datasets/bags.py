@@ -76,7 +76,7 @@ class _Group:
         self.ros1 = ros1
         self.stats = stats
         self.reader: AnyReader | None = None
-        self.scans: list[tuple[recovery.Recovered, list[tuple[int, int, bytes]] | None]] = []
+        self.scans: list[recovery.Recovered] = []
         self.topics: dict[str, TopicInfo] = {}
         self._typestores: dict[str, Any] = {}
         try:
@@ -121,7 +121,7 @@ class _Group:
             self.stats.recovered.append(
                 f'{f.name}: {rec.note}; {n} complete messages recovered, the last at '
                 f't={last / 1e9:.3f} s; what was being written after it is lost')
-            self.scans.append((rec, None))
+            self.scans.append(rec)
 
     def _deserializer(self, conn: recovery.RawConnection) -> Any:
         ts = self._typestores.get(conn.topic)
@@ -142,7 +142,7 @@ class _Group:
                 yield t_ns, conn.topic, conn.msgtype, raw, ts, self.ros1
             return
         streams = []
-        for rec, _ in self.scans:
+        for rec in self.scans:
             scan = recovery.scan_ros1 if rec.path.suffix == '.bag' else recovery.scan_mcap
             fresh = recovery.Recovered(rec.path)
 

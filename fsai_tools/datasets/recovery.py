@@ -33,7 +33,6 @@ class Recovered:
     path: Path
     connections: dict[int, RawConnection] = field(default_factory=dict)
     complete: bool = False
-    bytes_read: int = 0
     note: str = ''
 
 
@@ -50,15 +49,19 @@ def _mcap_str(buf: bytes, pos: int) -> tuple[str, int]:
     return buf[pos + 4:pos + 4 + n].decode('utf-8', 'replace'), pos + 4 + n
 
 
-def _mcap_inner(buf: bytes, rec: Recovered, schemas: dict[int, tuple[str, str]],
-                base: int | None) -> Iterator[tuple[int, int, bytes]]:
-    """Records of an MCAP byte run (the data section or a chunk); stops at a partial record."""
+def _mcap_inner(buf: bytes, rec: Recovered, schemas: dict[int, tuple[str, str]]
+                ) -> Iterator[tuple[int, int, bytes]]:
+    """Records of an MCAP byte run (the data section or a chunk).
+
+    Stops at a partial record, except a chunk cut short: the messages written completely
+    inside it are still returned.
+    """
     pos = 0
-    while pos + 9 <= len(buf):
+    while pos + 9 <= len(buf) and not rec.complete:
         op = buf[pos]
         (length,) = struct.unpack_from('<Q', buf, pos + 1)
         start, end = pos + 9, pos + 9 + length
-        if end > len(buf):
+        if end > len(buf) and (op != 0x06 or len(buf) - start <= 32):
             return
         body = buf[start:end]
         if op == 0x03:  # Schema
@@ -74,16 +77,15 @@ def _mcap_inner(buf: bytes, rec: Recovered, schemas: dict[int, tuple[str, str]],
             rec.connections[cid] = RawConnection(topic, _ros2_type(name), text, ros1=False)
         elif op == 0x05:  # Message
             cid, _, log_time = struct.unpack_from('<HIQ', body, 0)
-            if base is not None:
-                rec.bytes_read = base + end
             yield cid, log_time, body[22:]
         elif op == 0x06:  # Chunk
             q = 28
             comp, q = _mcap_str(body, q)
             (n,) = struct.unpack_from('<Q', body, q)
             yield from _mcap_inner(_decompress_partial(comp or 'none', body[q + 8:q + 8 + n]), rec,
-                                   schemas, None)
-            rec.bytes_read = (base or 0) + end
+                                   schemas)
+            if end > len(buf):
+                return
         elif op == 0x02:  # Footer
             rec.complete = True
             return
@@ -100,32 +102,10 @@ def scan_mcap(path: Path, rec: Recovered) -> Iterator[tuple[int, int, bytes]]:
     if not data.startswith(MCAP_MAGIC):
         rec.note = 'not an MCAP file (bad magic)'
         return
-    yield from _mcap_outer(data[len(MCAP_MAGIC):], rec)
+    yield from _mcap_inner(data[len(MCAP_MAGIC):], rec, {})
     total = len(data)
     rec.note = ('file complete but its index was unreadable' if rec.complete
                 else f'cut short at {total} bytes, no summary section')
-
-
-def _mcap_outer(buf: bytes, rec: Recovered) -> Iterator[tuple[int, int, bytes]]:
-    schemas: dict[int, tuple[str, str]] = {}
-    pos = 0
-    while pos + 9 <= len(buf) and not rec.complete:
-        op = buf[pos]
-        (length,) = struct.unpack_from('<Q', buf, pos + 1)
-        end = pos + 9 + length
-        if op == 0x06 and end > len(buf):  # a chunk cut short: read what was written
-            body = buf[pos + 9:]
-            if len(body) > 32:
-                q = 28
-                comp, q = _mcap_str(body, q)
-                yield from _mcap_inner(_decompress_partial(comp or 'none', body[q + 8:]), rec,
-                                       schemas, None)
-            return
-        if end > len(buf):
-            return
-        yield from _mcap_inner(buf[pos:end], rec, schemas, pos)
-        rec.bytes_read = end
-        pos = end
 
 
 def _fields(header: bytes) -> dict[str, bytes]:
@@ -225,14 +205,12 @@ def scan_ros1(path: Path, rec: Recovered) -> Iterator[tuple[int, int, bytes]]:
             for h, b in _records(inner):
                 for item in handle(h, b):
                     seen_any = True
-                    rec.bytes_read = start
                     yield item
         else:
             yield from handle(header, body)
         if start + dlen > total:
             break
         pos = start + dlen
-        rec.bytes_read = pos
     else:
         rec.complete = True
     rec.note = ('file complete but its index was unreadable' if rec.complete and seen_any

@@ -133,33 +133,6 @@ class _Model:
         t[2, 3] += p[3] / 100
         return invert_T(t)
 
-    def project(self, c: _Cluster, p: np.ndarray, cls: str) -> np.ndarray:
-        """(u of the axis at mid-height, v of the apex) in the left image."""
-        t_bl = self.correction(p) @ self.rig.lidar.T_base_lidar
-        base = transform_points(t_bl, c.pts)
-        poses = self.pose_at(np.append(c.times, c.t_cam - int(round(p[4] * 1e6))))
-        if not np.isfinite(poses).all():
-            return np.array([np.nan, np.nan])
-        ref, q = poses[-1], poses[:-1]
-        cq, sq = np.cos(q[:, 2]), np.sin(q[:, 2])
-        wx = q[:, 0] + cq * base[:, 0] - sq * base[:, 1]
-        wy = q[:, 1] + sq * base[:, 0] + cq * base[:, 1]
-        cr, sr = math.cos(ref[2]), math.sin(ref[2])
-        dx, dy = wx - ref[0], wy - ref[1]
-        xy = np.stack([cr * dx + sr * dy, -sr * dx + cr * dy], axis=1)
-        m = model_for(cls)
-        rad = float(np.mean(m.body_radius(np.clip(base[:, 2], m.plate_thickness + 1e-3,
-                                                  m.height))))
-        centre = xy.mean(axis=0)
-        away = centre - t_bl[:2, 3]
-        away /= max(np.linalg.norm(away), 1e-9)
-        axis = centre + away * (math.pi / 4) * rad
-        cam = transform_points(self.t_cam_base(p), np.array([[*axis, m.height / 2],
-                                                              [*axis, m.height]]))
-        k = self.rig.left.K
-        return np.array([k[0, 0] * cam[0, 0] / cam[0, 2] + k[0, 2],
-                         k[1, 1] * cam[1, 1] / cam[1, 2] + k[1, 2]])
-
 
 def _match(model: _Model, p: np.ndarray, clusters: dict[int, list[_Cluster]],
            boxes: dict[int, pd.DataFrame], gate_px: float) -> list[tuple[_Cluster, np.ndarray, str]]:
@@ -171,7 +144,9 @@ def _match(model: _Model, p: np.ndarray, clusters: dict[int, list[_Cluster]],
             continue
         bx = b.reindex(columns=['x1', 'y1', 'x2', 'y2', 'kp0_v', 'kp0_u']).to_numpy(float)
         target = np.stack([(bx[:, 0] + bx[:, 2]) / 2, bx[:, 1]], axis=1)
-        proj = np.array([model.project(c, p, 'blue') for c in cl])
+        # before matching a cluster has no box or class: project it as a small cone's
+        # axis column and apex, as a box would be compared
+        proj = _Batch(model, [(c, None, 'blue') for c in cl]).project(p)
         d = np.linalg.norm(proj[:, None, :] - target[None, :, :], axis=2)
         d = np.where(np.isfinite(d), d, np.inf)
         for i in range(len(cl)):
@@ -182,7 +157,8 @@ def _match(model: _Model, p: np.ndarray, clusters: dict[int, list[_Cluster]],
 
 
 class _Batch:
-    """Matched pairs prepared once, so residuals are vectorized over all cones."""
+    """(cluster, box or None, class) triples prepared once; projection and residuals are
+    vectorized over all cones."""
 
     def __init__(self, model: _Model, pairs) -> None:
         self.model = model
@@ -197,9 +173,11 @@ class _Batch:
         self.models = [model_for(cls) for _, _, cls in pairs]
         self.height = np.array([m.height for m in self.models])
         self.top_z = np.array([m.body_top_z for m in self.models])
-        b = np.array([b for _, b, _ in pairs], float)
-        kp_v = b[:, 4] if b.shape[1] > 4 else np.full(len(b), np.nan)
-        kp_u = b[:, 5] if b.shape[1] > 5 else np.full(len(b), np.nan)
+        b = np.full((len(pairs), 6), np.nan)
+        for k, (_, box, _) in enumerate(pairs):
+            if box is not None:
+                b[k, :len(box)] = box
+        kp_v, kp_u = b[:, 4], b[:, 5]
         self.has_kp = np.isfinite(kp_v) & np.isfinite(kp_u)
         # the top keypoint is a point of the cone model on its axis: exact when labelled;
         # otherwise the box centre column (axis at mid-height) and the box top (apex),
@@ -209,7 +187,9 @@ class _Batch:
         self.v_target = np.where(self.has_kp, kp_v, b[:, 1])
         self.v_z = np.where(self.has_kp, self.top_z, self.height)
 
-    def residuals(self, p: np.ndarray) -> np.ndarray:
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """(n, 2): each cone's axis point projected (u at ``u_z``, v at ``v_z``); NaN where
+        the odometry does not cover it. Keeps the axes in ``last_axes``."""
         m = self.model
         c = m.correction(p)
         base = self.base @ c[:3, :3].T + c[:3, 3]
@@ -240,9 +220,12 @@ class _Batch:
         t_cb = m.t_cam_base(p)
         mid = transform_points(t_cb, np.stack([axis_x, axis_y, self.u_z], axis=1))
         top = transform_points(t_cb, np.stack([axis_x, axis_y, self.v_z], axis=1))
-        u = k[0, 0] * mid[:, 0] / mid[:, 2] + k[0, 2]
-        v = k[1, 1] * top[:, 1] / top[:, 2] + k[1, 2]
-        r = np.stack([u - self.u_target, v - self.v_target], axis=1).ravel()
+        return np.stack([k[0, 0] * mid[:, 0] / mid[:, 2] + k[0, 2],
+                         k[1, 1] * top[:, 1] / top[:, 2] + k[1, 2]], axis=1)
+
+    def residuals(self, p: np.ndarray) -> np.ndarray:
+        """Projection minus the image targets, flattened (0 where not computable)."""
+        r = (self.project(p) - np.stack([self.u_target, self.v_target], axis=1)).ravel()
         return np.where(np.isfinite(r), r, 0.0)
 
 
@@ -326,7 +309,7 @@ def _stereo(ds: Dataset, rig: Rig, model: _Model, p: np.ndarray, pairs) -> dict[
     dys, ratios = [], []
     by_frame: dict[int, list] = {}
     batch = _Batch(model, pairs)
-    batch.residuals(p)
+    batch.project(p)   # fills last_axes
     t_cb = model.t_cam_base(p)
     for (c, b, cls), axis in zip(pairs, batch.last_axes):
         # the LiDAR's depth of the cone's axis at the image time (deskewed)

@@ -73,11 +73,11 @@ class Lidar:
             mean_o = origin.mean(axis=0)
             rel = self.centres[:, :2] - mean_o[:2]
             dist = np.hypot(rel[:, 0], rel[:, 1])
+            # azimuth in the sensor frame: subtract the sweep's mean heading
+            yaw_l = math.atan2(r_map_l[AZIMUTHS // 2, 1, 0], r_map_l[AZIMUTHS // 2, 0, 0])
             for i in np.nonzero(dist < 60.0)[0]:
                 half = math.atan2(self.radius[i] + 0.1, max(dist[i] - self.radius[i], 0.3))
                 az_c = math.atan2(rel[i, 1], rel[i, 0])
-                # azimuth in the sensor frame: subtract the sweep's mean heading
-                yaw_l = math.atan2(r_map_l[AZIMUTHS // 2, 1, 0], r_map_l[AZIMUTHS // 2, 0, 0])
                 rel_az = (az_c - yaw_l - math.pi) % (2 * math.pi)
                 k_c = (-rel_az) % (2 * math.pi) / (2 * math.pi / AZIMUTHS)
                 span = half / (2 * math.pi / AZIMUTHS) + 4

@@ -236,13 +236,3 @@ def random_track(seed: int, width: float = 3.5, spacing: float = 4.5) -> Track:
     cones = pd.DataFrame(rows, columns=['cls', 'x', 'y'])
     cones.insert(0, 'cone_id', np.arange(len(cones)))
     return Track(f'random_{seed}', cones, path, True, start, 'loop')
-
-
-def write_track(track: Track, path: Path) -> None:
-    """Save a track's cones (and its start) as an EUFS CSV."""
-    from fsai_tools.datasets.mapcsv import write_map
-
-    write_map(path, track.cones)
-    x, y, yaw = track.start
-    with path.open('a') as fh:
-        fh.write(f'car_start,{x:.4f},{y:.4f},{yaw:.6f},0.0,0.0,0.0\n')

@@ -45,12 +45,13 @@ class Samples:
         self.ds = ds
         self.frames = list(frames)
         lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)]
+        by_frame = {f: g for f, g in lab.groupby('frame')}
+        empty = np.zeros((0, 5))
         self.boxes = {}
         for f in self.frames:
-            g = lab[lab['frame'] == f]
-            self.boxes[f] = np.column_stack([[CLASS_ID[c] for c in g['cls']],
-                                             g[['x1', 'y1', 'x2', 'y2']].to_numpy(float)]
-                                            ).reshape(-1, 5)
+            g = by_frame.get(f)
+            self.boxes[f] = empty if g is None else np.column_stack(
+                [[CLASS_ID[c] for c in g['cls']], g[['x1', 'y1', 'x2', 'y2']].to_numpy(float)])
         self._cache: dict[int, np.ndarray] = {}
 
     def image(self, f: int) -> np.ndarray:

@@ -285,8 +285,7 @@ def detect(ds, weights: Path, out: Path, imgsz: int = 640, conf: float = 0.001, 
         raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
                               f'{len(CLASSES)} ({", ".join(CLASSES)})')
     frames = [int(f) for f in ds.frames['frame']]
-    samples = Samples.__new__(Samples)
-    samples.ds, samples.frames, samples.boxes, samples._cache = ds, frames, {}, {}
+    samples = Samples(ds, frames)
     parts = []
     for i in tqdm(range(0, len(frames), 64), desc='detect', disable=not progress, leave=False):
         parts.append(predict_frames(model, samples, frames[i:i + 64], imgsz, conf, iou))

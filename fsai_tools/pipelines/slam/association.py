@@ -23,20 +23,6 @@ IC_QUANTILE = 0.99
 JOINT_QUANTILE = 0.99
 
 
-@dataclass
-class Candidates:
-    """Everything association needs for k observations against n landmarks.
-
-    ``nu[i, j]`` innovation (2,), ``S[i, j]`` its covariance (2, 2), ``d2[i, j]``
-    individual Mahalanobis distance, ``H`` per pair the (2, 3+2n) Jacobian is not stored:
-    joint covariances come from ``joint_S`` (a callable over a hypothesis).
-    """
-
-    nu: np.ndarray        # (k, n, 2)
-    d2: np.ndarray        # (k, n)
-    joint_S: object       # callable(list[(i, j)]) -> (2m, 2m)
-
-
 @lru_cache(maxsize=256)
 def chi2_threshold(quantile: float, dof: int) -> float:
     """chi-square quantile (cached: association asks for the same ones every frame)."""

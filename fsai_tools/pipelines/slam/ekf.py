@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,7 +50,6 @@ class Tentative:
     cls_hist: np.ndarray
     hits: int
     last_frame: int
-    obs: list[tuple[int, int]] = field(default_factory=list)   # (frame, obs index)
 
 
 @dataclass
@@ -294,7 +293,7 @@ class EKFSlam:
             hist = np.zeros(len(CLASSES))
             hist[_cls_index(cls[o])] = 1
             if best is None:
-                self.tentative.append(Tentative(p, hist, 1, self.frame, [(self.frame, int(o))]))
+                self.tentative.append(Tentative(p, hist, 1, self.frame))
                 taken.add(len(self.tentative) - 1)
                 continue
             t = self.tentative[best]
