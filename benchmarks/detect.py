@@ -1,5 +1,6 @@
-"""YOLOv5n CPU inference at 640: the toolkit's torch model against onnxruntime running the
-exported model, same input, same run. Writes reports/detect.{json,md}.
+"""CPU inference against onnxruntime running the exported model, same input, same run:
+YOLOv5n at 640 (batch 1) and RekTNet on a batch of 64 cone crops (80x80).
+Writes reports/detect.{json,md}.
 
     .venv/bin/python benchmarks/detect.py
 """
@@ -51,7 +52,8 @@ def main() -> None:
                            atol=1e-3)
     res = {'torch_unfused_ms': round(1000 * t_plain, 1), 'torch_ms': round(1000 * t_torch, 1), 'onnxruntime_ms': round(1000 * t_ort, 1),
            'ratio': round(t_torch / t_ort, 3), 'outputs_equal': bool(same),
-           'threads': torch.get_num_threads(), 'goal': 'torch <= 1.2x onnxruntime'}
+           'threads': torch.get_num_threads(), 'goal': 'torch <= 1.2x onnxruntime',
+           'rektnet': rektnet()}
     print(json.dumps(res, indent=2))
     (ROOT / 'reports').mkdir(exist_ok=True)
     (ROOT / 'reports' / 'detect.json').write_text(json.dumps(res, indent=2))
@@ -60,7 +62,56 @@ def main() -> None:
         f'| toolkit (torch, Conv-BN as trained) | {res["torch_unfused_ms"]} |\n'
         f'| toolkit (torch, Conv-BN fused, channels-last, inference mode) | {res["torch_ms"]} |\n'
         f'| onnxruntime (exported model) | {res["onnxruntime_ms"]} |\n\n'
-        f'Ratio {res["ratio"]} (goal ≤ 1.2); outputs equal: {res["outputs_equal"]}.\n')
+        f'Ratio {res["ratio"]} (goal ≤ 1.2); outputs equal: {res["outputs_equal"]}.\n\n'
+        + rektnet_md(res['rektnet']))
+
+
+def rektnet(batch: int = 64) -> dict:
+    """RekTNet on a batch of crops: torch (as trained, fused) and onnxruntime, crops/s."""
+    from fsai_tools.pipelines.keypoints.export import export_onnx as export_kp
+    from fsai_tools.pipelines.keypoints.rektnet import RekTNet
+
+    torch.manual_seed(0)
+    model = RekTNet().eval()
+    for mod in model.modules():       # non-trivial batch-norm statistics, as after training
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 1.5)
+    x = torch.rand(batch, 3, 80, 80)
+    with tempfile.TemporaryDirectory() as tmp:
+        export_kp(model, Path(tmp) / 'k.onnx', batch)
+        sess = ort.InferenceSession(str(Path(tmp) / 'k.onnx'), providers=['CPUExecutionProvider'])
+        xn = x.numpy()
+        fused = model.fused()
+        xc = x.contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            t_plain = timed(lambda: model(x), 8)
+            t_fused = timed(lambda: fused(xc), 8)
+            with torch.autocast('cpu', dtype=torch.bfloat16):
+                t_bf16 = timed(lambda: fused(xc), 8)
+                p16 = fused(xc)[1].float().numpy()
+            p32 = fused(xc)[1].numpy()
+        t_ort = timed(lambda: sess.run(['points'], {'crops': xn}), 8)
+        po = sess.run(['points'], {'crops': xn})[0]
+    return {'batch': batch, 'torch_unfused_ms': round(1000 * t_plain, 1),
+            'torch_ms': round(1000 * t_fused, 1), 'onnxruntime_ms': round(1000 * t_ort, 1),
+            'torch_bf16_ms': round(1000 * t_bf16, 1),
+            'crops_per_s': round(batch / t_fused), 'onnxruntime_crops_per_s': round(batch / t_ort),
+            'bf16_crops_per_s': round(batch / t_bf16), 'ratio': round(t_fused / t_ort, 3),
+            'outputs_equal': bool(np.allclose(po, p32, atol=1e-4)),
+            'bf16_max_diff_80px': round(float(np.abs(p16 - p32).max() * 80), 3),
+            'goal': 'torch <= 1.2x onnxruntime'}
+
+
+def rektnet_md(r: dict) -> str:
+    return (f'# RekTNet inference (CPU, batch of {r["batch"]} crops of 80x80)\n\n'
+            '| runtime | median latency (ms) | crops/s |\n|---|---|---|\n'
+            f'| toolkit (torch, as trained) | {r["torch_unfused_ms"]} | {round(r["batch"] * 1000 / r["torch_unfused_ms"])} |\n'
+            f'| toolkit (torch, BN fused, channels-last) | {r["torch_ms"]} | {r["crops_per_s"]} |\n'
+            f'| onnxruntime (exported model) | {r["onnxruntime_ms"]} | {r["onnxruntime_crops_per_s"]} |\n'
+            f'| toolkit, bfloat16 autocast (not the default) | {r["torch_bf16_ms"]} | {r["bf16_crops_per_s"]} |\n\n'
+            f'Ratio {r["ratio"]} (goal ≤ 1.2); outputs equal: {r["outputs_equal"]}; bfloat16 moves '
+            f'points by up to {r["bf16_max_diff_80px"]} px (80x80).\n')
 
 
 if __name__ == '__main__':

@@ -228,7 +228,8 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
-@click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights.')
+@click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
+@click.option('--min-score', default=0.25, show_default=True, help='With --boxes DETECTIONS: drop detections scored below this.')
 @click.option('--box-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
 @click.option('--keypoint-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth keypoints.')
 @click.option('--seed', default=0, show_default=True)
@@ -236,8 +237,8 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--force', is_flag=True, help='Replace an existing run folder.')
 @click.option('--quiet', is_flag=True)
 def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, boxes: str,
-               keypoints: str, box_noise_px: float, keypoint_noise_px: float, seed: int,
-               max_frames: int | None, force: bool, quiet: bool) -> None:
+               keypoints: str, min_score: float, box_noise_px: float, keypoint_noise_px: float,
+               seed: int, max_frames: int | None, force: bool, quiet: bool) -> None:
     """Run every depth tier on every labelled cone and write Table 1.
 
     \b
@@ -248,25 +249,66 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
       fsai eval-depth data/sim0 --out runs/depth0
       fsai eval-depth data/sim0 --out runs/depth1 --curve curve.json --tiers lidar,mono-bbox
       fsai eval-depth data/sim0 --out runs/det --boxes runs/yolo/detections.parquet
+      fsai eval-depth data/sim0 --out runs/learned --boxes runs/det --keypoints weights/rektnet-sim.pt
     """
     from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, run_eval_depth
     from fsai_tools.report import table1_markdown
 
+    from fsai_tools.weights import resolve
+
     names = tuple(t.strip() for t in tiers.split(',')) if tiers else DEFAULT_TIERS
     if keypoints != 'gt':
-        raise UsageError('--keypoints WEIGHTS needs RekTNet, which is not built yet; use gt')
+        keypoints = str(resolve(keypoints))
     for name, v in (('--box-noise-px', box_noise_px), ('--keypoint-noise-px', keypoint_noise_px)):
         if v < 0:
             raise UsageError(f'{name} {v}: must be 0 or more')
     res = run_eval_depth(DepthOptions(dataset=dataset, out=out, tiers=names, curve=curve,
                                       boxes=boxes, keypoints=keypoints, box_noise_px=box_noise_px,
                                       keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
-                                      progress=not quiet, max_frames=max_frames))
+                                      progress=not quiet, max_frames=max_frames,
+                                      min_score=min_score))
     click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
     bad = [c for c in res['checks'] if not c['ok']]
     click.echo(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold'
                + (''.join(f'\n  NOT: {c["check"]} in {c["bin"]} m' for c in bad)))
     click.echo(f'run written to {out} ({res["wall_s"]} s)')
+
+
+@cli.command('eval-keypoints')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--weights', required=True, type=click.Path(path_type=Path), help='RekTNet weights (fsai train rektnet, or MIT\'s checkpoint), or rektnet-sim for the shipped ones.')
+@click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json, keypoints.md, errors.parquet, crops.png, error_by_height.png.')
+@click.option('--min-height', default=10.0, show_default=True, help='Evaluate boxes at least this many pixels high (MIT skips crops under 10 px).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
+@click.option('--force', is_flag=True, help='Replace an existing --out folder.')
+@click.option('--quiet', is_flag=True)
+def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: float,
+                   json_path: Path | None, force: bool, quiet: bool) -> None:
+    """RekTNet keypoint error on the dataset's labelled cones (their boxes, their projected
+    keypoints): per keypoint mean and std in 80x80 input pixels (MIT's unit) and image pixels,
+    by distance bin and for good against bad cones.
+
+    \b
+    Example:
+      fsai eval-keypoints data/sim0 --weights weights/rektnet-sim.pt --out runs/kp
+    """
+    import json
+
+    from fsai_tools.evals.keypoints import (keypoints_markdown, run_eval_keypoints,
+                                            write_eval_keypoints)
+
+    from fsai_tools.weights import resolve
+
+    if out is not None and out.exists() and not force:
+        raise UsageError(f'{out}: exists already; pass --force to replace it')
+    res, rows, extra = run_eval_keypoints(dataset, resolve(weights), min_height,
+                                          progress=not quiet)
+    click.echo(keypoints_markdown(res).rstrip())
+    if out is not None:
+        write_eval_keypoints(out, force, res, rows, extra)
+        click.echo(f'written to {out}')
+    if json_path is not None:
+        json_path.write_text(json.dumps(res, indent=2))
 
 
 @cli.command('eval-slam')
@@ -325,11 +367,11 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
 
 @cli.group()
 def train() -> None:
-    """Train the cone detector (yolo); RekTNet comes later."""
+    """Train the cone detector (yolo) or the keypoint network (rektnet)."""
 
 
 @train.command('yolo')
-@click.argument('dataset', type=click.Path(path_type=Path))
+@click.argument('datasets', nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder (checkpoints, results.csv, curves.png, split.json).')
 @click.option('--model', 'size', type=click.Choice(['n', 's']), default='n', show_default=True)
 @click.option('--epochs', default=50, show_default=True)
@@ -342,43 +384,124 @@ def train() -> None:
 @click.option('--device', type=click.Choice(['cpu', 'cuda']), default='cpu', show_default=True)
 @click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')
+@click.option('--crop', default=0, show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
+@click.option('--val-max', default=0, show_default=True, help='Validate on at most this many held-out frames (0: all).')
+@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--force', is_flag=True, help='Write into an existing run folder.')
-def train_yolo(dataset: Path, out: Path, size: str, epochs: int, imgsz: int, batch: int,
+def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, imgsz: int, batch: int,
                lr0: float, optimizer: str, schedule: str, weights: Path | None, device: str,
-               resume: bool, no_augment: bool, seed: int, force: bool) -> None:
-    """Train YOLOv5 on a dataset's boxes (held-out: the last of 6 time blocks).
+               resume: bool, no_augment: bool, crop: int, val_max: int, precision: str,
+               seed: int, force: bool) -> None:
+    """Train YOLOv5 on the boxes of one or more datasets (held out: the last of 6 time blocks
+    of each).
 
     \b
-    Example:
+    Examples:
       fsai train yolo data/sim0 --out runs/yolo --model n --epochs 100 --imgsz 640
+      fsai train yolo data/day1 data/day2 --out runs/yolo --imgsz 1280 --crop 640 --precision bf16
     """
-    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.datasets.concat import DatasetSet
     from fsai_tools.pipelines.detection.train import TrainConfig
     from fsai_tools.pipelines.detection.train import train as run_train
 
     if out.exists() and not (force or resume):
         raise UsageError(f'{out}: exists already; pass --force, or --resume to continue')
-    if imgsz % 32:
-        raise UsageError(f'--imgsz {imgsz}: must be a multiple of 32')
+    if imgsz % 32 or crop % 64:
+        raise UsageError(f'--imgsz {imgsz} / --crop {crop}: must be multiples of 32 / 64')
     cfg = TrainConfig(size=size, epochs=epochs, imgsz=imgsz, batch=batch, lr0=lr0,
                       optimizer=optimizer, schedule=schedule, device=device, seed=seed,
-                      augment=not no_augment)
-    res = run_train(Dataset(dataset), out, cfg, weights, resume)
+                      augment=not no_augment, crop=crop, val_max=val_max, precision=precision)
+    res = run_train(DatasetSet(list(datasets)), out, cfg, weights, resume)
     last = res['log'][-1] if res['log'] else {}
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
                f'{last.get("map50", float("nan")):.3f}; weights in {out / "best.pt"}')
 
 
+@train.command('rektnet')
+@click.argument('datasets', nargs=-1, type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder (best.pt, last.pt, results.csv, curves.png).')
+@click.option('--mit-csv', type=click.Path(path_type=Path), help="Also train on MIT's rektnet_label.csv (crop images and \"[x, y]\" columns by name).")
+@click.option('--mit-images', type=click.Path(path_type=Path), help='Folder of the CSV\'s crop images (default: beside the CSV).')
+@click.option('--epochs', default=10, show_default=True)
+@click.option('--crops-per-epoch', default=0, show_default=True, help='A fresh random draw of this many crops per epoch (0: all).')
+@click.option('--batch', default=32, show_default=True)
+@click.option('--lr', default=1e-3, show_default=True, help='Adam learning rate (cosine schedule).')
+@click.option('--jitter', default=0.08, show_default=True, help='Crop edges moved by up to this share of the crop.')
+@click.option('--geo-vert', default=0.0, show_default=True, help='Weight of the vertical collinearity term.')
+@click.option('--geo-horz', default=0.0, show_default=True, help='Weight of the horizontal parallelism term.')
+@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast, channels-last (3-4x faster on CPUs with AMX).')
+@click.option('--weights', type=click.Path(path_type=Path), help='Start from these RekTNet weights (toolkit or MIT checkpoint).')
+@click.option('--no-augment', is_flag=True)
+@click.option('--seed', default=0, show_default=True)
+@click.option('--force', is_flag=True, help='Write into an existing run folder.')
+def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
+                  mit_images: Path | None, epochs: int, crops_per_epoch: int, batch: int,
+                  lr: float, jitter: float, geo_vert: float, geo_horz: float, precision: str,
+                  weights: Path | None, no_augment: bool, seed: int, force: bool) -> None:
+    """Train RekTNet (7 cone keypoints) on crops cut from datasets' labels, with crop jitter.
+
+    Crops are the label box widened by 10 % on each side, resized to 80x80; the held-out
+    crops are the last of 6 time blocks of each dataset (or 15 % of an MIT CSV's rows).
+
+    \b
+    Examples:
+      fsai train rektnet data/sim0 data/sim1 --out runs/rektnet --epochs 10 --precision bf16
+      fsai train rektnet --mit-csv rektnet_label.csv --out runs/mit
+    """
+    from fsai_tools.pipelines.keypoints.train import KeypointTrainConfig, train_rektnet as run
+
+    if not datasets and mit_csv is None:
+        raise UsageError('give one or more datasets, or --mit-csv')
+    if out.exists() and not force:
+        raise UsageError(f'{out}: exists already; pass --force to write into it')
+    train_c, val_c, source = _keypoint_crops(datasets, mit_csv, mit_images)
+    cfg = KeypointTrainConfig(epochs=epochs, batch=batch, lr=lr, crops_per_epoch=crops_per_epoch,
+                              jitter=jitter, augment=not no_augment, gamma_vert=geo_vert,
+                              gamma_horz=geo_horz, precision=precision, seed=seed)
+    click.echo(f'{len(train_c)} training crops, {len(val_c)} held out')
+    res = run(train_c, val_c, out, cfg, weights, source=source)
+    click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; held-out error '
+               f'{res["best_val_err_80px"]:.2f} px (80x80) against {res["mean_layout_err_80px"]:.2f} '
+               f'for the mean layout; weights in {out / "best.pt"}')
+
+
+def _keypoint_crops(datasets, mit_csv, mit_images):
+    """Training and held-out crops from datasets (time blocks) and an MIT CSV (first 15 %)."""
+    import numpy as np
+
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.pipelines.detection.train import split_frames
+    from fsai_tools.pipelines.keypoints.data import crops_from_dataset, read_mit_csv
+
+    parts_tr, parts_va, source = [], [], {}
+    if datasets:
+        ds = DatasetSet(list(datasets))
+        crops = crops_from_dataset(ds)
+        _, val_f = split_frames(ds, 6)
+        held = crops.info['frame'].isin(set(val_f)).to_numpy()
+        parts_tr.append(crops.subset(np.nonzero(~held)[0]))
+        parts_va.append(crops.subset(np.nonzero(held)[0]))
+        source['datasets'] = [str(d) for d in datasets]
+    if mit_csv is not None:
+        crops = read_mit_csv(mit_csv, mit_images)
+        n_val = max(1, int(0.15 * len(crops)))
+        parts_va.append(crops.subset(np.arange(n_val)))
+        parts_tr.append(crops.subset(np.arange(n_val, len(crops))))
+        source['mit_csv'] = str(mit_csv)
+    from fsai_tools.pipelines.keypoints.data import concat_crops
+    return concat_crops(parts_tr), concat_crops(parts_va), source
+
+
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt).')
+@click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or yolov5n-sim for the shipped ones.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet and labels/<frame>.txt.')
-@click.option('--imgsz', default=640, show_default=True)
+@click.option('--imgsz', type=int, help='Inference size, long side (default: what the weights were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
 @click.option('--iou', default=0.6, show_default=True, help='NMS IoU threshold.')
 @click.option('--force', is_flag=True)
-def detect(dataset: Path, weights: Path, out: Path, imgsz: int, conf: float, iou: float,
+def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: float, iou: float,
            force: bool) -> None:
     """Detect cones in every frame: detections.parquet (for eval-depth --boxes) and YOLO files.
 
@@ -389,8 +512,10 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int, conf: float, iou
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import write_atomic
     from fsai_tools.pipelines.detection.train import detect as run_detect
+    from fsai_tools.weights import resolve
 
     ds = Dataset(dataset)
+    weights = resolve(weights)
     box = {}
 
     def build(tmp: Path) -> None:
@@ -404,10 +529,10 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int, conf: float, iou
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
 @click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run first.')
-@click.option('--imgsz', default=640, show_default=True, help='Inference size with --weights.')
+@click.option('--imgsz', type=int, help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json and pr_curve.png.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
-def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: int,
+def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: int | None,
                 out: Path | None, json_path: Path | None) -> None:
     """Detection mAP@0.5 and mAP@0.5:0.95 by COCO's definition (as pycocotools) and by
     YOLOv5's, per class, per distance bin and for good against bad cones.
@@ -423,6 +548,8 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
         raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
     ds = Dataset(dataset)
     if weights is not None:
+        from fsai_tools.weights import resolve
+        weights = resolve(weights)
         import tempfile
 
         from fsai_tools.pipelines.detection.train import detect as run_detect

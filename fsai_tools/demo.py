@@ -48,6 +48,40 @@ def _checks_lines(depth: dict) -> list[str]:
     return out
 
 
+def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
+    """detect -> RekTNet -> every tier on the frames the ground-truth Table 1 used; yields
+    lines, returns whether it ran (it needs the shipped weights)."""
+    import pandas as pd
+
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth
+    from fsai_tools.evals.detect import run_eval_detect
+    from fsai_tools.pipelines.detection.train import detect
+    from fsai_tools.report import side_by_side_markdown
+    from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
+
+    yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in ('yolov5n-sim', 'rektnet-sim'))
+    if not (yolo.is_file() and kp.is_file()):
+        yield ''
+        yield f'no shipped weights in {WEIGHTS_DIR}: the learned pipeline is skipped'
+        return False
+    frames = sorted(int(f) for f in pd.read_parquet(tmp / 'depth' / 'estimates.parquet',
+                                                    columns=['frame'])['frame'].unique())
+    yield ''
+    yield f'detect: shipped YOLOv5n on the {len(frames)} frames Table 1 evaluated'
+    det = detect(ds, yolo, tmp / 'detect', frames=frames)
+    m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
+    yield (f'eval-detect: mAP@0.5 {m["coco"]["map50"]:.3f}, mAP@0.5:0.95 '
+           f'{m["coco"]["map50_95"]:.3f} (COCO) on {m["n_labels"]} labelled cones')
+    learned = run_eval_depth(DepthOptions(data, tmp / 'depth-learned', force=True,
+                                          boxes=str(tmp / 'detect' / 'detections.parquet'),
+                                          keypoints=str(kp)))
+    md = side_by_side_markdown(depth, learned)
+    (tmp / 'table1_gt_vs_learned.md').write_text(md)
+    yield ''
+    yield from md.splitlines()[2:]
+    return True
+
+
 def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     """Run the demo, yielding the lines it prints."""
     start = time.perf_counter()
@@ -90,6 +124,10 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield ''
     yield from md.split('\n## Average error')[0].rstrip().splitlines()
     yield from _checks_lines(depth)
+    evaluations = ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth']
+    learned = yield from _learned(ds, data, tmp, depth)
+    if learned:
+        evaluations += ['detect', 'eval-detect', 'eval-depth --boxes --keypoints']
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
     from fsai_tools.report import slam_markdown
 
@@ -107,8 +145,7 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
         yield f'  {c["status"].upper():12s} {c["name"]:13s} {c["value"]}'
     yield f'  overall: {cal["overall"]}'
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
-               'evaluations': ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth',
-                               'eval-slam', 'calib-check']}
+               'evaluations': evaluations + ['eval-slam', 'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():
@@ -117,8 +154,4 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from table
-    yield ''
-    yield ('Detection (YOLOv5) and keypoints (RekTNet) are not built yet: the demo runs what '
-           'exists (simulate, ingest, show, export, fit-curve, eval-depth, eval-slam, '
-           'calib-check); Table 1 uses ground-truth boxes and keypoints with pixel noise.')
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'

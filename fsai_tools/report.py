@@ -277,3 +277,25 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
     fig.tight_layout()
     fig.savefig(out / 'map_error_vs_cones.png', dpi=110)
     plt.close(fig)
+
+
+def side_by_side_markdown(gt: dict[str, Any], learned: dict[str, Any]) -> str:
+    """Table 1 for ground-truth boxes and keypoints next to the learned pipeline's."""
+    by = {r['tier']: r for r in learned['rows']}
+    d = learned.get('detections') or {}
+    lines = ['# Table 1: ground truth against the learned pipeline', '',
+             f'Ground truth: labelled boxes and keypoints with {gt.get("box_noise_px")} px noise. '
+             f'Learned: YOLOv5 boxes ({d.get("detections", "?")} detections, '
+             f'{d.get("false_detections", "?")} false, {d.get("missed_cones", "?")} cones missed) '
+             f'and RekTNet keypoints. Same {gt["n_cones"]} cones; a missed cone counts against '
+             'coverage.', '',
+             '| tier | GT avg err % | GT < 10 % (all cones) | GT coverage | learned avg err % | '
+             'learned < 10 % (all cones) | learned coverage |', '|---|---|---|---|---|---|---|']
+    for r in gt['rows']:
+        q = by.get(r['tier'])
+        if q is None:
+            continue
+        lines.append(f'| {r["tier"]} | {_f(r["avg_error_pct"])} | {_f(r["pct_lt10_all"], 1)} | '
+                     f'{_f(100 * r["coverage"], 1)} % | {_f(q["avg_error_pct"])} | '
+                     f'{_f(q["pct_lt10_all"], 1)} | {_f(100 * q["coverage"], 1)} % |')
+    return '\n'.join(lines) + '\n'

@@ -56,4 +56,5 @@ def test_short_training_halves_the_loss_and_lifts_map(small_images: Path, tmp_pa
                  '--json', str(tmp_path / 'm.json')]) == 0
     assert json.loads((tmp_path / 'm.json').read_text())['coco']['map50'] > 0.05
     assert main(['eval-depth', str(small_images), '--out', str(tmp_path / 'depth'), '--quiet',
-                 '--tiers', 'lidar', '--boxes', str(tmp_path / 'det' / 'detections.parquet')]) == 0
+                 '--tiers', 'lidar', '--boxes', str(tmp_path / 'det' / 'detections.parquet'),
+                 '--min-score', '0.01']) == 0

@@ -156,6 +156,7 @@ class DepthOptions:
     progress: bool = True
     max_frames: int | None = None
     workers: int | None = None        # processes (default: the cores, at most 4)
+    min_score: float = 0.25           # detections scored lower are dropped
 
 
 def _gt_boxes(lab: pd.DataFrame, opts: DepthOptions) -> pd.DataFrame:
@@ -219,8 +220,13 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
         boxes['label_match'] = boxes['label']
     else:
         det = _read_detections(Path(opts.boxes), ds)
-        det = det[det['frame'].isin(lab['frame'].unique())]
+        det = det[det['frame'].isin(lab['frame'].unique()) & (det['score'] >= opts.min_score)]
+        if det.empty:
+            raise EvalError(f'{opts.boxes}: no detection scored {opts.min_score:g} or more in the '
+                            'evaluated frames; lower --min-score or check the detector')
         boxes, detection_counts = match_detections(det, lab)
+    if opts.keypoints != 'gt':
+        boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress)
     frame_ids = sorted(boxes['frame'].unique())
     job = _Job(str(opts.dataset), list(opts.tiers), curve, recorded)
     chunks = [frame_ids[i:i + 6] for i in range(0, len(frame_ids), 6)]
@@ -311,6 +317,23 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
                              'z': e.z, 'reason': e.reason, 'via': e.extra.get('via', ''),
                              'judged_bad': e.extra.get('judged_bad', np.nan)})
     return rows, timing, len(frame_ids)
+
+
+def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
+                      progress: bool = True) -> pd.DataFrame:
+    """The boxes with RekTNet's keypoints (image pixels) in place of any they had."""
+    from fsai_tools.pipelines.keypoints.train import KeypointModel
+
+    model = KeypointModel(weights)
+    out = boxes.copy()
+    kp = np.full((len(out), len(KP_COLS)), np.nan)
+    pos = {ix: i for i, ix in enumerate(out.index)}
+    for f, g in tqdm(out.groupby('frame'), desc='keypoints', disable=not progress, leave=False):
+        pred = model.predict(ds.load_image(int(f), 'left'),
+                             g[['x1', 'y1', 'x2', 'y2']].to_numpy(float))
+        kp[[pos[ix] for ix in g.index]] = pred.reshape(len(g), -1)
+    out[KP_COLS] = kp
+    return out
 
 
 def _read_detections(path: Path, ds: Dataset) -> pd.DataFrame:

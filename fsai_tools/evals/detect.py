@@ -64,8 +64,10 @@ def _per_image(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int], gt_in, d
     return gt, dt
 
 
-def run_eval_detect(dataset: Path, det: pd.DataFrame) -> dict[str, Any]:
-    """mAP overall, per class, per distance bin and for good/bad cones."""
+def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None = None
+                    ) -> dict[str, Any]:
+    """mAP overall, per class, per distance bin and for good/bad cones (on ``frames``, default
+    every frame of the dataset)."""
     from fsai_tools.evals.depth import true_bad, usable_labels
     from fsai_tools.geometry import camera_range
     from fsai_tools.pipelines.depth.curve import fit_curve
@@ -73,9 +75,11 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame) -> dict[str, Any]:
 
     ds = Dataset(dataset)
     lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)].copy()
+    frames = sorted(int(f) for f in (ds.frames['frame'] if frames is None else frames))
+    lab = lab[lab['frame'].isin(frames)]
+    det = det[det['frame'].isin(frames)]
     if lab.empty:
         raise EvalError(f'{dataset}: no labelled boxes to evaluate against')
-    frames = sorted(int(f) for f in ds.frames['frame'])
     classes = [c for c in CLASSES if c in set(lab['cls']) | set(det['cls'])]
     everything = lambda x: np.ones(len(x), bool)  # noqa: E731
     gt, dt = _per_image(lab, det, frames, everything, everything)

@@ -27,14 +27,18 @@ class Augment:
     mosaic: float = 0.5
 
 
-def letterbox(img: np.ndarray, size: int) -> tuple[np.ndarray, float, tuple[int, int]]:
-    """Resize keeping the aspect ratio and pad to size x size (grey 114)."""
+def letterbox(img: np.ndarray, size: int, rect: bool = False
+              ) -> tuple[np.ndarray, float, tuple[int, int]]:
+    """Resize the long side to size keeping the aspect ratio and pad (grey 114) to size x size,
+    or with ``rect`` only up to the next multiple of 32 (YOLOv5's rectangular inference)."""
     h, w = img.shape[:2]
     r = size / max(h, w)
     nw, nh = round(w * r), round(h * r)
-    out = np.full((size, size, 3), 114, np.uint8)
-    top, left = (size - nh) // 2, (size - nw) // 2
-    out[top:top + nh, left:left + nw] = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+    ow, oh = (-(-nw // 32) * 32, -(-nh // 32) * 32) if rect else (size, size)
+    out = np.full((oh, ow, 3), 114, np.uint8)
+    top, left = (oh - nh) // 2, (ow - nw) // 2
+    small = img if (nw, nh) == (w, h) else cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+    out[top:top + nh, left:left + nw] = small
     return out, r, (left, top)
 
 
@@ -65,6 +69,36 @@ class Samples:
         b = self.boxes[f].copy()
         b[:, 1:] = b[:, 1:] * r + [dx, dy, dx, dy]
         return img, b
+
+
+    def crop(self, f: int, imgsz: int, size: int, rng: np.random.Generator
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """A size x size window of the frame scaled to inference size imgsz (long side), placed
+        around a random labelled cone; boxes clipped to it, those mostly outside dropped."""
+        img = self.image(f)
+        h, w = img.shape[:2]
+        r = imgsz / max(h, w)
+        if r != 1:
+            img = cv2.resize(img, (round(w * r), round(h * r)), interpolation=cv2.INTER_AREA)
+        h, w = img.shape[:2]
+        b = self.boxes[f].copy()
+        b[:, 1:] *= r
+        if len(b):
+            k = b[rng.integers(len(b))]
+            cx = (k[1] + k[3]) / 2 + rng.uniform(-0.45, 0.45) * size
+            cy = (k[2] + k[4]) / 2 + rng.uniform(-0.45, 0.45) * size
+        else:
+            cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+        x0 = int(np.clip(cx - size / 2, 0, max(w - size, 0)))
+        y0 = int(np.clip(cy - size / 2, 0, max(h - size, 0)))
+        out = np.full((size, size, 3), 114, np.uint8)
+        win = img[y0:y0 + size, x0:x0 + size]
+        out[:win.shape[0], :win.shape[1]] = win
+        area = (b[:, 3] - b[:, 1]) * (b[:, 4] - b[:, 2])
+        b[:, [1, 3]] = np.clip(b[:, [1, 3]] - x0, 0, win.shape[1])
+        b[:, [2, 4]] = np.clip(b[:, [2, 4]] - y0, 0, win.shape[0])
+        kept = (b[:, 3] - b[:, 1]) * (b[:, 4] - b[:, 2])
+        return out, b[kept >= 0.5 * np.maximum(area, 1e-9)]
 
 
 def _augment(img: np.ndarray, boxes: np.ndarray, aug: Augment, rng: np.random.Generator
@@ -101,23 +135,32 @@ def _augment(img: np.ndarray, boxes: np.ndarray, aug: Augment, rng: np.random.Ge
 
 
 def make_batch(samples: Samples, frames: list[int], size: int, aug: Augment | None,
-               rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """(b, 3, size, size) RGB in [0, 1] and targets (n, 6): image, class, cx, cy, w, h."""
+               rng: np.random.Generator, crop: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(b, 3, s, s) RGB in [0, 1] and targets (n, 6): image, class, cx, cy, w, h.
+
+    Whole letterboxed frames (s = size), or with ``crop`` windows of crop x crop pixels cut at
+    inference scale (long side = size), so small cones keep the size they have at inference
+    (the mosaic then joins four crop/2 windows at that scale, not four shrunk frames).
+    """
     imgs, targets = [], []
+    s_out = crop or size
     for i, f in enumerate(frames):
         if aug is not None and aug.mosaic and rng.random() < aug.mosaic and len(samples.frames) >= 4:
             picks = [f] + list(rng.choice(samples.frames, 3))
-            img = np.full((size, size, 3), 114, np.uint8)
+            img = np.full((s_out, s_out, 3), 114, np.uint8)
             parts = []
-            half = size // 2
+            half = s_out // 2
             for q, g in enumerate(picks):
-                im, b = samples.letterboxed(int(g), half)
+                im, b = (samples.crop(int(g), size, half, rng) if crop
+                         else samples.letterboxed(int(g), half))
                 ox, oy = (q % 2) * half, (q // 2) * half
                 img[oy:oy + half, ox:ox + half] = im
                 b = b.copy()
                 b[:, 1:] += [ox, oy, ox, oy]
                 parts.append(b)
             boxes = np.vstack(parts)
+        elif crop:
+            img, boxes = samples.crop(f, size, crop, rng)
         else:
             img, boxes = samples.letterboxed(f, size)
         if aug is not None:
@@ -125,7 +168,7 @@ def make_batch(samples: Samples, frames: list[int], size: int, aug: Augment | No
         keep = ((boxes[:, 3] - boxes[:, 1]) > 2) & ((boxes[:, 4] - boxes[:, 2]) > 2)
         boxes = boxes[keep]
         cxcywh = np.column_stack([(boxes[:, 1] + boxes[:, 3]) / 2, (boxes[:, 2] + boxes[:, 4]) / 2,
-                                  boxes[:, 3] - boxes[:, 1], boxes[:, 4] - boxes[:, 2]]) / size
+                                  boxes[:, 3] - boxes[:, 1], boxes[:, 4] - boxes[:, 2]]) / s_out
         targets.append(np.column_stack([np.full(len(boxes), i), boxes[:, 0], cxcywh]))
         imgs.append(img[..., ::-1].transpose(2, 0, 1))
     x = torch.from_numpy(np.ascontiguousarray(np.stack(imgs))).float() / 255.0

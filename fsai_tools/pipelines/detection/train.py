@@ -48,6 +48,9 @@ class TrainConfig:
     val_blocks: int = 6          # one of this many contiguous time blocks is held out (0: none)
     augment: bool = True
     optimizer: str = 'sgd'       # sgd (the original's default) or adam
+    crop: int = 0                # >0: train on crop x crop windows at inference scale imgsz
+    val_max: int = 0             # >0: validate on at most this many held-out frames (evenly)
+    precision: str = 'fp32'      # fp32, or bf16 autocast (channels-last; ~2x on AMX CPUs)
 
 
 class ModelEMA:
@@ -80,7 +83,8 @@ def init_biases(model: YOLOv5, imgsz: int = 640) -> None:
 
 
 def split_frames(ds, val_blocks: int) -> tuple[list[int], list[int]]:
-    """Train and held-out frames: the last of ``val_blocks`` contiguous time blocks is held out."""
+    """Train and held-out frames: the last of ``val_blocks`` contiguous time blocks of each
+    recording (``frames.part``, when several datasets are trained on together) is held out."""
     from fsai_tools.evals.common import time_blocks
 
     lab = ds.labels[ds.labels['x1'].notna()]
@@ -88,9 +92,12 @@ def split_frames(ds, val_blocks: int) -> tuple[list[int], list[int]]:
     if val_blocks <= 1:
         every = f['frame'].astype(int).tolist()
         return every, every
-    blk = time_blocks(f['t_ns'].to_numpy(), val_blocks)
-    val = f['frame'][blk == val_blocks - 1].astype(int).tolist()
-    train = f['frame'][blk != val_blocks - 1].astype(int).tolist()
+    train, val = [], []
+    parts = f.groupby('part') if 'part' in f else [(0, f)]
+    for _, g in parts:
+        blk = time_blocks(g['t_ns'].to_numpy(), val_blocks)
+        val += g['frame'][blk == val_blocks - 1].astype(int).tolist()
+        train += g['frame'][blk != val_blocks - 1].astype(int).tolist()
     return (train, val) if train and val else (f['frame'].astype(int).tolist(),) * 2
 
 
@@ -104,7 +111,7 @@ def predict_frames(model: YOLOv5, samples: Samples, frames: list[int], imgsz: in
         chunk = frames[i:i + batch]
         ims, meta = [], []
         for f in chunk:
-            im, r, pad = letterbox(samples.image(f), imgsz)
+            im, r, pad = letterbox(samples.image(f), imgsz, rect=True)
             ims.append(im[..., ::-1].transpose(2, 0, 1))
             meta.append((r, pad))
         x = torch.from_numpy(np.ascontiguousarray(np.stack(ims))).float() / 255.0
@@ -148,6 +155,9 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         raise CheckpointError(f'{ds.root}: no frame has labelled boxes to train on')
     (out / 'split.json').write_text(json.dumps({'train': train_f, 'val': val_f,
                                                 'rule': f'last of {cfg.val_blocks} time blocks'}))
+    if cfg.val_max and len(val_f) > cfg.val_max:
+        val_f = [val_f[int(i)] for i in np.linspace(0, len(val_f) - 1, cfg.val_max)]
+    train_size = cfg.crop or cfg.imgsz
     samples = Samples(ds, sorted(set(train_f) | set(val_f)))
     train_s = Samples(ds, train_f)
     if weights is not None:
@@ -157,9 +167,11 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
                                   f'{len(CLASSES)} ({", ".join(CLASSES)})')
     else:
         model = YOLOv5(len(CLASSES), cfg.size)
-        init_biases(model, cfg.imgsz)
+        init_biases(model, train_size)
     dev = torch.device(cfg.device)
     model.to(dev).train()
+    if cfg.precision == 'bf16':
+        model.to(memory_format=torch.channels_last)
     g_bn, g_w, g_b = [], [], []
     for mod in model.modules():
         if hasattr(mod, 'bias') and isinstance(mod.bias, torch.nn.Parameter):
@@ -182,7 +194,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         ema.ema.load_state_dict(ck['ema'])
         opt.load_state_dict(ck['optimizer'])
         start_epoch, best = int(ck['epoch']) + 1, float(ck.get('best', -1))
-    loss_fn = YoloLoss(model, cfg.imgsz)
+    loss_fn = YoloLoss(model, train_size)
     nb = max(1, math.ceil(len(train_f) / cfg.batch))
     warm = max(round(cfg.warmup_epochs * nb), 1 if cfg.warmup_epochs == 0 else 20)
     aug = Augment() if cfg.augment else None
@@ -208,8 +220,13 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
                 else:
                     g['lr'] = lr_epoch
             x, t = make_batch(train_s, [int(f) for f in order[bi * cfg.batch:(bi + 1) * cfg.batch]],
-                              cfg.imgsz, aug, rng)
-            loss, items = loss_fn(model(x.to(dev)), t.to(dev))
+                              cfg.imgsz, aug, rng, cfg.crop)
+            x = x.to(dev)
+            if cfg.precision == 'bf16':
+                x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.precision == 'bf16'):
+                preds = model(x)
+            loss, items = loss_fn([p.float() for p in preds], t.to(dev))
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -238,7 +255,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         if fitness > best:
             best = fitness
             save_weights(ema.ema, out / 'best.pt', epoch=epoch, map50=m['map50'],
-                         map50_95=m['map50_95'], config=asdict(cfg))
+                         map50_95=m['map50_95'], imgsz=cfg.imgsz, config=asdict(cfg))
     _write_log(out, log)
     return {'epochs': cfg.epochs, 'log': log, 'best_fitness': best,
             'wall_s': round(time.perf_counter() - t0, 1)}
@@ -276,15 +293,20 @@ def _write_log(out: Path, log: list[dict]) -> None:
     plt.close(fig)
 
 
-def detect(ds, weights: Path, out: Path, imgsz: int = 640, conf: float = 0.001, iou: float = 0.6,
-           progress: bool = True) -> pd.DataFrame:
-    """Detections of every frame: detections.parquet and YOLO prediction files in out/labels."""
+def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float = 0.001,
+           iou: float = 0.6, progress: bool = True, frames: list[int] | None = None) -> pd.DataFrame:
+    """Detections of every frame (or of ``frames``): detections.parquet and YOLO prediction
+    files in out/labels.
+
+    ``imgsz`` defaults to the size the weights were trained for (640 for original weights).
+    """
     model, meta = load_weights(weights)
+    imgsz = int(imgsz or meta.get('imgsz') or 640)
     model = model.fused()
     if model.nc != len(CLASSES):
         raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
                               f'{len(CLASSES)} ({", ".join(CLASSES)})')
-    frames = [int(f) for f in ds.frames['frame']]
+    frames = [int(f) for f in ds.frames['frame']] if frames is None else [int(f) for f in frames]
     samples = Samples(ds, frames)
     parts = []
     for i in tqdm(range(0, len(frames), 64), desc='detect', disable=not progress, leave=False):

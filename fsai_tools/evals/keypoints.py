@@ -1,0 +1,167 @@
+"""``fsai eval-keypoints``: RekTNet's keypoint error on a dataset's labelled cones, per keypoint
+(mean and std, in 80x80 input pixels as MIT reports it and in image pixels), by distance bin
+and for good against bad cones, with a figure of crops and their predicted keypoints."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fsai_tools.datasets.dataset import KP_COLS, Dataset
+from fsai_tools.evals.common import EvalError, write_atomic
+from fsai_tools.metrics.depth import BINS
+from fsai_tools.metrics.keypoints import KPT_NAMES, l2_errors, summarize_errors
+from fsai_tools.pipelines.keypoints.crops import to_image
+from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
+
+
+def eval_labels(lab: pd.DataFrame, min_height: float) -> pd.DataFrame:
+    """Labels with a box at least min_height px high and all 7 keypoints (bad cones included)."""
+    ok = lab[['x1', 'y1', 'x2', 'y2'] + KP_COLS].notna().all(axis=1)
+    return lab[ok & ((lab['y2'] - lab['y1']) >= min_height)]
+
+
+def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
+                       progress: bool = True) -> tuple[dict[str, Any], pd.DataFrame, Any]:
+    """Errors of every evaluable label; returns (metrics, per-label rows, crops)."""
+    from fsai_tools.evals.depth import true_bad
+    from fsai_tools.geometry import camera_range
+    from fsai_tools.pipelines.keypoints.data import crops_from_dataset
+    from fsai_tools.pipelines.keypoints.train import KeypointModel, predict_crops
+
+    ds = Dataset(dataset)
+    model = KeypointModel(weights)
+    lab = eval_labels(ds.labels, min_height)
+    if lab.empty:
+        raise EvalError(f'{dataset}: no label has a box >= {min_height:g} px and all 7 keypoints '
+                        '(kp0_u..kp6_v); keypoints come from the simulator or from --labels')
+    crops = crops_from_dataset(ds, lab, progress=progress, margin=model.margin)
+    ims, t = crops.batch(np.arange(len(crops)))
+    p = predict_crops(model.model, ims)
+    err80 = l2_errors(p, t) * INPUT_SIZE
+    errpx = l2_errors(to_image(p, crops.bounds), to_image(t, crops.bounds))
+    info = crops.info
+    rows = info[['frame', 'label', 'cls', 'height']].copy()
+    rows['bad'] = true_bad(info)
+    rig = ds.rig
+    if rig is not None and rig.left is not None and info['pos_x'].notna().all():
+        rows['range'] = camera_range(rig.left.T_base_cam, info[['pos_x', 'pos_y']].to_numpy(float))
+    else:
+        rows['range'] = np.nan
+    for k, name in enumerate(KPT_NAMES):
+        rows[f'err80_{name}'] = err80[:, k]
+        rows[f'errpx_{name}'] = errpx[:, k]
+    # the reference RekTNet must beat: the mean layout of these very crops (an oracle)
+    layout = l2_errors(np.broadcast_to(t.mean(0), t.shape), t).mean() * INPUT_SIZE
+
+    def both(sel: np.ndarray) -> dict[str, Any]:
+        return {'80px': summarize_errors(err80[sel]), 'image_px': summarize_errors(errpx[sel])}
+
+    every = np.ones(len(rows), bool)
+    res: dict[str, Any] = {'dataset': str(dataset), 'weights': str(weights), 'n': len(rows),
+                           'min_height_px': min_height, 'margin': model.margin,
+                           'all': both(every), 'good_cones': both(~rows['bad'].to_numpy()),
+                           'bad_cones': both(rows['bad'].to_numpy()),
+                           'mean_layout_err_80px': float(layout), 'by_distance': {}}
+    r = rows['range'].to_numpy(float)
+    for lo, hi, name in BINS:
+        sel = (r >= lo) & (r < hi)
+        res['by_distance'][name] = both(sel)
+    return res, rows, (crops, p, t)
+
+
+def keypoints_markdown(res: dict[str, Any]) -> str:
+    """The per-keypoint table and the breakdowns, as Markdown."""
+    a, g = res['all'], res['good_cones']
+    lines = [f'# Keypoint error: {res["dataset"]}', '',
+             f'RekTNet `{res["weights"]}` on {res["n"]} labelled cones (box >= '
+             f'{res["min_height_px"]:g} px). Mean layout of these crops: '
+             f'{res["mean_layout_err_80px"]:.2f} px (80x80).', '',
+             '| keypoint | mean (80x80 px) | std | mean (image px) | std | good cones mean (80x80) |',
+             '|---|---|---|---|---|---|']
+    for k in KPT_NAMES:
+        p8, pi, pg = (a['80px']['per_keypoint'][k], a['image_px']['per_keypoint'][k],
+                      g['80px']['per_keypoint'][k])
+        lines.append(f'| {k} | {p8["mean"]:.2f} | {p8["std"]:.2f} | {pi["mean"]:.2f} | '
+                     f'{pi["std"]:.2f} | {pg["mean"]:.2f} |')
+    lines.append(f'| **all** | **{a["80px"]["mean"]:.2f}** | | **{a["image_px"]["mean"]:.2f}** | | '
+                 f'**{g["80px"]["mean"]:.2f}** |')
+    lines += ['', f'Total distance error (sum of the 7 means, MIT\'s figure): '
+              f'{a["80px"]["total"]:.2f} px (80x80).', '',
+              '| subset | n | mean (80x80 px) | mean (image px) |', '|---|---|---|---|']
+    subsets = [('good cones', g), ('bad cones', res['bad_cones'])]
+    subsets += [(f'{k} m', v) for k, v in res['by_distance'].items()]
+    for name, v in subsets:
+        lines.append(f'| {name} | {v["80px"]["n"]} | {v["80px"]["mean"]:.2f} | '
+                     f'{v["image_px"]["mean"]:.2f} |')
+    return '\n'.join(lines) + '\n'
+
+
+def plot_crops(path: Path, crops, pred: np.ndarray, true: np.ndarray, rows: pd.DataFrame,
+               n: int = 24, seed: int = 0) -> None:
+    """A grid of crops, true keypoints green, predicted red, picked across sizes."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    order = np.argsort(rows['height'].to_numpy(), kind='stable')
+    pick = order[np.linspace(0, len(order) - 1, min(n, len(order))).astype(int)]
+    cols = 8
+    nr = int(np.ceil(len(pick) / cols))
+    fig, axes = plt.subplots(nr, cols, figsize=(cols * 1.6, nr * 1.8), squeeze=False)
+    ims, _ = crops.batch(pick)
+    for ax in axes.ravel():
+        ax.axis('off')
+    for ax, im, i in zip(axes.ravel(), ims, pick):
+        ax.imshow(im[..., ::-1], extent=(0, 1, 1, 0))
+        c = 0.5 / INPUT_SIZE
+        ax.plot(true[i, :, 0] + c, true[i, :, 1] + c, 'o', ms=3, color='lime')
+        ax.plot(pred[i, :, 0] + c, pred[i, :, 1] + c, 'x', ms=4, color='red')
+        e = rows[[f'err80_{k}' for k in KPT_NAMES]].iloc[i].mean()
+        ax.set_title(f'{rows["height"].iloc[i]:.0f} px, {e:.1f}', fontsize=7)
+    fig.suptitle('RekTNet: true (green) and predicted (red) keypoints; box height, mean error '
+                 '(80x80 px)', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_by_height(path: Path, rows: pd.DataFrame) -> None:
+    """Mean error per cone against its box height, in both units."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    e80 = rows[[f'err80_{k}' for k in KPT_NAMES]].mean(axis=1)
+    epx = rows[[f'errpx_{k}' for k in KPT_NAMES]].mean(axis=1)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    good = ~rows['bad'].to_numpy()
+    for ax, e, unit in ((a1, e80, '80x80 input px'), (a2, epx, 'image px')):
+        ax.scatter(rows['height'][good], e[good], s=4, alpha=0.4, label='good cones')
+        ax.scatter(rows['height'][~good], e[~good], s=4, alpha=0.6, c='r', label='bad cones')
+        ax.set_xscale('log')
+        ax.set_xlabel('box height (px)')
+        ax.set_ylabel(f'mean keypoint error ({unit})')
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_eval_keypoints(out: Path, force: bool, res: dict[str, Any], rows: pd.DataFrame,
+                         extra) -> None:
+    """metrics.json, keypoints.md, errors.parquet, crops.png and error_by_height.png."""
+    crops, pred, true = extra
+
+    def build(tmp: Path) -> None:
+        (tmp / 'metrics.json').write_text(json.dumps(res, indent=2))
+        (tmp / 'keypoints.md').write_text(keypoints_markdown(res))
+        rows.to_parquet(tmp / 'errors.parquet', index=False)
+        plot_crops(tmp / 'crops.png', crops, pred, true, rows)
+        plot_by_height(tmp / 'error_by_height.png', rows)
+
+    write_atomic(out, force, build)

@@ -1,0 +1,28 @@
+"""Keypoint error (pure): per-keypoint L2 distance, as MIT reports it, in the network's 80x80
+input pixels and in image pixels."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+KPT_NAMES = ('top', 'mid_L_top', 'mid_R_top', 'mid_L_bot', 'mid_R_bot', 'bot_L', 'bot_R')
+
+
+def l2_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(n, k, 2) predicted and true points -> (n, k) Euclidean distances."""
+    return np.linalg.norm(np.asarray(pred, float) - np.asarray(true, float), axis=-1)
+
+
+def summarize_errors(err: np.ndarray) -> dict[str, Any]:
+    """Per-keypoint mean and std, the mean over all points and MIT's total (sum of the means)."""
+    err = np.asarray(err, float).reshape(-1, len(KPT_NAMES))
+    if not len(err):
+        nan = float('nan')
+        return {'n': 0, 'mean': nan, 'total': nan,
+                'per_keypoint': {k: {'mean': nan, 'std': nan} for k in KPT_NAMES}}
+    means = err.mean(0)
+    return {'n': int(len(err)), 'mean': float(err.mean()), 'total': float(means.sum()),
+            'per_keypoint': {k: {'mean': float(m), 'std': float(s)}
+                             for k, m, s in zip(KPT_NAMES, means, err.std(0))}}

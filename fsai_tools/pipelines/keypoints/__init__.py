@@ -1,0 +1,1 @@
+"""RekTNet cone keypoints: the network, its loss, crops from a dataset, training and inference."""

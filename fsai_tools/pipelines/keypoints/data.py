@@ -1,0 +1,167 @@
+"""Keypoint training crops: from a dataset's labels (box and 7 projected keypoints) or from
+MIT's label CSV; patches are cut once with room for the jitter, then re-cut every epoch."""
+
+from __future__ import annotations
+
+import ast
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from fsai_tools.datasets.dataset import KP_COLS
+from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
+from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_crop
+from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, KPT_NAMES
+
+MIN_HEIGHT_PX = 10      # MIT skips crops under 10 px high
+FLIP_ORDER = [0, 2, 1, 4, 3, 6, 5]   # left <-> right after a horizontal flip
+
+
+MAX_OCCLUDED = 0.3
+
+
+def keypoint_labels(labels: pd.DataFrame, min_height: float = MIN_HEIGHT_PX) -> pd.DataFrame:
+    """Labels RekTNet can learn from: a box >= min_height px high, all 7 keypoints, upright,
+    not cut by the image border and not more than 30 % hidden behind another cone."""
+    ok = labels[['x1', 'y1', 'x2', 'y2'] + KP_COLS].notna().all(axis=1)
+    ok &= (labels['y2'] - labels['y1']) >= min_height
+    ok &= ~labels['knocked_over'] & ~labels['truncated']
+    ok &= labels['occluded'].fillna(0.0) <= MAX_OCCLUDED
+    return labels[ok]
+
+
+@dataclass
+class CropSet:
+    """Patches around cones, the base crop bounds and keypoints (image px) in patch coordinates."""
+
+    patches: list[np.ndarray]
+    bounds: np.ndarray        # (n, 4) crop bounds relative to each patch
+    kpts: np.ndarray          # (n, 7, 2) keypoints in patch pixels
+    info: pd.DataFrame        # frame, label, cls, height, range... per crop
+
+    def __len__(self) -> int:
+        return len(self.patches)
+
+    def subset(self, idx) -> CropSet:
+        idx = np.asarray(idx, int)
+        return CropSet([self.patches[i] for i in idx], self.bounds[idx], self.kpts[idx],
+                       self.info.iloc[idx].reset_index(drop=True))
+
+    def batch(self, idx, rng: np.random.Generator | None = None, jitter: float = 0.0,
+              augment: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(b, 80, 80, 3) BGR crops and (b, 7, 2) targets in network units."""
+        from fsai_tools.pipelines.keypoints.crops import jitter_bounds
+
+        idx = np.asarray(idx, int)
+        b = self.bounds[idx]
+        if rng is not None and jitter:
+            b = jitter_bounds(b, rng, jitter)
+        ims = np.empty((len(idx), INPUT_SIZE, INPUT_SIZE, 3), np.uint8)
+        for j, i in enumerate(idx):
+            ims[j] = cut(self.patches[i], b[j:j + 1])[0]
+        t = to_crop(self.kpts[idx], b)
+        if augment and rng is not None:
+            flip = rng.random(len(idx)) < 0.5
+            ims[flip] = ims[flip, :, ::-1]
+            t[flip] = t[flip][:, FLIP_ORDER]
+            t[flip, :, 0] = (INPUT_SIZE - 1) / INPUT_SIZE - t[flip, :, 0]
+            gain = rng.uniform(0.75, 1.25, (len(idx), 1, 1, 1))
+            shift = rng.uniform(-12, 12, (len(idx), 1, 1, 3))
+            ims = np.clip(ims * gain + shift, 0, 255).astype(np.uint8)
+        return ims, t
+
+
+def _patch(img: np.ndarray, bounds: np.ndarray, room: float) -> tuple[np.ndarray, np.ndarray]:
+    """The image region around bounds widened by ``room`` of its size (grey outside)."""
+    x0, y0, x1, y1 = bounds
+    px, py = int(np.ceil(room * (x1 - x0))) + 1, int(np.ceil(room * (y1 - y0))) + 1
+    reg = np.array([x0 - px, y0 - py, x1 + px, y1 + py])
+    h, w = img.shape[:2]
+    patch = np.full((reg[3] - reg[1], reg[2] - reg[0], 3), 114, np.uint8)
+    sx0, sy0, sx1, sy1 = max(reg[0], 0), max(reg[1], 0), min(reg[2], w), min(reg[3], h)
+    if sx1 > sx0 and sy1 > sy0:
+        patch[sy0 - reg[1]:sy1 - reg[1], sx0 - reg[0]:sx1 - reg[0]] = img[sy0:sy1, sx0:sx1]
+    return patch, reg[:2]
+
+
+def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1,
+                       progress: bool = True, margin: float = MARGIN) -> CropSet:
+    """Crops of the given labels (default: every learnable one) of a dataset or DatasetSet."""
+    lab = keypoint_labels(ds.labels) if labels is None else labels
+    if lab.empty:
+        raise KeypointError(f'{ds.root}: no label has a box >= {MIN_HEIGHT_PX} px and all 7 '
+                            'keypoints (kp0_u..kp6_v) to train or evaluate RekTNet on')
+    patches, bounds, kpts, rows = [], [], [], []
+    for f, g in tqdm(lab.groupby('frame'), desc='crops', disable=not progress, leave=False):
+        img = ds.load_image(int(f), 'left')
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        cb = crop_bounds(g[['x1', 'y1', 'x2', 'y2']].to_numpy(float), margin)
+        uv = g[KP_COLS].to_numpy(float).reshape(-1, 7, 2)
+        for k, (b, p) in enumerate(zip(cb, uv)):
+            patch, org = _patch(img, b, room)
+            patches.append(patch)
+            bounds.append(b - np.r_[org, org])
+            kpts.append(p - org)
+        rows.append(g)
+    info = pd.concat(rows, ignore_index=True)
+    info['height'] = info['y2'] - info['y1']
+    return CropSet(patches, np.array(bounds, int), np.array(kpts, float), info)
+
+
+def read_mit_csv(csv_path: Path, image_dir: Path | None = None) -> CropSet:
+    """MIT's ``rektnet_label.csv``: image name, an unused column, then "[x, y]" columns found by
+    name (top, mid_L_top, ...), in pixels of the crop image. Rows with a missing point or a
+    crop under 10 px high are skipped, as MIT's loader does."""
+    csv_path = Path(csv_path)
+    image_dir = Path(image_dir) if image_dir else csv_path.parent
+    if not csv_path.is_file():
+        raise KeypointError(f'{csv_path}: no such label CSV')
+    with csv_path.open(newline='') as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise KeypointError(f'{csv_path}: empty')
+    head = [h.strip() for h in rows[0]]
+    missing = [k for k in KPT_NAMES if k not in head]
+    if missing:
+        raise KeypointError(f'{csv_path}: header lacks keypoint columns {", ".join(missing)} '
+                            f'(found {", ".join(h for h in head if h) or "none"})')
+    cols = [head.index(k) for k in KPT_NAMES]
+    patches, bounds, kpts, info = [], [], [], []
+    for n, row in enumerate(rows[1:], 2):
+        if not row or not row[0].strip():
+            continue
+        try:
+            pts = [ast.literal_eval(row[c]) if row[c].strip() else None for c in cols]
+        except (ValueError, SyntaxError, IndexError):
+            raise KeypointError(f'{csv_path}:{n}: keypoints must be "[x, y]" strings') from None
+        if any(p is None or len(p) != 2 or not all(np.isfinite(p)) for p in pts):
+            continue
+        path = image_dir / row[0].strip()
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise KeypointError(f'{csv_path}:{n}: cannot read image {path}')
+        if img.shape[0] < MIN_HEIGHT_PX:
+            continue
+        patch, org = _patch(img, np.array([0, 0, img.shape[1], img.shape[0]]), 0.1)
+        patches.append(patch)
+        bounds.append(np.array([0, 0, img.shape[1], img.shape[0]]) - np.r_[org, org])
+        kpts.append(np.array(pts, float) - org)
+        info.append({'image': row[0].strip(), 'height': float(img.shape[0])})
+    if not patches:
+        raise KeypointError(f'{csv_path}: no usable row (all 7 points, crop >= 10 px high)')
+    return CropSet(patches, np.array(bounds, int), np.array(kpts, float), pd.DataFrame(info))
+
+
+def concat_crops(parts: list[CropSet]) -> CropSet:
+    """One crop set of several."""
+    if len(parts) == 1:
+        return parts[0]
+    return CropSet([q for p in parts for q in p.patches], np.vstack([p.bounds for p in parts]),
+                   np.vstack([p.kpts for p in parts]),
+                   pd.concat([p.info for p in parts], ignore_index=True))

@@ -1,0 +1,191 @@
+"""``fsai train rektnet``: RekTNet on cone crops, and batched keypoint inference on boxes.
+
+Adam with a cosine schedule (MIT's lr 0.1 with ExponentialLR does not train this network
+reliably; 1e-3 does), crop jitter, flips (left and right keypoints swapped) and exposure
+changes; the held-out crops are the last of 6 time blocks of every recording.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from fsai_tools.metrics.keypoints import l2_errors, summarize_errors
+from fsai_tools.pipelines.keypoints.checkpoint import load_weights, save_weights
+from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_image
+from fsai_tools.pipelines.keypoints.data import CropSet
+from fsai_tools.pipelines.keypoints.loss import rektnet_loss
+from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet
+
+
+@dataclass
+class KeypointTrainConfig:
+    """Training settings."""
+
+    epochs: int = 10
+    batch: int = 32
+    lr: float = 1e-3
+    lrf: float = 0.02
+    crops_per_epoch: int = 0       # >0: a fresh random draw of this many crops each epoch
+    jitter: float = 0.08
+    augment: bool = True
+    gamma_vert: float = 0.0
+    gamma_horz: float = 0.0
+    precision: str = 'fp32'        # or bf16 autocast with channels-last tensors
+    val_max: int = 600
+    seed: int = 0
+
+
+def to_tensor(ims: np.ndarray, channels_last: bool = False) -> torch.Tensor:
+    """(b, h, w, 3) BGR uint8 -> (b, 3, h, w) float in [0, 1], BGR as MIT feeds it."""
+    x = torch.from_numpy(ims).permute(0, 3, 1, 2).float().div_(255.0)
+    return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
+
+
+@torch.no_grad()
+def predict_crops(model: RekTNet, ims: np.ndarray, batch: int = 128) -> np.ndarray:
+    """(n, 7, 2) network coordinates for (n, 80, 80, 3) crops."""
+    model.eval()
+    out = []
+    for i in range(0, len(ims), batch):
+        out.append(model(to_tensor(ims[i:i + batch], True))[1].numpy())
+    return np.concatenate(out) if out else np.zeros((0, 7, 2))
+
+
+def crop_errors(model: RekTNet, crops: CropSet, idx=None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 7) errors in 80x80 input pixels and in image pixels, at the base (unjittered) crop."""
+    idx = np.arange(len(crops)) if idx is None else np.asarray(idx, int)
+    ims, t = crops.batch(idx)
+    p = predict_crops(model, ims)
+    err80 = l2_errors(p, t) * INPUT_SIZE
+    b = crops.bounds[idx]
+    errpx = l2_errors(to_image(p, b), to_image(t, b))
+    return err80, errpx
+
+
+def mean_layout_error(train: CropSet, val: CropSet) -> float:
+    """The error (80x80 px) of always predicting the training crops' mean keypoint layout."""
+    _, t_tr = train.batch(np.arange(len(train)))
+    _, t_va = val.batch(np.arange(len(val)))
+    return float(l2_errors(np.broadcast_to(t_tr.mean(0), t_va.shape), t_va).mean() * INPUT_SIZE)
+
+
+def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
+                  weights: Path | None = None, progress: bool = True,
+                  source: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train; writes best.pt, last.pt, results.csv and curves.png into out."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_weights(weights)[0] if weights is not None else RekTNet()
+    bf16 = cfg.precision == 'bf16'
+    if bf16:
+        model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    vidx = np.arange(len(val))
+    if cfg.val_max and len(val) > cfg.val_max:
+        vidx = np.linspace(0, len(val) - 1, cfg.val_max).astype(int)
+    base = mean_layout_error(train, val.subset(vidx))
+    per_epoch = cfg.crops_per_epoch or len(train)
+    nb = max(1, per_epoch // cfg.batch)
+    log, best = [], math.inf
+    t0 = time.perf_counter()
+    for epoch in range(cfg.epochs):
+        model.train()
+        order = rng.permutation(len(train)) if per_epoch >= len(train) else \
+            rng.choice(len(train), per_epoch, replace=False)
+        tot = 0.0
+        bar = tqdm(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not progress,
+                   leave=False)
+        for bi in bar:
+            it = epoch * nb + bi
+            lr = cfg.lr * (cfg.lrf + (1 - cfg.lrf) * (1 + math.cos(math.pi * it / (cfg.epochs * nb))) / 2)
+            for g in opt.param_groups:
+                g['lr'] = lr
+            sel = order[bi * cfg.batch:(bi + 1) * cfg.batch]
+            if not len(sel):
+                continue
+            ims, t = train.batch(sel, rng, cfg.jitter, cfg.augment)
+            x = to_tensor(ims, bf16)
+            with torch.autocast('cpu', dtype=torch.bfloat16, enabled=bf16):
+                logits = model.logits(x)
+            from fsai_tools.pipelines.keypoints.rektnet import soft_argmax
+            _, pts = soft_argmax(logits.float())
+            loss, _ = rektnet_loss(pts, torch.from_numpy(t).float(), cfg.gamma_vert, cfg.gamma_horz)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float(loss.detach())
+            bar.set_postfix(loss=f'{tot / (bi + 1):.4f}')
+        err80, errpx = crop_errors(model, val, vidx)
+        row = {'epoch': epoch, 'loss': tot / nb, 'val_err_80px': float(err80.mean()),
+               'val_err_px': float(errpx.mean()), 'mean_layout_err_80px': base, 'lr': lr,
+               'wall_s': round(time.perf_counter() - t0, 1)}
+        log.append(row)
+        meta = {'epoch': epoch, 'val_err_80px': row['val_err_80px'], 'margin': MARGIN,
+                'input_size': INPUT_SIZE, 'config': asdict(cfg), 'source': source or {}}
+        save_weights(model, out / 'last.pt', **meta)
+        if row['val_err_80px'] < best:
+            best = row['val_err_80px']
+            save_weights(model, out / 'best.pt', **meta)
+    _write_log(out, log)
+    return {'log': log, 'best_val_err_80px': best, 'mean_layout_err_80px': base,
+            'wall_s': round(time.perf_counter() - t0, 1)}
+
+
+def _write_log(out: Path, log: list[dict]) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    with (out / 'results.csv').open('w', newline='') as fh:
+        w = csv.DictWriter(fh, fieldnames=list(log[0]))
+        w.writeheader()
+        w.writerows(log)
+    df = pd.DataFrame(log)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(df['epoch'], df['loss'])
+    a1.set_yscale('log')
+    a1.set_xlabel('epoch')
+    a1.set_title('training loss (L1 soft-argmax)')
+    a2.plot(df['epoch'], df['val_err_80px'], label='RekTNet')
+    a2.plot(df['epoch'], df['mean_layout_err_80px'], '--', label='mean layout')
+    a2.set_xlabel('epoch')
+    a2.set_ylabel('px (80x80)')
+    a2.legend()
+    a2.set_title('held-out keypoint error')
+    fig.tight_layout()
+    fig.savefig(out / 'curves.png', dpi=110)
+    plt.close(fig)
+    (out / 'summary.json').write_text(json.dumps(log[-1], indent=2))
+
+
+class KeypointModel:
+    """RekTNet weights ready for inference on boxes: crops cut as in training, one batch."""
+
+    def __init__(self, weights: Path) -> None:
+        model, meta = load_weights(weights)
+        self.model = model.fused()
+        self.meta = meta
+        # MIT's crops are the detector's boxes as they are; the toolkit's add MARGIN
+        self.margin = float(meta.get('margin', MARGIN if meta.get('arch') == 'rektnet' else 0.0))
+
+    def predict(self, img: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """(n, 7, 2) keypoints in image pixels for (n, 4) x1, y1, x2, y2 boxes of one image."""
+        if not len(boxes):
+            return np.zeros((0, 7, 2))
+        if img.ndim == 2:
+            import cv2
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        b = crop_bounds(boxes, self.margin)
+        return to_image(predict_crops(self.model, cut(img, b)), b)
