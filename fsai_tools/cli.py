@@ -268,6 +268,10 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
                                       progress=not quiet, max_frames=max_frames,
                                       min_score=min_score))
     click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
+    if res['detections']:
+        d = res['detections']
+        click.echo(f'detections (score >= {min_score:g}): {d["detections"]}, matched {d["matched"]}, '
+                   f'false {d["false_detections"]}, cones missed {d["missed_cones"]}')
     bad = [c for c in res['checks'] if not c['ok']]
     click.echo(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold'
                + (''.join(f'\n  NOT: {c["check"]} in {c["bin"]} m' for c in bad)))
@@ -387,12 +391,13 @@ def train() -> None:
 @click.option('--crop', default=0, show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
 @click.option('--val-max', default=0, show_default=True, help='Validate on at most this many held-out frames (0: all).')
 @click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
+@click.option('--balance', is_flag=True, help='Sample frames (and crop centres) by inverse class frequency, so rare classes (large orange) are seen often enough.')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--force', is_flag=True, help='Write into an existing run folder.')
 def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, imgsz: int, batch: int,
                lr0: float, optimizer: str, schedule: str, weights: Path | None, device: str,
                resume: bool, no_augment: bool, crop: int, val_max: int, precision: str,
-               seed: int, force: bool) -> None:
+               balance: bool, seed: int, force: bool) -> None:
     """Train YOLOv5 on the boxes of one or more datasets (held out: the last of 6 time blocks
     of each).
 
@@ -411,7 +416,8 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
         raise UsageError(f'--imgsz {imgsz} / --crop {crop}: must be multiples of 32 / 64')
     cfg = TrainConfig(size=size, epochs=epochs, imgsz=imgsz, batch=batch, lr0=lr0,
                       optimizer=optimizer, schedule=schedule, device=device, seed=seed,
-                      augment=not no_augment, crop=crop, val_max=val_max, precision=precision)
+                      augment=not no_augment, crop=crop, val_max=val_max, precision=precision,
+                      balance=balance)
     res = run_train(DatasetSet(list(datasets)), out, cfg, weights, resume)
     last = res['log'][-1] if res['log'] else {}
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
@@ -449,13 +455,14 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
       fsai train rektnet data/sim0 data/sim1 --out runs/rektnet --epochs 10 --precision bf16
       fsai train rektnet --mit-csv rektnet_label.csv --out runs/mit
     """
+    from fsai_tools.pipelines.keypoints.data import training_crops
     from fsai_tools.pipelines.keypoints.train import KeypointTrainConfig, train_rektnet as run
 
     if not datasets and mit_csv is None:
         raise UsageError('give one or more datasets, or --mit-csv')
     if out.exists() and not force:
         raise UsageError(f'{out}: exists already; pass --force to write into it')
-    train_c, val_c, source = _keypoint_crops(datasets, mit_csv, mit_images)
+    train_c, val_c, source = training_crops(list(datasets), mit_csv, mit_images)
     cfg = KeypointTrainConfig(epochs=epochs, batch=batch, lr=lr, crops_per_epoch=crops_per_epoch,
                               jitter=jitter, augment=not no_augment, gamma_vert=geo_vert,
                               gamma_horz=geo_horz, precision=precision, seed=seed)
@@ -464,33 +471,6 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; held-out error '
                f'{res["best_val_err_80px"]:.2f} px (80x80) against {res["mean_layout_err_80px"]:.2f} '
                f'for the mean layout; weights in {out / "best.pt"}')
-
-
-def _keypoint_crops(datasets, mit_csv, mit_images):
-    """Training and held-out crops from datasets (time blocks) and an MIT CSV (first 15 %)."""
-    import numpy as np
-
-    from fsai_tools.datasets.concat import DatasetSet
-    from fsai_tools.pipelines.detection.train import split_frames
-    from fsai_tools.pipelines.keypoints.data import crops_from_dataset, read_mit_csv
-
-    parts_tr, parts_va, source = [], [], {}
-    if datasets:
-        ds = DatasetSet(list(datasets))
-        crops = crops_from_dataset(ds)
-        _, val_f = split_frames(ds, 6)
-        held = crops.info['frame'].isin(set(val_f)).to_numpy()
-        parts_tr.append(crops.subset(np.nonzero(~held)[0]))
-        parts_va.append(crops.subset(np.nonzero(held)[0]))
-        source['datasets'] = [str(d) for d in datasets]
-    if mit_csv is not None:
-        crops = read_mit_csv(mit_csv, mit_images)
-        n_val = max(1, int(0.15 * len(crops)))
-        parts_va.append(crops.subset(np.arange(n_val)))
-        parts_tr.append(crops.subset(np.arange(n_val, len(crops))))
-        source['mit_csv'] = str(mit_csv)
-    from fsai_tools.pipelines.keypoints.data import concat_crops
-    return concat_crops(parts_tr), concat_crops(parts_va), source
 
 
 @cli.command()

@@ -69,7 +69,9 @@ def table1_markdown(result: dict[str, Any]) -> str:
     if result.get('detections'):
         d = result['detections']
         lines += ['', f'Detections: {d["detections"]}, matched to labels {d["matched"]}, false '
-                  f'detections {d["false_detections"]}, missed cones {d["missed_cones"]}.']
+                  f'detections {d["false_detections"]}, missed cones {d["missed_cones"]}. '
+                  'False detections given a position, per tier: ' + ', '.join(
+                      f'{r["tier"]} {r.get("false_detections_estimated", 0)}' for r in rows) + '.']
     lines += ['', '## Coverage: why estimates are missing', '']
     for r in rows:
         if r['missing_reasons']:

@@ -41,6 +41,56 @@ def last_row(path: Path) -> dict:
         return list(csv.DictReader(fh))[-1]
 
 
+def data_summary(work: Path) -> dict:
+    """Frames and labels of each training run and of the held-out run."""
+    import pandas as pd
+
+    out = {}
+    for name in ('fsds1', 'peanut2', 'r3', 'r4', 'r5', 'heldout'):
+        d = work / 'data' / name
+        meta = json.loads((d / 'dataset.json').read_text())
+        lab = pd.read_parquet(d / 'labels.parquet', columns=['cls'])
+        out[name] = {'frames': int(len(pd.read_parquet(d / 'frames.parquet', columns=['frame']))),
+                     'labels': int(len(lab)), 'by_class': lab['cls'].value_counts().to_dict(),
+                     'sources': meta.get('sources', [])}
+    return out
+
+
+def card_markdown(card: dict) -> str:
+    y, k, d = card['yolov5n-sim.pt'], card['rektnet-sim.pt'], card['data']
+    train = [n for n in d if n != 'heldout']
+    n_frames = sum(d[n]['frames'] for n in train)
+    n_labels = sum(d[n]['labels'] for n in train)
+    return f"""# Shipped weights (trained on simulated runs)
+
+| file | what | size | epochs | training wall time | held-out result |
+|---|---|---|---|---|---|
+| `yolov5n-sim.pt` | YOLOv5n, 5 classes (blue, yellow, orange, large_orange, unknown), inference at 1280 (long side) | {y['bytes'] / 1e6:.1f} MB (fp16) | {y['epochs']} | {y['train_wall_s'] / 60:.0f} min | mAP@0.5 {y['heldout_map50']:.3f}, mAP@0.5:0.95 {y['heldout_map50_95']:.3f} (COCO); YOLOv5's mAP@0.5 {y['heldout_yolov5_map50']:.3f} |
+| `rektnet-sim.pt` | RekTNet, 7 keypoints, crops = box + 10 % per side, 80x80 | {k['bytes'] / 1e6:.1f} MB (fp16) | {k['epochs']} | {k['train_wall_s'] / 60:.0f} min | {k['heldout_err_80px_good']:.2f} px (80x80) on good cones, {k['heldout_err_image_px_good']:.2f} image px; all cones {k['heldout_err_80px_all']:.2f} px (80x80) |
+
+**Data.** Five simulated runs made by `fsai simulate` (HD720 stereo, the default ZED 2i + VLP16
+rig): FSDS_Training seed 1 (60 s), peanut seed 2 (one lap), random:3 seed 3 (40 s, motion blur),
+random:4 seed 4 (40 s), random:5 seed 5 (30 s): {n_frames} frames, {n_labels} labelled cones
+(5 % knocked over, 5 % displaced). The last of 6 time blocks of each run is the validation set.
+**Held out**: small_track seed 11 ({d['heldout']['frames']} frames, {d['heldout']['labels']}
+labels), a track and a seed the training never saw. The numbers above are on it:
+`reports/weights/` (`detect/metrics.json`, `keypoints/keypoints.md`, `table1_gt_vs_learned.md`).
+
+**How.** `bash scripts/train_weights.sh` runs every step (simulate, ingest, `fsai train yolo ...
+--imgsz 1280 --crop 640 --batch 16 --optimizer adam --lr0 0.002 --precision bf16 --balance
+--epochs 18 --seed 0`, `fsai train rektnet ... --epochs 14 --crops-per-epoch 4000 --batch 32 --lr
+2e-3 --precision bf16 --seed 0`, then `scripts/ship_weights.py`, which evaluates on the held-out
+run and writes these files with fp16 tensors). Both trainings ran at once, one thread each, on the
+2-core development machine's CPU (bfloat16 autocast on AMX); no GPU was lent to this task.
+
+**Limits.** Simulated cones on a simulated ground: expect a drop on real images; fine-tune on a
+team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-sim.pt`, `fsai train
+rektnet data/day1 --weights rektnet-sim.pt`). More training would help mostly YOLOv5 (its
+held-out mAP was still rising at the last epoch; see `reports/weights/yolo_curves.png`) and the
+closest cones for RekTNet (crops over 100 px are few in the data).
+"""
+
+
 def main(work: Path) -> None:
     DEST.mkdir(parents=True, exist_ok=True)
     sizes = {'yolov5n-sim.pt': half(work / 'yolo' / 'best.pt', DEST / 'yolov5n-sim.pt'),
@@ -73,7 +123,9 @@ def main(work: Path) -> None:
                                'heldout_err_80px_good': kp['good_cones']['80px']['mean'],
                                'heldout_err_image_px_good': kp['good_cones']['image_px']['mean'],
                                'heldout_mean_layout_80px': kp['mean_layout_err_80px']}}
+    card['data'] = data_summary(work)
     (DEST / 'card.json').write_text(json.dumps(card, indent=2))
+    (DEST / 'README.md').write_text(card_markdown(card))
     from fsai_tools.report import side_by_side_markdown
     gt = json.loads((REPORTS / 'depth-gt' / 'summary.json').read_text())
     gt['rows'] = json.loads((REPORTS / 'depth-gt' / 'table1.json').read_text())

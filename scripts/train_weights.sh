@@ -24,7 +24,7 @@ done
 D=$W/data
 TRAIN="$D/fsds1 $D/peanut2 $D/r3 $D/r4 $D/r5"
 OMP_NUM_THREADS=1 $F train yolo $TRAIN --out "$W/yolo" --model n --epochs 18 --imgsz 1280 \
-  --crop 640 --batch 16 --optimizer adam --lr0 0.002 --precision bf16 --val-max 60 --seed 0 \
+  --crop 640 --batch 16 --optimizer adam --lr0 0.002 --precision bf16 --val-max 60 --balance --seed 0 \
   --force > "$W/yolo.log" 2>&1 &
 OMP_NUM_THREADS=1 $F train rektnet $TRAIN --out "$W/rektnet" --epochs 14 --crops-per-epoch 4000 \
   --batch 32 --lr 2e-3 --precision bf16 --seed 0 --force > "$W/rektnet.log" 2>&1 &

@@ -242,3 +242,58 @@ def test_eval_depth_with_learned_keypoints(sim_dataset: Path, trained: dict, tmp
     assert row['tier'] == 'mono-pnp' and row['n_estimated'] > 0
     est = pd.read_parquet(tmp_path / 'd' / 'estimates.parquet')
     assert np.isfinite(est['x']).any()
+
+
+def test_learned_pipeline_counts_false_detections_and_misses(sim_dataset: Path, trained: dict,
+                                                             tmp_path: Path) -> None:
+    """Boxes from a detections file with keypoints from RekTNet: a box over empty sky is a false
+    detection, a dropped label a miss, a low score is filtered."""
+    ds = Dataset(sim_dataset)
+    lab = ds.labels[ds.labels['x1'].notna()]
+    from fsai_tools.evals.common import time_blocks
+
+    t = ds.frames.set_index('frame')['t_ns']
+    lab_t = t.reindex(lab['frame']).to_numpy()
+    odd = lab['frame'][time_blocks(lab_t) % 2 == 1]       # the blocks eval-depth evaluates
+    frames = sorted(odd.unique())[:3]
+    sel = lab[lab['frame'].isin(frames)]
+    det = sel[['frame', 'cls', 'x1', 'y1', 'x2', 'y2']].copy().iloc[1:]     # one label missed
+    det['score'] = 0.9
+    extra = pd.DataFrame([{'frame': frames[0], 'cls': 'blue', 'x1': 600, 'y1': 20, 'x2': 612,
+                           'y2': 35, 'score': 0.8},
+                          {'frame': frames[0], 'cls': 'blue', 'x1': 100, 'y1': 20, 'x2': 112,
+                           'y2': 35, 'score': 0.1}])
+    det = pd.concat([det, extra], ignore_index=True)
+    det.to_parquet(tmp_path / 'detections.parquet')
+    assert main(['eval-depth', str(sim_dataset), '--out', str(tmp_path / 'd'), '--quiet',
+                 '--tiers', 'mono-bbox,mono-pnp', '--boxes', str(tmp_path / 'detections.parquet'),
+                 '--keypoints', str(trained['out'] / 'best.pt')]) == 0
+    meta = json.loads((tmp_path / 'd' / 'summary.json').read_text())
+    d = meta['detections']
+    assert d['false_detections'] == 1 and d['detections'] == len(det) - 1
+    assert d['matched'] == len(sel) - 1
+    assert d['missed_cones'] == meta['n_cones'] - d['matched']   # frames without boxes too
+    rows = {r['tier']: r for r in json.loads((tmp_path / 'd' / 'table1.json').read_text())}
+    assert rows['mono-bbox']['false_detections_estimated'] == 1
+
+
+def test_train_rektnet_cli_on_a_dataset_and_an_mit_csv(sim_dataset: Path, tmp_path: Path) -> None:
+    img = np.full((40, 30, 3), 90, np.uint8)
+    cv2.rectangle(img, (8, 6), (22, 36), (0, 200, 255), -1)
+    import csv
+    head = ['', '', 'top', 'mid_R_top', 'mid_R_bot', 'bot_R', 'bot_L', 'mid_L_bot', 'mid_L_top']
+    rows = [head]
+    for i in range(8):
+        cv2.imwrite(str(tmp_path / f'{i}.png'), img)
+        rows.append([f'{i}.png', ''] + ['[15, 6]', '[19, 14]', '[21, 26]', '[22, 36]', '[8, 36]',
+                                        '[9, 26]', '[11, 14]'])
+    with (tmp_path / 'labels.csv').open('w', newline='') as fh:
+        csv.writer(fh).writerows(rows)
+    out = tmp_path / 'run'
+    args = ['train', 'rektnet', str(sim_dataset), '--mit-csv', str(tmp_path / 'labels.csv'),
+            '--out', str(out), '--epochs', '1', '--crops-per-epoch', '16', '--batch', '8']
+    assert main(args) == 0
+    _, meta = load_weights(out / 'best.pt')
+    assert meta['source']['mit_csv'].endswith('labels.csv') and meta['source']['datasets']
+    assert main(args) == 2                       # the run folder exists: --force needed
+    assert main(['train', 'rektnet', '--out', str(tmp_path / 'none')]) == 2

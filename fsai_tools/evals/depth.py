@@ -401,6 +401,9 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
         row['z_error_m_mean'] = float(fin['z_error'].mean()) if len(fin) else float('nan')
         row['z_error_m_std'] = float(fin['z_error'].std()) if len(fin) > 1 else float('nan')
         row['ms_per_frame'] = round(1000 * timing.get(name, 0.0) / max(n_frames, 1), 2)
+        if det_counts:     # false detections this tier turned into cones (false map entries)
+            fd = est[(est['tier'] == name) & (est['label'] < 0)]
+            row['false_detections_estimated'] = int(np.isfinite(fd['x']).sum())
         if name == 'mono-stereo':
             j = m.dropna(subset=['judged_bad'])
             row['bad_cone_judgement'] = judgement_scores(j['judged_bad'].astype(bool),

@@ -57,6 +57,18 @@ class Samples:
             self.boxes[f] = empty if g is None else np.column_stack(
                 [[CLASS_ID[c] for c in g['cls']], g[['x1', 'y1', 'x2', 'y2']].to_numpy(float)])
         self._cache: dict[int, np.ndarray] = {}
+        ids = np.concatenate([b[:, 0] for b in self.boxes.values()] or [np.zeros(0)]).astype(int)
+        counts = np.bincount(ids, minlength=len(CLASS_ID)).astype(float)
+        # inverse class frequency (YOLOv5's --image-weights idea): rare classes picked more
+        self.class_weight = np.where(counts > 0, counts.sum() / np.maximum(counts, 1), 0.0)
+        self.balance = False
+
+    def frame_weights(self, frames: list[int]) -> np.ndarray:
+        """Sampling probabilities: 3/4 uniform, 1/4 by the rarest class in the frame."""
+        w = np.array([self.class_weight[self.boxes[f][:, 0].astype(int)].max()
+                      if len(self.boxes[f]) else 0.0 for f in frames])
+        u = np.full(len(frames), 1.0 / len(frames))
+        return 0.75 * u + 0.25 * (w / w.sum() if w.sum() > 0 else u)
 
     def image(self, f: int) -> np.ndarray:
         if f not in self._cache:
@@ -84,7 +96,11 @@ class Samples:
         b = self.boxes[f].copy()
         b[:, 1:] *= r
         if len(b):
-            k = b[rng.integers(len(b))]
+            if self.balance:
+                cw = self.class_weight[b[:, 0].astype(int)]
+                k = b[rng.choice(len(b), p=cw / cw.sum())]
+            else:
+                k = b[rng.integers(len(b))]
             cx = (k[1] + k[3]) / 2 + rng.uniform(-0.45, 0.45) * size
             cy = (k[2] + k[4]) / 2 + rng.uniform(-0.45, 0.45) * size
         else:

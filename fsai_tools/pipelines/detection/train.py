@@ -51,6 +51,7 @@ class TrainConfig:
     crop: int = 0                # >0: train on crop x crop windows at inference scale imgsz
     val_max: int = 0             # >0: validate on at most this many held-out frames (evenly)
     precision: str = 'fp32'      # fp32, or bf16 autocast (channels-last; ~2x on AMX CPUs)
+    balance: bool = False        # sample frames and crop centres by inverse class frequency
 
 
 class ModelEMA:
@@ -160,6 +161,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
     train_size = cfg.crop or cfg.imgsz
     samples = Samples(ds, sorted(set(train_f) | set(val_f)))
     train_s = Samples(ds, train_f)
+    train_s.balance = cfg.balance
     if weights is not None:
         model, _ = load_weights(weights)
         if model.nc != len(CLASSES):
@@ -202,7 +204,8 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
     t0 = time.perf_counter()
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
-        order = rng.permutation(train_f)
+        order = rng.permutation(train_f) if not cfg.balance else \
+            rng.choice(train_f, len(train_f), p=train_s.frame_weights(train_f))
         bar = tqdm(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not progress,
                    leave=False)
         tot, parts = 0.0, torch.zeros(3)

@@ -165,3 +165,30 @@ def concat_crops(parts: list[CropSet]) -> CropSet:
     return CropSet([q for p in parts for q in p.patches], np.vstack([p.bounds for p in parts]),
                    np.vstack([p.kpts for p in parts]),
                    pd.concat([p.info for p in parts], ignore_index=True))
+
+
+def training_crops(datasets: list[Path], mit_csv: Path | None = None,
+                   mit_images: Path | None = None) -> tuple[CropSet, CropSet, dict]:
+    """Training and held-out crops: the last of 6 time blocks of each dataset, the first 15 %
+    of an MIT CSV's rows (as MIT's loader holds out)."""
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.pipelines.detection.train import split_frames
+
+    parts_tr, parts_va, source = [], [], {}
+    if datasets:
+        ds = DatasetSet(list(datasets))
+        crops = crops_from_dataset(ds)
+        _, val_f = split_frames(ds, 6)
+        held = crops.info['frame'].isin(set(val_f)).to_numpy()
+        parts_tr.append(crops.subset(np.nonzero(~held)[0]))
+        parts_va.append(crops.subset(np.nonzero(held)[0]))
+        source['datasets'] = [str(d) for d in datasets]
+    if mit_csv is not None:
+        crops = read_mit_csv(mit_csv, mit_images)
+        n_val = max(1, int(0.15 * len(crops)))
+        parts_va.append(crops.subset(np.arange(n_val)))
+        parts_tr.append(crops.subset(np.arange(n_val, len(crops))))
+        source['mit_csv'] = str(mit_csv)
+    if not parts_tr:
+        raise KeypointError('no training data: give datasets or an MIT label CSV')
+    return concat_crops(parts_tr), concat_crops(parts_va), source
