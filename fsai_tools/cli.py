@@ -104,17 +104,19 @@ def show(dataset: Path, frames: str | None, out: Path) -> None:
 
 
 @cli.command()
-@click.argument('fmt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum']))
+@click.argument('fmt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum', 'rektnet']))
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create.')
 @click.option('--force', is_flag=True, help='Replace an existing folder.')
 def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
-    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely or TUM trajectories.
+    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories or
+    MIT RekTNet crops (images/ and rektnet_label.csv).
 
     \b
     Examples:
       fsai export yolo data/run1 --out yolo_run1     # images/, labels/, data.yaml
       fsai export tum data/run1 --out traj           # odometry.tum, truth.tum
+      fsai export rektnet data/run1 --out kp_run1    # crops + rektnet_label.csv (MIT's format)
     """
     from fsai_tools.datasets.export import export as run_export
 

@@ -297,3 +297,18 @@ def test_train_rektnet_cli_on_a_dataset_and_an_mit_csv(sim_dataset: Path, tmp_pa
     assert meta['source']['mit_csv'].endswith('labels.csv') and meta['source']['datasets']
     assert main(args) == 2                       # the run folder exists: --force needed
     assert main(['train', 'rektnet', '--out', str(tmp_path / 'none')]) == 2
+
+
+def test_export_rektnet_reads_back_through_the_mit_importer(sim_dataset: Path, tmp_path: Path) -> None:
+    from fsai_tools.datasets.dataset import KP_COLS
+
+    assert main(['export', 'rektnet', str(sim_dataset), '--out', str(tmp_path / 'mit')]) == 0
+    back = read_mit_csv(tmp_path / 'mit' / 'rektnet_label.csv')
+    ref = crops_from_dataset(Dataset(sim_dataset), progress=False)
+    assert len(back) == len(ref)
+    # every keypoint, relative to the crop's corner (the box floored), to the CSV's 0.01 px
+    _, t = back.batch(np.arange(len(back)))
+    uv_back = to_image(t, back.bounds) - back.bounds[:, None, :2]
+    corner = np.floor(ref.info[['x1', 'y1']].to_numpy(float))[:, None, :]
+    uv_ref = ref.info[KP_COLS].to_numpy(float).reshape(-1, 7, 2) - corner
+    assert np.allclose(uv_back, uv_ref, atol=0.006)

@@ -1,4 +1,5 @@
-"""``fsai export``: a dataset in the formats other tools read (YOLO, COCO, FSOCO, TUM)."""
+"""``fsai export``: a dataset in the formats other tools read (YOLO, COCO, FSOCO, TUM, and MIT's
+RekTNet crops with their label CSV)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
 from fsai_tools.errors import FsaiError
 from fsai_tools.outputs import write_atomic
 
-FORMATS = ('yolo', 'coco', 'fsoco', 'tum')
+FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet')
 
 
 class ExportError(FsaiError):
@@ -156,6 +157,13 @@ def export_tum(ds: Dataset, out: Path) -> None:
         raise ExportError(msg)
 
 
+def export_rektnet(ds: Dataset, out: Path) -> None:
+    """Cone crops and rektnet_label.csv, as MIT's RekTNet trainer reads them."""
+    from fsai_tools.pipelines.keypoints.data import write_mit_csv
+
+    write_mit_csv(ds, out)
+
+
 def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
     """Export a dataset; written to a temporary folder, then renamed."""
     if fmt not in FORMATS:
@@ -164,5 +172,6 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
     ds = Dataset(dataset)
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
-    fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}[fmt]
+    fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,
+          'rektnet': export_rektnet}[fmt]
     return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)

@@ -192,3 +192,26 @@ def training_crops(datasets: list[Path], mit_csv: Path | None = None,
     if not parts_tr:
         raise KeypointError('no training data: give datasets or an MIT label CSV')
     return concat_crops(parts_tr), concat_crops(parts_va), source
+
+
+MIT_HEADER = ['', '', 'top', 'mid_R_top', 'mid_R_bot', 'bot_R', 'bot_L', 'mid_L_bot', 'mid_L_top']
+
+
+def write_mit_csv(ds, out: Path, progress: bool = False) -> int:
+    """Crops (the label box, as MIT's crops are the detector's) as PNGs in out/images and
+    out/rektnet_label.csv in MIT's column order, keypoints in crop pixels; returns the count."""
+    crops = crops_from_dataset(ds, room=0.0, progress=progress, margin=0.0)
+    (out / 'images').mkdir(parents=True, exist_ok=True)
+    rows = [MIT_HEADER]
+    for i in range(len(crops)):
+        x0, y0, x1, y1 = crops.bounds[i]
+        im = crops.patches[i][max(y0, 0):y1, max(x0, 0):x1]
+        name = f'{int(crops.info["frame"].iloc[i]):06d}_{int(crops.info["label"].iloc[i])}.png'
+        cv2.imwrite(str(out / 'images' / name), im)
+        kp = crops.kpts[i] - [max(x0, 0), max(y0, 0)]
+        by = dict(zip(KPT_NAMES, kp))
+        rows.append([f'images/{name}', ''] + [f'[{by[k][0]:.2f}, {by[k][1]:.2f}]'
+                                             for k in MIT_HEADER[2:]])
+    with (out / 'rektnet_label.csv').open('w', newline='') as fh:
+        csv.writer(fh).writerows(rows)
+    return len(crops)

@@ -1,0 +1,45 @@
+"""The shipped sim-trained weights load weights-only, are small, and still work on a simulated run
+they were not trained on (the test fixture: small_track, seed 0)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsai_tools.cli import main
+from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.weights import SHIPPED, WEIGHTS_DIR, resolve, shipped
+
+pytestmark = pytest.mark.skipif(not all((WEIGHTS_DIR / f).is_file() for f in SHIPPED.values()),
+                                reason='no shipped weights in this checkout')
+
+
+def test_card_and_sizes() -> None:
+    card = json.loads((WEIGHTS_DIR / 'card.json').read_text())
+    for name, file in SHIPPED.items():
+        assert shipped(name).stat().st_size < 5e6
+        assert card[file]['bytes'] == shipped(name).stat().st_size
+        assert resolve(name) == shipped(name)
+    assert card['yolov5n-sim.pt']['heldout_map50'] >= 0.8
+    assert card['rektnet-sim.pt']['heldout_err_80px_good'] <= 3.0
+    assert (WEIGHTS_DIR / 'README.md').is_file()
+
+
+def test_shipped_detector_and_keypoints_on_an_unseen_run(sim_dataset: Path, tmp_path: Path) -> None:
+    ds = Dataset(sim_dataset)
+    frames = sorted(ds.labels['frame'].unique())[::8]
+    from fsai_tools.evals.detect import run_eval_detect
+    from fsai_tools.pipelines.detection.train import detect
+
+    det = detect(ds, shipped('yolov5n-sim'), tmp_path / 'det', frames=frames, progress=False)
+    res = run_eval_detect(sim_dataset, det.drop(columns=['det_id']), frames=frames)
+    assert res['coco']['map50'] >= 0.6, res['coco']
+    assert main(['eval-keypoints', str(sim_dataset), '--weights', 'rektnet-sim', '--quiet',
+                 '--json', str(tmp_path / 'kp.json')]) == 0
+    kp = json.loads((tmp_path / 'kp.json').read_text())
+    assert kp['good_cones']['80px']['mean'] <= 3.0
+    assert kp['good_cones']['80px']['mean'] < kp['mean_layout_err_80px']
+    assert np.isfinite(kp['all']['image_px']['mean'])
