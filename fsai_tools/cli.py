@@ -386,7 +386,7 @@ def train() -> None:
 @click.option('--lr0', default=0.01, show_default=True)
 @click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default='sgd', show_default=True)
 @click.option('--schedule', type=click.Choice(['cosine', 'linear']), default='cosine', show_default=True)
-@click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt).')
+@click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt, or yolov5n-sim).')
 @click.option('--device', type=click.Choice(['cpu', 'cuda']), default='cpu', show_default=True)
 @click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')
@@ -420,7 +420,10 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
                       optimizer=optimizer, schedule=schedule, device=device, seed=seed,
                       augment=not no_augment, crop=crop, val_max=val_max, precision=precision,
                       balance=balance)
-    res = run_train(DatasetSet(list(datasets)), out, cfg, weights, resume)
+    from fsai_tools.weights import resolve
+
+    res = run_train(DatasetSet(list(datasets)), out, cfg,
+                    resolve(weights) if weights is not None else None, resume)
     last = res['log'][-1] if res['log'] else {}
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
                f'{last.get("map50", float("nan")):.3f}; weights in {out / "best.pt"}')
@@ -439,7 +442,7 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
 @click.option('--geo-vert', default=0.0, show_default=True, help='Weight of the vertical collinearity term.')
 @click.option('--geo-horz', default=0.0, show_default=True, help='Weight of the horizontal parallelism term.')
 @click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast, channels-last (3-4x faster on CPUs with AMX).')
-@click.option('--weights', type=click.Path(path_type=Path), help='Start from these RekTNet weights (toolkit or MIT checkpoint).')
+@click.option('--weights', type=click.Path(path_type=Path), help='Start from these RekTNet weights (toolkit or MIT checkpoint, or rektnet-sim).')
 @click.option('--no-augment', is_flag=True)
 @click.option('--seed', default=0, show_default=True)
 @click.option('--force', is_flag=True, help='Write into an existing run folder.')
@@ -469,7 +472,10 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
                               jitter=jitter, augment=not no_augment, gamma_vert=geo_vert,
                               gamma_horz=geo_horz, precision=precision, seed=seed)
     click.echo(f'{len(train_c)} training crops, {len(val_c)} held out')
-    res = run(train_c, val_c, out, cfg, weights, source=source)
+    from fsai_tools.weights import resolve
+
+    res = run(train_c, val_c, out, cfg, resolve(weights) if weights is not None else None,
+              source=source)
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; held-out error '
                f'{res["best_val_err_80px"]:.2f} px (80x80) against {res["mean_layout_err_80px"]:.2f} '
                f'for the mean layout; weights in {out / "best.pt"}')

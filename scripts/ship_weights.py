@@ -84,10 +84,15 @@ run and writes these files with fp16 tensors). Both trainings ran at once, one t
 2-core development machine's CPU (bfloat16 autocast on AMX); no GPU was lent to this task.
 
 **Limits.** Simulated cones on a simulated ground: expect a drop on real images; fine-tune on a
-team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-sim.pt`, `fsai train
-rektnet data/day1 --weights rektnet-sim.pt`). More training would help mostly YOLOv5 (its
-held-out mAP was still rising at the last epoch; see `reports/weights/yolo_curves.png`) and the
-closest cones for RekTNet (crops over 100 px are few in the data).
+team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-sim`, `fsai train
+rektnet data/day1 --weights rektnet-sim`). The detector's weak class is large orange (held-out
+AP@0.5 {y.get('heldout_ap50', {}).get('large_orange', float('nan')):.3f} against
+{y.get('heldout_ap50', {}).get('blue', float('nan')):.3f} for blue): 1.6 % of the training
+labels, almost all near the start line, so far-away large orange cones are rare; more runs with
+the start area seen from afar would help it more than more epochs (the validation mAP@0.5 was
+flat from epoch 10, mAP@0.5:0.95 still rising slowly; `reports/weights/yolo_curves.png`).
+RekTNet's error is smallest at 5-10 m and grows with distance (small crops) and for the closest
+cones (few crops over 100 px); it was still improving slowly at the last epoch.
 """
 
 
@@ -116,7 +121,9 @@ def main(work: Path) -> None:
                                'train_wall_s': float(ylast['wall_s']),
                                'heldout_map50': det['coco']['map50'],
                                'heldout_map50_95': det['coco']['map50_95'],
-                               'heldout_yolov5_map50': det['yolov5']['map50']},
+                               'heldout_yolov5_map50': det['yolov5']['map50'],
+                               'heldout_ap50': {c: v['ap50'] for c, v in
+                                                det['coco']['per_class'].items()}},
             'rektnet-sim.pt': {'bytes': sizes['rektnet-sim.pt'], 'epochs': int(klast['epoch']) + 1,
                                'train_wall_s': float(klast['wall_s']),
                                'heldout_err_80px_all': kp['all']['80px']['mean'],
@@ -136,4 +143,12 @@ def main(work: Path) -> None:
 
 
 if __name__ == '__main__':
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else 'work/train'))
+    if sys.argv[1:2] == ['--card-only']:      # re-render the card from card.json
+        c = json.loads((DEST / 'card.json').read_text())
+        det = json.loads((REPORTS / 'detect' / 'metrics.json').read_text())
+        c['yolov5n-sim.pt']['heldout_ap50'] = {k: v['ap50'] for k, v in
+                                               det['coco']['per_class'].items()}
+        (DEST / 'card.json').write_text(json.dumps(c, indent=2))
+        (DEST / 'README.md').write_text(card_markdown(c))
+    else:
+        main(Path(sys.argv[1] if len(sys.argv) > 1 else 'work/train'))
