@@ -53,7 +53,7 @@ def main() -> None:
     res = {'torch_unfused_ms': round(1000 * t_plain, 1), 'torch_ms': round(1000 * t_torch, 1), 'onnxruntime_ms': round(1000 * t_ort, 1),
            'ratio': round(t_torch / t_ort, 3), 'outputs_equal': bool(same),
            'threads': torch.get_num_threads(), 'goal': 'torch <= 1.2x onnxruntime',
-           'rektnet': rektnet()}
+           'rektnet': rektnet(), 'training_step': training_steps()}
     print(json.dumps(res, indent=2))
     (ROOT / 'reports').mkdir(exist_ok=True)
     (ROOT / 'reports' / 'detect.json').write_text(json.dumps(res, indent=2))
@@ -63,7 +63,49 @@ def main() -> None:
         f'| toolkit (torch, Conv-BN fused, channels-last, inference mode) | {res["torch_ms"]} |\n'
         f'| onnxruntime (exported model) | {res["onnxruntime_ms"]} |\n\n'
         f'Ratio {res["ratio"]} (goal ≤ 1.2); outputs equal: {res["outputs_equal"]}.\n\n'
-        + rektnet_md(res['rektnet']))
+        + rektnet_md(res['rektnet']) + '\n' + training_md(res['training_step']))
+
+
+def training_steps() -> dict:
+    """One optimizer step, fp32 against bfloat16 autocast with channels-last (the training
+    loops' --precision): YOLOv5n on 8 images of 640, RekTNet on 32 crops."""
+    from fsai_tools.pipelines.keypoints.loss import rektnet_loss
+    from fsai_tools.pipelines.keypoints.rektnet import RekTNet, soft_argmax
+
+    out = {}
+    for name, make, x, loss in (
+            ('yolov5n_8x640', lambda: YOLOv5(5, 'n'), torch.rand(8, 3, 640, 640),
+             lambda y: sum(o.float().mean() for o in y)),
+            ('rektnet_32x80', RekTNet, torch.rand(32, 3, 80, 80),
+             lambda y: rektnet_loss(soft_argmax(y.float())[1], torch.rand(32, 7, 2))[0])):
+        for prec in ('fp32', 'bf16'):
+            torch.manual_seed(0)
+            m = make()
+            xi = x
+            if prec == 'bf16':
+                m = m.to(memory_format=torch.channels_last)
+                xi = x.contiguous(memory_format=torch.channels_last)
+            opt = torch.optim.Adam(m.parameters(), 1e-3)
+            fwd = m.logits if isinstance(m, RekTNet) else m
+
+            def step() -> None:
+                with torch.autocast('cpu', dtype=torch.bfloat16, enabled=prec == 'bf16'):
+                    y = fwd(xi)
+                opt.zero_grad()
+                loss(y).backward()
+                opt.step()
+            out[f'{name}_{prec}_ms'] = round(1000 * timed(step, 4), 1)
+        out[f'{name}_speedup'] = round(out[f'{name}_fp32_ms'] / out[f'{name}_bf16_ms'], 2)
+    return out
+
+
+def training_md(r: dict) -> str:
+    return ('# Training step (CPU): fp32 against bfloat16 autocast + channels-last\n\n'
+            '| network, batch | fp32 (ms) | bf16 (ms) | speed-up |\n|---|---|---|---|\n'
+            f'| YOLOv5n, 8 x 640x640 | {r["yolov5n_8x640_fp32_ms"]} | {r["yolov5n_8x640_bf16_ms"]} | '
+            f'{r["yolov5n_8x640_speedup"]}x |\n'
+            f'| RekTNet, 32 x 80x80 | {r["rektnet_32x80_fp32_ms"]} | {r["rektnet_32x80_bf16_ms"]} | '
+            f'{r["rektnet_32x80_speedup"]}x |\n')
 
 
 def rektnet(batch: int = 64) -> dict:

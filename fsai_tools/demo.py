@@ -70,6 +70,8 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
     yield f'detect: shipped YOLOv5n on the {len(frames)} frames Table 1 evaluated'
     det = detect(ds, yolo, tmp / 'detect', frames=frames)
     m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
+    (tmp / 'detect' / 'metrics.json').write_text(json.dumps(
+        {k: v for k, v in m.items() if k != 'pr_curve'}, indent=2, default=float))
     yield (f'eval-detect: mAP@0.5 {m["coco"]["map50"]:.3f}, mAP@0.5:0.95 '
            f'{m["coco"]["map50_95"]:.3f} (COCO) on {m["n_labels"]} labelled cones')
     learned = run_eval_depth(DepthOptions(data, tmp / 'depth-learned', force=True,

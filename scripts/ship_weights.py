@@ -87,10 +87,12 @@ run and writes these files with fp16 tensors). Both trainings ran at once, one t
 team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-sim`, `fsai train
 rektnet data/day1 --weights rektnet-sim`). The detector's weak class is large orange (held-out
 AP@0.5 {y.get('heldout_ap50', {}).get('large_orange', float('nan')):.3f} against
-{y.get('heldout_ap50', {}).get('blue', float('nan')):.3f} for blue): 1.6 % of the training
-labels, almost all near the start line, so far-away large orange cones are rare; more runs with
-the start area seen from afar would help it more than more epochs (the validation mAP@0.5 was
-flat from epoch 10, mAP@0.5:0.95 still rising slowly; `reports/weights/yolo_curves.png`).
+{y.get('heldout_ap50', {}).get('blue', float('nan')):.3f} for blue): far-away large orange cones
+(12-20 px high) come out as yellow (in the demo run 102 of the 174 large orange labels were
+called yellow, 39 missed; every one over 22 px was right). They are 1.6 % of the training labels
+and only 176 of them are under 20 px, so more runs that see the start area from afar would help
+more than more epochs (the validation mAP@0.5 was flat from epoch 10, mAP@0.5:0.95 still rising
+slowly; `reports/weights/yolo_curves.png`).
 RekTNet's error is smallest at 5-10 m and grows with distance (small crops) and for the closest
 cones (few crops over 100 px); it was still improving slowly at the last epoch.
 """

@@ -82,7 +82,6 @@ class Samples:
         b[:, 1:] = b[:, 1:] * r + [dx, dy, dx, dy]
         return img, b
 
-
     def crop(self, f: int, imgsz: int, size: int, rng: np.random.Generator
              ) -> tuple[np.ndarray, np.ndarray]:
         """A size x size window of the frame scaled to inference size imgsz (long side), placed
