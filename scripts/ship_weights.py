@@ -89,7 +89,8 @@ rektnet data/day1 --weights rektnet-sim`). The detector's weak class is large or
 AP@0.5 {y.get('heldout_ap50', {}).get('large_orange', float('nan')):.3f} against
 {y.get('heldout_ap50', {}).get('blue', float('nan')):.3f} for blue): far-away large orange cones
 (12-20 px high) come out as yellow (in the demo run 102 of the 174 large orange labels were
-called yellow, 39 missed; every one over 22 px was right). They are 1.6 % of the training labels
+called yellow, 39 missed; none under 20 px was right, 30 of the 35 over 25 px were). They are 1.6 %
+of the training labels
 and only 176 of them are under 20 px, so more runs that see the start area from afar would help
 more than more epochs (the validation mAP@0.5 was flat from epoch 10, mAP@0.5:0.95 still rising
 slowly; `reports/weights/yolo_curves.png`).
