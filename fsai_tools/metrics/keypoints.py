@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-KPT_NAMES = ('top', 'mid_L_top', 'mid_R_top', 'mid_L_bot', 'mid_R_bot', 'bot_L', 'bot_R')
+from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
 
 
 def l2_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:

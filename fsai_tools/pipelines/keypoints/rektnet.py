@@ -13,7 +13,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-KPT_NAMES = ('top', 'mid_L_top', 'mid_R_top', 'mid_L_bot', 'mid_R_bot', 'bot_L', 'bot_R')
+from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
+
+__all__ = ['INPUT_SIZE', 'KPT_NAMES', 'RekTNet', 'ResBlock', 'soft_argmax']
 INPUT_SIZE = 80
 
 

@@ -20,12 +20,12 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from fsai_tools.metrics.keypoints import l2_errors, summarize_errors
+from fsai_tools.metrics.keypoints import l2_errors
 from fsai_tools.pipelines.keypoints.checkpoint import load_weights, save_weights
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_image
 from fsai_tools.pipelines.keypoints.data import CropSet
 from fsai_tools.pipelines.keypoints.loss import rektnet_loss
-from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet
+from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet, soft_argmax
 
 
 @dataclass
@@ -119,7 +119,6 @@ def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainCon
             x = to_tensor(ims, bf16)
             with torch.autocast('cpu', dtype=torch.bfloat16, enabled=bf16):
                 logits = model.logits(x)
-            from fsai_tools.pipelines.keypoints.rektnet import soft_argmax
             _, pts = soft_argmax(logits.float())
             loss, _ = rektnet_loss(pts, torch.from_numpy(t).float(), cfg.gamma_vert, cfg.gamma_horz)
             opt.zero_grad()
@@ -185,7 +184,6 @@ class KeypointModel:
         if not len(boxes):
             return np.zeros((0, 7, 2))
         if img.ndim == 2:
-            import cv2
-            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+            img = np.repeat(img[..., None], 3, axis=2)
         b = crop_bounds(boxes, self.margin)
         return to_image(predict_crops(self.model, cut(img, b)), b)
