@@ -11,18 +11,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fsai_tools.datasets.dataset import KP_COLS, Dataset
+from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.evals.common import EvalError, write_atomic
 from fsai_tools.metrics.depth import BINS
-from fsai_tools.metrics.keypoints import KPT_NAMES, l2_errors, summarize_errors
-from fsai_tools.pipelines.keypoints.crops import to_image
+from fsai_tools.metrics.keypoints import KPT_NAMES, layout_errors, summarize_errors
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
-
-
-def eval_labels(lab: pd.DataFrame, min_height: float) -> pd.DataFrame:
-    """Labels with a box at least min_height px high and all 7 keypoints (bad cones included)."""
-    ok = lab[['x1', 'y1', 'x2', 'y2'] + KP_COLS].notna().all(axis=1)
-    return lab[ok & ((lab['y2'] - lab['y1']) >= min_height)]
 
 
 def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
@@ -30,20 +23,17 @@ def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
     """Errors of every evaluable label; returns (metrics, per-label rows, crops)."""
     from fsai_tools.evals.depth import true_bad
     from fsai_tools.geometry import camera_range
-    from fsai_tools.pipelines.keypoints.data import crops_from_dataset
-    from fsai_tools.pipelines.keypoints.train import KeypointModel, predict_crops
+    from fsai_tools.pipelines.keypoints.data import crops_from_dataset, with_keypoints
+    from fsai_tools.pipelines.keypoints.train import KeypointModel, crop_predictions
 
     ds = Dataset(dataset)
     model = KeypointModel(weights)
-    lab = eval_labels(ds.labels, min_height)
+    lab = with_keypoints(ds.labels, min_height)
     if lab.empty:
         raise EvalError(f'{dataset}: no label has a box >= {min_height:g} px and all 7 keypoints '
                         '(kp0_u..kp6_v); keypoints come from the simulator or from --labels')
     crops = crops_from_dataset(ds, lab, progress=progress, margin=model.margin)
-    ims, t = crops.batch(np.arange(len(crops)))
-    p = predict_crops(model.model, ims)
-    err80 = l2_errors(p, t) * INPUT_SIZE
-    errpx = l2_errors(to_image(p, crops.bounds), to_image(t, crops.bounds))
+    p, t, err80, errpx = crop_predictions(model.model, crops)
     info = crops.info
     rows = info[['frame', 'label', 'cls', 'height']].copy()
     rows['bad'] = true_bad(info)
@@ -56,7 +46,7 @@ def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
         rows[f'err80_{name}'] = err80[:, k]
         rows[f'errpx_{name}'] = errpx[:, k]
     # the reference RekTNet must beat: the mean layout of these very crops (an oracle)
-    layout = l2_errors(np.broadcast_to(t.mean(0), t.shape), t).mean() * INPUT_SIZE
+    layout = layout_errors(t, t).mean() * INPUT_SIZE
 
     def both(sel: np.ndarray) -> dict[str, Any]:
         return {'80px': summarize_errors(err80[sel]), 'image_px': summarize_errors(errpx[sel])}

@@ -15,6 +15,12 @@ def l2_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(pred, float) - np.asarray(true, float), axis=-1)
 
 
+def layout_errors(reference: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(n, k) errors of always predicting the mean layout of the reference points."""
+    true = np.asarray(true, float)
+    return l2_errors(np.broadcast_to(np.asarray(reference, float).mean(0), true.shape), true)
+
+
 def summarize_errors(err: np.ndarray) -> dict[str, Any]:
     """Per-keypoint mean and std, the mean over all points and MIT's total (sum of the means)."""
     err = np.asarray(err, float).reshape(-1, len(KPT_NAMES))

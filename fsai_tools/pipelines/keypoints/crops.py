@@ -40,15 +40,21 @@ def jitter_bounds(bounds: np.ndarray, rng: np.random.Generator, amount: float = 
     return b.astype(int)
 
 
+def region(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """The image pixels [y0, y1) x [x0, x1) as a new array; parts outside the image are grey."""
+    h, w = img.shape[:2]
+    patch = np.full((y1 - y0, x1 - x0, 3), 114, np.uint8)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        patch[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = img[sy0:sy1, sx0:sx1]
+    return patch
+
+
 def cut(img: np.ndarray, bounds: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:
     """(n, size, size, 3) uint8 crops; parts outside the image are grey (114)."""
-    h, w = img.shape[:2]
     out = np.empty((len(bounds), size, size, 3), np.uint8)
     for i, (x0, y0, x1, y1) in enumerate(np.asarray(bounds, int)):
-        patch = np.full((y1 - y0, x1 - x0, 3), 114, np.uint8)
-        sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-        if sx1 > sx0 and sy1 > sy0:
-            patch[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = img[sy0:sy1, sx0:sx1]
+        patch = region(img, x0, y0, x1, y1)
         interp = cv2.INTER_AREA if (x1 - x0) > size else cv2.INTER_LINEAR
         out[i] = cv2.resize(patch, (size, size), interpolation=interp)
     return out

@@ -15,24 +15,26 @@ from tqdm import tqdm
 
 from fsai_tools.datasets.dataset import KP_COLS
 from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
-from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_crop
+from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, region, to_crop
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, KPT_NAMES
 
 MIN_HEIGHT_PX = 10      # MIT skips crops under 10 px high
+MAX_OCCLUDED = 0.3
 FLIP_ORDER = [0, 2, 1, 4, 3, 6, 5]   # left <-> right after a horizontal flip
 
 
-MAX_OCCLUDED = 0.3
+def with_keypoints(labels: pd.DataFrame, min_height: float = MIN_HEIGHT_PX) -> pd.DataFrame:
+    """Labels with a box at least min_height px high and all 7 keypoints (bad cones included)."""
+    ok = labels[['x1', 'y1', 'x2', 'y2'] + KP_COLS].notna().all(axis=1)
+    return labels[ok & ((labels['y2'] - labels['y1']) >= min_height)]
 
 
 def keypoint_labels(labels: pd.DataFrame, min_height: float = MIN_HEIGHT_PX) -> pd.DataFrame:
-    """Labels RekTNet can learn from: a box >= min_height px high, all 7 keypoints, upright,
-    not cut by the image border and not more than 30 % hidden behind another cone."""
-    ok = labels[['x1', 'y1', 'x2', 'y2'] + KP_COLS].notna().all(axis=1)
-    ok &= (labels['y2'] - labels['y1']) >= min_height
-    ok &= ~labels['knocked_over'] & ~labels['truncated']
-    ok &= labels['occluded'].fillna(0.0) <= MAX_OCCLUDED
-    return labels[ok]
+    """Labels RekTNet can learn from: those of :func:`with_keypoints` that are upright, not cut
+    by the image border and not more than 30 % hidden behind another cone."""
+    lab = with_keypoints(labels, min_height)
+    ok = ~lab['knocked_over'] & ~lab['truncated'] & (lab['occluded'].fillna(0.0) <= MAX_OCCLUDED)
+    return lab[ok]
 
 
 @dataclass
@@ -51,6 +53,11 @@ class CropSet:
         idx = np.asarray(idx, int)
         return CropSet([self.patches[i] for i in idx], self.bounds[idx], self.kpts[idx],
                        self.info.iloc[idx].reset_index(drop=True))
+
+    def targets(self, idx=None) -> np.ndarray:
+        """(n, 7, 2) keypoints in network units at the base (unjittered) crops."""
+        idx = np.arange(len(self)) if idx is None else np.asarray(idx, int)
+        return to_crop(self.kpts[idx], self.bounds[idx])
 
     def batch(self, idx, rng: np.random.Generator | None = None, jitter: float = 0.0,
               augment: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -81,12 +88,7 @@ def _patch(img: np.ndarray, bounds: np.ndarray, room: float) -> tuple[np.ndarray
     x0, y0, x1, y1 = bounds
     px, py = int(np.ceil(room * (x1 - x0))) + 1, int(np.ceil(room * (y1 - y0))) + 1
     reg = np.array([x0 - px, y0 - py, x1 + px, y1 + py])
-    h, w = img.shape[:2]
-    patch = np.full((reg[3] - reg[1], reg[2] - reg[0], 3), 114, np.uint8)
-    sx0, sy0, sx1, sy1 = max(reg[0], 0), max(reg[1], 0), min(reg[2], w), min(reg[3], h)
-    if sx1 > sx0 and sy1 > sy0:
-        patch[sy0 - reg[1]:sy1 - reg[1], sx0 - reg[0]:sx1 - reg[0]] = img[sy0:sy1, sx0:sx1]
-    return patch, reg[:2]
+    return region(img, *(int(v) for v in reg)), reg[:2]
 
 
 def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1,
@@ -103,7 +105,7 @@ def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         cb = crop_bounds(g[['x1', 'y1', 'x2', 'y2']].to_numpy(float), margin)
         uv = g[KP_COLS].to_numpy(float).reshape(-1, 7, 2)
-        for k, (b, p) in enumerate(zip(cb, uv)):
+        for b, p in zip(cb, uv):
             patch, org = _patch(img, b, room)
             patches.append(patch)
             bounds.append(b - np.r_[org, org])

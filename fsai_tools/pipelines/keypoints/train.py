@@ -20,7 +20,7 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from fsai_tools.metrics.keypoints import l2_errors
+from fsai_tools.metrics.keypoints import l2_errors, layout_errors
 from fsai_tools.pipelines.keypoints.checkpoint import load_weights, save_weights
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_image
 from fsai_tools.pipelines.keypoints.data import CropSet
@@ -62,22 +62,27 @@ def predict_crops(model: RekTNet, ims: np.ndarray, batch: int = 128) -> np.ndarr
     return np.concatenate(out) if out else np.zeros((0, 7, 2))
 
 
-def crop_errors(model: RekTNet, crops: CropSet, idx=None) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 7) errors in 80x80 input pixels and in image pixels, at the base (unjittered) crop."""
+def crop_predictions(model: RekTNet, crops: CropSet, idx=None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted and true points (network units) at the base (unjittered) crops, and the
+    (n, 7) errors in 80x80 input pixels and in image pixels."""
     idx = np.arange(len(crops)) if idx is None else np.asarray(idx, int)
     ims, t = crops.batch(idx)
     p = predict_crops(model, ims)
     err80 = l2_errors(p, t) * INPUT_SIZE
     b = crops.bounds[idx]
     errpx = l2_errors(to_image(p, b), to_image(t, b))
-    return err80, errpx
+    return p, t, err80, errpx
+
+
+def crop_errors(model: RekTNet, crops: CropSet, idx=None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 7) errors in 80x80 input pixels and in image pixels, at the base (unjittered) crop."""
+    return crop_predictions(model, crops, idx)[2:]
 
 
 def mean_layout_error(train: CropSet, val: CropSet) -> float:
     """The error (80x80 px) of always predicting the training crops' mean keypoint layout."""
-    _, t_tr = train.batch(np.arange(len(train)))
-    _, t_va = val.batch(np.arange(len(val)))
-    return float(l2_errors(np.broadcast_to(t_tr.mean(0), t_va.shape), t_va).mean() * INPUT_SIZE)
+    return float(layout_errors(train.targets(), val.targets()).mean() * INPUT_SIZE)
 
 
 def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
