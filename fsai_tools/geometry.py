@@ -125,6 +125,38 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ⊕ b for (..., 3) poses (x, y, yaw): b expressed in a's frame, returned in a's parent."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    return np.stack([x, y, wrap_angle(a[..., 2] + b[..., 2])], axis=-1)
+
+
+def se2_inverse(p: np.ndarray) -> np.ndarray:
+    """⊖p for (..., 3) poses: se2_compose(p, se2_inverse(p)) is the identity."""
+    p = np.asarray(p, dtype=float)
+    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
+    x = -c * p[..., 0] - s * p[..., 1]
+    y = s * p[..., 0] - c * p[..., 1]
+    return np.stack([x, y, wrap_angle(-p[..., 2])], axis=-1)
+
+
+def se2_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """⊖a ⊕ b: pose b expressed in the frame of pose a (the odometry increment from a to b)."""
+    return se2_compose(se2_inverse(a), b)
+
+
+def se2_apply(pose: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
+    """Map (N, 2) points from the frame of one pose (x, y, yaw) into its parent frame."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=float))
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.asarray(pts_xy, dtype=float)
+    return np.stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]], axis=1)
+
+
 def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,
                       yaw: np.ndarray, max_gap_ns: int = 200_000_000) -> np.ndarray:
     """Linear pose interpolation (yaw unwrapped) at query times.
