@@ -47,13 +47,15 @@ def cli() -> None:
 @click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
 @click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
 @click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
+@click.option('--follow-symlinks', is_flag=True, help='Image sets: let symlinks inside the set point outside it (paths written in label files must stay inside either way).')
 @click.option('--force', is_flag=True, help='Replace an existing dataset.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
            labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
-           require: str, skip_bad: bool, force: bool, json_path: Path | None, quiet: bool) -> None:
+           require: str, skip_bad: bool, follow_symlinks: bool, force: bool,
+           json_path: Path | None, quiet: bool) -> None:
     """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
 
     \b
@@ -73,7 +75,7 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
                          overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
                                     'truth_pose': truth_pose},
                          tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
-                         progress=not quiet)
+                         progress=not quiet, follow_symlinks=follow_symlinks)
     report = run_ingest(list(sources), opts)
     click.echo('\n'.join(report.lines()))
     _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),

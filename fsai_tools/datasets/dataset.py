@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pandas as pd
 
 from fsai_tools import __version__
-from fsai_tools.datasets.decode import CLOUD_DTYPE, to_bgr
+from fsai_tools.datasets.decode import (CLOUD_DTYPE, ImageSizeError, check_size, decode_bounded,
+                                        npy_shape, to_bgr)
+from fsai_tools.datasets.paths import contained
 from fsai_tools.errors import FsaiError
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
@@ -132,8 +133,8 @@ class DatasetWriter:
                                                           index=False)
         if rig is not None:
             save_rig(rig, self.tmp / 'rig.yaml')
-        meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}',
-                'created_unix': round(time.time(), 3), **meta}
+        # No clock time: the same input and options give the same bytes.
+        meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}', **meta}
         (self.tmp / 'dataset.json').write_text(json.dumps(meta, indent=2, default=str))
         if self.out.exists():
             trash = self.out.parent / f'.{self.out.name}.old-{os.getpid()}'
@@ -205,12 +206,21 @@ class Dataset:
         path = self.root / 'map.csv'
         return read_map(path) if path.is_file() else None
 
+    def file(self, rel: str) -> Path:
+        """A path named in frames.parquet, refused when it leaves the dataset folder."""
+        return contained(self.root, rel, self.root / 'frames.parquet')
+
+    def expected_size(self, side: str) -> tuple[int, int] | None:
+        """(width, height) every image of a side must have: the rig's camera, if any."""
+        cam = getattr(self.rig, side, None) if self.rig is not None else None
+        return None if cam is None else (int(cam.width), int(cam.height))
+
     def image_path(self, frame: int, side: str = 'left') -> Path | None:
         """Path of a frame's image, or None when it has none."""
         rel = self.frames.loc[self.frames['frame'] == frame, side]
         if rel.empty or not isinstance(rel.iloc[0], str) or not rel.iloc[0]:
             return None
-        return self.root / rel.iloc[0]
+        return self.file(rel.iloc[0])
 
     def load_image(self, frame: int, side: str = 'left') -> np.ndarray | None:
         """A frame's image as BGR uint8 (mono stays 2-D), or None."""
@@ -221,7 +231,7 @@ class Dataset:
         rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
         if not isinstance(rel, str) or not rel:
             return None
-        return read_image(self.root / rel, enc)
+        return read_image(self.file(rel), enc, self.expected_size(side))
 
     def load_cloud(self, frame: int) -> np.ndarray | None:
         """A frame's point cloud (structured x, y, z, intensity, ring, time) or None."""
@@ -229,7 +239,12 @@ class Dataset:
         rel = row.iloc[0]['cloud'] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
-        arr = np.load(self.root / rel)
+        path = self.file(rel)
+        try:
+            npy_shape(path)
+        except ImageSizeError as err:
+            raise DatasetError(f'{err}; the dataset is damaged, ingest it again') from None
+        arr = np.load(path)
         return arr.astype(CLOUD_DTYPE, copy=False)
 
     def summary(self) -> dict[str, Any]:
@@ -244,12 +259,28 @@ def _write_buffer(path: Path, data: object) -> None:
         fh.write(memoryview(np.ascontiguousarray(data, dtype=np.uint8)))
 
 
-def read_image(path: Path, encoding: str) -> np.ndarray:
-    """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding)."""
-    if path.suffix == '.npy':
-        return np.ascontiguousarray(to_bgr(np.load(path), encoding))
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        msg = f'{path}: cannot be decoded as an image'
-        raise DatasetError(msg)
-    return img
+def read_image(path: Path, encoding: str, expect: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding).
+
+    The size comes from the header first: over the pixel limit, or another size than
+    ``expect`` (the rig's camera), the image is refused before it is decoded.
+    """
+    try:
+        if path.suffix == '.npy':
+            shape, _ = npy_shape(path)
+            if len(shape) not in (2, 3):
+                msg = f'{path}: a {len(shape)}-D array is not an image'
+                raise ImageSizeError(msg)
+            check_size(shape[1], shape[0], str(path))
+            if expect is not None and (shape[1], shape[0]) != tuple(expect):
+                msg = f'{path}: {shape[1]}x{shape[0]} pixels, but {expect[0]}x{expect[1]} expected'
+                raise ImageSizeError(msg)
+            return np.ascontiguousarray(to_bgr(np.load(path), encoding))
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            msg = f'{path}: cannot be read ({err.strerror})'
+            raise DatasetError(msg) from None
+        return decode_bounded(data, str(path), expect)
+    except ImageSizeError as err:
+        raise DatasetError(f'{err}; the dataset is damaged, ingest it again') from None

@@ -1,12 +1,20 @@
-"""Turning deserialized ROS messages into numpy data (no file I/O)."""
+"""Turning deserialized ROS messages and image payloads into numpy data.
+
+Images are decoded only after their header's size is checked (:func:`decode_bounded`).
+"""
 
 from __future__ import annotations
 
 import math
+import os
+import struct
 from functools import lru_cache
+from pathlib import Path
 
+import cv2
 import numpy as np
 
+from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
 
 # The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
@@ -171,3 +179,160 @@ def cone_array_rows(msg: object) -> list[tuple[str, float, float]]:
         for cone in getattr(msg, attr, []):
             rows.append((cls, float(cone.point.x), float(cone.point.y)))
     return rows
+
+
+# ---------------------------------------------------------------------- bounded image decoding
+
+MAX_PIXELS_DEFAULT = 50_000_000   # 50 MP: any camera a team runs; a 32000x32000 bomb is 1 GP
+
+
+class ImageSizeError(FsaiError):
+    """An image whose header is unreadable or promises more pixels than allowed."""
+
+
+def max_pixels() -> int:
+    """The most pixels an image may have before it is decoded (``FSAI_MAX_PIXELS``)."""
+    raw = os.environ.get('FSAI_MAX_PIXELS', '')
+    try:
+        value = int(raw) if raw else MAX_PIXELS_DEFAULT
+    except ValueError:
+        value = -1
+    if value <= 0:
+        msg = f'FSAI_MAX_PIXELS={raw!r}: must be a positive whole number of pixels'
+        raise ImageSizeError(msg)
+    return value
+
+
+def _jpeg_size(buf: bytes) -> tuple[int, int] | None:
+    """(width, height) from the first SOF segment of a JPEG; None when there is none."""
+    pos, n = 2, len(buf)
+    while pos + 4 <= n:
+        if buf[pos] != 0xFF:
+            return None
+        marker = buf[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # standalone markers
+            pos += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, start of scan before any frame header
+            return None
+        (length,) = struct.unpack_from('>H', buf, pos + 2)
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if pos + 9 > n:
+                return None
+            h, w = struct.unpack_from('>HH', buf, pos + 5)
+            return w, h
+        if length < 2:
+            return None
+        pos += 2 + length
+    return None
+
+
+def image_size(data: bytes | memoryview | np.ndarray) -> tuple[str, int, int] | None:
+    """(kind, width, height) from a JPEG's SOF, a PNG's IHDR or a BMP's info header.
+
+    Reads a few bytes of the header only (a JPEG's segments are skipped by their lengths);
+    None when the payload is none of these formats or its header is cut or malformed.
+    """
+    if isinstance(data, np.ndarray):
+        data = memoryview(np.ascontiguousarray(data, dtype=np.uint8))
+    head = bytes(data[:26])
+    if head[:3] == b'\xff\xd8\xff':
+        # the SOF is normally in the first few kB; EXIF thumbnails can push it to ~64 kB each
+        size = _jpeg_size(bytes(data[:1 << 16]))
+        if size is None and len(data) > 1 << 16:
+            size = _jpeg_size(bytes(data[:1 << 20]))
+        return None if size is None else ('jpg', *size)
+    if head[:8] == b'\x89PNG\r\n\x1a\n' and head[12:16] == b'IHDR' and len(head) >= 24:
+        w, h = struct.unpack_from('>II', head, 16)
+        return 'png', w, h
+    if head[:2] == b'BM' and len(head) >= 26:
+        w, h = struct.unpack_from('<ii', head, 18)
+        return 'bmp', w, abs(h)
+    return None
+
+
+def check_size(w: int, h: int, where: str) -> None:
+    """Refuse a zero-sized image or one over :func:`max_pixels`."""
+    limit = max_pixels()
+    if w <= 0 or h <= 0:
+        msg = f'{where}: the image header says {w}x{h} pixels'
+        raise ImageSizeError(msg)
+    if w * h > limit:
+        msg = (f'{where}: the image header says {w}x{h} = {w * h / 1e6:.0f} MP, over the '
+               f'{limit / 1e6:.0f} MP limit; not decoded (raise FSAI_MAX_PIXELS if it is real)')
+        raise ImageSizeError(msg)
+
+
+def decode_bounded(data: bytes | memoryview | np.ndarray, where: str,
+                   expect: tuple[int, int] | None = None,
+                   flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """Decode a JPEG, PNG or BMP payload after checking its header's size.
+
+    Args:
+        data: the encoded bytes.
+        where: the file or topic named in a refusal.
+        expect: (width, height) the image must have (the rig's camera, its annotation).
+        flags: cv2.imdecode flags.
+
+    Raises:
+        ImageSizeError: no readable header, over the pixel limit, another size than
+            ``expect``, or undecodable.
+    """
+    size = image_size(data)
+    if size is None:
+        msg = f'{where}: not a JPEG, PNG or BMP image (or its header is damaged)'
+        raise ImageSizeError(msg)
+    _, w, h = size
+    check_size(w, h, where)
+    if expect is not None and (w, h) != tuple(expect):
+        msg = f'{where}: {w}x{h} pixels, but {expect[0]}x{expect[1]} expected'
+        raise ImageSizeError(msg)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray)
+                       else data.ravel(), flags)
+    if img is None:
+        msg = f'{where}: cannot be decoded as an image'
+        raise ImageSizeError(msg)
+    if (img.shape[1], img.shape[0]) != (w, h):
+        msg = f'{where}: decodes to {img.shape[1]}x{img.shape[0]}, its header says {w}x{h}'
+        raise ImageSizeError(msg)
+    return img
+
+
+def file_image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file from its header, checked against the pixel limit."""
+    try:
+        with Path(path).open('rb') as fh:
+            head = fh.read(1 << 20)
+    except OSError as err:
+        msg = f'{path}: cannot be read ({err.strerror})'
+        raise ImageSizeError(msg) from None
+    size = image_size(head)
+    if size is None:
+        msg = f'{path}: not a JPEG, PNG or BMP image (or its header is damaged)'
+        raise ImageSizeError(msg)
+    check_size(size[1], size[2], str(path))
+    return size[1], size[2]
+
+
+def npy_shape(path: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of a .npy file from its header, checked against the file's size."""
+    try:
+        with Path(path).open('rb') as fh:
+            version = np.lib.format.read_magic(fh)
+            read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                    else np.lib.format.read_array_header_2_0)
+            shape, _, dtype = read(fh)
+            offset = fh.tell()
+    except (OSError, ValueError, SyntaxError) as err:
+        msg = f'{path}: not a readable .npy array ({err})'
+        raise ImageSizeError(msg) from None
+    need = offset + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    have = Path(path).stat().st_size
+    if dtype.hasobject or have < need:
+        msg = (f'{path}: its header promises {"x".join(map(str, shape))} {dtype} '
+               f'({need} bytes) but the file has {have}')
+        raise ImageSizeError(msg)
+    return tuple(shape), dtype

@@ -32,13 +32,12 @@ def _boxed(labels: pd.DataFrame) -> pd.DataFrame:
 def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]:
     """Copy (or encode, for raw frames) a left image; returns file name and size."""
     row = ds.frames.loc[ds.frames['frame'] == frame].iloc[0]
-    src = ds.root / row['left']
+    src = ds.file(row['left'])
+    img = read_image(src, row['left_encoding'], ds.expected_size('left'))  # bounded decode
     if src.suffix in ('.jpg', '.png'):
         name = f'{frame:06d}{src.suffix}'
         shutil.copyfile(src, dest_dir / name)
-        img = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
     else:
-        img = read_image(src, row['left_encoding'])
         name = f'{frame:06d}.png'
         cv2.imwrite(str(dest_dir / name), img)
     return name, int(img.shape[1]), int(img.shape[0])

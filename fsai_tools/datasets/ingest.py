@@ -45,6 +45,7 @@ class IngestOptions:
     force: bool = False
     progress: bool = True
     label_range_m: float = 40.0
+    follow_symlinks: bool = False
 
 
 @dataclass
@@ -127,27 +128,52 @@ class _BagIngest:
         self.fixes: list[tuple[int, float, float, float]] = []
         self.imu: list[tuple[int, float]] = []
         self.frames: list[dict[str, Any]] = []
+        self.noted: set[str] = set()
 
     # ------------------------------------------------------------------ per message
+    def _size_ok(self, side: str, m: Any, w: int, h: int) -> bool:
+        """Whether a frame's header size is within the pixel limit and that of the side's
+        first frame (which the rig is checked against); else it is counted and skipped."""
+        where = f'{m.topic} at t={m.t_ns / 1e9:.3f} s'
+        try:
+            decode.check_size(w, h, where)
+        except decode.ImageSizeError as err:
+            self.c[f'skipped_{side}_images_over_pixel_limit'] += 1
+            self._note_once(f'over_{side}', str(err))
+            return False
+        have = self.sizes.setdefault(side, (w, h))
+        if have != (w, h):
+            self.c[f'skipped_{side}_images_wrong_size'] += 1
+            self._note_once(f'size_{side}', f'{where}: {w}x{h} pixels where the recording\'s '
+                            f'{side} images are {have[0]}x{have[1]}; such frames are skipped')
+            return False
+        return True
+
+    def _note_once(self, key: str, note: str) -> None:
+        if key not in self.noted:
+            self.noted.add(key)
+            self.report.notes.append(note)
+
     def _image_item(self, side: str, m: Any) -> tuple[str, Any] | None:
         if m.msgtype == mt.COMPRESSED:
-            kind = decode.compressed_kind(m.msg.data)
-            if kind is None:
+            size = decode.image_size(m.msg.data)  # from the header: nothing is decoded
+            if size is None:
                 self.c[f'bad_{side}_images'] += 1
                 return None
-            if side not in self.sizes:
-                img = cv2.imdecode(np.asarray(m.msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    self.c[f'bad_{side}_images'] += 1
-                    return None
-                self.sizes[side] = (img.shape[1], img.shape[0])
+            kind, w, h = size
+            if kind == 'bmp':  # a CompressedImage is JPEG or PNG
+                self.c[f'bad_{side}_images'] += 1
+                return None
+            if not self._size_ok(side, m, w, h):
+                return None
             return kind, m.msg.data
         try:
             arr, enc = decode.image_array(m.msg)
         except decode.DecodeError:
             self.c[f'bad_{side}_images'] += 1
             return None
-        self.sizes.setdefault(side, (arr.shape[1], arr.shape[0]))
+        if not self._size_ok(side, m, arr.shape[1], arr.shape[0]):
+            return None
         return enc, arr
 
     def _on_message(self, m: Any, sync: FrameSync) -> None:
@@ -391,7 +417,7 @@ class _BagIngest:
                 write_map(writer.path('map.csv'), cone_map)
             boxes = None
             if self.opts.labels is not None:
-                boxes = read_labels(self.opts.labels)
+                boxes = read_labels(self.opts.labels, follow_symlinks=self.opts.follow_symlinks)
                 self.truth_sources.append(f'boxes from {self.opts.labels}')
             static = None
             if self.opts.static_csv is not None:
@@ -452,19 +478,43 @@ class _BagIngest:
 
 def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
     report = IngestReport(opts.out)
-    recs: list[LabelledImage] = read_labels(source)
+    recs: list[LabelledImage] = read_labels(source, follow_symlinks=opts.follow_symlinks)
     rig = load_rig(opts.rig) if opts.rig else None
     frames, rows = [], []
+    noted: set[str] = set()
+
+    def skip(key: str, note: str) -> None:
+        report.counts[key] += 1
+        if key not in noted:
+            noted.add(key)
+            report.notes.append(note)
+
     with DatasetWriter(opts.out, force=opts.force) as writer:
         for rec in tqdm(recs, desc='ingest', unit='img', disable=not opts.progress, leave=False):
             if rec.image is None or not rec.image.is_file():
                 report.counts['skipped_labels_without_image'] += 1
                 continue
             data = rec.image.read_bytes()
-            kind = decode.compressed_kind(data)
-            if kind is None:
-                img = cv2.imread(str(rec.image))
-                if img is None:
+            size = decode.image_size(data)  # from the header, before any decode
+            if size is None:
+                report.counts['bad_left_images'] += 1
+                continue
+            kind, w, h = size
+            try:
+                decode.check_size(w, h, str(rec.image))
+            except decode.ImageSizeError as err:
+                skip('skipped_images_over_pixel_limit', str(err))
+                continue
+            if rig is not None:
+                rig.check_image_size('left', w, h, str(rec.image))
+            elif rec.width and (w, h) != (rec.width, rec.height):
+                skip('skipped_images_wrong_size', f'{rec.image}: {w}x{h} pixels but its '
+                     f'annotation says {rec.width}x{rec.height}; such images are skipped')
+                continue
+            if kind == 'bmp':
+                try:
+                    img = decode.decode_bounded(data, str(rec.image), (w, h), cv2.IMREAD_COLOR)
+                except decode.ImageSizeError:
                     report.counts['bad_left_images'] += 1
                     continue
                 kind = 'png'
@@ -472,8 +522,6 @@ def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
             idx = len(frames)
             rel = f'images/left/{idx:06d}.{kind}'
             writer.path(rel).write_bytes(data)
-            if rig is not None:
-                rig.check_image_size('left', rec.width, rec.height, str(rec.image))
             frames.append({'frame': idx, 't_ns': idx, 'left': rel, 'left_encoding': kind,
                            'right': '', 'right_encoding': '', 'cloud': '', 'source_image':
                            rec.image.name})

@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import yaml
 
 from fsai_tools.cones import CLASSES, normalize_class
+from fsai_tools.datasets.decode import ImageSizeError, file_image_size
+from fsai_tools.datasets.paths import contained, walk_files
 from fsai_tools.errors import FsaiError
 
 IMAGE_SUFFIXES = ('.jpg', '.jpeg', '.png', '.bmp')
@@ -53,17 +54,19 @@ def detect_format(path: Path) -> str:
 
 
 def _image_size(path: Path | None) -> tuple[int, int]:
+    """Width and height from the file's header (nothing is decoded)."""
     if path is None:
         return 0, 0
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        msg = f'{path}: cannot be decoded as an image'
-        raise LabelError(msg)
-    return img.shape[1], img.shape[0]
+    try:
+        return file_image_size(path)
+    except ImageSizeError as err:
+        raise LabelError(str(err)) from None
 
 
 def _yolo_names(root: Path) -> list[str]:
     for cand in (root / 'data.yaml', root.parent / 'data.yaml'):
+        if cand.parent == root and cand.is_file():
+            contained(root, cand.name, cand)
         if cand.is_file():
             data = yaml.safe_load(cand.read_text()) or {}
             names = data.get('names')
@@ -77,19 +80,24 @@ def _yolo_names(root: Path) -> list[str]:
     return list(CLASSES)
 
 
-def read_yolo(root: Path, size_hint: dict[str, tuple[int, int]] | None = None
-              ) -> list[LabelledImage]:
-    """A YOLO folder (``images/`` + ``labels/``, or labels only): normalized cx cy w h."""
+def read_yolo(root: Path, size_hint: dict[str, tuple[int, int]] | None = None,
+              follow_symlinks: bool = False) -> list[LabelledImage]:
+    """A YOLO folder (``images/`` + ``labels/``, or labels only): normalized cx cy w h.
+
+    Every file and symlink under the folder must stay inside it (see :mod:`paths`).
+    """
     label_dir = root / 'labels' if (root / 'labels').is_dir() else root
     image_dir = root / 'images' if (root / 'images').is_dir() else root
     try:
         names = _yolo_names(root)
-    except ValueError as err:
+    except (ValueError, yaml.YAMLError) as err:
         msg = f'{root}: {err}'
         raise LabelError(msg) from None
-    images = {p.stem: p for p in image_dir.rglob('*') if p.suffix.lower() in IMAGE_SUFFIXES}
+    images = {p.stem: p for p in walk_files(image_dir, follow_symlinks, root)
+              if p.suffix.lower() in IMAGE_SUFFIXES}
     out = []
-    for txt in sorted(label_dir.rglob('*.txt')):
+    txts = [p for p in walk_files(label_dir, follow_symlinks, root) if p.suffix == '.txt']
+    for txt in sorted(txts):
         if txt.name in ('classes.txt',):
             continue
         img = images.get(txt.stem)
@@ -101,7 +109,12 @@ def read_yolo(root: Path, size_hint: dict[str, tuple[int, int]] | None = None
             msg = f'{txt}: no image named {txt.stem}.* beside it, so boxes cannot be scaled'
             raise LabelError(msg)
         rec = LabelledImage(txt.stem, img, w, h)
-        for n, line in enumerate(txt.read_text().splitlines(), 1):
+        try:
+            text = txt.read_text()
+        except UnicodeDecodeError:
+            msg = f'{txt}: not a text file; YOLO labels are lines of "class cx cy w h"'
+            raise LabelError(msg) from None
+        for n, line in enumerate(text.splitlines(), 1):
             parts = line.split()
             if not parts:
                 continue
@@ -124,27 +137,49 @@ def read_yolo(root: Path, size_hint: dict[str, tuple[int, int]] | None = None
     return sorted(out, key=lambda r: r.stem)
 
 
-def read_coco(path: Path) -> list[LabelledImage]:
-    """A COCO JSON (images, annotations with bbox x y w h, categories)."""
+def read_coco(path: Path, follow_symlinks: bool = False) -> list[LabelledImage]:
+    """A COCO JSON (images, annotations with bbox x y w h, categories).
+
+    Every ``file_name`` must name a file inside the JSON's folder (see :mod:`paths`).
+    """
     try:
         data = json.loads(path.read_text())
         cats = {c['id']: normalize_class(c['name']) for c in data['categories']}
         images = {im['id']: im for im in data['images']}
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as err:
         msg = f'{path}: not a COCO detection file ({type(err).__name__}: {err})'
         raise LabelError(msg) from None
     base = path.parent
     recs: dict[int, LabelledImage] = {}
     for iid, im in images.items():
-        cand = [base / im['file_name'], base / 'images' / im['file_name']]
-        img = next((c for c in cand if c.is_file()), None)
-        recs[iid] = LabelledImage(Path(im['file_name']).stem, img, int(im.get('width', 0)),
-                                  int(im.get('height', 0)))
-    for ann in data.get('annotations', []):
-        if ann.get('image_id') not in recs or ann.get('category_id') not in cats:
-            msg = f'{path}: annotation {ann.get("id")} names an unknown image or category'
+        name = im.get('file_name') if isinstance(im, dict) else None
+        if not isinstance(name, str):
+            msg = f'{path}: image {iid!r} has no file_name string'
             raise LabelError(msg)
-        x, y, w, h = ann['bbox']
+        cand = [contained(base, name, path, follow_symlinks),
+                contained(base, Path('images') / name, path, follow_symlinks)]
+        img = next((c for c in cand if c.is_file()), None)
+        try:
+            w, h = int(im.get('width', 0)), int(im.get('height', 0))
+        except (TypeError, ValueError):
+            msg = f'{path}: image {name!r}: width and height must be integers'
+            raise LabelError(msg) from None
+        recs[iid] = LabelledImage(Path(name).stem, img, w, h)
+    anns = data.get('annotations', [])
+    if not isinstance(anns, list):
+        msg = f'{path}: "annotations" must be a list'
+        raise LabelError(msg)
+    for ann in anns:
+        if not isinstance(ann, dict) or ann.get('image_id') not in recs or \
+                ann.get('category_id') not in cats:
+            aid = ann.get('id') if isinstance(ann, dict) else ann
+            msg = f'{path}: annotation {aid!r} names an unknown image or category'
+            raise LabelError(msg)
+        try:
+            x, y, w, h = (float(v) for v in ann['bbox'])
+        except (KeyError, TypeError, ValueError):
+            msg = f'{path}: annotation {ann.get("id")!r}: bbox must be 4 numbers x y w h'
+            raise LabelError(msg) from None
         attrs = ann.get('attributes', {}) or {}
         box = {'cls': cats[ann['category_id']], 'x1': x, 'y1': y, 'x2': x + w, 'y2': y + h,
                'knocked_over': bool(attrs.get('knocked_over', False)),
@@ -160,17 +195,24 @@ def read_coco(path: Path) -> list[LabelledImage]:
     return sorted(recs.values(), key=lambda r: r.stem)
 
 
-def read_fsoco(root: Path) -> list[LabelledImage]:
-    """An FSOCO/Supervisely folder: ``<ds>/ann/<image>.json`` beside ``<ds>/img/``."""
+def read_fsoco(root: Path, follow_symlinks: bool = False) -> list[LabelledImage]:
+    """An FSOCO/Supervisely folder: ``<ds>/ann/<image>.json`` beside ``<ds>/img/``.
+
+    Annotation and image files (and symlinks to them) must stay inside the folder.
+    """
     ann_dirs = [root / 'ann'] if (root / 'ann').is_dir() else sorted(root.glob('*/ann'))
     out = []
     for ann_dir in ann_dirs:
+        contained(root, ann_dir.relative_to(root), ann_dir, follow_symlinks)
         for js in sorted(ann_dir.glob('*.json')):
+            contained(root, js.relative_to(root), js, follow_symlinks)
             img_name = js.name[:-5]
             img = ann_dir.parent / 'img' / img_name
             if not img.is_file():
-                cands = [p for p in (ann_dir.parent / 'img').glob(Path(img_name).stem + '.*')]
+                cands = sorted((ann_dir.parent / 'img').glob(Path(img_name).stem + '.*'))
                 img = cands[0] if cands else None
+            if img is not None:
+                contained(root, img.relative_to(root), js, follow_symlinks)
             try:
                 data = json.loads(js.read_text())
                 size = data['size']
@@ -186,7 +228,8 @@ def read_fsoco(root: Path) -> list[LabelledImage]:
                                       'x2': float(max(x1, x2)), 'y2': float(max(y1, y2)),
                                       'knocked_over': 'knocked_over' in tags,
                                       'truncated': 'truncated' in tags})
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+            except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError,
+                    ValueError) as err:
                 msg = f'{js}: not a Supervisely annotation ({type(err).__name__}: {err})'
                 raise LabelError(msg) from None
             out.append(rec)
@@ -196,16 +239,16 @@ def read_fsoco(root: Path) -> list[LabelledImage]:
     return out
 
 
-def read_labels(path: Path, size_hint: dict[str, tuple[int, int]] | None = None
-                ) -> list[LabelledImage]:
-    """Read labels of any supported format."""
+def read_labels(path: Path, size_hint: dict[str, tuple[int, int]] | None = None,
+                follow_symlinks: bool = False) -> list[LabelledImage]:
+    """Read labels of any supported format (paths inside them kept inside the set)."""
     path = Path(path)
     if not path.exists():
         msg = f'{path}: labels not found'
         raise LabelError(msg)
     fmt = detect_format(path)
     if fmt == 'coco':
-        return read_coco(path if path.is_file() else next(path.glob('*.json')))
+        return read_coco(path if path.is_file() else next(path.glob('*.json')), follow_symlinks)
     if fmt == 'fsoco':
-        return read_fsoco(path)
-    return read_yolo(path, size_hint)
+        return read_fsoco(path, follow_symlinks)
+    return read_yolo(path, size_hint, follow_symlinks)

@@ -14,6 +14,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from fsai_tools.datasets.dataset import KP_COLS
+from fsai_tools.datasets.decode import ImageSizeError, decode_bounded
+from fsai_tools.datasets.paths import contained
 from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, region, to_crop
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, KPT_NAMES
@@ -116,6 +118,23 @@ def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1
     return CropSet(patches, np.array(bounds, int), np.array(kpts, float), info)
 
 
+def _point(cell: str, where: str) -> tuple[float, float] | None:
+    """An MIT "[x, y]" cell as two finite numbers; None for an empty cell (a missing point)."""
+    if not cell.strip():
+        return None
+    try:
+        val = ast.literal_eval(cell.strip()) if len(cell) < 200 else None
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        val = None
+    ok = (isinstance(val, (list, tuple)) and len(val) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in val))
+    if not ok:
+        raise KeypointError(f'{where}: expected "[x, y]" with two numbers, got {cell[:40]!r}')
+    if not all(np.isfinite(val)):
+        return None
+    return float(val[0]), float(val[1])
+
+
 def read_mit_csv(csv_path: Path, image_dir: Path | None = None) -> CropSet:
     """MIT's ``rektnet_label.csv``: image name, an unused column, then "[x, y]" columns found by
     name (top, mid_L_top, ...), in pixels of the crop image. Rows with a missing point or a
@@ -124,8 +143,11 @@ def read_mit_csv(csv_path: Path, image_dir: Path | None = None) -> CropSet:
     image_dir = Path(image_dir) if image_dir else csv_path.parent
     if not csv_path.is_file():
         raise KeypointError(f'{csv_path}: no such label CSV')
-    with csv_path.open(newline='') as fh:
-        rows = list(csv.reader(fh))
+    try:
+        with csv_path.open(newline='') as fh:
+            rows = list(csv.reader(fh))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise KeypointError(f'{csv_path}: not a CSV text file ({err})') from None
     if not rows:
         raise KeypointError(f'{csv_path}: empty')
     head = [h.strip() for h in rows[0]]
@@ -138,16 +160,18 @@ def read_mit_csv(csv_path: Path, image_dir: Path | None = None) -> CropSet:
     for n, row in enumerate(rows[1:], 2):
         if not row or not row[0].strip():
             continue
-        try:
-            pts = [ast.literal_eval(row[c]) if row[c].strip() else None for c in cols]
-        except (ValueError, SyntaxError, IndexError):
-            raise KeypointError(f'{csv_path}:{n}: keypoints must be "[x, y]" strings') from None
-        if any(p is None or len(p) != 2 or not all(np.isfinite(p)) for p in pts):
+        if len(row) <= max(cols):
+            raise KeypointError(f'{csv_path}:{n}: {len(row)} columns, the header has '
+                                f'{len(head)}')
+        pts = [_point(row[c], f'{csv_path}:{n}: column {head[c]}') for c in cols]
+        if any(p is None for p in pts):
             continue
-        path = image_dir / row[0].strip()
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise KeypointError(f'{csv_path}:{n}: cannot read image {path}')
+        path = contained(image_dir, row[0].strip(), f'{csv_path}:{n}')
+        try:
+            img = decode_bounded(path.read_bytes(), str(path), flags=cv2.IMREAD_COLOR)
+        except (OSError, ImageSizeError) as err:
+            why = err.strerror if isinstance(err, OSError) else str(err)
+            raise KeypointError(f'{csv_path}:{n}: cannot read image {path} ({why})') from None
         if img.shape[0] < MIN_HEIGHT_PX:
             continue
         patch, org = _patch(img, np.array([0, 0, img.shape[1], img.shape[0]]), 0.1)
