@@ -197,9 +197,12 @@ def simulate(opts: SimOptions) -> dict[str, object]:
                             dtype=np.int64)
     offset_ns = int(round(opts.time_offset_ms * 1e6))
     world = np.array([c.position for c in cones])
-    tmp = out.parent / f'.{out.name}.tmp-{os.getpid()}'
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
+    # rosbag2 records the storage file's name inside the MCAP: write in a folder named as the
+    # output, inside a per-run temporary folder, so the bytes do not depend on the PID.
+    tmp_root = out.parent / f'.{out.name}.tmp-{os.getpid()}'
+    shutil.rmtree(tmp_root, ignore_errors=True)
+    tmp_root.mkdir(parents=True)
+    tmp = tmp_root / out.name
     counts = {'frames': 0, 'labels': 0, 'clouds': 0, 'odometry': 0}
     try:
         with Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as w:
@@ -243,14 +246,9 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
-        # rosbag2 names the storage file after the folder it was written in
-        old = out / f'{tmp.name}.mcap'
-        if old.exists():
-            old.rename(out / f'{out.name}.mcap')
-            meta = out / 'metadata.yaml'
-            meta.write_text(meta.read_text().replace(tmp.name, out.name))
+        tmp_root.rmdir()
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(tmp_root, ignore_errors=True)
         raise
     seconds = (t_end - t0) / 1e9
     return {'bag': str(out), 'track': track.name, 'seconds': round(seconds, 2),
