@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+from rosbags.rosbag2 import ReaderError as Ros2ReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from fsai_tools.datasets import recovery
@@ -50,6 +52,8 @@ class SourceStats:
     bad_messages: int = 0
     bad_examples: list[str] = field(default_factory=list)
     recovered: list[str] = field(default_factory=list)
+    damaged_chunks: int = 0
+    damaged_records: int = 0
 
 
 def normalize_type(msgtype: str) -> str:
@@ -79,10 +83,14 @@ class _Group:
         self.scans: list[recovery.Recovered] = []
         self.topics: dict[str, TopicInfo] = {}
         self._typestores: dict[str, Any] = {}
+        damaged = self._damaged()
+        if damaged:
+            self._recover(None)
+            return
         try:
             self.reader = AnyReader(paths, default_typestore=typestore(ros1))
             self.reader.open()
-        except (AnyReaderError, FileNotFoundError, OSError, KeyError, ValueError) as err:
+        except Exception as err:  # noqa: BLE001 - any failure to open: try the recovery scan
             self.reader = None
             self._recover(err)
             return
@@ -91,8 +99,23 @@ class _Group:
                                                                 normalize_type(conn.msgtype), 0))
             info.count += conn.msgcount
 
-    def _recover(self, err: Exception) -> None:
-        files = [f for p in self.paths for f in (_storage_files(p) if not self.ros1 else [p])]
+    def _files(self) -> list[Path]:
+        return [f for p in self.paths for f in (_storage_files(p) if not self.ros1 else [p])]
+
+    def _damaged(self) -> list[Path]:
+        """Files of the group with a damaged chunk or record in the middle (these are read by
+        the recovery scan, which skips and counts the damage, instead of rosbags)."""
+        damaged = [f for f in self._files() if f.suffix in ('.mcap', '.bag') and f.is_file()
+                   and recovery.check(f).damaged]
+        other = [f for f in self._files() if f.suffix not in ('.mcap', '.bag')]
+        if damaged and other:
+            msg = (f'{damaged[0]}: damaged in the middle; give it without the .db3 files of '
+                   f'{other[0].parent} so the readable messages can be salvaged')
+            raise BagError(msg)
+        return damaged
+
+    def _recover(self, err: Exception | None) -> None:
+        files = self._files()
         for f in files:
             if not f.exists():
                 msg = f'{f}: no such file or folder'
@@ -112,15 +135,24 @@ class _Group:
                 count[cid] = count.get(cid, 0) + 1
                 last = max(last, t_ns)
             if not rec.connections:
-                msg = f'{f}: not a readable bag ({err}) and no message could be recovered'
+                why = f' ({err})' if err is not None else ''
+                msg = f'{f}: not a readable bag{why} and no message could be recovered'
                 raise BagError(msg) from None
             for cid, conn in rec.connections.items():
                 info = self.topics.setdefault(conn.topic, TopicInfo(conn.topic, conn.msgtype, 0))
                 info.count += count.get(cid, 0)
             n = sum(count.values())
-            self.stats.recovered.append(
-                f'{f.name}: {rec.note}; {n} complete messages recovered, the last at '
-                f't={last / 1e9:.3f} s; what was being written after it is lost')
+            self.stats.damaged_chunks += rec.bad_chunks
+            self.stats.damaged_records += rec.bad_records
+            if rec.complete and rec.damaged:
+                self.stats.recovered.append(
+                    f'{f}: damaged in the middle: {rec.damage_note()}; {n} messages read before '
+                    f'and after the damage (up to t={last / 1e9:.3f} s), those inside it are lost')
+            else:
+                damage = f'; {rec.damage_note()}' if rec.damaged else ''
+                self.stats.recovered.append(
+                    f'{f}: {rec.note}{damage}; {n} complete messages recovered, the last at '
+                    f't={last / 1e9:.3f} s; what was being written after it is lost')
             self.scans.append(rec)
 
     def _deserializer(self, conn: recovery.RawConnection) -> Any:
@@ -138,8 +170,13 @@ class _Group:
         if self.reader is not None:
             conns = [c for c in self.reader.connections if c.topic in topics]
             ts = self.reader.typestore
-            for conn, t_ns, raw in self.reader.messages(connections=conns):
-                yield t_ns, conn.topic, conn.msgtype, raw, ts, self.ros1
+            try:
+                for conn, t_ns, raw in self.reader.messages(connections=conns):
+                    yield t_ns, conn.topic, conn.msgtype, raw, ts, self.ros1
+            except (AnyReaderError, Ros1ReaderError, Ros2ReaderError) as err:
+                names = ', '.join(str(p) for p in self.paths)
+                msg = f'{names}: cannot be read past a damaged part ({err})'
+                raise BagError(msg) from None
             return
         streams = []
         for rec in self.scans:

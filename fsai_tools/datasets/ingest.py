@@ -364,6 +364,8 @@ class _BagIngest:
             self.c['truth_poses'] = int((odom['source'] == 'truth').sum()) if len(odom) else 0
             self.c['recovered_files'] = len(self.source.stats.recovered)
             self.c['bad_messages_skipped'] = self.source.stats.bad_messages
+            self.c['skipped_damaged_chunks'] = self.source.stats.damaged_chunks
+            self.c['skipped_damaged_records'] = self.source.stats.damaged_records
             self.report.notes += [f'recovered {r}' for r in self.source.stats.recovered]
             meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
                     'topics': self.report.topics, 'counts': dict(self.c),
