@@ -190,6 +190,12 @@ class ImageSizeError(FsaiError):
     """An image whose header is unreadable or promises more pixels than allowed."""
 
 
+class PixelLimitError(FsaiError):
+    """``FSAI_MAX_PIXELS`` is not a positive whole number."""
+
+    exit_code = 2
+
+
 def max_pixels() -> int:
     """The most pixels an image may have before it is decoded (``FSAI_MAX_PIXELS``)."""
     raw = os.environ.get('FSAI_MAX_PIXELS', '')
@@ -199,7 +205,7 @@ def max_pixels() -> int:
         value = -1
     if value <= 0:
         msg = f'FSAI_MAX_PIXELS={raw!r}: must be a positive whole number of pixels'
-        raise ImageSizeError(msg)
+        raise PixelLimitError(msg)
     return value
 
 
@@ -301,8 +307,9 @@ def decode_bounded(data: bytes | memoryview | np.ndarray, where: str,
     return img
 
 
-def file_image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file from its header, checked against the pixel limit."""
+def file_image_size(path: Path, limit: bool = True) -> tuple[int, int]:
+    """(width, height) of an image file from its header, checked against the pixel limit
+    unless ``limit`` is False."""
     try:
         with Path(path).open('rb') as fh:
             head = fh.read(1 << 20)
@@ -313,7 +320,8 @@ def file_image_size(path: Path) -> tuple[int, int]:
     if size is None:
         msg = f'{path}: not a JPEG, PNG or BMP image (or its header is damaged)'
         raise ImageSizeError(msg)
-    check_size(size[1], size[2], str(path))
+    if limit:
+        check_size(size[1], size[2], str(path))
     return size[1], size[2]
 
 

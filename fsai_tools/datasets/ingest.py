@@ -329,6 +329,15 @@ class _BagIngest:
 
     # ------------------------------------------------------------------ run
     def run(self) -> IngestReport:
+        try:
+            return self._run()
+        except FsaiError as err:
+            damaged = [r for r in self.source.stats.recovered if 'damaged' in r]
+            if damaged:  # say what the salvage lost: it may be why nothing usable is left
+                raise type(err)(f'{err} (after salvaging {damaged[0]})') from None
+            raise
+
+    def _run(self) -> IngestReport:
         opts = self.opts
         total = sum(self.source.topics[t].count for t in self.plan.topics())
         sync = FrameSync(int(opts.tolerance_ms * 1e6))

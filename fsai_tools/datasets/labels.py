@@ -54,11 +54,12 @@ def detect_format(path: Path) -> str:
 
 
 def _image_size(path: Path | None) -> tuple[int, int]:
-    """Width and height from the file's header (nothing is decoded)."""
+    """Width and height from the file's header (nothing is decoded; the pixel limit is
+    checked where the image is read)."""
     if path is None:
         return 0, 0
     try:
-        return file_image_size(path)
+        return file_image_size(path, limit=False)
     except ImageSizeError as err:
         raise LabelError(str(err)) from None
 
