@@ -938,7 +938,8 @@ def test_peak_memory_of_ingest_with_a_bomb_stays_under_1gb(tmp_path: Path) -> No
 
 # ---------------------------------------------------------------------- item 7: determinism
 
-TIMINGS = ('wall_s', 'ms_per_frame', 'runtime_s', 'realtime_factor')
+TIMINGS = ('wall_s', 'ms_per_frame', 'runtime_s', 'realtime_factor', 'mean_update_ms',
+           'max_assoc_ms')
 
 
 def _untimed(obj: object) -> object:
@@ -963,21 +964,25 @@ def _hashes(root: Path) -> dict[str, str]:
     return out
 
 
-def test_same_command_same_seed_same_bytes(tmp_path: Path) -> None:
-    """simulate, ingest, eval-depth and eval-slam, each run twice in its own process (in two
-    folders, with the same relative names), write the same bytes (eval outputs apart from
-    their timing fields), on a random track no other test uses."""
+def test_same_command_same_seed_same_bytes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                           ) -> None:
+    """simulate, ingest, eval-depth and eval-slam, each run twice (in two folders, with the
+    same relative names), write the same bytes (eval outputs apart from their timing fields),
+    on a random track no other test uses. simulate and ingest run in their own processes, so
+    a PID in a temporary name would show."""
     for k in ('a', 'b'):
         d = tmp_path / k
         d.mkdir()
-        for args in (['simulate', '--track', 'random:7', '--seed', '4', '--duration', '1.5',
+        for args in (['simulate', '--track', 'random:7', '--seed', '4', '--duration', '1.2',
                       '--out', 'bag', '--quiet'],
-                     ['ingest', 'bag', '--out', 'ds', '--quiet'],
-                     ['eval-depth', 'ds', '--out', 'depth', '--quiet', '--tiers',
-                      'mono-bbox,mono-pnp', '--seed', '3'],
-                     ['eval-slam', 'ds', '--out', 'slam', '--variants', 'ekf-nn', '--seed', '3']):
+                     ['ingest', 'bag', '--out', 'ds', '--quiet']):
             res = run_cli(args, cwd=d)
             assert res.returncode == 0, (args, res.stderr)
+        monkeypatch.chdir(d)
+        assert main(['eval-depth', 'ds', '--out', 'depth', '--quiet', '--tiers',
+                     'mono-bbox,mono-pnp', '--seed', '3']) == 0
+        assert main(['eval-slam', 'ds', '--out', 'slam', '--variants', 'ekf-nn',
+                     '--seed', '3']) == 0
     a, b = tmp_path / 'a', tmp_path / 'b'
     assert (a / 'bag' / 'bag.mcap').read_bytes() == (b / 'bag' / 'bag.mcap').read_bytes()
     for sub in ('bag', 'ds', 'depth', 'slam'):

@@ -301,7 +301,7 @@ def decode_bounded(data: bytes | memoryview | np.ndarray, where: str,
     if img is None:
         msg = f'{where}: cannot be decoded as an image'
         raise ImageSizeError(msg)
-    if (img.shape[1], img.shape[0]) != (w, h):
+    if (img.shape[1], img.shape[0]) not in ((w, h), (h, w)):  # (h, w): EXIF orientation
         msg = f'{where}: decodes to {img.shape[1]}x{img.shape[0]}, its header says {w}x{h}'
         raise ImageSizeError(msg)
     return img
