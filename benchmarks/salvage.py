@@ -22,11 +22,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests'))
 
-from bagfactory import messages, write_bag  # noqa: E402
-from rosbags.highlevel import AnyReader  # noqa: E402
+from bagfactory import messages, write_bag
+from rosbags.highlevel import AnyReader
 
-from fsai_tools.datasets import recovery  # noqa: E402
-from fsai_tools.datasets.sim.simulate import SimOptions, simulate  # noqa: E402
+from fsai_tools.datasets import recovery
+from fsai_tools.datasets.sim.simulate import SimOptions, simulate
 
 
 def _best(fn, repeat: int) -> float:
@@ -100,13 +100,13 @@ def main() -> None:
     out = ROOT / 'reports'
     out.mkdir(exist_ok=True)
     (out / 'salvage.json').write_text(json.dumps(rows, indent=2))
-    lines = ['# Damage check and salvage scan', '',
-             'Best of %d runs each, same files, same run (`benchmarks/salvage.py`). `check` is '
-             'the scan ingest runs on every .mcap/.bag before rosbags reads it; `read` is a '
-             'rosbags loop over every message without deserializing; `scan` is the recovery '
-             'scan that reads a damaged file.' % args.repeat, '',
-             '| file | MB | messages | read (s) | check (s) | check / read | scan (s) | '
-             'scan / read |', '|---|---|---|---|---|---|---|---|']
+    intro = (f'Best of {args.repeat} runs each, same files, same run (`benchmarks/salvage.py`). '
+             '`check` is the scan ingest runs on every .mcap/.bag before rosbags reads it; '
+             '`read` is a rosbags loop over every message without deserializing; `scan` is the '
+             'recovery scan that reads a damaged file.')
+    lines = ['# Damage check and salvage scan', '', intro, '',
+             ('| file | MB | messages | read (s) | check (s) | check / read | scan (s) | '
+              'scan / read |'), '|---|---|---|---|---|---|---|---|']
     for r in rows:
         lines.append(f'| {r["file"]} | {r["mb"]} | {r["messages"]} | {r["rosbags_read_s"]} | '
                      f'{r["check_s"]} | {r["check_vs_read"]}x | {r["scan_s"]} | '

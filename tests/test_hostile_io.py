@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from bagfactory import W, H, messages, small_rig, write_bag
+from bagfactory import H, W, messages, small_rig, write_bag
 
 from fsai_tools.cli import main
 from fsai_tools.datasets.decode import ImageSizeError, decode_bounded, image_size
@@ -877,6 +877,30 @@ def test_hostile_input(build: Callable[..., Case], needs_ds: bool, tmp_path: Pat
         case.check(res)
     assert tree_hash(case.inputs) == before
     assert temp_leftovers(work) == []
+
+
+@pytest.mark.parametrize('kind', ['ros1', 'mcap', 'mcap_ros2'])
+def test_random_damage_anywhere_gives_a_summary_or_one_line(
+        kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """64 random bytes at 4 random places of each format (seeds no other case uses): every
+    run exits 0 with its summary, or 1 with one line naming the file; nothing escapes main."""
+    name = {'ros1': 'b.bag', 'mcap': 'b', 'mcap_ros2': 'b.mcap'}[kind]
+    src = write_bag(tmp_path / name, kind, messages(kind == 'ros1', n_frames=6))
+    f = src / 'b.mcap' if kind == 'mcap' else src
+    clean = f.read_bytes()
+    rng = np.random.default_rng(2024)
+    for k, at in enumerate(rng.integers(13, len(clean) - 64, 4)):
+        f.write_bytes(clean[:at] + rng.bytes(64) + clean[at + 64:])
+        out = tmp_path / f'o{k}'
+        code = main(['ingest', str(src), '--out', str(out), '--quiet'])
+        got = capsys.readouterr()
+        if code == 0:
+            assert ' frames (' in got.out and got.err == ''
+        else:
+            assert code == 1 and len(got.err.strip().splitlines()) == 1, got.err
+            assert str(f) in got.err or str(src) in got.err, got.err
+            assert not out.exists()
+    assert temp_leftovers(tmp_path) == []
 
 
 def test_there_are_enough_cases() -> None:

@@ -148,6 +148,9 @@ class _Group:
                 self.stats.recovered.append(
                     f'{f}: damaged in the middle: {rec.damage_note()}; {n} messages read before '
                     f'and after the damage (up to t={last / 1e9:.3f} s), those inside it are lost')
+            elif rec.complete:
+                self.stats.recovered.append(
+                    f'{f}: {rec.note}; all {n} messages read by scanning the file')
             else:
                 damage = f'; {rec.damage_note()}' if rec.damaged else ''
                 self.stats.recovered.append(

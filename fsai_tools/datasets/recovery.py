@@ -257,7 +257,9 @@ def _mcap_records(buf: Any, start: int, stop: int, ops: frozenset[int], rec: Rec
     open-ended run (a cut-off file's data section) a record running past the end is the cut:
     the scan stops there, yielding a cut-short chunk as partial.
     """
-    strict = (0x06, 0x07, 0x0F) if 0x06 in ops else (0x05, 0x04, 0x03)
+    # where to look for the next record: chunks and their indexes at the top level (and
+    # messages, for files written without chunks), messages and their definitions in a chunk
+    strict = (0x06, 0x07, 0x0F, 0x05, 0x04, 0x03) if 0x06 in ops else (0x05, 0x04, 0x03)
     pos = start
     while pos + 9 <= stop:
         op = buf[pos]
