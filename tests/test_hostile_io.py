@@ -164,6 +164,7 @@ class Case:
     code: int = 1
     env: dict[str, str] = field(default_factory=dict)
     check: Callable[[Result], None] | None = None
+    bar: bool = False                    # a command without --quiet: its tqdm bar set aside
 
 
 @pytest.fixture(scope='module')
@@ -190,6 +191,8 @@ def assert_refused(res: Result, case: Case) -> None:
     assert res.returncode == case.code, (res.stdout, res.stderr)
     assert 'Traceback' not in res.stderr, res.stderr
     lines = res.stderr.strip().splitlines()
+    if case.bar:  # progress bars only on a terminal is issue 16 item 8 (another branch)
+        lines = [ln for ln in lines if ln.strip() and '%|' not in ln]
     assert len(lines) == 1, res.stderr
     assert case.names in lines[0], lines[0]
 
@@ -527,6 +530,13 @@ def c_export_coco_bomb(tmp: Path, base: Path) -> Case:
     return _ds_image(tmp, base, EXPORT_COCO, bomb_jpeg())
 
 
+def c_detect_bomb(tmp: Path, base: Path) -> Case:
+    case = _ds_image(tmp, base, ['detect', 'DS', '--weights', 'yolov5n-sim', '--out', 'OUT'],
+                     bomb_jpeg())
+    case.bar = True
+    return case
+
+
 def c_show_other_size_than_rig(tmp: Path, base: Path) -> Case:
     return _ds_image(tmp, base, SHOW, jpeg(640, 360))
 
@@ -652,7 +662,7 @@ def _corrupt(path: Path, at: int, n: int, seed: int = 0) -> None:
     path.write_bytes(bytes(data))
 
 
-def _salvaged(frames: int, key: str, name: Path, lo: int | None = None
+def _salvaged(frames: int, key: str, name: Path, lo: int | None = None, lost: int | None = None
               ) -> Callable[[Result], None]:
     """Exactly ``frames`` frames read, or with ``lo`` between lo and frames (what the damage
     hit, an image or a cloud, decides); the damage counted; the file named."""
@@ -661,6 +671,8 @@ def _salvaged(frames: int, key: str, name: Path, lo: int | None = None
         assert (got == frames) if lo is None else (lo <= got <= frames), res.stdout
         assert f'{key.replace("_", " ")}: ' in res.stdout, res.stdout
         assert str(name) in res.stdout and 'damaged' in res.stdout, res.stdout
+        if lost is not None:
+            assert f'lost damaged messages: {lost}\n' in res.stdout, res.stdout
     return check
 
 
@@ -677,7 +689,7 @@ def c_mcap_record_header_mid_chunk(tmp: Path) -> Case:
     odo = [p for op, p, n in inner[:400] if op == 0x05 and n < 1000]   # an odometry message
     _corrupt(f, odo[len(odo) // 2], 9)
     return Case(['ingest', str(f.parent), '--out', str(tmp / 'o'), '--quiet'], [f], code=0,
-                check=_salvaged(10, 'skipped_damaged_records', f))
+                check=_salvaged(10, 'skipped_damaged_records', f, lost=1))
 
 
 def c_mcap_image_record_header(tmp: Path) -> Case:
@@ -795,7 +807,7 @@ def c_ros1_message_header(tmp: Path) -> Case:
     odo = [r for r in inner if r[0].get(b'op') == b'\x02' and r[3] - r[2] < 1000]
     _corrupt(f, odo[len(odo) // 2][1], 12)
     return Case(['ingest', str(f), '--out', str(tmp / 'o'), '--quiet'], [f], code=0,
-                check=_salvaged(10, 'skipped_damaged_records', f))
+                check=_salvaged(10, 'skipped_damaged_records', f, lost=1))
 
 
 def c_ros1_random_bytes_in_headers(tmp: Path) -> Case:
@@ -943,9 +955,17 @@ def test_header_sizes_match_the_decoders() -> None:
         decode_bounded(bomb, 'bomb.jpg')
 
 
-def test_peak_memory_of_ingest_with_a_bomb_stays_under_1gb(tmp_path: Path) -> None:
+@pytest.mark.parametrize('source', ['bag', 'image-set'])
+def test_peak_memory_of_ingest_with_a_bomb_stays_under_1gb(tmp_path: Path, source: str) -> None:
     """ru_maxrss of the ingest process (measured in a fresh parent, so only it counts)."""
-    bag = _bag_with(tmp_path, 'mcap', {0: bomb_jpeg(), 5: bomb_jpeg()})
+    if source == 'bag':
+        bag = _bag_with(tmp_path, 'mcap', {0: bomb_jpeg(), 5: bomb_jpeg()})
+        skipped = 'skipped left images over pixel limit: 2'
+    else:
+        bag = coco_set(tmp_path / 'set', ['a.jpg', 'b.jpg', 'c.jpg'],
+                       [(32000, 32000), (64, 48), (32000, 32000)],
+                       {'a.jpg': bomb_jpeg(), 'b.jpg': jpeg(), 'c.jpg': bomb_jpeg()})
+        skipped = 'skipped images over pixel limit: 2'
     probe = ('import resource, subprocess, sys; '
              'r = subprocess.run(sys.argv[1:], capture_output=True, text=True); '
              'print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); '
@@ -956,7 +976,7 @@ def test_peak_memory_of_ingest_with_a_bomb_stays_under_1gb(tmp_path: Path) -> No
                          capture_output=True, text=True, env=env, check=False)
     code, rss_kb = (int(v) for v in res.stdout.split('\n', 1)[0].split())
     assert code == 0, res.stdout
-    assert 'skipped left images over pixel limit: 2' in res.stdout
+    assert skipped in res.stdout
     assert rss_kb < 1_000_000, f'peak RSS {rss_kb / 1024:.0f} MiB'
 
 

@@ -54,6 +54,7 @@ class SourceStats:
     recovered: list[str] = field(default_factory=list)
     damaged_chunks: int = 0
     damaged_records: int = 0
+    lost_messages: int = 0
 
 
 def normalize_type(msgtype: str) -> str:
@@ -145,9 +146,13 @@ class _Group:
             self.stats.damaged_chunks += rec.bad_chunks
             self.stats.damaged_records += rec.bad_records
             if rec.complete and rec.damaged:
+                lost = ''
+                if rec.expected is not None and rec.expected >= n:
+                    lost = f', {rec.expected - n} of the {rec.expected} it holds lost'
+                    self.stats.lost_messages += rec.expected - n
                 self.stats.recovered.append(
                     f'{f}: damaged in the middle: {rec.damage_note()}; {n} messages read before '
-                    f'and after the damage (up to t={last / 1e9:.3f} s), those inside it are lost')
+                    f'and after the damage (up to t={last / 1e9:.3f} s){lost}')
             elif rec.complete:
                 self.stats.recovered.append(
                     f'{f}: {rec.note}; all {n} messages read by scanning the file')

@@ -66,7 +66,7 @@ class IngestReport:
         for role, topic in self.topics.items():
             out.append(f'  {role:12s} {topic}')
         skipped = {k: v for k, v in c.items() if k.startswith(('skipped_', 'dropped_', 'bad_',
-                                                                'empty_', 'recovered'))
+                                                                'empty_', 'recovered', 'lost_'))
                    and v}
         for k, v in sorted(skipped.items()):
             out.append(f'  {k.replace("_", " ")}: {v}')
@@ -375,6 +375,7 @@ class _BagIngest:
             self.c['bad_messages_skipped'] = self.source.stats.bad_messages
             self.c['skipped_damaged_chunks'] = self.source.stats.damaged_chunks
             self.c['skipped_damaged_records'] = self.source.stats.damaged_records
+            self.c['lost_damaged_messages'] = self.source.stats.lost_messages
             self.report.notes += [f'recovered {r}' for r in self.source.stats.recovered]
             meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
                     'topics': self.report.topics, 'counts': dict(self.c),

@@ -54,6 +54,7 @@ class Recovered:
     bad_chunks: int = 0
     bad_records: int = 0
     damage: list[str] = field(default_factory=list)
+    expected: int | None = None  # messages the file's summary or index says it holds
 
     @property
     def damaged(self) -> bool:
@@ -243,6 +244,8 @@ def _mcap_summary(buf: Any, rec: Recovered, schemas: dict[int, tuple[str, str]])
                 break
             if op in (0x03, 0x04):
                 _mcap_meta(buf, op, pos + 9, rec, schemas)
+            elif op == 0x0B and length >= 8:  # Statistics: message_count first
+                rec.expected = struct.unpack_from('<Q', buf, pos + 9)[0]
             pos = end
     except (struct.error, IndexError):
         pass
@@ -469,9 +472,15 @@ def scan_ros1(path: Path, rec: Recovered, keep: bool = True) -> Iterator[tuple[i
         if first[2] <= index_pos < total:
             stop, closed = index_pos, True
             probe = Recovered(path)
+            counted = 0
             for header, s, e, _ in _ros1_records(buf, index_pos, total, probe, True, 'index '):
                 if header['op'] == b'\x07':
                     _ros1_connection(header, bytes(buf[s:e]), rec)
+                elif header['op'] == b'\x06':  # chunk info: (connection, count) pairs
+                    pairs = bytes(buf[s:e])
+                    counted += sum(struct.unpack_from('<I', pairs, q + 4)[0]
+                                   for q in range(0, len(pairs) - 7, 8))
+            rec.expected = counted if not probe.damaged else None
         pos = first[2]
     seen_any = False
 
