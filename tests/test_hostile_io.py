@@ -757,8 +757,13 @@ def c_mcap_split_one_damaged(tmp: Path) -> Case:
     inner = _mcap_records(data, _chunk_inner(data, chunk), len(data))
     odo = [p for op, p, n in inner if op == 0x05 and n < 1000]
     _corrupt(fb, odo[5], 9)
+    salvaged = _salvaged(10, 'skipped_damaged_records', fb, lost=1)
+
+    def check(res: Result) -> None:
+        salvaged(res)
+        assert 'recovered files: 1\n' in res.stdout and str(a) not in res.stdout.split('note')[1]
     return Case(['ingest', str(a), str(b), '--out', str(tmp / 'o'), '--quiet'], [a, b], code=0,
-                check=_salvaged(10, 'skipped_damaged_records', fb))
+                check=check)
 
 
 def _ros1_records(data: bytes, start: int, stop: int) -> list[tuple[dict, int, int, int]]:

@@ -153,6 +153,8 @@ class _Group:
                 self.stats.recovered.append(
                     f'{f}: damaged in the middle: {rec.damage_note()}; {n} messages read before '
                     f'and after the damage (up to t={last / 1e9:.3f} s){lost}')
+            elif rec.complete and err is None:
+                pass  # an intact file read beside a damaged one of the same recording
             elif rec.complete:
                 self.stats.recovered.append(
                     f'{f}: {rec.note}; all {n} messages read by scanning the file')
