@@ -13,7 +13,7 @@ from pathlib import Path
 
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
-from fsai_tools.evals.calib import run_calib_check
+from fsai_tools.evals.calib import CalibOptions, run_calib_check
 from fsai_tools.rig import default_rig, mount_pose, with_mounts
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ def main() -> None:
                                 advertise_rig=adv, time_offset_ms=off, progress=False))
             ingest([d / 'bag'], IngestOptions(out=d / 'ds', progress=False, tolerance_ms=60))
             t0 = time.perf_counter()
-            r = run_calib_check(d / 'ds')
+            r = run_calib_check(CalibOptions(d / 'ds')).to_json()
             wall = time.perf_counter() - t0
             res[name] = {'wall_s': round(wall, 2), 'overall': r['overall'],
                          'checks': {c['name']: c['status'] for c in r['checks']},

@@ -24,10 +24,10 @@ from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
 from fsai_tools.evals.common import odometry_interpolator
 from fsai_tools.evals.depth import DepthOptions, run_eval_depth, usable_labels
-from fsai_tools.pipelines.depth import build_tiers
 from fsai_tools.pipelines.depth.base import FrameInput
 from fsai_tools.pipelines.depth.curve import fit_curve
 from fsai_tools.pipelines.depth.lidar import LidarConfig
+from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, build_tiers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,9 +61,7 @@ def main() -> None:
         lab = usable_labels(ds)
         pts = lab[~lab['knocked_over'] & ~lab['truncated']]
         curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], ds.rig.left)
-        names = ['lidar', 'lidar-centroid', 'mono-bbox', 'mono-pnp', 'stereo-full-top1',
-                 'stereo-full-top2', 'stereo-slender-top1', 'stereo-slender-top2', 'mono-stereo',
-                 '3-tier']
+        names = list(DEFAULT_TIERS)
         tiers = build_tiers(names, curve)
         frames = sorted(lab['frame'].unique())[:args.frames]
         pose_at = odometry_interpolator(ds.odometry)

@@ -14,6 +14,7 @@ import click
 
 from fsai_tools import __version__
 from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, TIER_NAMES
 
 
 def _write_json(path: Path | None, data: object) -> None:
@@ -120,7 +121,11 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
     """
     from fsai_tools.datasets.export import export as run_export
 
-    path = run_export(fmt, dataset, out, force=force)
+    writers = {}
+    if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
+        from fsai_tools.pipelines.keypoints.data import write_mit_csv
+        writers['rektnet'] = write_mit_csv
+    path = run_export(fmt, dataset, out, force=force, writers=writers)
     click.echo(f'exported {dataset} as {fmt} to {path}')
 
 
@@ -227,7 +232,7 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @cli.command('eval-depth')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
+@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: ' + ', '.join(TIER_NAMES) + '.')
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
 @click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
@@ -253,7 +258,7 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
       fsai eval-depth data/sim0 --out runs/det --boxes runs/yolo/detections.parquet
       fsai eval-depth data/sim0 --out runs/learned --boxes runs/det --keypoints weights/rektnet-sim.pt
     """
-    from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, run_eval_depth
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth
     from fsai_tools.report import table1_markdown
 
     from fsai_tools.weights import resolve
@@ -592,30 +597,24 @@ def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_p
     Example:
       fsai calib-check data/after_remount --curve curve.json --write-rig fixed.yaml
     """
-    from fsai_tools.evals.calib import Tolerances, run_calib_check
-    from fsai_tools.rig import rig_to_dict, save_rig
+    from fsai_tools.evals.calib import CalibOptions, Tolerances, run_calib_check
+    from fsai_tools.rig import save_rig
 
     tol = Tolerances(rotation_deg=tol_rotation_deg, translation_cm=tol_translation_cm,
                      time_offset_ms=tol_time_ms, vertical_disparity_px=tol_vertical_disparity_px,
                      stereo_scale_pct=tol_stereo_scale_pct, curve_drift_pct=tol_curve_drift_pct,
                      min_cones=min_cones)
-    res = run_calib_check(dataset, rig_path, curve, tol)
-    width = max(len(c['name']) for c in res['checks']) if res['checks'] else 10
-    for c in res['checks']:
-        click.echo(f'{c["status"].upper():12s} {c["name"]:{width}s}  {c["value"]}  '
-                   f'(tolerance {c["tolerance"]})')
-        if c['detail'].get('why'):
-            click.echo(f'{"":12s} {"":{width}s}  {c["detail"]["why"]}')
-    click.echo(f'overall: {res["overall"]}')
-    rig = res.pop('corrected_rig')
+    res = run_calib_check(CalibOptions(dataset, rig_path, curve, tol))
+    for line in res.lines():
+        click.echo(line)
     if write_rig is not None:
-        if rig is None:
+        if res.corrected_rig is None:
             raise FsaiError('--write-rig: no correction could be estimated from this data')
-        save_rig(rig, write_rig)
+        save_rig(res.corrected_rig, write_rig)
         click.echo(f'corrected rig written to {write_rig}')
-    _write_json(json_path, {**res, 'corrected_rig': rig_to_dict(rig) if rig else None})
-    if res['overall'] != 'pass':
-        raise SystemExit(1 if res['overall'] == 'fail' else 3)
+    _write_json(json_path, res.to_json())
+    if res.exit_code:
+        raise SystemExit(res.exit_code)
 
 
 @cli.command()

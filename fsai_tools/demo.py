@@ -136,9 +136,9 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
     yield ''
     yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
-    from fsai_tools.evals.calib import run_calib_check
+    from fsai_tools.evals.calib import CalibOptions, run_calib_check
 
-    cal = run_calib_check(data, curve_path=tmp / 'curve.json')
+    cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()
     cal.pop('corrected_rig')
     (tmp / 'calib.json').write_text(json.dumps(cal, indent=2, default=float))
     yield ''

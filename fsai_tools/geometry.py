@@ -2,7 +2,13 @@
 
 Conventions (REP-103): ``base_link`` x forward, y left, z up, origin on the ground;
 camera optical frames z forward, x right, y down. ``T_a_b`` is a 4x4 matrix mapping
-points from frame b into frame a.
+points from frame b into frame a. SE(2) poses are ``(..., 3)`` arrays ``(x, y, yaw)``.
+
+Distortion policy: every projection and back-projection here is the pinhole model of
+:func:`project` (K only). The toolkit works on rectified images (``image_rect`` topics,
+whose ``camera_info`` has ``D`` all zero); a command that needs image geometry refuses a
+camera with non-zero ``D`` at its start, with one line naming the camera
+(:func:`fsai_tools.pipelines.depth.base.require_rectified`), so no step uses ``D`` on its own.
 """
 
 from __future__ import annotations
@@ -97,7 +103,11 @@ def transform_points(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def project(k: np.ndarray, pts_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of optical-frame points; returns (N, 2) pixels and z (depth)."""
+    """Pinhole projection of optical-frame points; returns (N, 2) pixels and z (depth).
+
+    The one projection of the toolkit (rectified cameras only: see the module's policy).
+    Points at or behind the camera give inf or NaN pixels, without a warning.
+    """
     pts_cam = np.asarray(pts_cam, dtype=float)
     z = pts_cam[:, 2]
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -112,17 +122,26 @@ def se2(x: float, y: float, yaw: float) -> np.ndarray:
     return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
 
 
-def world_to_vehicle(pose: tuple[float, float, float], pts_xy: np.ndarray) -> np.ndarray:
-    """Express (N, 2) world points in the vehicle frame of pose (x, y, yaw)."""
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    d = np.asarray(pts_xy, dtype=float) - np.array([x, y])
+def _cos_sin(yaw: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """cos and sin of one heading (as Python floats) or of an array of them."""
+    if yaw.ndim == 0:
+        return math.cos(float(yaw)), math.sin(float(yaw))
+    return np.cos(yaw), np.sin(yaw)
+
+
+def world_to_vehicle(pose: np.ndarray | tuple[float, float, float], pts_xy: np.ndarray
+                     ) -> np.ndarray:
+    """Express (N, 2) parent-frame points in the frame of a pose (x, y, yaw) — the inverse
+    of :func:`se2_apply`. ``pose`` is one pose or (N, 3), one per point."""
+    p = np.asarray(pose, dtype=float)
+    c, s = _cos_sin(p[..., 2])
+    d = np.asarray(pts_xy, dtype=float) - p[..., :2]
     return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
 
 
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def wrap_angle(a: np.ndarray | float, half_turn: float = np.pi) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi) (``half_turn=180`` for degrees, [-180, 180))."""
+    return (np.asarray(a) + half_turn) % (2 * half_turn) - half_turn
 
 
 def se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -150,11 +169,13 @@ def se2_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def se2_apply(pose: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
-    """Map (N, 2) points from the frame of one pose (x, y, yaw) into its parent frame."""
-    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=float))
-    c, s = math.cos(yaw), math.sin(yaw)
+    """Map (N, 2) points from the frame of a pose (x, y, yaw) into its parent frame;
+    ``pose`` is one pose or (N, 3), one per point (a rolling sweep's firing poses)."""
+    q = np.asarray(pose, dtype=float)
+    c, s = _cos_sin(q[..., 2])
     p = np.asarray(pts_xy, dtype=float)
-    return np.stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]], axis=1)
+    return np.stack([q[..., 0] + c * p[:, 0] - s * p[:, 1],
+                     q[..., 1] + s * p[:, 0] + c * p[:, 1]], axis=1)
 
 
 def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,

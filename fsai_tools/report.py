@@ -165,7 +165,8 @@ def depth_figures(out: Path, est: pd.DataFrame) -> None:
 
 def write_table1(out: Path, result: dict[str, Any], est: pd.DataFrame) -> None:
     """table1.md/.tex/.csv/.json, summary.json and the figures into out."""
-    (out / 'table1.json').write_text(json.dumps(result['rows'], indent=2, default=float))
+    (out / 'table1.json').write_text(json.dumps([r.to_json() for r in result['rows']], indent=2,
+                                                default=float))
     meta = {k: v for k, v in result.items() if k != 'rows'}
     (out / 'summary.json').write_text(json.dumps(meta, indent=2, default=float))
     (out / 'table1.md').write_text(table1_markdown(result))

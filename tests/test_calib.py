@@ -73,3 +73,50 @@ def test_curve_drift(sim_dataset: Path, tmp_path: Path) -> None:
     res = json.loads((tmp_path / 'r.json').read_text())
     drift = next(x for x in res['checks'] if x['name'] == 'mono-curve')
     assert drift['status'] == 'fail' and drift['detail']['stored_avg_error_pct'] > 10
+
+
+def test_combined_faults_with_a_clock_offset_beyond_ingest_tolerance(tmp_path: Path) -> None:
+    """LiDAR turned 1.5 deg and moved 3.6 cm, camera stamps 60 ms late (over ingest's 20 ms
+    default): ingest warns and keeps the nearest sweeps, calib-check finds all three faults."""
+    import pandas as pd
+
+    from fsai_tools.datasets.ingest import IngestOptions, ingest
+
+    rig = default_rig()
+    lidar = mount_pose(1.63, 0.02, 0.42, roll_deg=0.8, yaw_deg=-1.5)
+    save_rig(with_mounts(rig, lidar=lidar), tmp_path / 'stale.yaml')
+    assert main(['simulate', '--track', 'random:41', '--out', str(tmp_path / 'bag'), '--seed',
+                 '4', '--duration', '9', '--advertise-rig', str(tmp_path / 'stale.yaml'),
+                 '--time-offset-ms', '60', '--quiet']) == 0
+    report = ingest([tmp_path / 'bag'], IngestOptions(out=tmp_path / 'ds', progress=False))
+    # at 10 Hz the sweep nearest a 60 ms late image is the next one, 40 ms after it
+    warning = next(n for n in report.notes if 'LiDAR cloud' in n)
+    assert '--tolerance-ms 20' in warning and '+40.' in warning
+    frames = pd.read_parquet(tmp_path / 'ds' / 'frames.parquet')
+    assert (frames['cloud'] == '').all() and not frames['cloud_in_tolerance'].any()
+    assert frames['dt_nearest_cloud_ms'].between(35, 45).mean() > 0.9
+
+    rc = main(['calib-check', str(tmp_path / 'ds'), '--json', str(tmp_path / 'c.json')])
+    assert rc == 1
+    res = json.loads((tmp_path / 'c.json').read_text())
+    checks = {c['name']: c for c in res['checks']}
+    lc = checks['lidar-camera']['detail']
+    assert checks['lidar-camera']['status'] == 'fail' and checks['time-offset']['status'] == 'fail'
+    truth = rig.lidar.T_base_lidar @ invert_T(lidar)
+    assert np.abs(np.array(lc['rotation_rpy_deg'])
+                  - np.degrees(matrix_to_rpy(truth[:3, :3]))).max() <= 0.3
+    assert np.abs(np.array(lc['translation_cm']) - 100 * truth[:3, 3]).max() <= 1.5
+    assert checks['time-offset']['detail']['camera_late_ms'] == pytest.approx(60.0, abs=5.0)
+
+
+def test_the_report_is_typed() -> None:
+    from fsai_tools.evals.calib import CalibReport, Check, Tolerances
+
+    rep = CalibReport('d', [Check('a', '1', '2', 'pass'), Check('b', '1', '2', 'cannot-tell')],
+                      Tolerances())
+    assert rep.overall == 'cannot-tell' and rep.exit_code == 3
+    rep.checks.append(Check('c', '1', '2', 'fail'))
+    js = rep.to_json()
+    assert js['overall'] == 'fail' and rep.exit_code == 1 and js['corrected_rig'] is None
+    assert [c['status'] for c in js['checks']] == ['pass', 'cannot-tell', 'fail']
+    assert json.loads(json.dumps(js)) == js

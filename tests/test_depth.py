@@ -22,7 +22,7 @@ from fsai_tools.pipelines.depth.base import FrameInput
 from fsai_tools.pipelines.depth.curve import Curve, CurveFit, fit_curve, load_curve
 from fsai_tools.pipelines.depth.lidar import LidarTier
 from fsai_tools.pipelines.depth.mono_bbox import MonoBBoxTier
-from fsai_tools.pipelines.depth.pnp import PnPTier
+from fsai_tools.pipelines.depth.mono_pnp import PnPTier
 from fsai_tools.pipelines.depth.stereo import StereoTier
 from fsai_tools.rig import default_rig
 
@@ -297,3 +297,61 @@ def test_compare_flags_a_real_change(sim_dataset: Path, tmp_path: Path) -> None:
     lo, hi = res['mono-bbox']['avg_error_pct_change_ci95']
     assert lo > 0 and lo <= res['mono-bbox']['avg_error_pct_change'] <= hi
     assert main(['compare', str(tmp_path / 'a'), str(tmp_path / 'a')]) == 0
+
+
+def test_the_registry_builds_every_tier_and_its_fusions_from_their_parts() -> None:
+    from fsai_tools.errors import FsaiError
+    from fsai_tools.pipelines.depth.registry import (DEFAULT_TIERS, FUSIONS, REGISTRY,
+                                                     TIER_NAMES, build_tiers, spec)
+
+    curve = Curve(CurveFit(600.0, -1.0, 10, 0, 0.0, 0.0), None, {})
+    tiers = build_tiers(TIER_NAMES, curve, pd.DataFrame({'frame': [], 'cls': [], 'x': [],
+                                                         'y': []}))
+    assert [t.name for t in tiers] == list(TIER_NAMES)
+    by = dict(zip(TIER_NAMES, tiers))
+    for name, parts in FUSIONS.items():
+        assert all(p in REGISTRY for p in parts)
+        # a fusion shares its parts' objects (so a frame computes each part once)
+        assert [id(getattr(by[name], a)) for a in vars(by[name])] == [id(by[p]) for p in parts]
+        assert REGISTRY[name].needs_curve >= any(REGISTRY[p].needs_curve for p in parts)
+    assert 'recorded' not in DEFAULT_TIERS and set(DEFAULT_TIERS) < set(TIER_NAMES)
+    with pytest.raises(FsaiError, match='needs a depth curve'):
+        build_tiers(['3-tier'])
+    with pytest.raises(FsaiError, match="unknown tier 'sonar'; tiers: lidar, "):
+        spec('sonar')
+
+
+def test_tier_estimates_are_eval_depths_rows(sim_dataset: Path, tmp_path: Path) -> None:
+    """What eval-slam --cones TIER gets: the same rows eval-depth writes for that tier."""
+    from fsai_tools.evals.depth import tier_estimates
+
+    est = tier_estimates(Dataset(sim_dataset), 'lidar', workers=1)
+    run_eval_depth(DepthOptions(sim_dataset, tmp_path / 'run', tiers=('lidar',), progress=False,
+                                workers=1))
+    ref = pd.read_parquet(tmp_path / 'run' / 'estimates.parquet')
+    assert list(est.columns) == list(ref.columns)
+    cols = ['frame', 'label', 'x', 'y', 'rel_error']
+    pd.testing.assert_frame_equal(est[cols].reset_index(drop=True), ref[cols], check_dtype=False)
+    assert np.isfinite(est['x']).mean() > 0.5
+
+
+def test_a_new_tier_is_one_class_and_one_registry_entry(sim_dataset: Path, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The README's worked example: eval-depth runs and reports a tier only the registry names."""
+    from fsai_tools.pipelines.depth.base import Estimate
+    from fsai_tools.pipelines.depth.registry import REGISTRY, TierSpec
+
+    class FixedTier:               # every cone 8 m straight ahead
+        name = 'fixed-8m'
+
+        def estimate(self, frame: FrameInput) -> list[Estimate]:
+            return [Estimate(r.box_id, 8.0, 0.0, 8.0) for r in frame.rows]
+
+    monkeypatch.setitem(REGISTRY, 'fixed-8m', TierSpec(
+        'fixed-8m', 'Baseline', 'A constant', '8 m', lambda inputs, parts: FixedTier()))
+    res = run_eval_depth(DepthOptions(sim_dataset, tmp_path / 'run', tiers=('fixed-8m', 'lidar'),
+                                      progress=False, workers=1, max_frames=4))
+    rows = json.loads((tmp_path / 'run' / 'table1.json').read_text())
+    assert [r['tier'] for r in rows] == ['fixed-8m', 'lidar']
+    assert rows[0]['pipeline'] == 'Baseline' and rows[0]['coverage'] == 1.0
+    assert json.dumps(res['rows'][0].to_json(), default=float) == json.dumps(rows[0])

@@ -37,7 +37,7 @@ LABEL_COLUMNS = {
 }
 FRAME_COLUMNS = ['frame', 't_ns', 'left', 'left_encoding', 'right', 'right_encoding', 'cloud',
                  'dt_right_ms', 'dt_cloud_ms', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
-                 'true_yaw']
+                 'true_yaw', 'cloud_in_tolerance', 'nearest_cloud', 'dt_nearest_cloud_ms']
 ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz',
                 'var_x', 'var_y', 'var_yaw']
 
@@ -198,6 +198,11 @@ class Dataset:
                 raise DatasetError(str(err)) from None
         return self._rig  # type: ignore[return-value]
 
+    def recorded_cones(self) -> pd.DataFrame | None:
+        """The car's own published cones (recorded_cones.parquet) or None."""
+        path = self.root / 'recorded_cones.parquet'
+        return pd.read_parquet(path) if path.is_file() else None
+
     def map(self) -> pd.DataFrame | None:
         """The ground-truth cone map (EUFS CSV columns) or None."""
         from fsai_tools.datasets.mapcsv import read_map
@@ -223,10 +228,15 @@ class Dataset:
             return None
         return read_image(self.root / rel, enc)
 
-    def load_cloud(self, frame: int) -> np.ndarray | None:
-        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None."""
+    def load_cloud(self, frame: int, nearest: bool = False) -> np.ndarray | None:
+        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None.
+
+        ``nearest`` gives the nearest sweep even beyond ingest's tolerance (column
+        ``nearest_cloud``, offset ``dt_nearest_cloud_ms``; older datasets lack them).
+        """
         row = self.frames.loc[self.frames['frame'] == frame]
-        rel = row.iloc[0]['cloud'] if not row.empty else ''
+        col = 'nearest_cloud' if nearest and 'nearest_cloud' in self.frames else 'cloud'
+        rel = row.iloc[0][col] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
         arr = np.load(self.root / rel)

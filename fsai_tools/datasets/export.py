@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -157,21 +158,22 @@ def export_tum(ds: Dataset, out: Path) -> None:
         raise ExportError(msg)
 
 
-def export_rektnet(ds: Dataset, out: Path) -> None:
-    """Cone crops and rektnet_label.csv, as MIT's RekTNet trainer reads them."""
-    from fsai_tools.pipelines.keypoints.data import write_mit_csv
+def export(fmt: str, dataset: Path, out: Path, force: bool = False,
+           writers: dict[str, Callable[[Dataset, Path], object]] | None = None) -> Path:
+    """Export a dataset; written to a temporary folder, then renamed.
 
-    write_mit_csv(ds, out)
-
-
-def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
-    """Export a dataset; written to a temporary folder, then renamed."""
+    ``writers`` gives the writers of formats that a higher layer makes (``rektnet``: the
+    keypoint pipeline cuts the crops), so that this layer imports no pipeline.
+    """
     if fmt not in FORMATS:
         msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
         raise ExportError(msg)
     ds = Dataset(dataset)
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
-    fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,
-          'rektnet': export_rektnet}[fmt]
+    own = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}
+    fn = own.get(fmt) or (writers or {}).get(fmt)
+    if fn is None:
+        raise ExportError(f'export {fmt}: its writer lives in a pipeline; call it through '
+                          'fsai export (or pass writers=)')
     return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)

@@ -244,6 +244,14 @@ class _BagIngest:
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
+        # the nearest sweep beyond the tolerance, kept for calib-check (tiers use 'cloud' only)
+        row['cloud_in_tolerance'] = has_cloud
+        row['nearest_cloud'], row['dt_nearest_cloud_ms'] = row['cloud'], row['dt_cloud_ms']
+        far = f.beyond_tolerance('cloud')
+        if far is not None:
+            row['nearest_cloud'] = f'clouds/{idx:06d}.npy'
+            writer.save_array(row['nearest_cloud'], far[1])
+            row['dt_nearest_cloud_ms'] = far[0] / 1e6
         self.frames.append(row)
 
     # ------------------------------------------------------------------ rig
@@ -323,6 +331,7 @@ class _BagIngest:
                     self._finish_frame(writer, f)
             bar.close()
             self.c['duplicate_left_stamps'] += sync.duplicates
+            self.report.notes += sync.tolerance_warnings()
             if not self.frames:
                 msg = f'{self.source.paths[0]}: no usable frame on {self.plan.left}'
                 raise IngestError(msg)

@@ -19,7 +19,14 @@ from scipy.optimize import linear_sum_assignment
 from fsai_tools.cones import CLASSES, model_for, normalize_class
 from fsai_tools.datasets.labels import LabelledImage
 from fsai_tools.errors import FsaiError
-from fsai_tools.geometry import box_iou, invert_T, project, transform_points, world_to_vehicle
+from fsai_tools.geometry import (
+    box_iou,
+    invert_T,
+    project,
+    se2_apply,
+    transform_points,
+    world_to_vehicle,
+)
 from fsai_tools.rig import Rig
 
 MATCH_IOU = 0.3
@@ -83,10 +90,9 @@ class TruthBuilder:
         lab = lab.join(pose, on='frame').dropna(subset=['true_x', 'pos_x'])
         if lab.empty:
             return cone_map
-        c, s = np.cos(lab['true_yaw']), np.sin(lab['true_yaw'])
-        wx = lab['true_x'] + c * lab['pos_x'] - s * lab['pos_y']
-        wy = lab['true_y'] + s * lab['pos_x'] + c * lab['pos_y']
-        dist, idx = cKDTree(cone_map[['x', 'y']].to_numpy(float)).query(np.column_stack([wx, wy]))
+        world = se2_apply(lab[['true_x', 'true_y', 'true_yaw']].to_numpy(float),
+                          lab[['pos_x', 'pos_y']].to_numpy(float))
+        dist, idx = cKDTree(cone_map[['x', 'y']].to_numpy(float)).query(world)
         votes = pd.DataFrame({'map': idx, 'id': lab['cone_id'].to_numpy(), 'd': dist})
         votes = votes[votes['d'] < 0.25]
         best = votes.groupby('map')['id'].agg(lambda v: v.mode().iloc[0])

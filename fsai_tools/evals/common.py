@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fsai_tools.datasets.splits import time_blocks  # noqa: F401 - where it used to live
 from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import interpolate_poses
 from fsai_tools.outputs import write_atomic as _write_atomic
@@ -15,15 +16,6 @@ from fsai_tools.outputs import write_atomic as _write_atomic
 
 class EvalError(FsaiError):
     """An evaluation cannot run on this dataset."""
-
-
-def time_blocks(t_ns: np.ndarray, n_blocks: int = 6) -> np.ndarray:
-    """Contiguous time-block index (0..n_blocks-1) of each time stamp."""
-    t = np.asarray(t_ns, dtype=np.int64)
-    if len(t) == 0:
-        return np.zeros(0, int)
-    edges = np.linspace(t.min(), t.max() + 1, n_blocks + 1)
-    return np.clip(np.searchsorted(edges, t, side='right') - 1, 0, n_blocks - 1)
 
 
 def odometry_interpolator(odometry: pd.DataFrame, source: str = 'odom') -> Callable | None:

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools.evals.common import EvalError
+from fsai_tools.pipelines.depth.registry import TIER_NAMES
 
 N_BOOT = 2000
 
@@ -49,6 +50,11 @@ def _load_depth(run: Path) -> tuple[list[dict], pd.DataFrame]:
     return rows, est
 
 
+def _registry_order(tier: str) -> int:
+    """Table 1's order (the registry's); tiers it does not know come last."""
+    return TIER_NAMES.index(tier) if tier in TIER_NAMES else len(TIER_NAMES)
+
+
 def compare_depth(run_a: Path, run_b: Path) -> dict[str, Any]:
     """Tier by tier changes between two eval-depth runs."""
     rows_a, est_a = _load_depth(run_a)
@@ -58,7 +64,7 @@ def compare_depth(run_a: Path, run_b: Path) -> dict[str, Any]:
     lines = [f'A = {run_a}', f'B = {run_b}', '',
              f'{"tier":22s} {"avg err A":>9s} {"avg err B":>9s} {"change":>8s} {"95 % interval":>18s}'
              f' {"<10% all A":>10s} {"B":>6s} {"change":>7s}  verdict']
-    for tier in [t for t in ta if t in tb]:
+    for tier in sorted((t for t in ta if t in tb), key=_registry_order):
         ea = est_a[(est_a['tier'] == tier) & (est_a['label'] >= 0)].groupby(
             ['frame', 'label'])['rel_error'].first()
         eb = est_b[(est_b['tier'] == tier) & (est_b['label'] >= 0)].groupby(

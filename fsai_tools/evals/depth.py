@@ -15,41 +15,25 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from fsai_tools.datasets.cone_truth import true_bad, usable_labels  # noqa: F401 - evals' API
 from fsai_tools.datasets.dataset import Dataset
-from fsai_tools.evals.common import EvalError, odometry_interpolator, time_blocks, write_atomic
-from fsai_tools.geometry import camera_range, optical_depth
+from fsai_tools.datasets.splits import N_BLOCKS, held_out
+from fsai_tools.evals.common import EvalError, odometry_interpolator, write_atomic
+from fsai_tools.evals.depth_rows import DepthRow
+from fsai_tools.geometry import camera_range, wrap_angle
 from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relative_errors, summarize
-from fsai_tools.pipelines.depth import PAPER_NAMES, TIERS, build_tiers
-from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput
-from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
 from fsai_tools.metrics.matching import match_detections
-
-BAD_OCCLUSION = 0.1
-DEFAULT_TIERS = tuple(t for t in TIERS if t != 'recorded')
-
-
-def true_bad(lab: pd.DataFrame) -> np.ndarray:
-    """Bad cones by the truth: knocked over, truncated or occluded by 10 % or more."""
-    occ = lab['occluded'].fillna(0.0).to_numpy()
-    return (lab['knocked_over'].to_numpy() | lab['truncated'].to_numpy() | (occ >= BAD_OCCLUSION))
-
-
-def usable_labels(ds: Dataset) -> pd.DataFrame:
-    """Labels with a box and a true position, with true range and optical depth added."""
-    rig = ds.rig
-    if rig is None or rig.left is None:
-        msg = f'{ds.root}: the dataset has no left camera calibration (rig.yaml)'
-        raise EvalError(msg)
-    lab = ds.labels
-    lab = lab[lab[['x1', 'y1', 'x2', 'y2', 'pos_x', 'pos_y']].notna().all(axis=1)].copy()
-    xy = lab[['pos_x', 'pos_y']].to_numpy(float)
-    lab['true_range'] = camera_range(rig.left.T_base_cam, xy)
-    lab['true_z'] = optical_depth(rig.left.T_base_cam, np.column_stack([xy, np.zeros(len(xy))]))
-    lab['bad'] = true_bad(lab)
-    t = ds.frames.set_index('frame')['t_ns']
-    lab['t_ns'] = t.reindex(lab['frame']).to_numpy()
-    return lab
-
+from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput, cached_estimates, require_rectified
+from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
+from fsai_tools.pipelines.depth.errors import DepthError
+from fsai_tools.pipelines.depth.registry import (
+    DEFAULT_TIERS,
+    FUSIONS,
+    REGISTRY,
+    build_tiers,
+    needs_curve,
+    spec,
+)
 
 # ---------------------------------------------------------------------------- fit-curve
 
@@ -73,26 +57,28 @@ def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
     return sel
 
 
-def run_fit_curve(dataset: Path, by_class: bool = False, n_blocks: int = 6) -> CurveReport:
+def run_fit_curve(dataset: Path | Dataset, by_class: bool = False, n_blocks: int = N_BLOCKS
+                  ) -> CurveReport:
     """Fit on even time blocks, report the relative error on the odd (held-out) blocks."""
-    ds = Dataset(dataset)
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    dataset = ds.root
     lab = usable_labels(ds)
     pts = curve_points(lab)
     if (pts['h'] <= 0).any():
         bad = pts[pts['h'] <= 0].iloc[0]
         raise EvalError(f'{dataset}: label {int(bad["label"])} (frame {int(bad["frame"])}) has a '
                         'non-positive box height; fix the labels')
-    block = time_blocks(pts['t_ns'].to_numpy(), n_blocks)
-    train = pts[block % 2 == 0]
-    test = pts[block % 2 == 1]
+    held = held_out(pts['t_ns'].to_numpy(), n_blocks)
+    train = pts[~held]
+    test = pts[held]
     if len(test) < 5:
         train, test = pts, pts.iloc[0:0]
     try:
         curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], ds.rig.left,
                                  by_class=by_class)
-    except Exception as err:  # DepthError: name the dataset
+    except DepthError as err:  # name the dataset
         raise EvalError(f'{dataset}: {err}') from None
-    pts['split'] = np.where(block % 2 == 0, 'train', 'heldout') if len(test) else 'train'
+    pts['split'] = np.where(~held, 'train', 'heldout') if len(test) else 'train'
     pts['z_fit'] = [curve.depth(h, c) for h, c in zip(pts['h'], pts['cls'])]
     inl = np.ones(len(pts), bool)
     train_idx = np.nonzero((pts['split'] == 'train').to_numpy())[0]
@@ -159,64 +145,61 @@ class DepthOptions:
     min_score: float = 0.25           # detections scored lower are dropped
 
 
-def _gt_boxes(lab: pd.DataFrame, opts: DepthOptions) -> pd.DataFrame:
+def _gt_boxes(lab: pd.DataFrame, box_noise_px: float, keypoint_noise_px: float, seed: int
+              ) -> pd.DataFrame:
     """Ground-truth boxes with the documented detector-like pixel noise."""
-    rng = np.random.default_rng(opts.seed)
+    rng = np.random.default_rng(seed)
     b = lab.copy()
     b['box_id'] = b['label'].astype(int)
-    if opts.box_noise_px > 0:
-        noise = rng.normal(0, opts.box_noise_px, (len(b), 4))
+    if box_noise_px > 0:
+        noise = rng.normal(0, box_noise_px, (len(b), 4))
         b[['x1', 'y1', 'x2', 'y2']] = b[['x1', 'y1', 'x2', 'y2']].to_numpy() + noise
-    if opts.keypoint_noise_px > 0:
-        b[KP_COLS] = b[KP_COLS].to_numpy() + rng.normal(0, opts.keypoint_noise_px,
+    if keypoint_noise_px > 0:
+        b[KP_COLS] = b[KP_COLS].to_numpy() + rng.normal(0, keypoint_noise_px,
                                                         (len(b), len(KP_COLS)))
     return b
 
 
 def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Curve | None, str, pd.DataFrame]:
-    needs = {'mono-bbox', 'mono-stereo', '3-tier'} & set(opts.tiers)
     if opts.curve is not None:
         curve = load_curve(opts.curve)
         try:
             curve.check_camera(ds.rig.left, str(opts.curve))
-        except Exception as err:
+        except DepthError as err:
             raise EvalError(str(err)) from None
         return curve, f'curve from {opts.curve}', lab
-    if not needs:
+    if not needs_curve(opts.tiers):
         return None, 'no curve needed', lab
-    block = time_blocks(lab['t_ns'].to_numpy())
-    fit_set = curve_points(lab[block % 2 == 0])
+    held = held_out(lab['t_ns'].to_numpy())
+    fit_set = curve_points(lab[~held])
     try:
         curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], ds.rig.left)
-    except Exception as err:
+    except DepthError as err:
         raise EvalError(f'{opts.dataset}: {err}') from None
     note = (f'no --curve given: fitted z = {curve.small.a:.4g} h^{curve.small.b:.4g} on '
             f'{len(fit_set)} cones of the even time blocks; the evaluation uses the odd blocks only')
-    return curve, note, lab[block % 2 == 1]
+    return curve, note, lab[held]
 
 
 def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     """Run every tier on every labelled cone; write the run folder; return table1 rows."""
     t_start = time.perf_counter()
+    for name in opts.tiers:
+        spec(name)                # an unknown tier is refused before any work
     ds = Dataset(opts.dataset)
     lab_all = usable_labels(ds)
+    require_rectified(ds.rig, str(ds.root / 'rig.yaml'))
     if lab_all.empty:
         raise EvalError(f'{opts.dataset}: no label has both a box and a true position')
     curve, curve_note, lab = _load_curve(opts, ds, lab_all)
-    recorded = None
-    if 'recorded' in opts.tiers:
-        p = ds.root / 'recorded_cones.parquet'
-        if not p.is_file():
-            raise EvalError(f'{opts.dataset}: tier recorded needs the car\'s recorded cones, '
-                            'which this dataset does not have')
-        recorded = pd.read_parquet(p)
-    tiers = build_tiers(list(opts.tiers), curve, recorded)
+    recorded = _recorded(ds, opts.tiers)
+    build_tiers(opts.tiers, curve, recorded)      # refuses a tier that cannot run here
     if opts.max_frames is not None:
         keep = sorted(lab['frame'].unique())[:opts.max_frames]
         lab = lab[lab['frame'].isin(keep)]
     detection_counts = {}
     if opts.boxes == 'gt':
-        boxes = _gt_boxes(lab, opts)
+        boxes = _gt_boxes(lab, opts.box_noise_px, opts.keypoint_noise_px, opts.seed)
         boxes['label_match'] = boxes['label']
     else:
         det = _read_detections(Path(opts.boxes), ds)
@@ -227,14 +210,71 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
         boxes, detection_counts = match_detections(det, lab)
     if opts.keypoints != 'gt':
         boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress)
+    est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
+                                       opts.progress)
+    result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
+    result['wall_s'] = round(time.perf_counter() - t_start, 2)
+
+    def build(tmp: Path) -> None:
+        from fsai_tools.report import write_table1
+
+        est.to_parquet(tmp / 'estimates.parquet', index=False)
+        write_table1(tmp, result, est)
+        if curve is not None:
+            curve.save(tmp / 'curve.json')
+
+    write_atomic(opts.out, opts.force, build)
+    return result
+
+
+def _recorded(ds: Dataset, tiers: tuple[str, ...]) -> pd.DataFrame | None:
+    """The car's recorded cones when a tier reads them (refused when the dataset lacks them)."""
+    if not any(REGISTRY[t].needs_recorded for t in tiers):
+        return None
+    rec = ds.recorded_cones()
+    if rec is None:
+        raise EvalError(f'{ds.root}: tier recorded needs the car\'s recorded cones, '
+                        'which this dataset does not have')
+    return rec
+
+
+def tier_estimates(ds: Dataset, tier: str, curve: Curve | None = None, *,
+                   box_noise_px: float = 1.0, keypoint_noise_px: float = 1.0, seed: int = 0,
+                   workers: int | None = None, progress: bool = False) -> pd.DataFrame:
+    """One tier on every labelled cone of the dataset, with ground-truth boxes and the
+    documented pixel noise: the rows of estimates.parquet (frame, box_id, label, tier, x, y,
+    z, reason, via, judged_bad, range, rel_error, true_range).
+
+    A tier that needs the curve and gets none fits it on the whole run (every frame is
+    estimated, unlike eval-depth, which then keeps half the run for fitting).
+    """
+    spec(tier)
+    lab = usable_labels(ds)
+    require_rectified(ds.rig, str(ds.root / 'rig.yaml'))
+    if lab.empty:
+        raise EvalError(f'{ds.root}: no label has both a box and a true position')
+    if curve is None and needs_curve([tier]):
+        curve = run_fit_curve(ds).curve
+    boxes = _gt_boxes(lab, box_noise_px, keypoint_noise_px, seed)
+    boxes['label_match'] = boxes['label']
+    est, _, _ = _run_tiers(ds, (tier,), curve, _recorded(ds, (tier,)), boxes, workers, progress)
+    _join_truth(est, lab, ds.rig.left.T_base_cam)
+    return est
+
+
+def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
+               recorded: pd.DataFrame | None, boxes: pd.DataFrame, workers: int | None,
+               progress: bool) -> tuple[pd.DataFrame, dict[str, float], int]:
+    """Every tier on every box, frames in chunks over worker processes: (estimate rows,
+    seconds per tier, frames)."""
     frame_ids = sorted(boxes['frame'].unique())
-    job = _Job(str(opts.dataset), list(opts.tiers), curve, recorded)
+    job = _Job(str(ds.root), list(names), curve, recorded)
     chunks = [frame_ids[i:i + 6] for i in range(0, len(frame_ids), 6)]
     tasks = [(c, boxes[boxes['frame'].isin(c)]) for c in chunks]
     rows: list[dict[str, Any]] = []
-    timing = {t.name: 0.0 for t in tiers}
-    workers = opts.workers or min(os.cpu_count() or 1, 4)
-    bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not opts.progress,
+    timing = dict.fromkeys(names, 0.0)
+    workers = workers or min(os.cpu_count() or 1, 4)
+    bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not progress,
                leave=False)
     if workers > 1 and len(chunks) > 1:
         ctx = mp.get_context('spawn')
@@ -254,21 +294,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
                 timing[k] += v
             bar.update(n)
     bar.close()
-    est = pd.DataFrame(rows)
-    result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing,
-                    len(frame_ids))
-    result['wall_s'] = round(time.perf_counter() - t_start, 2)
-
-    def build(tmp: Path) -> None:
-        from fsai_tools.report import write_table1
-
-        est.to_parquet(tmp / 'estimates.parquet', index=False)
-        write_table1(tmp, result, est)
-        if curve is not None:
-            curve.save(tmp / 'curve.json')
-
-    write_atomic(opts.out, opts.force, build)
-    return result
+    return pd.DataFrame(rows), timing, len(frame_ids)
 
 
 @dataclass
@@ -307,9 +333,7 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
                          None if not np.isfinite(dt) else int(round(dt * 1e6)), _WORKER['pose_at'])
         for tier in tiers:
             t0 = time.perf_counter()
-            key = ('tier', tier.name)
-            ests = inp.cache[key] if key in inp.cache else tier.estimate(inp)
-            inp.cache[key] = ests
+            ests = cached_estimates(inp, tier)
             timing[tier.name] += time.perf_counter() - t0
             for b, e in zip(fb.itertuples(), ests):
                 rows.append({'frame': int(f), 'box_id': int(b.box_id),
@@ -356,12 +380,10 @@ def _read_detections(path: Path, ds: Dataset) -> pd.DataFrame:
     return det
 
 
-def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Dataset,
-           opts: DepthOptions, curve_note: str, det_counts: dict, timing: dict,
-           n_frames: int) -> dict[str, Any]:
-    rig = ds.rig
+def _join_truth(est: pd.DataFrame, lab: pd.DataFrame, cam: np.ndarray) -> pd.DataFrame:
+    """Adds range, rel_error and true_range to the estimate rows (in place); returns the
+    rows of labelled cones joined with their truth, bearing and z errors."""
     truth = lab.set_index('label')
-    cam = rig.left.T_base_cam
     matched = est[est['label'] >= 0].copy()
     matched = matched.join(truth[['true_range', 'true_z', 'bad', 'pos_x', 'pos_y', 'cls']],
                            on='label')
@@ -370,14 +392,21 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
     matched['rel_error'] = relative_errors(rng_est, matched['true_range'])
     b_est = np.degrees(np.arctan2(matched['y'] - cam[1, 3], matched['x'] - cam[0, 3]))
     b_true = np.degrees(np.arctan2(matched['pos_y'] - cam[1, 3], matched['pos_x'] - cam[0, 3]))
-    matched['bearing_error_deg'] = (b_est - b_true + 180) % 360 - 180
+    matched['bearing_error_deg'] = wrap_angle(b_est - b_true, 180.0)
     matched['z_error'] = matched['z'] - matched['true_z']
     est['range'] = camera_range(cam, est[['x', 'y']].to_numpy(float))
     est['rel_error'] = np.nan
     est['true_range'] = np.nan
     est.loc[matched.index, 'rel_error'] = matched['rel_error']
     est.loc[matched.index, 'true_range'] = matched['true_range']
-    rows = []
+    return matched
+
+
+def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Dataset,
+           opts: DepthOptions, curve_note: str, det_counts: dict, timing: dict,
+           n_frames: int) -> dict[str, Any]:
+    matched = _join_truth(est, lab, ds.rig.left.T_base_cam)
+    rows: list[DepthRow] = []
     n_missed = 0
     for name in opts.tiers:
         m = matched[matched['tier'] == name]
@@ -386,28 +415,28 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
         err = per_label.reindex(lab['label']).to_numpy(float)
         n_missed = int(len(lab) - len(per_label))
         tr = lab['true_range'].to_numpy()
-        paper = PAPER_NAMES[name]
-        row = {'tier': name, 'pipeline': paper[0], 'method': paper[1], 'variant': paper[2],
-               **summarize(err, opts.seed), 'by_distance': by_distance(err, tr, opts.seed)}
+        paper = REGISTRY[name]
         good = ~lab['bad'].to_numpy()
-        row['good_cones'] = summarize(err[good], opts.seed)
-        row['bad_cones'] = summarize(err[~good], opts.seed)
         reasons = m.loc[m['reason'] != '', 'reason'].value_counts().to_dict()
         if n_missed:
             reasons['no box (missed by the detector)'] = n_missed
-        row['missing_reasons'] = reasons
         fin = m[np.isfinite(m['rel_error'])]
-        row['bearing_error_deg_mean_abs'] = float(fin['bearing_error_deg'].abs().mean()) if len(fin) else float('nan')
-        row['z_error_m_mean'] = float(fin['z_error'].mean()) if len(fin) else float('nan')
-        row['z_error_m_std'] = float(fin['z_error'].std()) if len(fin) > 1 else float('nan')
-        row['ms_per_frame'] = round(1000 * timing.get(name, 0.0) / max(n_frames, 1), 2)
+        false_placed = None
         if det_counts:     # false detections this tier turned into cones (false map entries)
             fd = est[(est['tier'] == name) & (est['label'] < 0)]
-            row['false_detections_estimated'] = int(np.isfinite(fd['x']).sum())
-        if name == 'mono-stereo':
+            false_placed = int(np.isfinite(fd['x']).sum())
+        judgement = None
+        if m['judged_bad'].notna().any():     # a fusion that judges good and bad cones
             j = m.dropna(subset=['judged_bad'])
-            row['bad_cone_judgement'] = judgement_scores(j['judged_bad'].astype(bool),
-                                                         j['bad'].astype(bool))
+            judgement = judgement_scores(j['judged_bad'].astype(bool), j['bad'].astype(bool))
+        row = DepthRow(
+            name, paper.pipeline, paper.method, paper.variant, summarize(err, opts.seed),
+            by_distance(err, tr, opts.seed), summarize(err[good], opts.seed),
+            summarize(err[~good], opts.seed), reasons,
+            float(fin['bearing_error_deg'].abs().mean()) if len(fin) else float('nan'),
+            float(fin['z_error'].mean()) if len(fin) else float('nan'),
+            float(fin['z_error'].std()) if len(fin) > 1 else float('nan'),
+            round(1000 * timing.get(name, 0.0) / max(n_frames, 1), 2), false_placed, judgement)
         rows.append(row)
     checks = fusion_checks(rows)
     return {'dataset': str(opts.dataset), 'boxes': opts.boxes, 'keypoints': opts.keypoints,
@@ -417,11 +446,7 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
             'detections': det_counts, 'rows': rows, 'checks': checks}
 
 
-FUSIONS = {'mono-stereo': ('mono-bbox', 'stereo-slender-top1'),
-           '3-tier': ('lidar', 'mono-bbox', 'stereo-slender-top1')}
-
-
-def fusion_checks(rows: list[dict[str, Any]], margin_pct: float = 2.0) -> list[dict[str, Any]]:
+def fusion_checks(rows: list[DepthRow], margin_pct: float = 2.0) -> list[dict[str, Any]]:
     """Per distance bin: is each fusion at least as good as its parts, does LiDAR lead?
 
     A fusion is at least as good as a part when its share of all cones under 10 % error
@@ -452,7 +477,8 @@ def fusion_checks(rows: list[dict[str, Any]], margin_pct: float = 2.0) -> list[d
             if lid['n_estimated'] < 5:
                 continue
             others = {t: by[t]['by_distance'][name]['avg_error_pct'] for t in by
-                      if t not in ('lidar', 'lidar-centroid', '3-tier', 'recorded')
+                      if t in REGISTRY and not REGISTRY[t].uses_lidar
+                      and not REGISTRY[t].needs_recorded
                       and by[t]['by_distance'][name]['n_estimated'] >= 5}
             best = min(others.values()) if others else math.inf
             out.append({'check': 'lidar leads within LiDAR range', 'bin': name,

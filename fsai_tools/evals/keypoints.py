@@ -11,10 +11,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.evals.common import EvalError, write_atomic
 from fsai_tools.metrics.depth import BINS
-from fsai_tools.metrics.keypoints import KPT_NAMES, layout_errors, summarize_errors
+from fsai_tools.metrics.keypoints import layout_errors, summarize_errors
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
 
 
@@ -49,7 +50,8 @@ def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
     layout = layout_errors(t, t).mean() * INPUT_SIZE
 
     def both(sel: np.ndarray) -> dict[str, Any]:
-        return {'80px': summarize_errors(err80[sel]), 'image_px': summarize_errors(errpx[sel])}
+        return {'80px': summarize_errors(err80[sel], KPT_NAMES),
+                'image_px': summarize_errors(errpx[sel], KPT_NAMES)}
 
     every = np.ones(len(rows), bool)
     res: dict[str, Any] = {'dataset': str(dataset), 'weights': str(weights), 'n': len(rows),

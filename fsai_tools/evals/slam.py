@@ -128,27 +128,13 @@ def _estimates(ds: Dataset, opts: SlamOptions) -> pd.DataFrame:
         tiers = list(dict.fromkeys(est['tier']))
         tier = opts.cones_tier if opts.cones_tier in tiers else tiers[0]
         return est[est['tier'] == tier]
-    # a tier name: run it on the dataset with the default ground-truth boxes
-    import tempfile
-
-    from fsai_tools.evals.depth import DepthOptions, run_eval_depth
-    from fsai_tools.pipelines.depth import TIERS
-    if opts.cones not in TIERS:
-        raise EvalError(f'--cones {opts.cones}: not gt, a tier ({", ".join(TIERS)}) or an '
+    # a tier name: the depth layer runs it on the dataset with the default ground-truth boxes
+    from fsai_tools.evals.depth import tier_estimates
+    from fsai_tools.pipelines.depth.registry import TIER_NAMES
+    if opts.cones not in TIER_NAMES:
+        raise EvalError(f'--cones {opts.cones}: not gt, a tier ({", ".join(TIER_NAMES)}) or an '
                         'estimates.parquet')
-    from fsai_tools.evals.depth import run_fit_curve
-
-    with tempfile.TemporaryDirectory() as tmp:
-        curve = None
-        if opts.cones in ('mono-bbox', 'mono-stereo', '3-tier'):
-            # SLAM needs every frame: the curve is fitted on the whole run (eval-depth alone
-            # would keep half the run for fitting)
-            curve = Path(tmp) / 'curve.json'
-            run_fit_curve(ds.root).curve.save(curve)
-        run_eval_depth(DepthOptions(ds.root, Path(tmp) / 'depth', tiers=(opts.cones,),
-                                    curve=curve, progress=False))
-        est = pd.read_parquet(Path(tmp) / 'depth' / 'estimates.parquet')
-    return est
+    return tier_estimates(ds, opts.cones)
 
 
 def _score(name: str, t_est: np.ndarray, est: np.ndarray, truth_t: np.ndarray,

@@ -3,11 +3,10 @@ input pixels and in image pixels."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-
-from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
 
 
 def l2_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -21,14 +20,15 @@ def layout_errors(reference: np.ndarray, true: np.ndarray) -> np.ndarray:
     return l2_errors(np.broadcast_to(np.asarray(reference, float).mean(0), true.shape), true)
 
 
-def summarize_errors(err: np.ndarray) -> dict[str, Any]:
-    """Per-keypoint mean and std, the mean over all points and MIT's total (sum of the means)."""
-    err = np.asarray(err, float).reshape(-1, len(KPT_NAMES))
+def summarize_errors(err: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
+    """Per-keypoint mean and std (keyed by ``names``, one per column), the mean over all
+    points and MIT's total (sum of the means)."""
+    err = np.asarray(err, float).reshape(-1, len(names))
     if not len(err):
         nan = float('nan')
         return {'n': 0, 'mean': nan, 'total': nan,
-                'per_keypoint': {k: {'mean': nan, 'std': nan} for k in KPT_NAMES}}
+                'per_keypoint': {k: {'mean': nan, 'std': nan} for k in names}}
     means = err.mean(0)
     return {'n': int(len(err)), 'mean': float(err.mean()), 'total': float(means.sum()),
             'per_keypoint': {k: {'mean': float(m), 'std': float(s)}
-                             for k, m, s in zip(KPT_NAMES, means, err.std(0))}}
+                             for k, m, s in zip(names, means, err.std(0))}}

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from fsai_tools.datasets.sim.scene import SceneCone, cone_mesh
-from fsai_tools.geometry import invert_T
+from fsai_tools.geometry import invert_T, project
 from fsai_tools.rig import Camera
 
 TEX_SIZE = 1024
@@ -136,8 +136,7 @@ class Renderer:
             vc = verts @ t_cam_map[:3, :3].T + t_cam_map[:3, 3]
             if vc[:, 2].min() < 0.2:
                 continue
-            uv = np.stack([k[0, 0] * vc[:, 0] / vc[:, 2] + k[0, 2],
-                           k[1, 1] * vc[:, 1] / vc[:, 2] + k[1, 2]], axis=1)
+            uv, _ = project(k, vc)
             lo, hi = np.floor(uv.min(axis=0)).astype(int) - 1, np.ceil(uv.max(axis=0)).astype(int) + 2
             if hi[0] < 0 or hi[1] < 0 or lo[0] >= cam.width or lo[1] >= cam.height:
                 continue
@@ -172,8 +171,7 @@ class Renderer:
               t_cam_map: np.ndarray, cam_pos: np.ndarray) -> ConeView | None:
         verts = self.world[i][0]
         vc = verts @ t_cam_map[:3, :3].T + t_cam_map[:3, 3]
-        uv = np.stack([cam.K[0, 0] * vc[:, 0] / vc[:, 2] + cam.K[0, 2],
-                       cam.K[1, 1] * vc[:, 1] / vc[:, 2] + cam.K[1, 2]], axis=1)
+        uv, _ = project(cam.K, vc)
         x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
         x1 = min(int(np.ceil(uv[:, 0].max())) + 2, cam.width)
         y1 = min(int(np.ceil(uv[:, 1].max())) + 2, cam.height)
@@ -204,5 +202,4 @@ def project_keypoints(cone: SceneCone, cam: Camera, t_cam_map: np.ndarray, cam_p
     left = np.array([-v[1], v[0], 0.0])
     world = base + kp[:, :1] * fwd + kp[:, 1:2] * left + kp[:, 2:3] * np.array([0, 0, 1.0])
     pc = world @ t_cam_map[:3, :3].T + t_cam_map[:3, 3]
-    return np.stack([cam.K[0, 0] * pc[:, 0] / pc[:, 2] + cam.K[0, 2],
-                     cam.K[1, 1] * pc[:, 1] / pc[:, 2] + cam.K[1, 2]], axis=1)
+    return project(cam.K, pc)[0]

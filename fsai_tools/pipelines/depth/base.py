@@ -15,17 +15,13 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import ground_point_from_depth
+from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.rig import Rig
 
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
 ROW_COLUMNS = ['box_id', 'cls', 'x1', 'y1', 'x2', 'y2', *KP_COLS, 'pos_x', 'pos_y', 'score']
 BoxRow = namedtuple('BoxRow', ROW_COLUMNS)
-
-
-class DepthError(FsaiError):
-    """A depth tier cannot run on this input (bad curve file, missing sensor)."""
 
 
 @dataclass
@@ -107,6 +103,25 @@ class Tier(Protocol):
 
     def estimate(self, frame: FrameInput) -> list[Estimate]:
         """One estimate (or reason) per row of frame.boxes."""
+
+
+def cached_estimates(frame: FrameInput, tier: Tier) -> list[Estimate]:
+    """The tier's estimates for the frame, computed once per frame (fusions share them)."""
+    key = ('tier', tier.name)
+    if key not in frame.cache:
+        frame.cache[key] = tier.estimate(frame)
+    return frame.cache[key]
+
+
+def require_rectified(rig: Rig, source: str) -> None:
+    """Refuse a camera with distortion (non-zero ``D``): the tiers, calib-check and the
+    projection of :mod:`fsai_tools.geometry` assume rectified images (the policy there)."""
+    for side, cam in (('left', rig.left), ('right', rig.right)):
+        if cam is not None and np.any(np.asarray(cam.D, float) != 0):
+            raise DepthError(f'{source}: the {side} camera has distortion D = '
+                             f'{[round(float(v), 4) for v in cam.D]}; depth and calibration need '
+                             'rectified images (ingest the image_rect topics, whose camera_info '
+                             'has D all zero, or rectify the images first)')
 
 
 def check_box(row: Any, width: int, height: int) -> tuple[np.ndarray | None, str]:

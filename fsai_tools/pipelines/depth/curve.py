@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from fsai_tools.cones import LARGE_SIZE, SMALL_SIZE
-from fsai_tools.pipelines.depth.base import DepthError
+from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.rig import Camera
 
 MIN_POINTS = 10

@@ -9,28 +9,49 @@ height, project them into the left image.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
 
-from fsai_tools.cones import model_for
-from fsai_tools.geometry import invert_T, optical_depth, transform_points
+from fsai_tools.cones import ConeModel, model_for
+from fsai_tools.geometry import (
+    invert_T,
+    optical_depth,
+    project,
+    se2_apply,
+    transform_points,
+    world_to_vehicle,
+)
 from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box
 
 
-@dataclass
+@dataclass(frozen=True)
 class LidarConfig:
-    """Segmentation parameters (metres)."""
+    """Segmentation parameters (metres); the LiDAR tiers' defaults, calib-check's own in
+    :class:`fsai_tools.evals.calib.extrinsic.CalibOptions`."""
 
-    ground_threshold: float = 0.06
+    ground_threshold: float = 0.06      # RANSAC inlier distance, and the lowest point kept
     ransac_iterations: int = 200
     dbscan_eps: float = 0.35
     dbscan_min_points: int = 2
-    max_range: float = 40.0
+    max_range: float = 40.0             # horizontal, from base_link
+    max_point_height: float = 1.0       # points above the ground up to this enter DBSCAN
     max_cluster_height: float = 0.65
-    max_cluster_width: float = 0.6
+    max_cluster_width: float = 0.6      # diagonal of the cluster's x-y extent
+    min_cluster_points: int = 1
     deskew: bool = True
+
+
+@dataclass
+class Segmentation:
+    """The cone clusters of one sweep."""
+
+    points: np.ndarray     # (N, 3) cluster points (deskewed when a motion was given)
+    labels: np.ndarray     # (N,) cluster index
+    index: np.ndarray      # (N,) each point's row in the cloud given to :func:`segment`
+    ground: tuple[np.ndarray, float] | None   # upward unit normal and offset, or None
 
 
 @dataclass
@@ -58,15 +79,14 @@ def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: i
     poses = pose_at(np.append(times, ref_ns))
     if not np.isfinite(poses).all():
         return base
-    ref = poses[-1]
-    p = poses[:-1]
-    # T_ref^-1 T_i applied to each point (SE(2), z unchanged)
-    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-    wx = p[:, 0] + c * base[:, 0] - s * base[:, 1]
-    wy = p[:, 1] + s * base[:, 0] + c * base[:, 1]
-    cr, sr = math.cos(ref[2]), math.sin(ref[2])
-    dx, dy = wx - ref[0], wy - ref[1]
-    return np.stack([cr * dx + sr * dy, -sr * dx + cr * dy, base[:, 2]], axis=1)
+    return deskew_points(base, poses[:-1], poses[-1])
+
+
+def deskew_points(base: np.ndarray, fire: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """base_link points seen at their firing poses ``fire`` (N, 3), moved to the pose
+    ``ref`` ((3,) or one per point): T_ref^-1 T_i applied to each point (SE(2), z kept)."""
+    odom_xy = se2_apply(fire, base[:, :2])
+    return np.column_stack([world_to_vehicle(ref, odom_xy), base[:, 2]])
 
 
 def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
@@ -97,32 +117,40 @@ def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
     return n, float(d)
 
 
-def segment(xyz: np.ndarray, cfg: LidarConfig, motion=None) -> tuple[np.ndarray, np.ndarray]:
-    """Ground removal (RANSAC plane) and DBSCAN; returns cone-cluster points and labels.
+def _no_clusters(ground: tuple[np.ndarray, float] | None) -> Segmentation:
+    return Segmentation(np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), ground)
 
-    ``motion(mask)`` deskews the points left after ground removal (the car moves in the
-    ground plane, so the ground is found on the raw sweep and only the rest is moved).
+
+def segment(xyz: np.ndarray, cfg: LidarConfig,
+            motion: Callable[[np.ndarray], np.ndarray] | None = None) -> Segmentation:
+    """Ground removal (RANSAC plane, refitted) and DBSCAN; the cone-sized clusters.
+
+    ``xyz`` is the sweep in base_link. ``motion(index)`` deskews the points left after
+    ground removal (the car moves in the ground plane, so the ground is found on the raw
+    sweep and only the rest is moved).
     """
     keep = xyz[:, 0] * xyz[:, 0] + xyz[:, 1] * xyz[:, 1] < cfg.max_range * cfg.max_range
     xyz = xyz[keep]
     if len(xyz) < 10:
-        return np.zeros((0, 3)), np.zeros(0, int)
+        return _no_clusters(None)
     o3d.utility.random.seed(0)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     plane, _ = pc.segment_plane(cfg.ground_threshold, 3, cfg.ransac_iterations)
     normal, offset = refine_plane(xyz, np.asarray(plane, float), cfg.ground_threshold)
+    ground = (normal, offset)
     height = xyz @ normal + offset
-    mask = (height > cfg.ground_threshold) & (height < 1.0)
-    rest = xyz[mask] if motion is None else motion(np.nonzero(keep)[0][mask])
+    mask = (height > cfg.ground_threshold) & (height < cfg.max_point_height)
+    index = np.nonzero(keep)[0][mask]
+    rest = xyz[mask] if motion is None else motion(index)
     h_rest = height[mask]
     if len(rest) == 0:
-        return np.zeros((0, 3)), np.zeros(0, int)
+        return _no_clusters(ground)
     labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest)).cluster_dbscan(
         cfg.dbscan_eps, cfg.dbscan_min_points))
     ok = labels >= 0
-    rest, labels, h_rest = rest[ok], labels[ok], h_rest[ok]
+    rest, labels, h_rest, index = rest[ok], labels[ok], h_rest[ok], index[ok]
     if not len(labels):
-        return np.zeros((0, 3)), np.zeros(0, int)
+        return _no_clusters(ground)
     # per-cluster extremes by sorting once (ufunc.at is slow)
     order = np.argsort(labels, kind='stable')
     lab_s = labels[order]
@@ -138,8 +166,10 @@ def segment(xyz: np.ndarray, cfg: LidarConfig, motion=None) -> tuple[np.ndarray,
     hi[ids] = np.maximum.reduceat(xy, starts, axis=0)
     width = np.hypot(*(hi - lo).T)
     good = (hmax <= cfg.max_cluster_height) & (width <= cfg.max_cluster_width)
+    if cfg.min_cluster_points > 1:
+        good &= np.bincount(labels, minlength=n) >= cfg.min_cluster_points
     sel = good[labels]
-    return rest[sel], labels[sel]
+    return Segmentation(rest[sel], labels[sel], index[sel], ground)
 
 
 def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
@@ -164,30 +194,42 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
             return deskew(c[idx], rig.lidar.T_base_lidar, stamp, frame.t_ns, frame.odometry,
                           base=raw[idx])
 
-        pts, lab = segment(raw, cfg, motion if cfg.deskew and frame.odometry else None)
+        seg = segment(raw, cfg, motion if cfg.deskew and frame.odometry else None)
+        pts, lab = seg.points, seg.labels
         cam = transform_points(invert_T(rig.left.T_base_cam), pts)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            uv = np.stack([rig.left.K[0, 0] * cam[:, 0] / cam[:, 2] + rig.left.K[0, 2],
-                           rig.left.K[1, 1] * cam[:, 1] / cam[:, 2] + rig.left.K[1, 2]], axis=1)
+        uv, _ = project(rig.left.K, cam)
         front = cam[:, 2] > 0.5
         out = Clusters(pts[front], lab[front], uv[front], cam[front, 2])
     frame.cache[key] = out
     return out
 
 
+def surface_radius(model: ConeModel, z: np.ndarray) -> np.ndarray:
+    """The cone body's radius at the heights of its surface points (plate and tip clipped)."""
+    return model.body_radius(np.clip(z, model.plate_thickness + 1e-3, model.height))
+
+
+def axis_behind_mean(mean_xy: np.ndarray, sensor_xy: np.ndarray, mean_radius: np.ndarray
+                     ) -> np.ndarray:
+    """(N, 2) cone axes pi/4 of the mean radius behind the mean of the visible surface
+    points (the mean of a visible half circle), away from the sensor; vectorized."""
+    away = np.atleast_2d(mean_xy) - sensor_xy
+    dist = np.maximum(np.sqrt(np.sum(away * away, axis=1)), 1e-9)
+    return mean_xy + away / dist[:, None] * (math.pi / 4) * np.asarray(mean_radius)[:, None]
+
+
 def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
     """Cone axis (x, y) from surface points and the model's radius at each point's height.
 
-    Gauss-Newton on sum (|p - c| - r(z))^2, started behind the points' mean by pi/4 of
-    the mean radius (the mean of a visible half circle).
+    Gauss-Newton on sum (|p - c| - r(z))^2, started at :func:`axis_behind_mean`.
     """
     model = model_for(cls)
-    r = model.body_radius(np.clip(points[:, 2], model.plate_thickness + 1e-3, model.height))
+    r = surface_radius(model, points[:, 2])
     xy = points[:, :2]
     mean = xy.mean(axis=0)
     away = mean - sensor_xy
-    away /= max(np.linalg.norm(away), 1e-9)
-    c = mean + away * (math.pi / 4) * float(np.mean(r))
+    start = axis_behind_mean(mean[None], sensor_xy, np.array([float(np.mean(r))]))[0]
+    c = start
     if len(points) < 3:
         return c
     for _ in range(10):
@@ -201,7 +243,7 @@ def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
             break
     # the axis lies behind the visible surface: otherwise keep the simple correction
     if np.dot(c - mean, away) < 0 or np.linalg.norm(c - mean) > 2 * model.body_base_radius:
-        c = mean + away * (math.pi / 4) * float(np.mean(r))
+        c = start
     return c
 
 

@@ -9,19 +9,40 @@ the disparity d and depth = f * B / d.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from fsai_tools.cones import model_for
-from fsai_tools.geometry import invert_T, transform_points
-from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box, from_depth, keypoints_of
-from fsai_tools.pipelines.depth.pnp import solve_cone_pnp
+from fsai_tools.geometry import invert_T, project, transform_points
+from fsai_tools.pipelines.depth.base import (
+    Estimate,
+    FrameInput,
+    check_box,
+    from_depth,
+    keypoints_of,
+)
+from fsai_tools.pipelines.depth.mono_pnp import solve_cone_pnp
 
 SLENDER_WIDTH = 0.5      # share of the box width kept around the centre
-ROW_GATE_PX = 1.5
 TARGET_CROP_H = 40       # crops are scaled to about this height (small ones up, big down)
 MAX_UPSCALE = 3.0
-RATIO = 0.8
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """How left and right features are matched: the stereo tiers' defaults; calib-check
+    passes its own gates (it measures the rows, and knows the disparity from the LiDAR)."""
+
+    ratio: float = 0.8                          # Lowe's ratio test
+    row_gate_px: float = 1.5                    # |v_left - v_right| allowed (rectified)
+    min_disparity: tuple[float, float] = (0.3, 0.0)   # d > f * d0 - px
+    max_disparity: tuple[float, float] = (2.5, 2.0)   # d < f * d0 + px
+    window_rows_px: float = 3.0                 # right search window: rows added each side
+
+
+STEREO = StereoConfig()
 
 _SIFT = None
 
@@ -59,19 +80,25 @@ def right_box(row, box: np.ndarray, frame: FrameInput) -> tuple[np.ndarray, floa
         r, _ = cv2.Rodrigues(pose[0])
         in_left = pts @ r.T + pose[1].ravel()
         in_right = transform_points(t_r_l, in_left)
-        k = rig.right.K
-        u = k[0, 0] * in_right[:, 0] / in_right[:, 2] + k[0, 2]
-        v = k[1, 1] * in_right[:, 1] / in_right[:, 2] + k[1, 2]
-        rb = np.array([u.min(), v.min(), u.max(), v.max()])
+        uv, _ = project(rig.right.K, in_right)
+        rb = np.array([*uv.min(axis=0), *uv.max(axis=0)])
     else:
         rb = box - np.array([d0, 0, d0, 0])
+    rb = search_window(rb, d0, rig.right.width, rig.right.height, STEREO)
+    return None if rb is None else (rb, d0)
+
+
+def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: StereoConfig
+                  ) -> np.ndarray | None:
+    """The right image's search box: the expected right box widened by the disparity's
+    uncertainty and ``cfg.window_rows_px`` rows, clipped to the image (None when empty)."""
     margin = 0.35 * d0 + 4
-    rb = rb + np.array([-margin, -3, margin, 3])
-    w, h = rig.right.width, rig.right.height
-    rb = np.array([max(rb[0], 0), max(rb[1], 0), min(rb[2], w), min(rb[3], h)])
+    rows = cfg.window_rows_px
+    rb = rb + np.array([-margin, -rows, margin, rows])
+    rb = np.array([max(rb[0], 0), max(rb[1], 0), min(rb[2], width), min(rb[3], height)])
     if rb[2] - rb[0] < 2 or rb[3] - rb[1] < 2:
         return None
-    return rb, d0
+    return rb
 
 
 PAD = 8                  # reflected border around each crop in the mosaic
@@ -135,6 +162,55 @@ class _Mosaic:
         return out
 
 
+def crop_scale(box: np.ndarray) -> float:
+    """The scale a box's crop is given before SIFT (to about TARGET_CROP_H px high)."""
+    return float(np.clip(TARGET_CROP_H / max(box[3] - box[1], 1), 0.5, MAX_UPSCALE))
+
+
+def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
+                  pairs: list[tuple[np.ndarray, np.ndarray]]
+                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str]:
+    """SIFT on each (left box, right search box) pair, in one mosaic per side: per pair
+    (left points, left descriptors, right points, right descriptors) or why there are none."""
+    left, right = _Mosaic(), _Mosaic()
+    slots: list[tuple[int, int] | None] = []
+    for box, rbox in pairs:
+        scale = crop_scale(box)
+        li, ri = left.add(left_gray, box, scale), right.add(right_gray, rbox, scale)
+        slots.append(None if li is None or ri is None else (li, ri))
+    fl, fr = left.features(), right.features()
+    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str] = []
+    for slot in slots:
+        if slot is None:
+            out.append('empty crop')
+            continue
+        (pl, dl), (pr, dr) = fl[slot[0]], fr[slot[1]]
+        if dl is None or dr is None or len(pl) == 0 or len(pr) < 2:
+            out.append('no SIFT features')
+        else:
+            out.append((pl, dl, pr, dr))
+    return out
+
+
+def gated_matches(pl: np.ndarray, dl: np.ndarray, pr: np.ndarray, dr: np.ndarray, d0: float,
+                  cfg: StereoConfig = STEREO) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-tested matches inside the row and disparity gates, best descriptor first:
+    (disparities, left minus right rows)."""
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
+    (f_lo, px_lo), (f_hi, px_hi) = cfg.min_disparity, cfg.max_disparity
+    good = []
+    for p in pairs:
+        if len(p) < 2 or p[0].distance > cfg.ratio * p[1].distance:
+            continue
+        a, b = pl[p[0].queryIdx], pr[p[0].trainIdx]
+        d = a[0] - b[0]
+        dy = a[1] - b[1]
+        if abs(dy) <= cfg.row_gate_px and f_lo * d0 - px_lo < d < f_hi * d0 + px_hi:
+            good.append((p[0].distance, d, dy))
+    good.sort()
+    return np.array([g[1] for g in good]), np.array([g[2] for g in good])
+
+
 def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
     """SIFT on every box's full left crop and right search crop, in two mosaics (cached)."""
     key = 'stereo_features'
@@ -147,7 +223,6 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
         result = {int(r.box_id): why for r in frame.rows}
         frame.cache[key] = result
         return result
-    left, right = _Mosaic(), _Mosaic()
     pending = {}
     for row in frame.rows:
         box, why = check_box(row, rig.left.width, rig.left.height)
@@ -158,20 +233,11 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
         if rb is None:
             result[int(row.box_id)] = 'right box outside the right image'
             continue
-        rbox, d0 = rb
-        scale = float(np.clip(TARGET_CROP_H / max(box[3] - box[1], 1), 0.5, MAX_UPSCALE))
-        li, ri = left.add(frame.left_gray, box, scale), right.add(frame.right_gray, rbox, scale)
-        if li is None or ri is None:
-            result[int(row.box_id)] = 'empty crop'
-            continue
-        pending[int(row.box_id)] = (box, d0, li, ri)
-    fl, fr = left.features(), right.features()
-    for box_id, (box, d0, li, ri) in pending.items():
-        (pl, dl), (pr, dr) = fl[li], fr[ri]
-        if dl is None or dr is None or len(pl) == 0 or len(pr) < 2:
-            result[box_id] = 'no SIFT features'
-        else:
-            result[box_id] = (box, d0, pl, dl, pr, dr)
+        pending[int(row.box_id)] = (box, *rb)
+    feats = pair_features(frame.left_gray, frame.right_gray,
+                          [(box, rbox) for box, rbox, _ in pending.values()])
+    for (box_id, (box, _, d0)), f in zip(pending.items(), feats):
+        result[box_id] = f if isinstance(f, str) else (box, d0, *f)
     frame.cache[key] = result
     return result
 
@@ -198,17 +264,8 @@ def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
         if len(pl) == 0:
             result = (np.zeros(0), 'no SIFT features in the slender strip')
         else:
-            pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
-            good = []
-            for p in pairs:
-                if len(p) < 2 or p[0].distance > RATIO * p[1].distance:
-                    continue
-                a, b = pl[p[0].queryIdx], pr[p[0].trainIdx]
-                d = a[0] - b[0]
-                if abs(a[1] - b[1]) <= ROW_GATE_PX and 0.3 * d0 < d < 2.5 * d0 + 2:
-                    good.append((p[0].distance, d))
-            good.sort()
-            result = ((np.array([d for _, d in good]), '') if good
+            d, _ = gated_matches(pl, dl, pr, dr, d0)
+            result = ((d, '') if len(d)
                       else (np.zeros(0), 'no SIFT match passed the epipolar gate'))
     frame.cache[key] = result
     return result

@@ -86,7 +86,7 @@ def init_biases(model: YOLOv5, imgsz: int = 640) -> None:
 def split_frames(ds, val_blocks: int) -> tuple[list[int], list[int]]:
     """Train and held-out frames: the last of ``val_blocks`` contiguous time blocks of each
     recording (``frames.part``, when several datasets are trained on together) is held out."""
-    from fsai_tools.evals.common import time_blocks
+    from fsai_tools.datasets.splits import time_blocks
 
     lab = ds.labels[ds.labels['x1'].notna()]
     f = ds.frames[ds.frames['frame'].isin(lab['frame'])].sort_values('t_ns')

@@ -11,17 +11,20 @@ from fsai_tools.rig import Camera
 
 
 def solve_cone_pnp(kp: np.ndarray, cls: str, cam: Camera) -> tuple[np.ndarray, np.ndarray] | None:
-    """(rvec, tvec) of the cone's planar keypoint model in the camera; tvec is its ground point."""
+    """(rvec, tvec) of the cone's planar keypoint model in the camera; tvec is its ground point.
+
+    Pinhole, as every projection of the toolkit: a distorted camera is refused before any
+    tier runs (:func:`~fsai_tools.pipelines.depth.base.require_rectified`)."""
     obj = model_for(cls).keypoints_image_model()
     img = kp.astype(np.float64)
     # IPPE suits the planar model but can return NaN on noise-free symmetric points: SQPnP then
     for flag in (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
-        ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, cam.D, flags=flag)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, None, flags=flag)
         if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
             break
     else:
         return None
-    ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, cam.D, rvec, tvec, True,
+    ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, None, rvec, tvec, True,
                                   flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok or not np.isfinite(tvec).all() or tvec[2, 0] <= 0:
         return None
