@@ -76,7 +76,7 @@ def test_curve_drift(sim_dataset: Path, tmp_path: Path) -> None:
 
 
 def test_combined_faults_with_a_clock_offset_beyond_ingest_tolerance(tmp_path: Path) -> None:
-    """LiDAR turned 1.5 deg and moved 3.6 cm, camera stamps 60 ms late (over ingest's 20 ms
+    """LiDAR turned 1.7 deg and moved 4.1 cm, camera stamps 60 ms late (over ingest's 20 ms
     default): ingest warns and keeps the nearest sweeps, calib-check finds all three faults."""
     import pandas as pd
 
