@@ -301,8 +301,14 @@ def test_compare_flags_a_real_change(sim_dataset: Path, tmp_path: Path) -> None:
 
 def test_the_registry_builds_every_tier_and_its_fusions_from_their_parts() -> None:
     from fsai_tools.errors import FsaiError
-    from fsai_tools.pipelines.depth.registry import (DEFAULT_TIERS, FUSIONS, REGISTRY,
-                                                     TIER_NAMES, build_tiers, spec)
+    from fsai_tools.pipelines.depth.registry import (
+        DEFAULT_TIERS,
+        FUSIONS,
+        REGISTRY,
+        TIER_NAMES,
+        build_tiers,
+        spec,
+    )
 
     curve = Curve(CurveFit(600.0, -1.0, 10, 0, 0.0, 0.0), None, {})
     tiers = build_tiers(TIER_NAMES, curve, pd.DataFrame({'frame': [], 'cls': [], 'x': [],
