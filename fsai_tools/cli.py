@@ -41,19 +41,23 @@ def cli() -> None:
 @click.option('--static', 'static_csv', type=click.Path(path_type=Path), help='Static-test CSV of measured cones: class and x,y or range_m,bearing_deg (vehicle frame).')
 @click.option('--left', help='Left image topic (default: found by type and name).')
 @click.option('--right', help='Right image topic.')
-@click.option('--lidar', help='PointCloud2 topic.')
+@click.option('--lidar', help='LiDAR topic: PointCloud2, or raw packets (velodyne_msgs/VelodyneScan, pandar_msgs/PandarScan) decoded at ingest.')
 @click.option('--odom', help='Odometry topic (nav_msgs/Odometry).')
 @click.option('--truth-pose', help='Ground-truth pose topic (Odometry or EUFS CarState).')
 @click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
 @click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
 @click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
+@click.option('--frames-from', type=click.Choice(['left', 'lidar']), help='A frame per left image, or per LiDAR sweep (a LiDAR-only dataset; the default when the bag has no camera).')
+@click.option('--lidar-calibration', type=click.Path(path_type=Path), help="LiDAR packets: the sensor's calibration (Hesai angle-correction CSV, required for Pandar40P; velodyne_pointcloud YAML, default: the model's bundled one).")
+@click.option('--lidar-model', help='Velodyne packets without a product id: VLP16, PuckHiRes, VLP32A/B/C, HDL32E, HDL64E_S1/S2/S3, VLS128.')
 @click.option('--force', is_flag=True, help='Replace an existing dataset.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
            labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
-           require: str, skip_bad: bool, force: bool, json_path: Path | None, quiet: bool) -> None:
+           require: str, skip_bad: bool, frames_from: str | None, lidar_calibration: Path | None,
+           lidar_model: str | None, force: bool, json_path: Path | None, quiet: bool) -> None:
     """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
 
     \b
@@ -61,6 +65,7 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
       fsai ingest run1.mcap --out data/run1
       fsai ingest day2/ --out data/day2 --map survey.csv --require right,lidar
       fsai ingest fsoco_subset/ --out data/fsoco
+      fsai ingest pandar_bag/ --out data/lidar --lidar-calibration Pandar40P.csv
     """
     from fsai_tools.datasets.ingest import IngestOptions
     from fsai_tools.datasets.ingest import ingest as run_ingest
@@ -73,7 +78,8 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
                          overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
                                     'truth_pose': truth_pose},
                          tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
-                         progress=not quiet)
+                         progress=not quiet, frames_from=frames_from,
+                         lidar_calibration=lidar_calibration, lidar_model=lidar_model)
     report = run_ingest(list(sources), opts)
     click.echo('\n'.join(report.lines()))
     _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),

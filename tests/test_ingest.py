@@ -46,7 +46,7 @@ def test_every_format_ingests_the_same(bag_dir: Path, tmp_path: Path, name: str)
     assert img.shape == (180, 320, 3)
     assert (out / 'map.csv').is_file()
     meta = json.loads((out / 'dataset.json').read_text())
-    assert meta['schema_version'] == 1 and meta['counts']['frames'] == 10
+    assert meta['schema_version'] == 2 and meta['counts']['frames'] == 10
 
 
 @pytest.mark.parametrize('enc', ['bgr8', 'rgb8', 'bgra8', 'mono8'])

@@ -21,11 +21,12 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools import __version__
-from fsai_tools.datasets.decode import CLOUD_DTYPE, to_bgr
+from fsai_tools.datasets.decode import as_sweep, to_bgr
 from fsai_tools.errors import FsaiError
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2        # 2: clouds carry return_type; LiDAR-only datasets (frames_from)
+READABLE_VERSIONS = (1, 2)
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
 LABEL_COLUMNS = {
     'frame': 'int64', 'label': 'int64', 'cls': 'object', 'x1': 'float64', 'y1': 'float64',
@@ -160,8 +161,9 @@ class Dataset:
             msg = f'{meta_path}: not valid JSON ({err})'
             raise DatasetError(msg) from None
         version = self.meta.get('schema_version')
-        if version != SCHEMA_VERSION:
-            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads {SCHEMA_VERSION}; '
+        if version not in READABLE_VERSIONS:
+            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads '
+                   f'{", ".join(map(str, READABLE_VERSIONS))}; '
                    're-run fsai ingest with this version')
             raise DatasetError(msg)
         for name in ('frames.parquet', 'labels.parquet', 'odometry.parquet'):
@@ -205,6 +207,20 @@ class Dataset:
         path = self.root / 'map.csv'
         return read_map(path) if path.is_file() else None
 
+    @property
+    def lidar_only(self) -> bool:
+        """Whether frames are LiDAR sweeps with no camera (``ingest --frames-from lidar``)."""
+        return self.meta.get('frames_from') == 'lidar'
+
+    def require_camera(self, what: str, side: str = 'left') -> None:
+        """Refuse, in one line naming the missing camera, a step that needs images."""
+        if self.lidar_only or (self.frames[side].fillna('') == '').all():
+            lidar = self.meta.get('topics', {}).get('lidar', 'a LiDAR')
+            msg = (f'{self.root}: {what} needs the {side} camera\'s images, and this is a '
+                   f'LiDAR-only dataset (a frame per sweep of {lidar}, no {side} camera); '
+                   'ingest a recording with a camera')
+            raise DatasetError(msg)
+
     def image_path(self, frame: int, side: str = 'left') -> Path | None:
         """Path of a frame's image, or None when it has none."""
         rel = self.frames.loc[self.frames['frame'] == frame, side]
@@ -219,18 +235,22 @@ class Dataset:
             msg = f'{self.root}: no frame {frame}'
             raise DatasetError(msg)
         rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
+        if self.lidar_only:
+            self.require_camera('reading images', side)
         if not isinstance(rel, str) or not rel:
             return None
         return read_image(self.root / rel, enc)
 
     def load_cloud(self, frame: int) -> np.ndarray | None:
-        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None."""
+        """A frame's point cloud (x, y, z, intensity, ring, time, return_type) or None.
+
+        Version-1 clouds (without return_type) read with return_type 0.
+        """
         row = self.frames.loc[self.frames['frame'] == frame]
         rel = row.iloc[0]['cloud'] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
-        arr = np.load(self.root / rel)
-        return arr.astype(CLOUD_DTYPE, copy=False)
+        return as_sweep(np.load(self.root / rel))
 
     def summary(self) -> dict[str, Any]:
         """Counts for a human summary."""

@@ -12,6 +12,11 @@ from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
 # The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
 CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
                         ('ring', '<u2'), ('time', '<f4')])
+# The stored cloud layout since dataset schema 2: the above plus which return of its firing
+# each point is (see RETURN_TYPES); clouds from PointCloud2 topics carry 0.
+SWEEP_DTYPE = np.dtype(CLOUD_DTYPE.descr + [('return_type', 'u1')])
+RETURN_TYPES = {0: 'single or unknown', 1: 'strongest', 2: 'last', 3: 'strongest and last',
+                4: 'second strongest'}
 
 _VLP16 = np.dtype({'names': ['x', 'y', 'z', 'intensity', 'ring', 'time'],
                    'formats': ['<f4'] * 4 + ['<u2', '<f4'], 'offsets': [0, 4, 8, 12, 16, 18],
@@ -127,6 +132,18 @@ def cloud_array(msg: object) -> tuple[np.ndarray, int]:
             break
     finite = np.isfinite(out['x']) & np.isfinite(out['y']) & np.isfinite(out['z'])
     return out[finite], int((~finite).sum())
+
+
+def as_sweep(pts: np.ndarray, return_type: int = 0) -> np.ndarray:
+    """A cloud in :data:`CLOUD_DTYPE` (or already :data:`SWEEP_DTYPE`) as :data:`SWEEP_DTYPE`."""
+    if pts.dtype == SWEEP_DTYPE:
+        return pts
+    out = np.empty(len(pts), SWEEP_DTYPE)
+    for name in CLOUD_DTYPE.names:
+        out[name] = pts[name]
+    out['return_type'] = pts['return_type'] if 'return_type' in (pts.dtype.names or ()) \
+        else return_type
+    return out
 
 
 def odometry_row(msg: object) -> dict[str, float]:

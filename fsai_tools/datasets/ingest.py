@@ -18,6 +18,7 @@ from fsai_tools.datasets import decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
 from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels
+from fsai_tools.datasets.packets import PACKET_TYPES, make_decoder
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
 from fsai_tools.datasets.sync import FrameSync, PendingFrame
@@ -45,6 +46,9 @@ class IngestOptions:
     force: bool = False
     progress: bool = True
     label_range_m: float = 40.0
+    frames_from: str | None = None        # 'left' or 'lidar'; None: left when there is a camera
+    lidar_calibration: Path | None = None
+    lidar_model: str | None = None
 
 
 @dataclass
@@ -103,11 +107,22 @@ class _BagIngest:
         self.c = self.report.counts
         self.source = BagSource(sources, skip_bad=opts.skip_bad)
         self.plan: TopicPlan = plan_topics(self.source.topics, opts.overrides)
+        self.lidar_frames = opts.frames_from == 'lidar' or (
+            opts.frames_from is None and self.plan.left is None and self.plan.lidar is not None)
+        if self.lidar_frames:
+            self._lidar_only_plan(sources)
         self.report.topics = self.plan.describe()
-        if self.plan.left is None:
+        self.packets = None
+        if self.plan.lidar and self.source.topics[self.plan.lidar].msgtype in PACKET_TYPES:
+            self.packets = make_decoder(self.source.topics[self.plan.lidar].msgtype,
+                                        self.plan.lidar, opts.lidar_calibration,
+                                        opts.lidar_model, opts.skip_bad)
+        if self.plan.left is None and not self.lidar_frames:
             have = ', '.join(f'{n} ({t.msgtype})' for n, t in self.source.topics.items()) or 'none'
             msg = (f'{sources[0]}: no image topic (sensor_msgs/Image or CompressedImage) found; '
-                   f'topics: {have}; name one with --left')
+                   f'topics: {have}; name one with --left'
+                   + (', or make a frame per LiDAR sweep with --frames-from lidar'
+                      if self.plan.lidar else ''))
             raise BagError(msg)
         for req in opts.require:
             role = {'right': self.plan.right, 'lidar': self.plan.lidar}.get(req, 'x')
@@ -127,6 +142,26 @@ class _BagIngest:
         self.fixes: list[tuple[int, float, float, float]] = []
         self.imu: list[tuple[int, float]] = []
         self.frames: list[dict[str, Any]] = []
+        self.writer: DatasetWriter | None = None
+
+    def _lidar_only_plan(self, sources: list[Path]) -> None:
+        """A frame per LiDAR sweep: camera topics are not used."""
+        if self.plan.lidar is None:
+            msg = (f'{sources[0]}: --frames-from lidar but the bag has no LiDAR topic '
+                   f'(PointCloud2, {", ".join(PACKET_TYPES)}); name one with --lidar')
+            raise BagError(msg)
+        for req in self.opts.require:
+            if req == 'right':
+                msg = '--require right: frames from LiDAR sweeps have no camera images'
+                raise BagError(msg)
+        if self.plan.left is not None:
+            self.report.notes.append(f'--frames-from lidar: a frame per sweep of '
+                                     f'{self.plan.lidar}; camera topics are not used')
+        else:
+            self.report.notes.append(f'no camera topic: a frame per LiDAR sweep of '
+                                     f'{self.plan.lidar} (a LiDAR-only dataset)')
+        for role in ('left', 'right', 'left_info', 'right_info', 'labels'):
+            setattr(self.plan, role, None)
 
     # ------------------------------------------------------------------ per message
     def _image_item(self, side: str, m: Any) -> tuple[str, Any] | None:
@@ -160,6 +195,9 @@ class _BagIngest:
             item = self._image_item('right', m)
             if item is not None:
                 sync.add('right', decode.stamp_ns(msg.header), item)
+        elif m.topic == p.lidar and self.packets is not None:
+            for sw in self.packets.feed(msg, m.t_ns):
+                self._on_sweep(sw, sync)
         elif m.topic == p.lidar:
             try:
                 pts, dropped = decode.cloud_array(msg)
@@ -170,7 +208,10 @@ class _BagIngest:
             self.c['dropped_nan_points'] += dropped
             if len(pts) == 0:
                 self.c['empty_clouds'] += 1
-            sync.add('cloud', decode.stamp_ns(msg.header), pts)
+            if self.lidar_frames:
+                self._lidar_frame(decode.stamp_ns(msg.header), pts)
+            else:
+                sync.add('cloud', decode.stamp_ns(msg.header), pts)
         elif m.topic in (p.left_info, p.right_info):
             self.infos.setdefault('left' if m.topic == p.left_info else 'right', msg)
         elif m.topic == p.tf_static:
@@ -210,6 +251,27 @@ class _BagIngest:
             o = msg.orientation
             self.imu.append((decode.stamp_ns(msg.header), yaw_of_quat((o.x, o.y, o.z, o.w))))
 
+    def _on_sweep(self, sw: Any, sync: FrameSync) -> None:
+        """A sweep decoded from packets: a frame of its own, or attached to a camera frame."""
+        self.cloud_frame = self.cloud_frame or sw.frame_id
+        self.c['sweeps_decoded'] += 1
+        if len(sw.points) == 0:
+            self.c['empty_clouds'] += 1
+        if self.lidar_frames:
+            self._lidar_frame(sw.stamp_ns, sw.points)
+        else:
+            sync.add('cloud', sw.stamp_ns, sw.points)
+
+    def _lidar_frame(self, t_ns: int, pts: np.ndarray) -> None:
+        """A frame of a LiDAR-only dataset: the sweep, stamped at its start."""
+        idx = len(self.frames)
+        rel = f'clouds/{idx:06d}.npy'
+        self.writer.save_array(rel, decode.as_sweep(pts))
+        self.frames.append({'frame': idx, 't_ns': int(t_ns), 'left': '', 'left_encoding': '',
+                            'right': '', 'right_encoding': '', 'cloud': rel,
+                            'dt_right_ms': np.nan, 'dt_cloud_ms': 0.0})
+        self.c['frames_with_cloud'] += 1
+
     # ------------------------------------------------------------------ frames
     def _write_image(self, writer: DatasetWriter, side: str, frame: int, item: tuple[str, Any]
                      ) -> tuple[str, str]:
@@ -240,7 +302,7 @@ class _BagIngest:
             self.c['frames_with_right'] += 1
         if has_cloud:
             rel = f'clouds/{idx:06d}.npy'
-            writer.save_array(rel, f.best['cloud'][2])
+            writer.save_array(rel, decode.as_sweep(f.best['cloud'][2]))
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
@@ -248,6 +310,8 @@ class _BagIngest:
 
     # ------------------------------------------------------------------ rig
     def _rig(self) -> Rig:
+        if self.lidar_frames and self.opts.rig is None:
+            return self._lidar_rig()
         if self.opts.rig is not None:
             rig = load_rig(self.opts.rig)
             src = f'--rig {self.opts.rig}'
@@ -267,6 +331,19 @@ class _BagIngest:
                 continue
             rig.check_image_size(side, w, h, f'{self.plan.left if side == "left" else self.plan.right}')
         return rig
+
+    def _lidar_rig(self) -> Rig:
+        """The LiDAR of a LiDAR-only dataset, mounted as /tf_static says (else at base_link)."""
+        tree = _tf_tree(self.tf, 'base_link')
+        lid = self.cloud_frame.lstrip('/') or 'lidar'
+        model = getattr(self.packets, 'model', None) or (
+            'Pandar40P' if self.packets is not None else 'VLP16')
+        if lid in tree:
+            return Rig(name='from-bag', lidar=Lidar(tree[lid], model, lid))
+        self.report.notes.append(f'no /tf_static chain from base_link to LiDAR frame {lid!r}: '
+                                 'base_link is taken as the LiDAR frame; pass --rig with '
+                                 'lidar.T_base_lidar for the real mounting')
+        return Rig(name='lidar-only', lidar=Lidar(np.eye(4), model, lid))
 
     def _rig_from_bag(self) -> Rig:
         tree = _tf_tree(self.tf, 'base_link')
@@ -307,6 +384,7 @@ class _BagIngest:
         total = sum(self.source.topics[t].count for t in self.plan.topics())
         sync = FrameSync(int(opts.tolerance_ms * 1e6))
         with DatasetWriter(opts.out, force=opts.force) as writer:
+            self.writer = writer
             bar = tqdm(total=total, unit='msg', desc='ingest', disable=not opts.progress,
                        leave=False)
             with self.source:
@@ -319,12 +397,19 @@ class _BagIngest:
                     n += 1
                     if n % 64 == 0:
                         bar.update(64)
+                for sw in self.packets.finish() if self.packets is not None else []:
+                    self._on_sweep(sw, sync)
                 for f in sync.release(None):
                     self._finish_frame(writer, f)
             bar.close()
+            if self.packets is not None:
+                self.c['packets_decoded'] = self.packets.stats.packets
+                self.c['bad_packets_skipped'] = self.packets.stats.bad_packets
+                self.report.notes += self.packets.stats.examples[:3]
             self.c['duplicate_left_stamps'] += sync.duplicates
             if not self.frames:
-                msg = f'{self.source.paths[0]}: no usable frame on {self.plan.left}'
+                msg = (f'{self.source.paths[0]}: no usable frame on '
+                       f'{self.plan.lidar if self.lidar_frames else self.plan.left}')
                 raise IngestError(msg)
             rig = self._rig()
             frames = pd.DataFrame(self.frames)
@@ -342,7 +427,8 @@ class _BagIngest:
             meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
                     'topics': self.report.topics, 'counts': dict(self.c),
                     'notes': self.report.notes, 'tolerance_ms': opts.tolerance_ms,
-                    'truth': self.truth_sources}
+                    'truth': self.truth_sources,
+                    'frames_from': 'lidar' if self.lidar_frames else 'left'}
             writer.commit(meta, frames, labels, odom, rig)
         return self.report
 

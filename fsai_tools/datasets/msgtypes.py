@@ -1,7 +1,8 @@
 """Message definitions the toolkit reads or writes beyond the standard ROS ones.
 
-EUFS (``eufs_msgs``) and FSDS (``fs_msgs``) ground truth, and the toolkit's own per-frame
-label message (``fsai_msgs``) that the simulator writes. Registering them lets bags that
+EUFS (``eufs_msgs``) and FSDS (``fs_msgs``) ground truth, the toolkit's own per-frame
+label message (``fsai_msgs``) that the simulator writes, and the LiDAR packet messages
+(``velodyne_msgs``, ``pandar_msgs``). Registering them lets bags that
 carry no embedded definitions still be read.
 """
 
@@ -42,6 +43,13 @@ CUSTOM_MSGS: dict[str, str] = {
         'float32 visible_fraction\n'
         'bool knocked_over\nbool truncated\nbool displaced\n'),
     'fsai_msgs/msg/ConeLabelArray': 'std_msgs/Header header\nfsai_msgs/ConeLabel[] labels\n',
+    # LiDAR packets: velodyne_msgs (ros-drivers/velodyne) and pandar_msgs (TIER IV nebula)
+    'velodyne_msgs/msg/VelodynePacket': 'builtin_interfaces/Time stamp\nuint8[1206] data\n',
+    'velodyne_msgs/msg/VelodyneScan': (
+        'std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n'),
+    'pandar_msgs/msg/PandarPacket': (
+        'builtin_interfaces/Time stamp\nuint8[1500] data\nuint32 size\n'),
+    'pandar_msgs/msg/PandarScan': 'std_msgs/Header header\npandar_msgs/PandarPacket[] packets\n',
 }
 
 LABEL_ARRAY = 'fsai_msgs/msg/ConeLabelArray'
@@ -59,6 +67,8 @@ IMU = 'sensor_msgs/msg/Imu'
 TF = 'tf2_msgs/msg/TFMessage'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_COV_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
+VELODYNE_SCAN = 'velodyne_msgs/msg/VelodyneScan'
+PANDAR_SCAN = 'pandar_msgs/msg/PandarScan'
 
 
 def register_custom(ts: Typestore) -> Typestore:

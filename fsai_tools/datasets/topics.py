@@ -8,6 +8,7 @@ from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, TopicInfo
 
 IMAGE_TYPES = (mt.IMAGE, mt.COMPRESSED)
+LIDAR_PACKETS = (mt.VELODYNE_SCAN, mt.PANDAR_SCAN)
 TRUTH_WORDS = ('ground_truth', 'testing_only', 'groundtruth', '/gt/', 'truth')
 STACK_POSE_WORDS = ('slam', 'localization', 'localisation', 'ekf', 'estimate')
 
@@ -98,10 +99,11 @@ def plan_topics(topics: dict[str, TopicInfo], overrides: dict[str, str | None]) 
         if side == 'left' and not cand and len(infos) == 1:
             cand = infos
         setattr(p, f'{side}_info', _pick(cand, ('',)))
-    clouds = _of(topics, mt.CLOUD)
-    p.lidar = _named(topics, overrides.get('lidar'), 'lidar', (mt.CLOUD,))
+    # a driver's clouds first; raw packets (decoded at ingest) when there are none
+    clouds = _of(topics, mt.CLOUD) or _of(topics, *LIDAR_PACKETS)
+    p.lidar = _named(topics, overrides.get('lidar'), 'lidar', (mt.CLOUD, *LIDAR_PACKETS))
     if p.lidar is None and clouds:
-        p.lidar = _pick(clouds, ('velodyne', 'lidar', 'points', '')) or clouds[0]
+        p.lidar = _pick(clouds, ('velodyne', 'lidar', 'points', 'packets', '')) or clouds[0]
     odoms = _of(topics, mt.ODOMETRY)
     p.odom = _named(topics, overrides.get('odom'), 'odom', (mt.ODOMETRY,))
     plain = [o for o in odoms if not _is_truth(o)

@@ -133,6 +133,10 @@ class TruthBuilder:
         n = len(cls)
         boxes = np.full((n, 4), np.nan)
         visible = np.zeros(n, bool)
+        if cam is None and n and self.rig.lidar is not None:
+            # a LiDAR-only rig: every cone in range of the sensor (it sees all around)
+            rng = np.hypot(*(xy - self.rig.lidar.T_base_lidar[:2, 3]).T)
+            return boxes, rng <= self.max_range
         if cam is None or n == 0:
             return boxes, visible
         t_cam_base = invert_T(cam.T_base_cam)

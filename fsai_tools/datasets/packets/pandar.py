@@ -1,0 +1,299 @@
+"""Hesai Pandar40P packets (``pandar_msgs/PandarScan``), decoded from Hesai's published layout.
+
+A packet (UDP payload, little-endian) is 10 blocks then a 22-byte tail, 1262 bytes (1266
+with the optional 4-byte sequence number):
+
+* block (124 B): start flag ``FF EE``, azimuth uint16 in 0.01 deg, then 40 units of
+  distance uint16 (4 mm) and reflectivity uint8, in laser order (laser id 1 first);
+* tail: 5 reserved, high-temperature flag, 2 reserved, motor speed uint16 (rpm),
+  timestamp uint32 (microseconds in the second), return mode (0x37 strongest, 0x38 last,
+  0x39 dual), factory information, UTC date and time (6 bytes).
+
+In dual-return mode a firing fills two adjacent blocks of the same azimuth: the even block
+(0-based) holds the last return, the odd one the strongest (or the second strongest when
+the last return is also the strongest). Hesai's azimuth turns clockwise seen from above
+from the sensor's front, so in REP-103 ``x = d cos(el) cos(az)``, ``y = -d cos(el) sin(az)``,
+``z = d sin(el)``, with ``az`` the block azimuth plus the laser's azimuth correction and
+``el`` its elevation, both from the angle-correction CSV. Each laser fires at its own time
+before the packet's stamp (the manual's firing-time table).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from fsai_tools.datasets.decode import SWEEP_DTYPE
+from fsai_tools.datasets.packets import (FULL_TURN_DEG, PacketError, PacketStats, Sweep,
+                                         azimuth_span_deg, stamp_ns)
+
+LASERS = 40
+BLOCKS = 10
+BLOCK_BYTES = 4 + 3 * LASERS
+BODY_BYTES = BLOCKS * BLOCK_BYTES
+TAIL_BYTES = 22
+PACKET_BYTES = BODY_BYTES + TAIL_BYTES          # 1262
+SEQ_BYTES = 4
+DISTANCE_UNIT_M = 0.004
+STRONGEST, LAST, DUAL = 0x37, 0x38, 0x39
+MIN_RANGE_M, MAX_RANGE_M = 0.3, 200.0
+# Firing time of each laser (id 1..40) before the end of its block, microseconds.
+FIRING_US = np.array([42.22, 28.47, 16.04, 3.62, 45.49, 31.74, 47.46, 54.67, 20.62, 33.71,
+                      40.91, 8.19, 20.62, 27.16, 50.73, 8.19, 14.74, 36.98, 45.49, 52.7,
+                      23.89, 31.74, 38.95, 11.47, 18.65, 25.19, 48.76, 6.23, 12.77, 35.01,
+                      21.92, 9.5, 43.52, 29.77, 17.35, 4.92, 42.22, 28.47, 16.04, 3.62])
+BLOCK_US, LAST_BLOCK_US = 55.56, 28.58          # firing period; last block to the stamp
+
+
+class PandarCalibration:
+    """Elevation and azimuth correction (degrees) of each of the 40 lasers, by laser id."""
+
+    def __init__(self, elevation_deg: np.ndarray, azimuth_deg: np.ndarray, source: str) -> None:
+        self.elevation_deg = np.asarray(elevation_deg, float)
+        self.azimuth_deg = np.asarray(azimuth_deg, float)
+        self.source = source
+        # ring 0 is the lowest laser, as in the Velodyne driver
+        self.ring = np.argsort(np.argsort(self.elevation_deg, kind='stable')).astype(np.uint16)
+
+    @classmethod
+    def read(cls, path: Path) -> PandarCalibration:
+        """Read Hesai's angle-correction CSV (``Laser id,Elevation,Azimuth``, 40 rows)."""
+        path = Path(path)
+        if not path.is_file():
+            msg = f'{path}: no such calibration file (--lidar-calibration)'
+            raise PacketError(msg)
+        try:
+            text = path.read_text(errors='strict')
+        except (OSError, UnicodeDecodeError) as err:
+            msg = f'{path}: cannot be read as a Hesai angle-correction CSV ({err})'
+            raise PacketError(msg) from None
+        rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+        head = [c.strip().lower() for c in rows[0]] if rows else []
+        need = ('laser id', 'elevation', 'azimuth')
+        if not all(n in head for n in need):
+            msg = (f'{path}: not a Hesai angle-correction CSV (expected the header "Laser id,'
+                   'Elevation,Azimuth"); is it the calibration of another sensor?')
+            raise PacketError(msg)
+        cols = [head.index(n) for n in need]
+        try:
+            table = np.array([[float(r[c]) for c in cols] for r in rows[1:]], float)
+        except (ValueError, IndexError):
+            msg = f'{path}: a row is not three numbers (Laser id, Elevation, Azimuth)'
+            raise PacketError(msg) from None
+        if len(table) != LASERS:
+            msg = (f'{path}: {len(table)} lasers, a Pandar40P has {LASERS}: the calibration of '
+                   'another sensor; pass the Pandar40P\'s own angle-correction CSV')
+            raise PacketError(msg)
+        if not np.array_equal(np.sort(table[:, 0]), np.arange(1, LASERS + 1)) or \
+                not np.isfinite(table).all() or np.abs(table[:, 1]).max() > 90:
+            msg = f'{path}: laser ids must be 1..{LASERS} once each with finite angles'
+            raise PacketError(msg)
+        table = table[np.argsort(table[:, 0])]
+        return cls(table[:, 1], table[:, 2], str(path))
+
+
+def _u16(b: np.ndarray, i: int) -> np.ndarray:
+    return b[..., i].astype(np.uint32) | (b[..., i + 1].astype(np.uint32) << 8)
+
+
+def check_packet(data: np.ndarray) -> str | None:
+    """Why a payload is not a usable Pandar40P packet, or None."""
+    n = len(data)
+    if n >= 4 and data[0] == 0xEE and data[1] == 0xFF:
+        msg = (f'a Hesai packet of another model ({int(data[2])} lasers, {int(data[3])} blocks '
+               'a packet): only the Pandar40P is decoded')
+        raise PacketError(msg)
+    if n >= 2 and not (data[0] == 0xFF and data[1] == 0xEE):
+        return 'does not start with the 0xFFEE block flag (not a Pandar40P packet)'
+    if n < PACKET_BYTES:
+        return f'is truncated ({n} of {PACKET_BYTES} bytes)'
+    if n not in (PACKET_BYTES, PACKET_BYTES + SEQ_BYTES):
+        msg = (f'a {n}-byte packet: a Pandar40P sends {PACKET_BYTES} or '
+               f'{PACKET_BYTES + SEQ_BYTES} bytes; only the Pandar40P is decoded')
+        raise PacketError(msg)
+    body = data[:BODY_BYTES].reshape(BLOCKS, BLOCK_BYTES)
+    bad = np.nonzero((body[:, 0] != 0xFF) | (body[:, 1] != 0xEE))[0]
+    if len(bad):
+        return f'block {int(bad[0])} lacks the 0xFFEE start flag (truncated or corrupt)'
+    if data[BODY_BYTES + 14] not in (STRONGEST, LAST, DUAL):
+        return f'unknown return mode 0x{int(data[BODY_BYTES + 14]):02x}'
+    return None
+
+
+def decode_packets(packets: np.ndarray, stamps_s: np.ndarray, cal: PandarCalibration
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points of checked packets ((P, >=1262) uint8, host stamps in s).
+
+    Returns the points (:data:`SWEEP_DTYPE`, ``time`` left at 0), their absolute firing
+    times (s, float64) and the azimuth (0.01 deg) of the block each came from.
+    """
+    p = len(packets)
+    body = packets[:, :BODY_BYTES].reshape(p, BLOCKS, BLOCK_BYTES)
+    az = _u16(body, 2)                                           # (P, B)
+    units = body[:, :, 4:].reshape(p, BLOCKS, LASERS, 3)
+    dist = _u16(units, 0) * DISTANCE_UNIT_M                      # (P, B, L)
+    refl = units[..., 2]
+    mode = packets[:, BODY_BYTES + 14]
+    dual = (mode == DUAL)[:, None]
+    blk = np.arange(BLOCKS)[None, :]
+    # firing time of each block before the stamp (dual: the two blocks of a firing share it)
+    before_us = np.where(dual, BLOCK_US * (BLOCKS // 2 - 1 - blk // 2),
+                         BLOCK_US * (BLOCKS - 1 - blk)) + LAST_BLOCK_US     # (P, B)
+    t_abs = stamps_s[:, None, None] - (before_us[:, :, None] + FIRING_US[None, None, :]) * 1e-6
+    rtype = np.zeros((p, BLOCKS, LASERS), np.uint8)
+    rtype[mode == STRONGEST] = 1
+    rtype[mode == LAST] = 2
+    keep = (dist >= MIN_RANGE_M) & (dist <= MAX_RANGE_M)
+    d_idx = np.nonzero(mode == DUAL)[0]
+    if len(d_idx):
+        ev, od = refl[d_idx, 0::2], refl[d_idx, 1::2]
+        both = ev >= od                     # the last return is also the strongest
+        rtype[d_idx, 0::2] = np.where(both, 3, 2)
+        rtype[d_idx, 1::2] = np.where(both, 4, 1)
+        same = units[d_idx, 0::2, :, :2] == units[d_idx, 1::2, :, :2]
+        keep[d_idx, 1::2] &= ~same.all(axis=-1)    # one return reported twice: keep one
+    el = np.radians(cal.elevation_deg)[None, None, :]
+    a = np.radians(az[:, :, None] / 100.0 + cal.azimuth_deg[None, None, :])
+    xy = dist * np.cos(el)
+    out = np.zeros(int(keep.sum()), SWEEP_DTYPE)
+    out['x'] = (xy * np.cos(a))[keep]
+    out['y'] = (-xy * np.sin(a))[keep]
+    out['z'] = (dist * np.sin(el))[keep]
+    out['intensity'] = refl[keep]
+    out['ring'] = np.broadcast_to(cal.ring[None, None, :], keep.shape)[keep]
+    out['return_type'] = rtype[keep]
+    block_az = np.broadcast_to(az[:, :, None], keep.shape)[keep]
+    return out, t_abs[keep], block_az
+
+
+class PandarDecoder:
+    """Sweeps from the ``PandarScan`` messages of one topic."""
+
+    def __init__(self, topic: str, calibration: Path, skip_bad: bool = False) -> None:
+        self.topic = topic
+        self.cal = PandarCalibration.read(calibration)
+        self.skip_bad = skip_bad
+        self.stats = PacketStats()
+        self.stream: bool | None = None
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._last_az = -1
+        self._frame = ''
+
+    def _bad(self, where: str, why: str) -> None:
+        self.stats.bad_packets += 1
+        text = f'{self.topic} {where} {why}'
+        if len(self.stats.examples) < 5:
+            self.stats.examples.append(text)
+        if not self.skip_bad:
+            msg = f'{text}; pass --skip-bad to count and skip bad packets'
+            raise PacketError(msg)
+
+    def _packets(self, msg: object, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        good, stamps = [], []
+        n = len(msg.packets)
+        for i, pk in enumerate(msg.packets):
+            data = np.asarray(pk.data, dtype=np.uint8)
+            size = int(getattr(pk, 'size', len(data)))
+            data = data[:min(size, len(data))]
+            why = check_packet(data)
+            if why is not None:
+                self._bad(f'at t={t_ns / 1e9:.3f} s: packet {i} of {n}', why)
+                continue
+            good.append(data[:PACKET_BYTES])
+            stamps.append(stamp_ns(pk.stamp))
+        self.stats.packets += len(good)
+        if not good:
+            return np.zeros((0, PACKET_BYTES), np.uint8), np.zeros(0, np.int64)
+        return np.stack(good), np.array(stamps, np.int64)
+
+    def feed(self, msg: object, t_ns: int) -> list[Sweep]:
+        """Decode one scan message; returns the sweeps it completes."""
+        self._frame = msg.header.frame_id
+        pk, st = self._packets(msg, t_ns)
+        if not len(pk):
+            return []
+        base = int(st[0])
+        pts, t_abs, block_az = decode_packets(pk, (st - base) / 1e9, self.cal)
+        if self.stream is None:
+            az0 = _u16(pk[:, :BODY_BYTES].reshape(len(pk), BLOCKS, BLOCK_BYTES), 2).ravel()
+            self.stream = azimuth_span_deg(az0) < FULL_TURN_DEG
+        if not self.stream:
+            stamp = stamp_ns(msg.header.stamp)
+            pts['time'] = t_abs + (base - stamp) / 1e9
+            return [Sweep(stamp, pts, self._frame)]
+        return self._cut(pts, t_abs, block_az, base)
+
+    def _cut(self, pts: np.ndarray, t_rel: np.ndarray, block_az: np.ndarray, base: int
+             ) -> list[Sweep]:
+        """Streamed packets: a sweep ends where the block azimuth wraps past 0."""
+        t_ns = base + np.round(t_rel * 1e9).astype(np.int64)
+        prev = np.concatenate([[self._last_az], block_az[:-1]]).astype(np.int64)
+        wraps = np.nonzero((block_az.astype(np.int64) < prev) & (prev >= 0))[0]
+        self._last_az = int(block_az[-1]) if len(block_az) else self._last_az
+        out = []
+        start = 0
+        for w in wraps:
+            self._pending.append((pts[start:w], t_ns[start:w]))
+            out += self._flush()
+            start = w
+        self._pending.append((pts[start:], t_ns[start:]))
+        return out
+
+    def _flush(self) -> list[Sweep]:
+        if not self._pending:
+            return []
+        pts = np.concatenate([p for p, _ in self._pending])
+        t = np.concatenate([t for _, t in self._pending])
+        self._pending = []
+        if not len(pts):
+            return []
+        stamp = int(t.min())
+        pts['time'] = (t - stamp) / 1e9
+        return [Sweep(stamp, pts, self._frame)]
+
+    def finish(self) -> list[Sweep]:
+        """The last, partial sweep of a stream (nothing for whole-turn scan messages)."""
+        return self._flush()
+
+
+def encode_packet(azimuth_cdeg: np.ndarray, distance_m: np.ndarray, reflectivity: np.ndarray,
+                  usec: int = 0, return_mode: int = STRONGEST, motor_rpm: int = 600,
+                  utc: tuple[int, int, int, int, int, int] = (23, 1, 11, 1, 22, 29),
+                  sequence: int | None = None) -> bytes:
+    """One Pandar40P packet in Hesai's layout (the writer the decoder is tested against).
+
+    ``azimuth_cdeg`` (10,), ``distance_m`` and ``reflectivity`` (10, 40) by block and laser id
+    order; a distance of 0 is no return.
+    """
+    buf = bytearray(PACKET_BYTES + (SEQ_BYTES if sequence is not None else 0))
+    raw = np.round(np.asarray(distance_m, float) / DISTANCE_UNIT_M).astype(np.int64)
+    if raw.min() < 0 or raw.max() > 0xFFFF:
+        msg = 'distances must lie in 0..262 m'
+        raise ValueError(msg)
+    for b in range(BLOCKS):
+        o = b * BLOCK_BYTES
+        buf[o:o + 4] = bytes([0xFF, 0xEE]) + int(azimuth_cdeg[b] % 36000).to_bytes(2, 'little')
+        unit = np.zeros((LASERS, 3), np.uint8)
+        unit[:, 0] = raw[b] & 0xFF
+        unit[:, 1] = raw[b] >> 8
+        unit[:, 2] = np.asarray(reflectivity[b], np.uint8)
+        buf[o + 4:o + BLOCK_BYTES] = unit.tobytes()
+    t = BODY_BYTES
+    buf[t + 8:t + 10] = int(motor_rpm).to_bytes(2, 'little')
+    buf[t + 10:t + 14] = int(usec % 1_000_000).to_bytes(4, 'little')
+    buf[t + 14] = return_mode
+    buf[t + 15] = 0x42
+    buf[t + 16:t + 22] = bytes(utc)
+    if sequence is not None:
+        buf[PACKET_BYTES:] = int(sequence).to_bytes(4, 'little')
+    return bytes(buf)
+
+
+def angles_deg(cal: PandarCalibration, azimuth_cdeg: float, laser: int) -> tuple[float, float]:
+    """(elevation, REP-103 bearing atan2(y, x)) of a laser's ray at a block azimuth."""
+    bearing = -(azimuth_cdeg / 100.0 + cal.azimuth_deg[laser])
+    return float(cal.elevation_deg[laser]), math.degrees(math.atan2(
+        math.sin(math.radians(bearing)), math.cos(math.radians(bearing))))
