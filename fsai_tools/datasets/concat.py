@@ -23,6 +23,8 @@ class DatasetSet:
         if not roots:
             raise DatasetError('no dataset given')
         self.parts = [Dataset(r) for r in roots]
+        for ds in self.parts:
+            ds.require_camera('training on images')
         self.root = Path(roots[0]) if len(roots) == 1 else Path(', '.join(str(r) for r in roots))
         labs, frames = [], []
         for i, ds in enumerate(self.parts):

@@ -216,9 +216,9 @@ class Dataset:
         """Refuse, in one line naming the missing camera, a step that needs images."""
         if self.lidar_only or (self.frames[side].fillna('') == '').all():
             lidar = self.meta.get('topics', {}).get('lidar', 'a LiDAR')
-            msg = (f'{self.root}: {what} needs the {side} camera\'s images, and this is a '
-                   f'LiDAR-only dataset (a frame per sweep of {lidar}, no {side} camera); '
-                   'ingest a recording with a camera')
+            msg = (f'{self.root}: {what} needs the {side} camera, and this dataset is LiDAR-only '
+                   f'(a frame per sweep of {lidar}, no {side} camera image); ingest a recording '
+                   'with a camera')
             raise DatasetError(msg)
 
     def image_path(self, frame: int, side: str = 'left') -> Path | None:
@@ -236,7 +236,7 @@ class Dataset:
             raise DatasetError(msg)
         rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
         if self.lidar_only:
-            self.require_camera('reading images', side)
+            self.require_camera('a command that reads images', side)
         if not isinstance(rel, str) or not rel:
             return None
         return read_image(self.root / rel, enc)

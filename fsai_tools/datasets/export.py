@@ -170,6 +170,8 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
         msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
         raise ExportError(msg)
     ds = Dataset(dataset)
+    if fmt != 'tum':
+        ds.require_camera(f'export {fmt}')
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
     fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,

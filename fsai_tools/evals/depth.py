@@ -37,6 +37,8 @@ def true_bad(lab: pd.DataFrame) -> np.ndarray:
 def usable_labels(ds: Dataset) -> pd.DataFrame:
     """Labels with a box and a true position, with true range and optical depth added."""
     rig = ds.rig
+    if ds.lidar_only:
+        ds.require_camera('fit-curve (and every camera tier)')
     if rig is None or rig.left is None:
         msg = f'{ds.root}: the dataset has no left camera calibration (rig.yaml)'
         raise EvalError(msg)

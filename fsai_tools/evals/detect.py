@@ -74,6 +74,7 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     from fsai_tools.pipelines.depth.judge import judge_all
 
     ds = Dataset(dataset)
+    ds.require_camera('eval-detect')
     lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)].copy()
     frames = sorted(int(f) for f in (ds.frames['frame'] if frames is None else frames))
     lab = lab[lab['frame'].isin(frames)]

@@ -27,6 +27,7 @@ def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
     from fsai_tools.pipelines.keypoints.train import KeypointModel, crop_predictions
 
     ds = Dataset(dataset)
+    ds.require_camera('eval-keypoints')
     model = KeypointModel(weights)
     lab = with_keypoints(ds.labels, min_height)
     if lab.empty:

@@ -303,6 +303,8 @@ def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float =
 
     ``imgsz`` defaults to the size the weights were trained for (640 for original weights).
     """
+    if hasattr(ds, 'require_camera'):
+        ds.require_camera('detect')
     model, meta = load_weights(weights)
     imgsz = int(imgsz or meta.get('imgsz') or 640)
     model = model.fused()
