@@ -143,12 +143,13 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             force: bool, quiet: bool) -> None:
+             lidar_packets: bool, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -172,11 +173,13 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
+                      lidar_packets=lidar_packets,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share))
     summary = run_sim(opts)
     click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
-               f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '
+               f'{summary["frames"]} stereo frames, {summary["clouds"]} '
+               f'{"LiDAR packet sweeps" if lidar_packets else "clouds"}, '
                f'{summary["labels"]} cone labels ({summary["cones"]} cones, '
                f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
 

@@ -28,6 +28,12 @@ PRODUCT_IDS = {0x21: 'HDL32E', 0x22: 'VLP16', 0x24: 'PuckHiRes', 0x28: 'VLP32C',
 LASERS = {'VLP16': 16, 'PuckHiRes': 16, 'VLP32A': 32, 'VLP32B': 32, 'VLP32C': 32, 'HDL32E': 32,
           'HDL64E_S1': 64, 'HDL64E_S2': 64, 'HDL64E_S3': 64, 'VLS128': 128}
 RETURN_MODES = {0x37: 'strongest', 0x38: 'last', 0x39: 'dual'}
+# velodyne-decoder's bundled calibration files. Without a calibration its built-in VLP-16
+# geometry puts each laser at 239/240 of its elevation (-14.94 deg for the -15 deg laser,
+# 1.1 cm low at 10 m), so the model's file is always passed.
+BUNDLED = {'VLP16': 'VLP-16.yml', 'PuckHiRes': 'Puck Hi-Res.yml', 'VLP32A': 'VLP-32A.yml',
+           'VLP32B': 'VLP-32B.yml', 'VLP32C': 'VLP-32C.yml', 'HDL32E': 'HDL-32E.yml',
+           'VLS128': 'Alpha Prime.yml'}
 BLOCK_FLAGS = (0xEE, 0xDD, 0xCC, 0xBB)
 # VLP-16 timing and geometry (VLP-16 manual)
 SEQUENCE_US, LASER_US = 55.296, 2.304
@@ -123,13 +129,18 @@ class VelodyneDecoder:
                    f'carries {model} packets ({LASERS[model]} lasers): the calibration of '
                    'another sensor')
             raise PacketError(msg)
-        cal = None
         if self.cal_path is not None:
             try:
                 cal = vd.Calibration.read(str(self.cal_path))
             except RuntimeError as err:
                 msg = f'{self.cal_path}: velodyne-decoder cannot read it ({err})'
                 raise PacketError(msg) from None
+        elif model in BUNDLED:
+            cal = vd.get_bundled_calibration(BUNDLED[model])
+        else:
+            msg = (f'{self.topic}: {model} sensors are calibrated one by one; pass the '
+                   'sensor\'s calibration YAML with --lidar-calibration FILE')
+            raise PacketError(msg)
         self.model = model
         self.cfg = vd.Config(model=getattr(vd.Model, model), calibration=cal, min_range=0.3,
                              max_range=200.0)
@@ -212,7 +223,7 @@ class VelodyneDecoder:
 
 def laser_of_ring(ring: np.ndarray) -> np.ndarray:
     """VLP-16 laser id (firing order) of each ring (0 = lowest, -15 deg)."""
-    ring = np.asarray(ring)
+    ring = np.asarray(ring, dtype=np.int64)
     return np.where(ring < 8, 2 * ring, 2 * ring - 15)
 
 
@@ -220,11 +231,12 @@ def vlp16_azimuth_deg(sequence: np.ndarray, laser: np.ndarray, start_cdeg: int,
                       step_cdeg: int) -> np.ndarray:
     """Azimuth (deg, clockwise) each laser fires at when sequence ``j`` starts at
     ``start + j * step`` (0.01 deg): the block azimuth plus the gap to the next block
-    times the laser's share of the block's firing time, as the decoders interpolate."""
-    block_gap = 2 * step_cdeg / 100.0
-    frac = (np.asarray(sequence) % 2 * SEQUENCE_US + np.asarray(laser) * LASER_US) / (
-        2 * SEQUENCE_US)
-    return (start_cdeg + (np.asarray(sequence) // 2) * 2 * step_cdeg) / 100.0 + block_gap * frac
+    times the laser's share of the block's firing time, rounded to 0.01 deg, as the
+    decoders (the ROS driver, velodyne-decoder) interpolate it."""
+    seq, laser = np.asarray(sequence), np.asarray(laser, dtype=np.int64)
+    frac = (seq % 2 * SEQUENCE_US + laser * LASER_US) / (2 * SEQUENCE_US)
+    cdeg = start_cdeg + (seq // 2) * 2 * step_cdeg + np.round(2 * step_cdeg * frac)
+    return (cdeg % 36000) / 100.0
 
 
 def encode_vlp16_packets(ranges_m: np.ndarray, intensity: np.ndarray, start_cdeg: int,

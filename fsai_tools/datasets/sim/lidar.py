@@ -21,6 +21,7 @@ ELEVATIONS_DEG = np.arange(-15.0, 16.0, 2.0)   # ring 0 is the lowest laser
 AZIMUTHS = 1800
 SWEEP_S = 0.1
 MIN_RANGE, MAX_RANGE = 0.9, 100.0
+PACKET_START_CDEG, PACKET_STEP_CDEG = 18000, 20   # --lidar-packets: 180 deg, 0.2 deg a sequence
 
 
 @dataclass
@@ -35,7 +36,7 @@ class Lidar:
     """Casts sweeps for a scene."""
 
     def __init__(self, cones: list[SceneCone], T_base_lidar: np.ndarray,
-                 cfg: LidarConfig | None = None) -> None:
+                 cfg: LidarConfig | None = None, packets: bool = False) -> None:
         self.cones = cones
         self.T_base_lidar = T_base_lidar
         self.cfg = cfg or LidarConfig()
@@ -45,8 +46,16 @@ class Lidar:
         el = np.radians(ELEVATIONS_DEG)
         # clockwise seen from above, as the VLP16 spins
         self.az = -np.arange(AZIMUTHS) * (2 * math.pi / AZIMUTHS) + math.pi
-        ca, sa = np.cos(self.az), np.sin(self.az)
-        self.dirs = np.stack([np.cos(el)[None, :] * ca[:, None], np.cos(el)[None, :] * sa[:, None],
+        az = np.broadcast_to(self.az[:, None], (AZIMUTHS, 16))
+        if packets:
+            # each laser fires at its own azimuth within a VLP-16 firing sequence, as the
+            # packet decoders interpolate it (sequence j from 180 deg in 0.2 deg steps)
+            from fsai_tools.datasets.packets.velodyne import laser_of_ring, vlp16_azimuth_deg
+
+            az = -np.radians(vlp16_azimuth_deg(np.arange(AZIMUTHS)[:, None],
+                                               laser_of_ring(np.arange(16))[None, :],
+                                               PACKET_START_CDEG, PACKET_STEP_CDEG))
+        self.dirs = np.stack([np.cos(el)[None, :] * np.cos(az), np.cos(el)[None, :] * np.sin(az),
                               np.broadcast_to(np.sin(el)[None, :], (AZIMUTHS, 16))], axis=2)
 
     def sweep(self, poses: np.ndarray, rng: np.random.Generator, brute_force: bool = False
@@ -106,4 +115,6 @@ class Lidar:
         out['time'] = np.broadcast_to((np.arange(AZIMUTHS) * SWEEP_S / AZIMUTHS)[:, None],
                                       rng_m.shape)[keep]
         self.last_hit_cone = hit_cone[keep]
+        self.last_range = np.where(keep, r_noisy, 0.0)        # (azimuths, rings), 0: no return
+        self.last_intensity = np.clip(inten, 0, 255)
         return out

@@ -4,6 +4,7 @@ Topics (what the car records, plus truth):
   /zed/zed_node/{left,right}/image_rect_color/compressed   sensor_msgs/CompressedImage (JPEG)
   /zed/zed_node/{left,right}/camera_info                   sensor_msgs/CameraInfo
   /velodyne_points                                         sensor_msgs/PointCloud2 (XYZIRT, 22 B)
+  /velodyne_packets  (--lidar-packets, instead)            velodyne_msgs/VelodyneScan (VLP-16)
   /odom                                                    nav_msgs/Odometry, 100 Hz, drifting
   /tf_static                                               mounting poses
   /ground_truth/odom, /ground_truth/track                  true pose (100 Hz) and cone map
@@ -25,8 +26,10 @@ from tqdm import tqdm
 
 from fsai_tools.cones import CLASS_ID, EUFS_ARRAYS
 from fsai_tools.datasets.msgtypes import typestore
+from fsai_tools.datasets.packets.velodyne import SEQUENCE_US, encode_vlp16_packets
 from fsai_tools.datasets.sim.camera import Renderer
-from fsai_tools.datasets.sim.lidar import AZIMUTHS, SWEEP_S, Lidar
+from fsai_tools.datasets.sim.lidar import (AZIMUTHS, PACKET_START_CDEG, PACKET_STEP_CDEG, SWEEP_S,
+                                           Lidar, LidarConfig)
 from fsai_tools.datasets.sim.scene import SceneConfig, build_scene
 from fsai_tools.datasets.sim.track import load_track
 from fsai_tools.datasets.sim.vehicle import DriveConfig, Trajectory, drive
@@ -63,6 +66,8 @@ class SimOptions:
     progress: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
+    lidar_packets: bool = False       # VLP-16 packets on /velodyne_packets instead of clouds
+    lidar: LidarConfig = field(default_factory=LidarConfig)
 
 
 class _Msgs:
@@ -143,6 +148,13 @@ class _Msgs:
             is_bigendian=False, point_step=22, row_step=22 * len(pts),
             data=pts.view(np.uint8).reshape(-1), is_dense=True)
 
+    def velodyne_scan(self, t_ns: int, frame: str, packets: list[tuple[int, bytes]]) -> object:
+        T = self.T
+        pk = [T['velodyne_msgs/msg/VelodynePacket'](
+            stamp=T['builtin_interfaces/msg/Time'](sec=int(t // 10**9), nanosec=int(t % 10**9)),
+            data=np.frombuffer(data, np.uint8)) for t, data in packets]
+        return T['velodyne_msgs/msg/VelodyneScan'](header=self.header(t_ns, frame), packets=pk)
+
     def image(self, t_ns: int, frame: str, jpeg: np.ndarray) -> object:
         return self.T['sensor_msgs/msg/CompressedImage'](header=self.header(t_ns, frame),
                                                         format='bgr8; jpeg compressed bgr8',
@@ -185,7 +197,8 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         msg = f'track {opts.track}: the car did not move; check the track file'
         raise SimError(msg)
     renderer = Renderer(cones, opts.seed)
-    lidar = Lidar(cones, rig.lidar.T_base_lidar) if rig.lidar is not None else None
+    lidar = (Lidar(cones, rig.lidar.T_base_lidar, opts.lidar, packets=opts.lidar_packets)
+             if rig.lidar is not None else None)
     rng_cam = np.random.default_rng(opts.seed + 1)
     rng_lidar = np.random.default_rng(opts.seed + 2)
     rng_stack = np.random.default_rng(opts.seed + 3)
@@ -294,11 +307,18 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
     counts['labels'] += len(labels)
     if lidar is not None:
         t_sweep = t  # the sweep starts when the camera fires; stamped at its start
-        times = t_sweep + (np.arange(AZIMUTHS) * (SWEEP_S * 1e9 / AZIMUTHS)).astype(np.int64)
+        seq_ns = SEQUENCE_US * 1e3 if opts.lidar_packets else SWEEP_S * 1e9 / AZIMUTHS
+        times = t_sweep + (np.arange(AZIMUTHS) * seq_ns).astype(np.int64)
         pts = lidar.sweep(traj.pose_at(times), rng_lidar)
         frame_id = advertised.lidar.frame_id if advertised.lidar is not None else 'velodyne'
-        put('/velodyne_points', 'sensor_msgs/msg/PointCloud2', t_sweep,
-            m.cloud(t_sweep, frame_id, pts))
+        if opts.lidar_packets:   # the exact VLP-16 packet layout, one scan message a turn
+            packets = encode_vlp16_packets(lidar.last_range, lidar.last_intensity,
+                                           PACKET_START_CDEG, PACKET_STEP_CDEG, t_sweep)
+            put('/velodyne_packets', 'velodyne_msgs/msg/VelodyneScan', t_sweep,
+                m.velodyne_scan(t_sweep, frame_id, packets))
+        else:
+            put('/velodyne_points', 'sensor_msgs/msg/PointCloud2', t_sweep,
+                m.cloud(t_sweep, frame_id, pts))
         counts['clouds'] += 1
     if opts.stack_output:
         seen = []
