@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
 
@@ -130,14 +132,82 @@ def test_simulated_packets_end_to_end_hit_the_geometry(packet_run: tuple[Path, P
     assert n_cone > 200
 
 
-def test_simulate_cli_packets_with_camera_frames(tmp_path: Path) -> None:
-    rc = main(['simulate', '--track', 'acceleration', '--out', str(tmp_path / 'bag'), '--seed',
-               '2', '--duration', '1.2', '--lidar-packets', '--quiet'])
+@pytest.fixture(scope='module')
+def cli_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """fsai simulate --lidar-packets (with the default LiDAR noise), ingested with its cameras."""
+    d = tmp_path_factory.mktemp('simcli')
+    rc = main(['simulate', '--track', 'acceleration', '--out', str(d / 'bag'), '--seed', '2',
+               '--duration', '1.2', '--lidar-packets', '--quiet'])
     assert rc == 0
-    rep = ingest([tmp_path / 'bag'], IngestOptions(out=tmp_path / 'ds', progress=False))
-    ds = Dataset(tmp_path / 'ds')
+    return d
+
+
+def test_simulate_cli_packets_with_camera_frames(cli_run: Path) -> None:
+    rep = ingest([cli_run / 'bag'], IngestOptions(out=cli_run / 'ds', progress=False))
+    ds = Dataset(cli_run / 'ds')
     assert not ds.lidar_only and rep.topics['lidar'] == '/velodyne_packets'
     assert rep.counts['frames_with_cloud'] == rep.counts['frames'] > 5
     assert rep.counts['packets_decoded'] == 75 * rep.counts['sweeps_decoded']
     assert (ds.frames['dt_cloud_ms'].abs() < 1).all()       # the sweep starts with the image
     assert len(ds.labels) and ds.load_image(0).shape == (720, 1280, 3)
+    # camera datasets keep ranging from the left camera
+    assert main(['eval-depth', str(cli_run / 'ds'), '--out', str(cli_run / 'cam_eval'),
+                 '--tiers', 'lidar', '--max-frames', '3', '--quiet']) == 0
+    rows = json.loads((cli_run / 'cam_eval' / 'table1.json').read_text())
+    assert rows[0]['range_origin'] == 'left camera'
+
+
+def test_lidar_only_evaluation(packet_run: tuple[Path, Path], cli_run: Path) -> None:
+    """eval-depth on LiDAR-only datasets: table1 ranged from the LiDAR, the detection table."""
+    _, ds_path = packet_run
+    out = ds_path.parent / 'eval'
+    assert main(['eval-depth', str(ds_path), '--out', str(out), '--quiet']) == 0
+    rows = json.loads((out / 'table1.json').read_text())
+    assert [r['tier'] for r in rows] == ['lidar', 'lidar-centroid']
+    assert all(r['range_origin'] == 'lidar' for r in rows)
+    for name in ('table1.md', 'table1.tex', 'table1.csv', 'summary.json', 'estimates.parquet',
+                 'lidar_detection.csv', 'lidar_detection.png'):
+        assert (out / name).is_file(), name
+    ds = Dataset(ds_path)
+    est = pd.read_parquet(out / 'estimates.parquet')
+    o = ds.rig.lidar.T_base_lidar[:2, 3]
+    fin = est[np.isfinite(est['x'])]
+    assert np.allclose(fin['range'], np.hypot(fin['x'] - o[0], fin['y'] - o[1]))
+    lab = ds.labels.set_index('label').loc[est['label']]
+    assert np.allclose(est['true_range'], np.hypot(lab['pos_x'] - o[0], lab['pos_y'] - o[1]))
+    det = pd.read_csv(out / 'lidar_detection.csv')
+    assert list(det.columns) == ['range_bin_m', 'cones_in_view', 'detected', 'detection_rate',
+                                 'false_clusters', 'mean_range_error_m', 'mean_bearing_error_deg']
+    near = det.iloc[0]
+    assert near['cones_in_view'] > 30 and near['detection_rate'] > 0.95
+    assert det['false_clusters'].sum() == 0                    # a noise-free sensor, bare ground
+    assert det['detected'].sum() == rows[0]['n_estimated']
+    # the radius-corrected axis is free of the mean's surface bias
+    assert rows[1]['avg_error_pct'] < rows[0]['avg_error_pct'] / 3
+    assert rows[1]['avg_error_pct'] < 0.5 and near['mean_range_error_m'] < 0.1
+    # with the default range noise the same pipeline on another track and seed
+    ingest([cli_run / 'bag'], IngestOptions(out=cli_run / 'lid', progress=False,
+                                            frames_from='lidar'))
+    assert main(['eval-depth', str(cli_run / 'lid'), '--out', str(cli_run / 'lid_eval'),
+                 '--tiers', 'lidar,lidar-centroid', '--quiet']) == 0
+    noisy = json.loads((cli_run / 'lid_eval' / 'table1.json').read_text())
+    for b in ('5-10', '10-15', '15-20'):     # (the doubled start-line cones merge: 0-5 m)
+        assert noisy[0]['by_distance'][b]['coverage'] > 0.85, b
+    assert noisy[1]['avg_error_pct'] < 1.0
+
+
+def test_lidar_only_eval_refusals(packet_run: tuple[Path, Path], tmp_path: Path,
+                                  capsys: pytest.CaptureFixture) -> None:
+    _, ds_path = packet_run
+    assert main(['eval-depth', str(ds_path), '--out', str(tmp_path / 'a'), '--tiers',
+                 'lidar,mono-pnp', '--quiet']) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'tier mono-pnp needs the left camera' in err[0]
+    real = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'real-lidar' / 'nebula_vlp16'
+    if real.is_dir():
+        ingest([real], IngestOptions(out=tmp_path / 'real', progress=False))
+        assert main(['eval-depth', str(tmp_path / 'real'), '--out', str(tmp_path / 'b'),
+                     '--quiet']) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and 'no true cone positions' in err[0]
+    assert not (tmp_path / 'a').exists() and not (tmp_path / 'b').exists()

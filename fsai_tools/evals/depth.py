@@ -201,6 +201,9 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     """Run every tier on every labelled cone; write the run folder; return table1 rows."""
     t_start = time.perf_counter()
     ds = Dataset(opts.dataset)
+    if ds.lidar_only:  # no camera: the LiDAR's own detections, ranged from the LiDAR
+        from fsai_tools.evals.lidar_detection import run_lidar_eval
+        return run_lidar_eval(opts, ds)
     lab_all = usable_labels(ds)
     if lab_all.empty:
         raise EvalError(f'{opts.dataset}: no label has both a box and a true position')
@@ -403,6 +406,7 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
         row['z_error_m_mean'] = float(fin['z_error'].mean()) if len(fin) else float('nan')
         row['z_error_m_std'] = float(fin['z_error'].std()) if len(fin) > 1 else float('nan')
         row['ms_per_frame'] = round(1000 * timing.get(name, 0.0) / max(n_frames, 1), 2)
+        row['range_origin'] = 'left camera'
         if det_counts:     # false detections this tier turned into cones (false map entries)
             fd = est[(est['tier'] == name) & (est['label'] < 0)]
             row['false_detections_estimated'] = int(np.isfinite(fd['x']).sum())
@@ -416,7 +420,8 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
             'box_noise_px': opts.box_noise_px if opts.boxes == 'gt' else None,
             'keypoint_noise_px': opts.keypoint_noise_px if opts.boxes == 'gt' else None,
             'curve': curve_note, 'n_frames': n_frames, 'n_cones': len(lab),
-            'detections': det_counts, 'rows': rows, 'checks': checks}
+            'detections': det_counts, 'rows': rows, 'checks': checks,
+            'range_origin': 'left camera'}
 
 
 FUSIONS = {'mono-stereo': ('mono-bbox', 'stereo-slender-top1'),
