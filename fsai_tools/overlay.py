@@ -1,4 +1,7 @@
-"""``fsai show``: overlay pictures of a dataset's frames (boxes, keypoints, LiDAR points)."""
+"""``fsai show``: overlay pictures of a dataset's frames (boxes, keypoints, LiDAR points).
+
+Frames without a left image (LiDAR-only datasets) are drawn as a bird's-eye view instead.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +23,10 @@ def range_colour(r: np.ndarray, max_range: float = 30.0) -> np.ndarray:
 
 
 def draw_frame(ds: Dataset, frame: int) -> np.ndarray:
-    """The left image of a frame with its labels and projected LiDAR points drawn on it."""
+    """The left image of a frame with its labels and projected LiDAR points drawn on it
+    (a bird's-eye view for a LiDAR-only frame)."""
+    if ds.lidar_only:
+        return draw_bev(ds, frame)
     img = ds.load_image(frame, 'left')
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
@@ -56,6 +62,68 @@ def draw_frame(ds: Dataset, frame: int) -> np.ndarray:
             if np.isfinite(u) and np.isfinite(v):
                 cv2.circle(img, (int(round(u)), int(round(v))), 3, (0, 255, 0), -1)
     cv2.putText(img, f'frame {frame}', (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+    return img
+
+
+def draw_bev(ds: Dataset, frame: int, size: int = 900) -> np.ndarray:
+    """Bird's-eye view of a frame in base_link (x up, y left): the sweep's points coloured by
+    ring, the LiDAR's cone clusters (white rings) and the truth cones (filled, by class)."""
+    from fsai_tools.evals.common import odometry_interpolator
+    from fsai_tools.evals.lidar_detection import frame_clusters
+
+    img = np.full((size, size, 3), 24, np.uint8)
+    rig = ds.rig
+    cloud = ds.load_cloud(frame)
+    t_bl = rig.lidar.T_base_lidar if rig is not None and rig.lidar is not None else np.eye(4)
+    pts = np.zeros((0, 3))
+    if cloud is not None and len(cloud):
+        pts = transform_points(t_bl, np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1)
+                               .astype(float))
+    flat = np.hypot(pts[:, 0] - t_bl[0, 3], pts[:, 1] - t_bl[1, 3])
+    half = float(np.clip(np.percentile(flat, 98) * 1.05 if len(flat) else 20.0, 5.0, 40.0))
+    scale = size / (2 * half)
+    cx, cy = size / 2 + t_bl[1, 3] * scale, size / 2 + t_bl[0, 3] * scale   # LiDAR centred
+
+    def pix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.stack([cx - np.asarray(y) * scale, cy - np.asarray(x) * scale], axis=-1)
+
+    mid = size // 2
+    step = 5.0 if half > 12 else 2.0 if half > 5 else 1.0
+    for r in np.arange(step, half * 1.5, step):     # range rings around the LiDAR
+        cv2.circle(img, (mid, mid), int(r * scale), (60, 60, 60), 1, cv2.LINE_AA)
+        cv2.putText(img, f'{r:g} m', (mid + 3, mid - int(r * scale) - 3),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.35, (110, 110, 110), 1, cv2.LINE_AA)
+    if len(pts):
+        rings = cloud['ring'].astype(int)
+        n_rings = max(int(rings.max()) + 1, 2)
+        cols = cv2.applyColorMap((rings * (255 // (n_rings - 1))).clip(0, 255).astype(np.uint8)
+                                 .reshape(-1, 1), cv2.COLORMAP_TURBO).reshape(-1, 3)
+        uv = pix(pts[:, 0], pts[:, 1]).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < size) & (uv[:, 1] >= 0) & (uv[:, 1] < size)
+        img[uv[ok, 1], uv[ok, 0]] = cols[ok]
+    labels = ds.labels[(ds.labels['frame'] == frame) & ds.labels['pos_x'].notna()]
+    for r in labels.itertuples():
+        u, v = pix(r.pos_x, r.pos_y).astype(int)
+        cv2.circle(img, (int(u), int(v)), max(3, int(0.15 * scale)), BODY_BGR.get(r.cls,
+                   (255, 255, 255)), -1, cv2.LINE_AA)
+    n_cl = 0
+    if cloud is not None and len(cloud) >= 10 and rig is not None and rig.lidar is not None:
+        t_ns = int(ds.frames.loc[ds.frames['frame'] == frame, 't_ns'].iloc[0])
+        cl = frame_clusters(ds, frame, t_ns, odometry_interpolator(ds.odometry))
+        n_cl = len(cl)
+        for c in cl.itertuples():
+            u, v = pix(c.cx, c.cy).astype(int)
+            cv2.circle(img, (int(u), int(v)), max(5, int(0.3 * scale)), (255, 255, 255), 1,
+                       cv2.LINE_AA)
+    ou, ov = pix(t_bl[0, 3], t_bl[1, 3]).astype(int)
+    cv2.drawMarker(img, (int(ou), int(ov)), (255, 255, 255), cv2.MARKER_TRIANGLE_UP, 12, 2)
+    lidar = ds.meta.get('topics', {}).get('lidar', 'LiDAR')
+    text = [f'frame {frame}: sweep of {lidar}, {len(pts)} points coloured by ring',
+            f'{n_cl} LiDAR cone clusters (white rings), {len(labels)} truth cones (filled)',
+            f'base_link from above, x up, y left; {half:.0f} m to the edge']
+    for k, line in enumerate(text):
+        cv2.putText(img, line, (10, 22 + 20 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (230, 230, 230), 1, cv2.LINE_AA)
     return img
 
 

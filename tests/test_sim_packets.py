@@ -211,3 +211,36 @@ def test_lidar_only_eval_refusals(packet_run: tuple[Path, Path], tmp_path: Path,
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and 'no true cone positions' in err[0]
     assert not (tmp_path / 'a').exists() and not (tmp_path / 'b').exists()
+
+
+def test_show_draws_lidar_only_frames_from_above(packet_run: tuple[Path, Path],
+                                                 tmp_path: Path) -> None:
+    import cv2
+
+    from fsai_tools.cones import BODY_BGR
+    from fsai_tools.overlay import draw_bev
+
+    _, ds_path = packet_run
+    assert main(['show', str(ds_path), '--frames', '0,3', '--out', str(tmp_path / 'look')]) == 0
+    assert sorted(p.name for p in (tmp_path / 'look').iterdir()) == ['frame_000000.jpg',
+                                                                     'frame_000003.jpg']
+    ds = Dataset(ds_path)
+    img = draw_bev(ds, 0)
+    assert img.shape == (900, 900, 3)
+    lab = ds.labels[ds.labels['frame'] == 0]
+    # every truth cone is drawn in its class colour where it stands (x up, y left, LiDAR centred)
+    t_bl = ds.rig.lidar.T_base_lidar
+    cl = ds.load_cloud(0)
+    flat = np.hypot(cl['x'].astype(float), cl['y'])      # the rig's LiDAR is not rotated
+    half = float(np.clip(np.percentile(flat, 98) * 1.05, 5.0, 40.0))
+    scale = 900 / (2 * half)
+    seen = 0
+    for r in lab.itertuples():
+        u = int(450 - (r.pos_y - t_bl[1, 3]) * scale)
+        v = int(450 - (r.pos_x - t_bl[0, 3]) * scale)
+        if 0 <= u < 900 and 0 <= v < 900:
+            assert np.abs(img[v, u].astype(int) - BODY_BGR[r.cls]).max() < 40, r
+            seen += 1
+    assert seen >= 10
+    assert (img.reshape(-1, 3) != 24).any(axis=1).sum() > 5000       # points and text drawn
+    assert cv2.imread(str(tmp_path / 'look' / 'frame_000003.jpg')).shape == (900, 900, 3)
