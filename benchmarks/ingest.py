@@ -2,6 +2,10 @@
 
 Writes reports/ingest.json, reports/ingest.md and reports/ingest.png. Run:
     .venv/bin/python benchmarks/ingest.py [--frames 120]
+
+With --packets: LiDAR packets decoded per second (the real VLP16 and Pandar40P recordings of
+../shared/data/real-lidar, repeated), fsai's decoders against velodyne-decoder's bare call in
+the same run; writes reports/ingest_packets.json and reports/ingest_packets.md.
 """
 
 from __future__ import annotations
@@ -84,11 +88,148 @@ def fsai_ingest(path: Path, rig: Path, out: Path) -> float:
     return time.perf_counter() - start
 
 
+# ---------------------------------------------------------------------- LiDAR packets
+
+REAL_LIDAR = ROOT.parent / 'shared' / 'data' / 'real-lidar'
+
+
+def _scans(bag: Path) -> list:
+    from fsai_tools.datasets.bags import BagSource
+
+    with BagSource([bag]) as src:
+        return list(src.messages(list(src.topics)))
+
+
+def _packet_bag(path: Path, msgs: list, copies: int) -> int:
+    """The recording's scan messages repeated ``copies`` times (0.4 s apart); returns packets."""
+    ts = typestore()
+    n = 0
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(msgs[0].topic, msgs[0].msgtype, typestore=ts)
+        for k in range(copies):
+            for m in msgs:
+                w.write(conn, m.t_ns + k * 400_000_000, ts.serialize_cdr(m.msg, m.msgtype))
+                n += len(m.msg.packets)
+    return n
+
+
+def _median_s(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def packets_benchmark(repeat: int, copies: int) -> dict:
+    """Packets/s of velodyne-decoder's bare call, fsai's decoders, and whole ingests."""
+    import velodyne_decoder as vd
+
+    from fsai_tools.datasets.packets import PANDAR_SCAN, VELODYNE_SCAN, make_decoder, stamp_s
+    from fsai_tools.datasets.packets.velodyne import BUNDLED
+
+    vmsgs, pmsgs = _scans(REAL_LIDAR / 'nebula_vlp16'), _scans(REAL_LIDAR / 'nebula_pandar40p')
+    v_packets = sum(len(m.msg.packets) for m in vmsgs)
+    p_packets = sum(len(m.msg.packets) for m in pmsgs)
+    cfg = vd.Config(model=vd.Model.VLP16, calibration=vd.get_bundled_calibration(BUNDLED['VLP16']),
+                    min_range=0.3, max_range=200.0)
+    vectors = [vd.PacketVector([vd.VelodynePacket(stamp_s(p.stamp), p.data.tobytes())
+                                for p in m.msg.packets]) for m in vmsgs]
+    bare_dec = vd.ScanDecoder(cfg)
+
+    def bare() -> None:                     # the decode call alone, on ready packet vectors
+        for _ in range(copies):
+            for v in vectors:
+                bare_dec.decode(v)
+
+    def bare_build() -> None:               # what a script does from deserialized messages
+        for _ in range(copies):
+            for m in vmsgs:
+                bare_dec.decode(vd.PacketVector([vd.VelodynePacket(stamp_s(p.stamp),
+                                                                   p.data.tobytes())
+                                                 for p in m.msg.packets]))
+
+    def ours_v() -> None:
+        dec = make_decoder(VELODYNE_SCAN, '/velodyne_packets')
+        for _ in range(copies):
+            for m in vmsgs:
+                dec.feed(m.msg, m.t_ns)
+
+    def ours_p() -> None:
+        dec = make_decoder(PANDAR_SCAN, '/pandar_packets', REAL_LIDAR / 'Pandar40P.csv')
+        for _ in range(copies):
+            for m in pmsgs:
+                dec.feed(m.msg, m.t_ns)
+
+    res = {'copies': copies, 'repeat': repeat}
+    t = {'bare': _median_s(bare, repeat), 'bare_build': _median_s(bare_build, repeat),
+         'ours_v': _median_s(ours_v, repeat), 'ours_p': _median_s(ours_p, repeat)}
+    nv, np_ = v_packets * copies, p_packets * copies
+    res['velodyne'] = {
+        'packets': nv, 'bare_decode_packets_per_s': round(nv / t['bare']),
+        'bare_build_and_decode_packets_per_s': round(nv / t['bare_build']),
+        'fsai_decoder_packets_per_s': round(nv / t['ours_v']),
+        'ratio_to_bare_decode': round(t['bare'] / t['ours_v'], 3),
+        'ratio_to_bare_build_and_decode': round(t['bare_build'] / t['ours_v'], 3)}
+    res['pandar40p'] = {'packets': np_, 'fsai_decoder_packets_per_s': round(np_ / t['ours_p'])}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for name, msgs, cal in (('velodyne', vmsgs, None),
+                                ('pandar40p', pmsgs, REAL_LIDAR / 'Pandar40P.csv')):
+            bag = tmp / name
+            n = _packet_bag(bag, msgs, copies)
+            read = _median_s(lambda: plain_loop(bag), repeat)
+
+            def run(bag: Path = bag, cal: Path | None = cal) -> None:
+                ingest([bag], IngestOptions(out=tmp / 'ds', progress=False, force=True,
+                                            lidar_calibration=cal))
+
+            full = _median_s(run, repeat)
+            res[name].update({'ingest_packets_per_s': round(n / full),
+                              'read_deserialize_packets_per_s': round(n / read),
+                              'ingest_sweeps': len(msgs) * copies})
+    return res
+
+
+def packets_report(res: dict) -> None:
+    reports = ROOT / 'reports'
+    reports.mkdir(exist_ok=True)
+    (reports / 'ingest_packets.json').write_text(json.dumps(res, indent=2))
+    v, p = res['velodyne'], res['pandar40p']
+    lines = ['# LiDAR packets decoded per second', '',
+             f'The real recordings of `../shared/data/real-lidar` (VLP16 dual return, 151 packets '
+             f'a sweep; Pandar40P dual return, 360 packets a sweep) repeated {res["copies"]} '
+             f'times; median of {res["repeat"]} runs, all in the same process.', '',
+             '| what | VLP16 packets/s | Pandar40P packets/s |', '|---|---|---|',
+             f'| velodyne-decoder, bare `ScanDecoder.decode` on ready packet vectors | '
+             f'{v["bare_decode_packets_per_s"]:,} | – |',
+             f'| velodyne-decoder, packet vectors built from the messages + decode | '
+             f'{v["bare_build_and_decode_packets_per_s"]:,} | – |',
+             f'| fsai decoder (checks, decode, sweep layout) | {v["fsai_decoder_packets_per_s"]:,} '
+             f'| {p["fsai_decoder_packets_per_s"]:,} |',
+             f'| rosbags read + deserialize of a bag of them | '
+             f'{v["read_deserialize_packets_per_s"]:,} | {p["read_deserialize_packets_per_s"]:,} |',
+             f'| fsai ingest, whole (read, decode, write the dataset) | '
+             f'{v["ingest_packets_per_s"]:,} | {p["ingest_packets_per_s"]:,} |', '',
+             f'fsai\'s Velodyne decoder runs at {v["ratio_to_bare_decode"]}x the bare decode '
+             f'call and {v["ratio_to_bare_build_and_decode"]}x a script that builds the packet '
+             'vectors from the messages first. A sensor sends 754 (VLP16) and 3,600 '
+             '(Pandar40P, dual return) packets a second.']
+    (reports / 'ingest_packets.md').write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument('--frames', type=int, default=300)
     ap.add_argument('--repeat', type=int, default=3)
+    ap.add_argument('--packets', action='store_true', help='benchmark LiDAR packet decoding')
+    ap.add_argument('--copies', type=int, default=25, help='--packets: recording repeats')
     args = ap.parse_args()
+    if args.packets:
+        packets_report(packets_benchmark(max(args.repeat, 3), args.copies))
+        return
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

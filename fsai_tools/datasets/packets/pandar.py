@@ -123,6 +123,10 @@ def check_packet(data: np.ndarray) -> str | None:
     return None
 
 
+BLOCK_DTYPE = np.dtype([('flag', '<u2'), ('azimuth', '<u2'),
+                        ('units', [('distance', '<u2'), ('reflectivity', 'u1')], (LASERS,))])
+
+
 def decode_packets(packets: np.ndarray, stamps_s: np.ndarray, cal: PandarCalibration
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points of checked packets ((P, >=1262) uint8, host stamps in s).
@@ -131,42 +135,60 @@ def decode_packets(packets: np.ndarray, stamps_s: np.ndarray, cal: PandarCalibra
     times (s, float64) and the azimuth (0.01 deg) of the block each came from.
     """
     p = len(packets)
-    body = packets[:, :BODY_BYTES].reshape(p, BLOCKS, BLOCK_BYTES)
-    az = _u16(body, 2)                                           # (P, B)
-    units = body[:, :, 4:].reshape(p, BLOCKS, LASERS, 3)
-    dist = _u16(units, 0) * DISTANCE_UNIT_M                      # (P, B, L)
-    refl = units[..., 2]
+    blocks = np.ascontiguousarray(packets[:, :BODY_BYTES]).view(BLOCK_DTYPE)     # (P, B)
+    az = blocks['azimuth'].copy()           # contiguous copies: strided fields are slow
+    raw = blocks['units']['distance'].copy()                                     # (P, B, L)
+    refl = blocks['units']['reflectivity'].copy()
     mode = packets[:, BODY_BYTES + 14]
-    dual = (mode == DUAL)[:, None]
-    blk = np.arange(BLOCKS)[None, :]
-    # firing time of each block before the stamp (dual: the two blocks of a firing share it)
-    before_us = np.where(dual, BLOCK_US * (BLOCKS // 2 - 1 - blk // 2),
-                         BLOCK_US * (BLOCKS - 1 - blk)) + LAST_BLOCK_US     # (P, B)
-    t_abs = stamps_s[:, None, None] - (before_us[:, :, None] + FIRING_US[None, None, :]) * 1e-6
-    rtype = np.zeros((p, BLOCKS, LASERS), np.uint8)
+    keep = (raw >= round(MIN_RANGE_M / DISTANCE_UNIT_M)) & (raw <= MAX_RANGE_M / DISTANCE_UNIT_M)
+    rtype = np.zeros((p, BLOCKS), np.uint8)
     rtype[mode == STRONGEST] = 1
     rtype[mode == LAST] = 2
-    keep = (dist >= MIN_RANGE_M) & (dist <= MAX_RANGE_M)
+    rtype = np.broadcast_to(rtype[:, :, None], raw.shape).copy()
     d_idx = np.nonzero(mode == DUAL)[0]
     if len(d_idx):
         ev, od = refl[d_idx, 0::2], refl[d_idx, 1::2]
         both = ev >= od                     # the last return is also the strongest
         rtype[d_idx, 0::2] = np.where(both, 3, 2)
         rtype[d_idx, 1::2] = np.where(both, 4, 1)
-        same = units[d_idx, 0::2, :, :2] == units[d_idx, 1::2, :, :2]
-        keep[d_idx, 1::2] &= ~same.all(axis=-1)    # one return reported twice: keep one
-    el = np.radians(cal.elevation_deg)[None, None, :]
-    a = np.radians(az[:, :, None] / 100.0 + cal.azimuth_deg[None, None, :])
-    xy = dist * np.cos(el)
-    out = np.zeros(int(keep.sum()), SWEEP_DTYPE)
-    out['x'] = (xy * np.cos(a))[keep]
-    out['y'] = (-xy * np.sin(a))[keep]
-    out['z'] = (dist * np.sin(el))[keep]
-    out['intensity'] = refl[keep]
-    out['ring'] = np.broadcast_to(cal.ring[None, None, :], keep.shape)[keep]
-    out['return_type'] = rtype[keep]
-    block_az = np.broadcast_to(az[:, :, None], keep.shape)[keep]
-    return out, t_abs[keep], block_az
+        same = (raw[d_idx, 0::2] == raw[d_idx, 1::2]) & (ev == od)
+        keep[d_idx, 1::2] &= ~same          # one return reported twice: keep one
+    flat = np.flatnonzero(keep)             # 1-D gathers: far faster than 3-D fancy indexing
+    li, blk = flat % LASERS, flat // LASERS
+    pi, bi = blk // BLOCKS, blk % BLOCKS
+    dist = raw.ravel()[flat] * DISTANCE_UNIT_M
+    el = np.radians(cal.elevation_deg)
+    a = np.radians(az.ravel()[blk] / 100.0 + cal.azimuth_deg[li])
+    xy = dist * np.cos(el)[li]
+    out = np.zeros(len(pi), SWEEP_DTYPE)
+    out['x'] = xy * np.cos(a)
+    out['y'] = -xy * np.sin(a)
+    out['z'] = dist * np.sin(el)[li]
+    out['intensity'] = refl.ravel()[flat]
+    out['ring'] = cal.ring[li]
+    out['return_type'] = rtype.ravel()[flat]
+    # firing time before the stamp (dual: the two blocks of a firing share it)
+    dual = mode[pi] == DUAL
+    before_us = np.where(dual, BLOCK_US * (BLOCKS // 2 - 1 - bi // 2),
+                         BLOCK_US * (BLOCKS - 1 - bi)) + LAST_BLOCK_US + FIRING_US[li]
+    t_abs = stamps_s[pi] - before_us * 1e-6
+    return out, t_abs, az.ravel()[blk]
+
+
+def check_packets(data: np.ndarray) -> list[str | None]:
+    """Why each of a (P, 1262) stack of packets is unusable, or None (flags, return mode)."""
+    body = data[:, :BODY_BYTES].reshape(len(data), BLOCKS, BLOCK_BYTES)
+    bad_flag = (body[:, :, 0] != 0xFF) | (body[:, :, 1] != 0xEE)
+    mode = data[:, BODY_BYTES + 14]
+    bad_mode = (mode != STRONGEST) & (mode != LAST) & (mode != DUAL)
+    out: list[str | None] = [None] * len(data)
+    for i in np.nonzero(bad_flag.any(axis=1) | bad_mode)[0]:
+        if bad_flag[i].any():
+            out[i] = (f'block {int(np.argmax(bad_flag[i]))} lacks the 0xFFEE start flag '
+                      '(truncated or corrupt)')
+        else:
+            out[i] = f'unknown return mode 0x{int(mode[i]):02x}'
+    return out
 
 
 class PandarDecoder:
@@ -192,22 +214,33 @@ class PandarDecoder:
             raise PacketError(msg)
 
     def _packets(self, msg: object, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        good, stamps = [], []
         n = len(msg.packets)
+        where = f'at t={t_ns / 1e9:.3f} s: packet'
+        rows, stamps, index = [], [], []
         for i, pk in enumerate(msg.packets):
-            data = np.asarray(pk.data, dtype=np.uint8)
-            size = int(getattr(pk, 'size', len(data)))
-            data = data[:min(size, len(data))]
-            why = check_packet(data)
-            if why is not None:
-                self._bad(f'at t={t_ns / 1e9:.3f} s: packet {i} of {n}', why)
-                continue
-            good.append(data[:PACKET_BYTES])
-            stamps.append(stamp_ns(pk.stamp))
-        self.stats.packets += len(good)
-        if not good:
+            data = pk.data
+            size = min(int(getattr(pk, 'size', len(data))), len(data))
+            if size not in (PACKET_BYTES, PACKET_BYTES + SEQ_BYTES):
+                why = check_packet(np.asarray(data[:size], dtype=np.uint8))
+                if why is not None:
+                    self._bad(f'{where} {i} of {n}', why)
+                    continue
+            rows.append(data[:PACKET_BYTES])
+            stamps.append(pk.stamp)
+            index.append(i)
+        if not rows:
             return np.zeros((0, PACKET_BYTES), np.uint8), np.zeros(0, np.int64)
-        return np.stack(good), np.array(stamps, np.int64)
+        arr = np.stack(rows).astype(np.uint8, copy=False)
+        if arr[0, 0] == 0xEE and arr[0, 1] == 0xFF:
+            check_packet(arr[0])                       # another Hesai model: one clear line
+        whys = check_packets(arr)
+        ok = np.array([w is None for w in whys])
+        for i, why in zip(index, whys):
+            if why is not None:
+                self._bad(f'{where} {i} of {n}', why)
+        st = np.array([stamp_ns(s) for s, k in zip(stamps, ok) if k], np.int64)
+        self.stats.packets += int(ok.sum())
+        return arr[ok], st
 
     def feed(self, msg: object, t_ns: int) -> list[Sweep]:
         """Decode one scan message; returns the sweeps it completes."""

@@ -149,19 +149,33 @@ class VelodyneDecoder:
 
     # ------------------------------------------------------------------ decoding
     def _packets(self, msg: object, t_ns: int) -> list[tuple[float, bytes]]:
-        out = []
         n = len(msg.packets)
+        where = f'at t={t_ns / 1e9:.3f} s: packet'
+        rows, stamps, index = [], [], []
         for i, pk in enumerate(msg.packets):
-            data = np.asarray(pk.data, dtype=np.uint8)
-            why = self._check(data)
-            if why is None and self.cfg is None:
-                self._configure(data)
-            if why is not None:
-                self._bad(f'at t={t_ns / 1e9:.3f} s: packet {i} of {n}', why)
+            if len(pk.data) != PACKET_BYTES:
+                self._bad(f'{where} {i} of {n}', self._check(np.asarray(pk.data, np.uint8)))
                 continue
-            out.append((stamp_s(pk.stamp), data.tobytes()))
-        self.stats.packets += len(out)
-        return out
+            rows.append(pk.data)
+            stamps.append(pk.stamp)
+            index.append(i)
+        if not rows:
+            return []
+        arr = np.stack(rows).astype(np.uint8, copy=False)
+        body = arr[:, :BLOCKS * BLOCK_BYTES].reshape(len(arr), BLOCKS, BLOCK_BYTES)
+        flag = body[:, :, 1]
+        bad = (body[:, :, 0] != 0xFF) | ((flag != 0xEE) & (flag != 0xDD) & (flag != 0xCC)
+                                         & (flag != 0xBB))
+        bad_row = bad.any(axis=1)
+        if self.model is None or self.cfg is None:
+            bad_row |= ~np.isin(arr[:, 1204], list(RETURN_MODES)) if self.model is None else False
+        for k in np.nonzero(bad_row)[0]:
+            self._bad(f'{where} {index[k]} of {n}', self._check(arr[k]))
+        good = np.nonzero(~bad_row)[0]
+        if len(good) and self.cfg is None:
+            self._configure(arr[good[0]])
+        self.stats.packets += len(good)
+        return [(stamp_s(stamps[k]), arr[k].tobytes()) for k in good]
 
     def _points(self, arr: np.ndarray) -> np.ndarray:
         out = np.empty(len(arr), SWEEP_DTYPE)
