@@ -113,6 +113,10 @@ class DatasetWriter:
         """np.save an array in the background."""
         self._submit(np.save, self.tmp / rel, arr)
 
+    def save_cloud(self, rel: str, pts: np.ndarray) -> None:
+        """np.save a cloud in the stored layout (converted in the background too)."""
+        self._submit(_save_cloud, self.tmp / rel, pts)
+
     def flush(self) -> None:
         """Wait for every background write; re-raise the first failure."""
         while self._pending:
@@ -257,6 +261,10 @@ class Dataset:
         f = self.frames
         return {'frames': len(f), 'with_right': int((f['right'].fillna('') != '').sum()),
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
+
+
+def _save_cloud(path: Path, pts: np.ndarray) -> None:
+    np.save(path, as_sweep(pts))
 
 
 def _write_buffer(path: Path, data: object) -> None:

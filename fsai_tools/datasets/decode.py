@@ -139,6 +139,12 @@ def as_sweep(pts: np.ndarray, return_type: int = 0) -> np.ndarray:
     if pts.dtype == SWEEP_DTYPE:
         return pts
     out = np.empty(len(pts), SWEEP_DTYPE)
+    if pts.dtype in (CLOUD_DTYPE, _VLP16) and pts.flags.c_contiguous:
+        # the same packed 22 bytes: one row copy instead of six field copies
+        out.view(np.uint8).reshape(-1, SWEEP_DTYPE.itemsize)[:, :22] = \
+            pts.view(np.uint8).reshape(-1, 22)
+        out['return_type'] = return_type
+        return out
     for name in CLOUD_DTYPE.names:
         out[name] = pts[name]
     out['return_type'] = pts['return_type'] if 'return_type' in (pts.dtype.names or ()) \
