@@ -324,3 +324,30 @@ def test_velodyne_bad_packets_cli(tmp_path: Path, capsys: pytest.CaptureFixture)
                 '--lidar-calibration', str(REAL / 'VLP16.yaml')])
     assert res.returncode == 1 and 'not a Hesai angle-correction CSV' in res.stderr
     assert not (tmp_path / 'ds4').exists() and not (tmp_path / 'ds5').exists()
+
+
+@needs_real
+def test_vlp16_packets_in_a_ros1_bag(tmp_path: Path) -> None:
+    """The same scans in a ROS1 bag (definitions embedded, ROS1 header and time) decode alike."""
+    from rosbags.rosbag1 import Writer
+
+    ts1 = typestore(ros1=True)
+    T = ts1.types
+    msgs = _messages(VLP16_BAG)
+    with Writer(tmp_path / 'v.bag') as w:
+        conn = w.add_connection('/velodyne_packets', VELODYNE_SCAN, typestore=ts1)
+        for m in msgs:
+            def tm(st: object) -> object:
+                return T['builtin_interfaces/msg/Time'](sec=st.sec, nanosec=st.nanosec)
+            pk = [T['velodyne_msgs/msg/VelodynePacket'](stamp=tm(p.stamp), data=p.data)
+                  for p in m.msg.packets]
+            head = T['std_msgs/msg/Header'](seq=0, stamp=tm(m.msg.header.stamp),
+                                            frame_id='velodyne')
+            w.write(conn, m.t_ns, ts1.serialize_ros1(T[VELODYNE_SCAN](header=head, packets=pk),
+                                                     VELODYNE_SCAN))
+    ingest([tmp_path / 'v.bag'], IngestOptions(out=tmp_path / 'ds1', progress=False))
+    ingest([VLP16_BAG], IngestOptions(out=tmp_path / 'ds2', progress=False))
+    a, b = Dataset(tmp_path / 'ds1'), Dataset(tmp_path / 'ds2')
+    assert np.array_equal(a.frames['t_ns'], b.frames['t_ns'])
+    for f in range(4):
+        assert np.array_equal(a.load_cloud(f), b.load_cloud(f))
