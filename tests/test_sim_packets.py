@@ -15,10 +15,19 @@ from fsai_tools.datasets.bags import BagSource
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.packets import VELODYNE_SCAN, make_decoder
-from fsai_tools.datasets.packets.velodyne import (LASER_US, SEQUENCE_US, encode_vlp16_packets,
-                                                  laser_of_ring)
-from fsai_tools.datasets.sim.lidar import (AZIMUTHS, PACKET_START_CDEG, PACKET_STEP_CDEG, Lidar,
-                                           LidarConfig)
+from fsai_tools.datasets.packets.velodyne import (
+    LASER_US,
+    SEQUENCE_US,
+    encode_vlp16_packets,
+    laser_of_ring,
+)
+from fsai_tools.datasets.sim.lidar import (
+    AZIMUTHS,
+    PACKET_START_CDEG,
+    PACKET_STEP_CDEG,
+    Lidar,
+    LidarConfig,
+)
 from fsai_tools.datasets.sim.scene import SceneConfig, build_scene, ray_hits
 from fsai_tools.datasets.sim.simulate import SimOptions, _Msgs, simulate
 from fsai_tools.datasets.sim.track import load_track

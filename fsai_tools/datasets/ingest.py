@@ -18,9 +18,9 @@ from fsai_tools.datasets import decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
 from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels
-from fsai_tools.datasets.packets import PACKET_TYPES, make_decoder
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
+from fsai_tools.datasets.packets import PACKET_TYPES, make_decoder
 from fsai_tools.datasets.sync import FrameSync, PendingFrame
 from fsai_tools.datasets.topics import TopicPlan, plan_topics
 from fsai_tools.datasets.truth import TruthBuilder

@@ -15,6 +15,7 @@ measured from the LiDAR's origin in the ground plane (``range_origin: lidar``).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from pathlib import Path
@@ -268,7 +269,7 @@ def plot_detection(est: pd.DataFrame, lab: pd.DataFrame, false_per_frame: float,
     r = lab['true_range'].to_numpy()
     edges = np.arange(0, LidarConfig().max_range + 2.5, 2.5)
     centres, rate, n = [], [], []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         sel = (r >= lo) & (r < hi)
         if sel.sum():
             centres.append((lo + hi) / 2)

@@ -21,14 +21,19 @@ before the packet's stamp (the manual's firing-time table).
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
 import numpy as np
 
 from fsai_tools.datasets.decode import SWEEP_DTYPE
-from fsai_tools.datasets.packets import (FULL_TURN_DEG, PacketError, PacketStats, Sweep,
-                                         azimuth_span_deg, stamp_ns)
+from fsai_tools.datasets.packets import (
+    FULL_TURN_DEG,
+    PacketError,
+    PacketStats,
+    Sweep,
+    azimuth_span_deg,
+    stamp_ns,
+)
 
 LASERS = 40
 BLOCKS = 10
@@ -323,10 +328,3 @@ def encode_packet(azimuth_cdeg: np.ndarray, distance_m: np.ndarray, reflectivity
     if sequence is not None:
         buf[PACKET_BYTES:] = int(sequence).to_bytes(4, 'little')
     return bytes(buf)
-
-
-def angles_deg(cal: PandarCalibration, azimuth_cdeg: float, laser: int) -> tuple[float, float]:
-    """(elevation, REP-103 bearing atan2(y, x)) of a laser's ray at a block azimuth."""
-    bearing = -(azimuth_cdeg / 100.0 + cal.azimuth_deg[laser])
-    return float(cal.elevation_deg[laser]), math.degrees(math.atan2(
-        math.sin(math.radians(bearing)), math.cos(math.radians(bearing))))

@@ -18,8 +18,15 @@ import numpy as np
 import yaml
 
 from fsai_tools.datasets.decode import SWEEP_DTYPE
-from fsai_tools.datasets.packets import (FULL_TURN_DEG, PacketError, PacketStats, Sweep,
-                                         azimuth_span_deg, stamp_ns, stamp_s)
+from fsai_tools.datasets.packets import (
+    FULL_TURN_DEG,
+    PacketError,
+    PacketStats,
+    Sweep,
+    azimuth_span_deg,
+    stamp_ns,
+    stamp_s,
+)
 
 PACKET_BYTES = 1206
 BLOCKS, BLOCK_BYTES = 12, 100
@@ -223,7 +230,7 @@ class VelodyneDecoder:
         t = stamp.host + arr[:, 4].astype(np.float64)
         start = float(t.min()) if len(t) else stamp.host
         pts['time'] = t - start
-        return Sweep(int(round(start * 1e9)), pts, self._frame)
+        return Sweep(round(start * 1e9), pts, self._frame)
 
     def finish(self) -> list[Sweep]:
         """The last, partial sweep of a stream (nothing for whole-turn scan messages)."""
@@ -284,7 +291,7 @@ def encode_vlp16_packets(ranges_m: np.ndarray, intensity: np.ndarray, start_cdeg
             r = raw[j:j + 2].reshape(32)
             unit[:, 0], unit[:, 1], unit[:, 2] = r & 0xFF, r >> 8, refl[j:j + 2].reshape(32)
             buf[o + 4:o + BLOCK_BYTES] = unit.tobytes()
-        t_ns = t0_ns + int(round(p * per_packet * SEQUENCE_US * 1000))
+        t_ns = t0_ns + round(p * per_packet * SEQUENCE_US * 1000)
         usec = (t_ns // 1000) % 3_600_000_000
         buf[1200:1204] = int(usec).to_bytes(4, 'little')
         buf[1204] = 0x37
