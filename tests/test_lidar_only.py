@@ -88,3 +88,24 @@ def test_version_1_dataset_still_reads(lidar_ds: Path, tmp_path: Path) -> None:
     (old / 'dataset.json').write_text(json.dumps(meta))
     with pytest.raises(Exception, match='schema_version 3, this fsai reads 1, 2'):
         Dataset(old)
+
+
+def test_static_truth_for_a_lidar_only_rig(tmp_path: Path) -> None:
+    """--static cones (vehicle frame) become every frame's truth, all around the LiDAR, in range."""
+    import pandas as pd
+
+    from fsai_tools.datasets.truth import TruthBuilder
+    from fsai_tools.rig import Lidar, Rig, mount_pose
+
+    rig = Rig(name='lidar-only', lidar=Lidar(mount_pose(1.0, 0.0, 0.4), 'VLP16', 'velodyne'))
+    csv = tmp_path / 'static.csv'
+    csv.write_text('class,range_m,bearing_deg\nblue,5,0\nyellow,8,180\norange,12,-90\n'
+                   'blue,60,45\n')
+    builder = TruthBuilder(rig, 40.0)
+    static = builder.read_static(csv)
+    frames = pd.DataFrame({'frame': [0, 1], 't_ns': [0, 100_000_000]})
+    rows = builder.from_positions(frames, None, static, [], None)
+    assert len(rows) == 6                                  # 3 cones in range, twice; 60 m is not
+    behind = [r for r in rows if r['cls'] == 'yellow']
+    assert np.allclose([behind[0]['pos_x'], behind[0]['pos_y']], [-8, 0], atol=1e-9)
+    assert {r['source'] for r in rows} == {'static'}

@@ -194,9 +194,15 @@ def test_lidar_only_evaluation(packet_run: tuple[Path, Path], cli_run: Path) -> 
     # the radius-corrected axis is free of the mean's surface bias
     assert rows[1]['avg_error_pct'] < rows[0]['avg_error_pct'] / 3
     assert rows[1]['avg_error_pct'] < 0.5 and near['mean_range_error_m'] < 0.1
-    # with the default range noise the same pipeline on another track and seed
+    # with the default range noise the same pipeline on another track and seed, the truth
+    # from a surveyed map file (the simulator's map, written as EUFS CSV) and the true pose
     ingest([cli_run / 'bag'], IngestOptions(out=cli_run / 'lid', progress=False,
                                             frames_from='lidar'))
+    ingest([cli_run / 'bag'], IngestOptions(out=cli_run / 'lid_map', progress=False,
+                                            frames_from='lidar',
+                                            map_csv=cli_run / 'lid' / 'map.csv'))
+    a, b = Dataset(cli_run / 'lid').labels, Dataset(cli_run / 'lid_map').labels
+    assert len(a) > 50 and np.allclose(a[['pos_x', 'pos_y']], b[['pos_x', 'pos_y']])
     assert main(['eval-depth', str(cli_run / 'lid'), '--out', str(cli_run / 'lid_eval'),
                  '--tiers', 'lidar,lidar-centroid', '--quiet']) == 0
     noisy = json.loads((cli_run / 'lid_eval' / 'table1.json').read_text())
