@@ -113,10 +113,6 @@ class DatasetWriter:
         """np.save an array in the background."""
         self._submit(np.save, self.tmp / rel, arr)
 
-    def save_cloud(self, rel: str, pts: np.ndarray) -> None:
-        """np.save a cloud in the stored layout (converted in the background too)."""
-        self._submit(_save_cloud, self.tmp / rel, pts)
-
     def flush(self) -> None:
         """Wait for every background write; re-raise the first failure."""
         while self._pending:
@@ -248,7 +244,8 @@ class Dataset:
     def load_cloud(self, frame: int) -> np.ndarray | None:
         """A frame's point cloud (x, y, z, intensity, ring, time, return_type) or None.
 
-        Version-1 clouds (without return_type) read with return_type 0.
+        Clouds stored without return_type (from PointCloud2 topics, or version-1 datasets)
+        read with return_type 0.
         """
         row = self.frames.loc[self.frames['frame'] == frame]
         rel = row.iloc[0]['cloud'] if not row.empty else ''
@@ -261,10 +258,6 @@ class Dataset:
         f = self.frames
         return {'frames': len(f), 'with_right': int((f['right'].fillna('') != '').sum()),
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
-
-
-def _save_cloud(path: Path, pts: np.ndarray) -> None:
-    np.save(path, as_sweep(pts))
 
 
 def _write_buffer(path: Path, data: object) -> None:

@@ -266,7 +266,7 @@ class _BagIngest:
         """A frame of a LiDAR-only dataset: the sweep, stamped at its start."""
         idx = len(self.frames)
         rel = f'clouds/{idx:06d}.npy'
-        self.writer.save_cloud(rel, pts)
+        self.writer.save_array(rel, pts)
         self.frames.append({'frame': idx, 't_ns': int(t_ns), 'left': '', 'left_encoding': '',
                             'right': '', 'right_encoding': '', 'cloud': rel,
                             'dt_right_ms': np.nan, 'dt_cloud_ms': 0.0})
@@ -302,7 +302,7 @@ class _BagIngest:
             self.c['frames_with_right'] += 1
         if has_cloud:
             rel = f'clouds/{idx:06d}.npy'
-            writer.save_cloud(rel, f.best['cloud'][2])
+            writer.save_array(rel, f.best['cloud'][2])   # as received; read with return_type
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
