@@ -25,7 +25,7 @@ from fsai_tools.datasets.decode import as_sweep, to_bgr
 from fsai_tools.errors import FsaiError
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
-SCHEMA_VERSION = 2        # 2: clouds carry return_type; LiDAR-only datasets (frames_from)
+SCHEMA_VERSION = 2        # 2: decoded sweeps carry return_type; frames_from (LiDAR-only)
 READABLE_VERSIONS = (1, 2)
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
 LABEL_COLUMNS = {

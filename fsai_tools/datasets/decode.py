@@ -12,8 +12,8 @@ from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
 # The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
 CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
                         ('ring', '<u2'), ('time', '<f4')])
-# The stored cloud layout since dataset schema 2: the above plus which return of its firing
-# each point is (see RETURN_TYPES); clouds from PointCloud2 topics carry 0.
+# Sweeps decoded from packets (dataset schema 2), and every cloud Dataset.load_cloud returns:
+# the above plus which return of its firing each point is (RETURN_TYPES; 0 when unknown).
 SWEEP_DTYPE = np.dtype(CLOUD_DTYPE.descr + [('return_type', 'u1')])
 RETURN_TYPES = {0: 'single or unknown', 1: 'strongest', 2: 'last', 3: 'strongest and last',
                 4: 'second strongest'}

@@ -302,7 +302,7 @@ class _BagIngest:
             self.c['frames_with_right'] += 1
         if has_cloud:
             rel = f'clouds/{idx:06d}.npy'
-            writer.save_array(rel, f.best['cloud'][2])   # as received; read with return_type
+            writer.save_array(rel, f.best['cloud'][2])
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
