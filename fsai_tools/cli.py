@@ -42,20 +42,24 @@ def cli() -> None:
 @click.option('--static', 'static_csv', type=click.Path(path_type=Path), help='Static-test CSV of measured cones: class and x,y or range_m,bearing_deg (vehicle frame).')
 @click.option('--left', help='Left image topic (default: found by type and name).')
 @click.option('--right', help='Right image topic.')
-@click.option('--lidar', help='PointCloud2 topic.')
+@click.option('--lidar', help='LiDAR topic: PointCloud2, or raw packets (velodyne_msgs/VelodyneScan, pandar_msgs/PandarScan) decoded at ingest.')
 @click.option('--odom', help='Odometry topic (nav_msgs/Odometry).')
 @click.option('--truth-pose', help='Ground-truth pose topic (Odometry or EUFS CarState).')
 @click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
 @click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
 @click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
 @click.option('--follow-symlinks', is_flag=True, help='Image sets: let symlinks inside the set point outside it (paths written in label files must stay inside either way).')
+@click.option('--frames-from', type=click.Choice(['left', 'lidar']), help='A frame per left image, or per LiDAR sweep (a LiDAR-only dataset; the default when the bag has no camera).')
+@click.option('--lidar-calibration', type=click.Path(path_type=Path), help="LiDAR packets: the sensor's calibration (Hesai angle-correction CSV, required for Pandar40P; velodyne_pointcloud YAML, default: the model's bundled one).")
+@click.option('--lidar-model', help='Velodyne packets without a product id: VLP16, PuckHiRes, VLP32A/B/C, HDL32E, HDL64E_S1/S2/S3, VLS128.')
 @click.option('--force', is_flag=True, help='Replace an existing dataset.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
            labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
-           require: str, skip_bad: bool, follow_symlinks: bool, force: bool,
+           require: str, skip_bad: bool, follow_symlinks: bool, frames_from: str | None,
+           lidar_calibration: Path | None, lidar_model: str | None, force: bool,
            json_path: Path | None, quiet: bool) -> None:
     """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
 
@@ -64,6 +68,7 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
       fsai ingest run1.mcap --out data/run1
       fsai ingest day2/ --out data/day2 --map survey.csv --require right,lidar
       fsai ingest fsoco_subset/ --out data/fsoco
+      fsai ingest pandar_bag/ --out data/lidar --lidar-calibration Pandar40P.csv
     """
     from fsai_tools.datasets.ingest import IngestOptions
     from fsai_tools.datasets.ingest import ingest as run_ingest
@@ -76,7 +81,9 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
                          overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
                                     'truth_pose': truth_pose},
                          tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
-                         progress=not quiet, follow_symlinks=follow_symlinks)
+                         progress=not quiet, follow_symlinks=follow_symlinks,
+                         frames_from=frames_from, lidar_calibration=lidar_calibration,
+                         lidar_model=lidar_model)
     report = run_ingest(list(sources), opts)
     click.echo('\n'.join(report.lines()))
     _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),
@@ -144,12 +151,13 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             force: bool, quiet: bool) -> None:
+             lidar_packets: bool, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -173,11 +181,13 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
+                      lidar_packets=lidar_packets,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share))
     summary = run_sim(opts)
     click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
-               f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '
+               f'{summary["frames"]} stereo frames, {summary["clouds"]} '
+               f'{"LiDAR packet sweeps" if lidar_packets else "clouds"}, '
                f'{summary["labels"]} cone labels ({summary["cones"]} cones, '
                f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
 

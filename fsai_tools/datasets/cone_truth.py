@@ -22,6 +22,8 @@ def usable_labels(ds: Dataset) -> pd.DataFrame:
     """Labels with a box and a true position, with ``true_range``, ``true_z`` (optical
     depth), ``bad`` and the frame's ``t_ns`` added."""
     rig = ds.rig
+    if ds.lidar_only:
+        ds.require_camera('fit-curve (and every camera tier)')
     if rig is None or rig.left is None:
         msg = f'{ds.root}: the dataset has no left camera calibration (rig.yaml)'
         raise DatasetError(msg)

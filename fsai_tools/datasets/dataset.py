@@ -20,13 +20,14 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools import __version__
-from fsai_tools.datasets.decode import (CLOUD_DTYPE, ImageSizeError, check_size, decode_bounded,
+from fsai_tools.datasets.decode import (ImageSizeError, as_sweep, check_size, decode_bounded,
                                         npy_shape, to_bgr)
 from fsai_tools.datasets.paths import contained
 from fsai_tools.errors import FsaiError
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2        # 2: decoded sweeps carry return_type; frames_from (LiDAR-only)
+READABLE_VERSIONS = (1, 2)
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
 LABEL_COLUMNS = {
     'frame': 'int64', 'label': 'int64', 'cls': 'object', 'x1': 'float64', 'y1': 'float64',
@@ -161,8 +162,9 @@ class Dataset:
             msg = f'{meta_path}: not valid JSON ({err})'
             raise DatasetError(msg) from None
         version = self.meta.get('schema_version')
-        if version != SCHEMA_VERSION:
-            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads {SCHEMA_VERSION}; '
+        if version not in READABLE_VERSIONS:
+            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads '
+                   f'{", ".join(map(str, READABLE_VERSIONS))}; '
                    're-run fsai ingest with this version')
             raise DatasetError(msg)
         for name in ('frames.parquet', 'labels.parquet', 'odometry.parquet'):
@@ -219,6 +221,19 @@ class Dataset:
         """(width, height) every image of a side must have: the rig's camera, if any."""
         cam = getattr(self.rig, side, None) if self.rig is not None else None
         return None if cam is None else (int(cam.width), int(cam.height))
+    @property
+    def lidar_only(self) -> bool:
+        """Whether frames are LiDAR sweeps with no camera (``ingest --frames-from lidar``)."""
+        return self.meta.get('frames_from') == 'lidar'
+
+    def require_camera(self, what: str, side: str = 'left') -> None:
+        """Refuse, in one line naming the missing camera, a step that needs images."""
+        if self.lidar_only or (self.frames[side].fillna('') == '').all():
+            lidar = self.meta.get('topics', {}).get('lidar', 'a LiDAR')
+            msg = (f'{self.root}: {what} needs the {side} camera, and this dataset is LiDAR-only '
+                   f'(a frame per sweep of {lidar}, no {side} camera image); ingest a recording '
+                   'with a camera')
+            raise DatasetError(msg)
 
     def image_path(self, frame: int, side: str = 'left') -> Path | None:
         """Path of a frame's image, or None when it has none."""
@@ -234,15 +249,19 @@ class Dataset:
             msg = f'{self.root}: no frame {frame}'
             raise DatasetError(msg)
         rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
+        if self.lidar_only:
+            self.require_camera('a command that reads images', side)
         if not isinstance(rel, str) or not rel:
             return None
         return read_image(self.file(rel), enc, self.expected_size(side))
 
     def load_cloud(self, frame: int, nearest: bool = False) -> np.ndarray | None:
-        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None.
+        """A frame's point cloud (x, y, z, intensity, ring, time, return_type) or None.
 
         ``nearest`` gives the nearest sweep even beyond ingest's tolerance (column
-        ``nearest_cloud``, offset ``dt_nearest_cloud_ms``; older datasets lack them).
+        ``nearest_cloud``, offset ``dt_nearest_cloud_ms``; older datasets lack them). Clouds
+        stored without return_type (from PointCloud2 topics, or version-1 datasets) read with
+        return_type 0.
         """
         row = self.frames.loc[self.frames['frame'] == frame]
         col = 'nearest_cloud' if nearest and 'nearest_cloud' in self.frames else 'cloud'
@@ -254,8 +273,7 @@ class Dataset:
             npy_shape(path)
         except ImageSizeError as err:
             raise DatasetError(f'{err}; the dataset is damaged, ingest it again') from None
-        arr = np.load(path)
-        return arr.astype(CLOUD_DTYPE, copy=False)
+        return as_sweep(np.load(path))
 
     def summary(self) -> dict[str, Any]:
         """Counts for a human summary."""

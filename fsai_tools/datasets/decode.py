@@ -20,6 +20,11 @@ from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
 # The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
 CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
                         ('ring', '<u2'), ('time', '<f4')])
+# Sweeps decoded from packets (dataset schema 2), and every cloud Dataset.load_cloud returns:
+# the above plus which return of its firing each point is (RETURN_TYPES; 0 when unknown).
+SWEEP_DTYPE = np.dtype(CLOUD_DTYPE.descr + [('return_type', 'u1')])
+RETURN_TYPES = {0: 'single or unknown', 1: 'strongest', 2: 'last', 3: 'strongest and last',
+                4: 'second strongest'}
 
 _VLP16 = np.dtype({'names': ['x', 'y', 'z', 'intensity', 'ring', 'time'],
                    'formats': ['<f4'] * 4 + ['<u2', '<f4'], 'offsets': [0, 4, 8, 12, 16, 18],
@@ -135,6 +140,24 @@ def cloud_array(msg: object) -> tuple[np.ndarray, int]:
             break
     finite = np.isfinite(out['x']) & np.isfinite(out['y']) & np.isfinite(out['z'])
     return out[finite], int((~finite).sum())
+
+
+def as_sweep(pts: np.ndarray, return_type: int = 0) -> np.ndarray:
+    """A cloud in :data:`CLOUD_DTYPE` (or already :data:`SWEEP_DTYPE`) as :data:`SWEEP_DTYPE`."""
+    if pts.dtype == SWEEP_DTYPE:
+        return pts
+    out = np.empty(len(pts), SWEEP_DTYPE)
+    if pts.dtype in (CLOUD_DTYPE, _VLP16) and pts.flags.c_contiguous:
+        # the same packed 22 bytes: one row copy instead of six field copies
+        out.view(np.uint8).reshape(-1, SWEEP_DTYPE.itemsize)[:, :22] = \
+            pts.view(np.uint8).reshape(-1, 22)
+        out['return_type'] = return_type
+        return out
+    for name in CLOUD_DTYPE.names:
+        out[name] = pts[name]
+    out['return_type'] = pts['return_type'] if 'return_type' in (pts.dtype.names or ()) \
+        else return_type
+    return out
 
 
 def odometry_row(msg: object) -> dict[str, float]:

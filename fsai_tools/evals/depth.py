@@ -187,6 +187,9 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     for name in opts.tiers:
         spec(name)                # an unknown tier is refused before any work
     ds = Dataset(opts.dataset)
+    if ds.lidar_only:  # no camera: the LiDAR's own detections, ranged from the LiDAR
+        from fsai_tools.evals.lidar_detection import run_lidar_eval
+        return run_lidar_eval(opts, ds)
     lab_all = usable_labels(ds)
     require_rectified(ds.rig, str(ds.root / 'rig.yaml'))
     if lab_all.empty:
@@ -443,7 +446,8 @@ def _score(est: pd.DataFrame, lab: pd.DataFrame, boxes: pd.DataFrame, ds: Datase
             'box_noise_px': opts.box_noise_px if opts.boxes == 'gt' else None,
             'keypoint_noise_px': opts.keypoint_noise_px if opts.boxes == 'gt' else None,
             'curve': curve_note, 'n_frames': n_frames, 'n_cones': len(lab),
-            'detections': det_counts, 'rows': rows, 'checks': checks}
+            'detections': det_counts, 'rows': rows, 'checks': checks,
+            'range_origin': 'left camera'}
 
 
 def fusion_checks(rows: list[DepthRow], margin_pct: float = 2.0) -> list[dict[str, Any]]:
