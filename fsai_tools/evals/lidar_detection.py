@@ -62,7 +62,8 @@ def frame_clusters(ds: Dataset, frame: int, t_ns: int, pose_at: Any,
     def motion(idx: np.ndarray) -> np.ndarray:
         return deskew(cloud[idx], t_bl, t_ns, t_ns, pose_at, base=raw[idx])
 
-    pts, lab = segment(raw, cfg, motion if cfg.deskew and pose_at is not None else None)
+    seg = segment(raw, cfg, motion if cfg.deskew and pose_at is not None else None)
+    pts, lab = seg.points, seg.labels
     rows = []
     for k in np.unique(lab):
         p = pts[lab == k]
