@@ -137,12 +137,13 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             force: bool, quiet: bool) -> None:
+             start_time: str | None, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -161,11 +162,16 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
             raise UsageError(f'{name} {share}: must lie between 0 and 1')
     if duration is not None and duration <= 0.5:
         raise UsageError(f'--duration {duration}: record at least one second')
+    from fsai_tools.datasets.dataset import parse_utc_iso
+    try:
+        start_ns = parse_utc_iso(start_time) if start_time is not None else None
+    except ValueError:
+        raise UsageError(f'--start-time {start_time!r}: not an ISO 8601 time; e.g. 2026-05-14T09:30:00Z') from None
     opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps,
                       rig=load_rig(rig_path) if rig_path else default_rig(),
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
-                      motion_blur=motion_blur, force=force, progress=not quiet,
+                      motion_blur=motion_blur, force=force, progress=not quiet, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share))
     summary = run_sim(opts)

@@ -145,6 +145,24 @@ class DatasetWriter:
         return self.out
 
 
+def utc_iso(t_ns: int) -> str:
+    """A ROS time stamp (ns since the epoch) as ISO 8601 UTC, e.g. 2026-05-14T09:30:00.000Z."""
+    from datetime import datetime, timezone
+
+    dt = datetime.fromtimestamp(int(t_ns) // 1_000_000 / 1000, tz=timezone.utc)
+    return dt.strftime('%Y-%m-%dT%H:%M:%S.') + f'{dt.microsecond // 1000:03d}Z'
+
+
+def parse_utc_iso(text: str) -> int:
+    """ISO 8601 (a naive time is UTC) to ns since the epoch; ValueError if it is not one."""
+    from datetime import datetime, timezone
+
+    dt = datetime.fromisoformat(text.strip().replace('Z', '+00:00'))
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return int(round(dt.timestamp() * 1e6)) * 1000
+
+
 class Dataset:
     """A dataset opened for reading."""
 

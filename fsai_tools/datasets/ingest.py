@@ -17,7 +17,7 @@ from fsai_tools import cones as cone_defs
 from fsai_tools.datasets import decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
-from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels
+from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels, utc_iso
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
 from fsai_tools.datasets.sync import FrameSync, PendingFrame
@@ -312,6 +312,7 @@ class _BagIngest:
             with self.source:
                 n = 0
                 for m in self.source.messages(self.plan.topics()):
+                    start_ns = m.t_ns if n == 0 else start_ns  # the recording's first message
                     self._on_message(m, sync)
                     if sync.pending and sync.pending[0].t_ns < m.t_ns - sync.tol_ns - sync.slack_ns:
                         for f in sync.release(m.t_ns):
@@ -342,7 +343,7 @@ class _BagIngest:
             meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
                     'topics': self.report.topics, 'counts': dict(self.c),
                     'notes': self.report.notes, 'tolerance_ms': opts.tolerance_ms,
-                    'truth': self.truth_sources}
+                    'truth': self.truth_sources, 'start_time': utc_iso(start_ns)}
             writer.commit(meta, frames, labels, odom, rig)
         return self.report
 

@@ -63,6 +63,7 @@ class SimOptions:
     progress: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
+    start_ns: int | None = None      # the recording's start (ns since the epoch; default 2023-11-14)
 
 
 class _Msgs:
@@ -180,7 +181,8 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         raise SimError(msg)
     track = load_track(opts.track)
     cones = build_scene(track, opts.seed, opts.scene)
-    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive)
+    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive,
+                             **({} if opts.start_ns is None else {'t0_ns': opts.start_ns}))
     if len(traj.t_ns) < 2:
         msg = f'track {opts.track}: the car did not move; check the track file'
         raise SimError(msg)
