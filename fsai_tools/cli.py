@@ -644,6 +644,36 @@ def compare(run_a: Path, run_b: Path, json_path: Path | None) -> None:
     _write_json(json_path, res)
 
 
+@cli.command('run-many')
+@click.argument('spec', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Season folder: DIR/<input>/<step>[/<grid point>] run folders, season.md, season.json, season.png.')
+@click.option('--executor', type=click.Choice(['local', 'ray']), default='local', show_default=True, help='local: a process pool on this machine; ray: tasks on a Ray cluster (pip install \'fsai-tools[ray]\').')
+@click.option('--address', help='Ray cluster address (host:6379 from `ray start --head`; default: start a local Ray).')
+@click.option('--max-parallel', type=click.IntRange(min=1), help='Jobs at once (default: the cores, or the cluster\'s CPUs).')
+@click.option('--force', is_flag=True, help='Replace outputs that exist with other options or inputs (up-to-date ones are always skipped).')
+def run_many_cmd(spec: Path, out: Path, executor: str, address: str | None,
+                 max_parallel: int | None, force: bool) -> None:
+    """Run steps over many recordings and option grids; write a season report.
+
+    SPEC (YAML) lists inputs (globs of bags or datasets) and steps (ingest, detect,
+    eval-detect, eval-depth, eval-slam, eval-keypoints, fit-curve, calib-check, train yolo)
+    with their options under the CLI's names and optional grids (one job per combination).
+    A job whose output exists with the same key (input identity + options) is skipped; a
+    failed job is reported and the others go on. See the README for the SPEC format.
+
+    \b
+    Examples:
+      fsai run-many season.yaml --out season/
+      fsai run-many season.yaml --out /mnt/season/out --executor ray --address head:6379
+    """
+    from fsai_tools.runmany.run import run_many
+
+    report = run_many(spec, out, executor, address, max_parallel, force, entry='fsai_tools.cli')
+    click.echo('\n'.join(report.lines()))
+    if report.failed:
+        raise SystemExit(1)
+
+
 @cli.command()
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
