@@ -242,11 +242,14 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--keypoint-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth keypoints.')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--max-frames', type=int, help='Evaluate only the first N labelled frames.')
+@click.option('--executor', type=click.Choice(['local', 'ray']), default='local', show_default=True, help='Where frames run: local worker processes, or Ray tasks (one very large dataset on a cluster; pip install \'fsai-tools[ray]\').')
+@click.option('--address', help='Ray cluster address for --executor ray (default: start a local Ray).')
 @click.option('--force', is_flag=True, help='Replace an existing run folder.')
 @click.option('--quiet', is_flag=True)
 def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, boxes: str,
                keypoints: str, min_score: float, box_noise_px: float, keypoint_noise_px: float,
-               seed: int, max_frames: int | None, force: bool, quiet: bool) -> None:
+               seed: int, max_frames: int | None, executor: str, address: str | None, force: bool,
+               quiet: bool) -> None:
     """Run every depth tier on every labelled cone and write Table 1.
 
     \b
@@ -274,7 +277,7 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
                                       boxes=boxes, keypoints=keypoints, box_noise_px=box_noise_px,
                                       keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
                                       progress=not quiet, max_frames=max_frames,
-                                      min_score=min_score))
+                                      min_score=min_score, executor=executor, address=address))
     click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
     if res['detections']:
         d = res['detections']

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -157,6 +155,8 @@ class DepthOptions:
     max_frames: int | None = None
     workers: int | None = None        # processes (default: the cores, at most 4)
     min_score: float = 0.25           # detections scored lower are dropped
+    executor: str = 'local'           # frames on a local process pool, or 'ray' (runmany.executors)
+    address: str | None = None        # the Ray cluster for executor 'ray'
 
 
 def _gt_boxes(lab: pd.DataFrame, opts: DepthOptions) -> pd.DataFrame:
@@ -236,15 +236,14 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     workers = opts.workers or min(os.cpu_count() or 1, 4)
     bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not opts.progress,
                leave=False)
-    if workers > 1 and len(chunks) > 1:
-        ctx = mp.get_context('spawn')
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(job,)) as pool:
-            for r, tm, n in pool.map(_run_chunk, tasks):
-                rows += r
-                for k, v in tm.items():
-                    timing[k] += v
-                bar.update(n)
+    if opts.executor == 'ray' or (workers > 1 and len(chunks) > 1):
+        from fsai_tools.runmany.executors import frame_map
+        for r, tm, n in frame_map(_run_chunk, tasks, _init_worker, job, workers, opts.executor,
+                                  opts.address):
+            rows += r
+            for k, v in tm.items():
+                timing[k] += v
+            bar.update(n)
     else:
         _init_worker(job)
         for task in tasks:

@@ -51,6 +51,16 @@ def _swap_in(built: Path, out: Path) -> None:
         built.rename(out)
 
 
+def _ray_node() -> str | None:
+    """The Ray node this worker runs on (None outside Ray)."""
+    import sys
+
+    ray = sys.modules.get('ray')
+    if ray is None or not ray.is_initialized():
+        return None
+    return ray.get_runtime_context().get_node_id()
+
+
 def execute(job: dict[str, Any], out_dir: str, entry: str = 'fsai_tools.cli') -> dict[str, Any]:
     """Run one job (a dict from Job.to_json); returns its status, exit code and error line."""
     t0 = time.perf_counter()
@@ -103,4 +113,4 @@ def execute(job: dict[str, Any], out_dir: str, entry: str = 'fsai_tools.cli') ->
     log.write_text(f'$ fsai {" ".join(argv)}\n{buf_out.getvalue()}{buf_err.getvalue()}')
     return {'id': job['id'], 'status': ('ok' if code == 0 else 'result') if ok else 'failed',
             'exit_code': code, 'error': error, 'seconds': round(time.perf_counter() - t0, 3),
-            'pid': os.getpid(), 'host': socket.gethostname()}
+            'pid': os.getpid(), 'host': socket.gethostname(), 'node': _ray_node()}

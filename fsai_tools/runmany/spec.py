@@ -214,8 +214,19 @@ def _parse_steps(path: Path, raw: Any, group: click.Group) -> list[StepConfig]:
     return steps
 
 
-def _input_name(p: Path) -> str:
-    return p.stem if p.is_file() else p.name
+def _input_names(paths: list[Path]) -> list[str]:
+    """Each input's output name: its name (a file's stem), with as many parent folders as
+    make it distinct (day1/run1.mcap and day2/run1.mcap: day1-run1, day2-run1)."""
+    parts = [[*p.parent.parts[1:], p.stem if p.is_file() else p.name] for p in paths]
+    depth = [1] * len(paths)
+    while True:
+        names = ['-'.join(pp[-d:]) for pp, d in zip(parts, depth)]
+        dup = {n for n in names if names.count(n) > 1}
+        grow = [i for i, n in enumerate(names) if n in dup and depth[i] < len(parts[i])]
+        if not grow:
+            return names
+        for i in grow:
+            depth[i] += 1
 
 
 def _parse_inputs(path: Path, raw: Any) -> list[InputItem]:
@@ -223,25 +234,20 @@ def _parse_inputs(path: Path, raw: Any) -> list[InputItem]:
         raw = [raw]
     if not isinstance(raw, list) or not raw or not all(isinstance(g, str) for g in raw):
         raise _fail(path, 'inputs', 'give a list of globs of bags or datasets')
-    items: list[InputItem] = []
-    seen: dict[str, Path] = {}
+    found: list[Path] = []
     for i, pattern in enumerate(raw):
         full = pattern if Path(pattern).is_absolute() else str(path.parent / pattern)
-        matches = sorted(Path(m) for m in glob.glob(full, recursive=True))
+        matches = sorted(Path(m).resolve() for m in glob.glob(full, recursive=True))
         if not matches:
             raise _fail(path, f'inputs[{i}]', f'{pattern!r} matches nothing (globs are relative '
                         f'to {path.parent})')
-        for m in matches:
-            m = m.resolve()
-            if any(it.path == m for it in items):
-                continue
-            name = _input_name(m)
-            if name in seen:
-                raise _fail(path, f'inputs[{i}]', f'{m} and {seen[name]} are both named {name!r}; '
-                            'outputs are named after inputs: rename one')
-            seen[name] = m
-            items.append(InputItem(name, m, (m / 'dataset.json').is_file()))
-    return items
+        found += [m for m in matches if m not in found]
+    names = _input_names(found)
+    for n in names:
+        if names.count(n) > 1:
+            raise _fail(path, 'inputs', f'two inputs are named {n!r}; outputs are named after '
+                        'inputs: rename one')
+    return [InputItem(n, m, (m / 'dataset.json').is_file()) for n, m in zip(names, found)]
 
 
 def _validate_args(path: Path, group: click.Group, spec: Spec) -> None:
