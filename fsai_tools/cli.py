@@ -13,7 +13,9 @@ from pathlib import Path
 import click
 
 from fsai_tools import __version__
-from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.errors import FsaiError, Terminated, UsageError
+
+INTERNAL_ERROR_EXIT = 70  # an unexpected exception: a bug, never a user error
 
 
 def _write_json(path: Path | None, data: object) -> None:
@@ -650,8 +652,25 @@ def demo(out: Path, work: Path, seed: int) -> None:
         click.echo(line)
 
 
+def _raise_terminated(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the CLI, turning toolkit errors into one-line messages."""
+    """Entry point: run the CLI, turning toolkit errors into one-line messages.
+
+    SIGTERM and SIGHUP raise :class:`~fsai_tools.errors.Terminated` (a KeyboardInterrupt),
+    so temporary outputs are removed as on Ctrl-C. Any other exception is a bug: it is
+    reported in one line (exit 70) unless ``FSAI_DEBUG=1`` asks for the traceback.
+    """
+    import os
+    import signal
+    import threading
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, _raise_terminated)
     try:
         cli.main(args=argv, prog_name='fsai', standalone_mode=False)
     except FsaiError as err:
@@ -665,12 +684,25 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as err:
         return int(err.code or 0)
+    except Terminated as err:
+        click.echo(f'terminated by {signal.Signals(err.signum).name}', err=True)
+        return 128 + err.signum
     except KeyboardInterrupt:
         click.echo('interrupted', err=True)
         return 130
     except OSError as err:
         click.echo(f'error: {err}', err=True)
         return 1
+    except Exception as err:  # the one top-level handler: a bug, told in one line
+        if os.environ.get('FSAI_DEBUG', '') not in ('', '0'):
+            raise
+        text = ' '.join(str(err).split())[:300]
+        click.echo(f'internal error ({type(err).__name__}: {text}); this is a bug in fsai: '
+                   'run with FSAI_DEBUG=1 for the traceback', err=True)
+        return INTERNAL_ERROR_EXIT
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 
