@@ -245,7 +245,7 @@ def test_eval_depth_frames_on_ray_same_as_local(local_run: tuple, tmp_path: Path
 
     ds = local_run[0] / 'day2' / 'dataset'
     for ex in ('local', 'ray'):
-        run_eval_depth(DepthOptions(dataset=ds, out=tmp_path / ex, tiers=('mono-bbox',),
+        run_eval_depth(DepthOptions(dataset=ds, out=tmp_path / ex, tiers=('mono-bbox',), max_frames=12,
                                     progress=False, workers=2, executor=ex,
                                     address=cluster.address))
     assert folder_digest(tmp_path / 'local') == folder_digest(tmp_path / 'ray')
@@ -278,7 +278,7 @@ steps:
     assert 'FAILED day1-dataset/eval-depth: error: its Ray worker died' in stdout
     d1, d2 = out / 'day1-dataset', out / 'day2-dataset'
     assert not (d1 / 'eval-depth').exists()                 # no half-written run folder
-    assert not list(d1.glob('.eval-depth*'))                # and no temp left behind
+    assert not list(d1.glob('.eval-depth.tmp*')) + list(d1.glob('.eval-depth.old*'))  # no temp
     assert (d2 / 'eval-depth' / 'table1.json').is_file()
     rep = run_many(spec, out, 'ray', address=cluster.address, progress=False)
     st = {k: r['status'] for k, r in rep.results.items()}

@@ -186,10 +186,13 @@ def _parse_steps(path: Path, raw: Any, group: click.Group) -> list[StepConfig]:
                 raise _fail(path, f'{key}.grid.{k}', 'a grid gives a non-empty list of values')
             if k in options:
                 raise _fail(path, f'{key}.grid.{k}', 'is also in options; give it in one place')
-        for k, v in {**options, **{g: x for g, vs in grid.items() for x in vs}}.items():
+        values = [('options', k, v) for k, v in options.items()]
+        values += [('grid', k, x) for k, vs in grid.items() for x in vs]
+        for where, k, v in values:
             if not _scalar_ok(v):
-                raise _fail(path, f'{key}.{k}', f'{v!r}: give a number, a string, true/false '
-                            'or a list of them')
+                raise _fail(path, f'{key}.{where}.{k}', f'{v!r}: give a number, a string, '
+                            "true/false or a list of them (in YAML's {...} a comma separates "
+                            "entries: write [a, b] or quote 'a,b')")
         out_name = str(conf.get('name', DEFAULT_NAMES.get(name, name))).replace(' ', '-')
         if not re.fullmatch(r'[A-Za-z0-9][A-Za-z0-9._-]*', out_name):
             raise _fail(path, f'{key}.name', f'{out_name!r}: use letters, digits, ., _ and -')

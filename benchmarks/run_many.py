@@ -1,0 +1,127 @@
+"""run-many on 20 small jobs: local pool and Ray against the commands run one after another.
+
+The jobs: eval-slam (ekf-nn) on one 2 s simulated run over a 5 x 4 grid of range noise and
+latency. Measured in one run of this script, so the ratios share the machine's load:
+
+- sequential: the 20 `python -m fsai_tools.cli eval-slam ...` commands one after another
+  (what a user does without run-many);
+- local and ray with --max-parallel 2 (the cores of this machine); ray includes starting a
+  local Ray instance, reported separately;
+- local and ray with --max-parallel 1: scheduling overhead per job = (wall - the jobs' own
+  time inside their workers) / 20.
+
+Every run's outputs are compared by digest (timings removed): they must be identical.
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/run_many.py   # -> reports/run_many.{md,json}
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fsai_tools.runmany.digest import folder_digest  # noqa: E402
+from fsai_tools.runmany.run import run_many  # noqa: E402
+
+NOISE = [0.05, 0.1, 0.2, 0.3, 0.4]
+LATENCY = [0, 20, 40, 60]
+
+
+def _spec(work: Path, dataset: Path) -> Path:
+    spec = work / 'season.yaml'
+    spec.write_text(f"""
+inputs: ['{dataset}']
+steps:
+  eval-slam:
+    options: {{variants: ekf-nn}}
+    grid: {{range-noise: {NOISE}, latency-ms: {LATENCY}}}
+""")
+    return spec
+
+
+def _sequential(dataset: Path, out: Path) -> float:
+    t0 = time.perf_counter()
+    for rn in NOISE:
+        for lat in LATENCY:
+            d = out / 'dataset' / 'eval-slam' / f'range-noise={rn},latency-ms={lat}'
+            d.parent.mkdir(parents=True, exist_ok=True)
+            subprocess.run([sys.executable, '-m', 'fsai_tools.cli', 'eval-slam', str(dataset),
+                            '--out', str(d), '--variants', 'ekf-nn', '--range-noise', str(rn),
+                            '--latency-ms', str(lat)], check=True, capture_output=True,
+                           env={**os.environ, 'PYTHONPATH': str(ROOT)})
+    return time.perf_counter() - t0
+
+
+def _timed_run(spec: Path, out: Path, executor: str, parallel: int) -> dict:
+    t0 = time.perf_counter()
+    rep = run_many(spec, out, executor, max_parallel=parallel, progress=False)
+    wall = time.perf_counter() - t0
+    inside = sum(r['seconds'] for r in rep.results.values())
+    ok = sum(r['status'] == 'ok' for r in rep.results.values())
+    return {'wall_s': round(wall, 2), 'jobs_ok': ok, 'job_seconds_sum': round(inside, 2),
+            'overhead_per_job_s': round((wall * 1 - inside / parallel) / len(rep.results), 3)}
+
+
+def main() -> None:
+    from fsai_tools.datasets.ingest import IngestOptions, ingest
+    from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+    from fsai_tools.runmany.executors import import_ray
+
+    ray = import_ray()
+    res: dict = {'machine': f'{os.cpu_count()} cores', 'jobs': len(NOISE) * len(LATENCY),
+                 'load_before': os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        simulate(SimOptions(out=work / 'bag', duration=2.0, progress=False))
+        ingest([work / 'bag'], IngestOptions(out=work / 'dataset', progress=False))
+        spec = _spec(work, work / 'dataset')
+        res['sequential_cli'] = {'wall_s': round(_sequential(work / 'dataset', work / 'seq'), 2)}
+        t0 = time.perf_counter()
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        res['ray_start_s'] = round(time.perf_counter() - t0, 2)
+        ray.shutdown()
+        for ex in ('local', 'ray'):
+            for par in (2, 1):
+                res[f'{ex}_p{par}'] = _timed_run(spec, work / f'{ex}{par}', ex, par)
+        digests = {k: folder_digest(work / k / 'dataset')
+                   for k in ('seq', 'local2', 'local1', 'ray2', 'ray1')}
+        res['identical_outputs'] = all(d == digests['seq'] for d in digests.values())
+        res['files_compared'] = len(digests['seq'])
+    res['load_after'] = os.getloadavg()[0]
+    seq = res['sequential_cli']['wall_s']
+    for k in ('local_p2', 'ray_p2', 'local_p1', 'ray_p1'):
+        res[k]['speedup_vs_sequential'] = round(seq / res[k]['wall_s'], 2)
+    out = ROOT / 'reports'
+    (out / 'run_many.json').write_text(json.dumps(res, indent=2))
+    lines = [
+        '# run-many: 20 small jobs', '',
+        f'eval-slam (ekf-nn) on a 2 s simulated run, a 5 x 4 grid of range noise and latency; '
+        f'{res["machine"]}, load average {res["load_before"]:.1f} before and '
+        f'{res["load_after"]:.1f} after (the machine is shared).', '',
+        '| how | wall (s) | against sequential | jobs\' own time (s) | overhead per job (s) |',
+        '|---|---|---|---|---|',
+        f'| sequential `fsai eval-slam` commands | {seq} | 1.00x | – | – |']
+    for k, name in (('local_p2', 'run-many local, 2 at once'), ('ray_p2', 'run-many ray, 2 at once'),
+                    ('local_p1', 'run-many local, 1 at once'), ('ray_p1', 'run-many ray, 1 at once')):
+        r = res[k]
+        lines.append(f'| {name} | {r["wall_s"]} | {r["speedup_vs_sequential"]:.2f}x | '
+                     f'{r["job_seconds_sum"]} | {r["overhead_per_job_s"]} |')
+    lines += ['', f'Starting a local Ray instance alone: {res["ray_start_s"]} s (in the ray rows). '
+              'Overhead per job = (wall - jobs\' own time / parallel jobs) / 20: process or Ray '
+              'start, scheduling, keys and logs.', '',
+              f'Outputs identical across all five runs (digests of {res["files_compared"]} files, '
+              f'timings removed): {res["identical_outputs"]}.']
+    (out / 'run_many.md').write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+
+
+if __name__ == '__main__':
+    main()
