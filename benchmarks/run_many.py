@@ -13,6 +13,11 @@ latency. Measured in one run of this script, so the ratios share the machine's l
 Every run's outputs are compared by digest (timings removed): they must be identical.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/run_many.py   # -> reports/run_many.{md,json}
+
+With ``--season``, instead: an example season of four simulated test days (the bundled
+track, two random tracks and peanut, 10 s each; day 3 recorded after a LiDAR remount, 1.5 deg
+yaw and 4 cm, that the rig file does not know about) run through run-many -> ``reports/run_many_season/`` (season.md,
+season.json, season.png).
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fsai_tools.runmany.digest import folder_digest  # noqa: E402
-from fsai_tools.runmany.run import run_many  # noqa: E402
+from fsai_tools.runmany.digest import folder_digest
+from fsai_tools.runmany.run import run_many
 
 NOISE = [0.05, 0.1, 0.2, 0.3, 0.4]
 LATENCY = [0, 20, 40, 60]
@@ -103,9 +108,9 @@ def main() -> None:
     (out / 'run_many.json').write_text(json.dumps(res, indent=2))
     lines = [
         '# run-many: 20 small jobs', '',
-        f'eval-slam (ekf-nn) on a 2 s simulated run, a 5 x 4 grid of range noise and latency; '
+        (f'eval-slam (ekf-nn) on a 2 s simulated run, a 5 x 4 grid of range noise and latency; '
         f'{res["machine"]}, load average {res["load_before"]:.1f} before and '
-        f'{res["load_after"]:.1f} after (the machine is shared).', '',
+        f'{res["load_after"]:.1f} after (the machine is shared).'), '',
         '| how | wall (s) | against sequential | jobs\' own time (s) | overhead per job (s) |',
         '|---|---|---|---|---|',
         f'| sequential `fsai eval-slam` commands | {seq} | 1.00x | – | – |']
@@ -114,14 +119,62 @@ def main() -> None:
         r = res[k]
         lines.append(f'| {name} | {r["wall_s"]} | {r["speedup_vs_sequential"]:.2f}x | '
                      f'{r["job_seconds_sum"]} | {r["overhead_per_job_s"]} |')
-    lines += ['', f'Starting a local Ray instance alone: {res["ray_start_s"]} s (in the ray rows). '
+    lines += ['', (f'Starting a local Ray instance alone: {res["ray_start_s"]} s (in the ray rows). '
               'Overhead per job = (wall - jobs\' own time / parallel jobs) / 20: process or Ray '
-              'start, scheduling, keys and logs.', '',
-              f'Outputs identical across all five runs (digests of {res["files_compared"]} files, '
-              f'timings removed): {res["identical_outputs"]}.']
+              'start, scheduling, keys and logs.'), '',
+              (f'Outputs identical across all five runs (digests of {res["files_compared"]} files, '
+              f'timings removed): {res["identical_outputs"]}.')]
     (out / 'run_many.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
 
 
+DAYS = [('day1', '2026-04-11T10:00:00Z', 'small_track', 0, False),
+        ('day2', '2026-04-25T14:30:00Z', 'random:5', 1, False),
+        ('day3', '2026-05-09T09:15:00Z', 'random:9', 2, True),
+        ('day4', '2026-05-23T16:00:00Z', 'peanut', 3, False)]
+
+
+def season_example() -> None:
+    """Four simulated test days through run-many, the report into reports/run_many_season/."""
+    import shutil
+
+    from fsai_tools.datasets.dataset import parse_utc_iso
+    from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+    from fsai_tools.rig import default_rig, mount_pose, with_mounts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        rig = default_rig()
+        # the remount: LiDAR turned 1.5 deg in yaw and moved 4 cm; the rig file is the old one
+        moved = with_mounts(rig, lidar=mount_pose(1.6, 0.04, 0.4, yaw_deg=1.5))
+        for name, start, track, seed, remounted in DAYS:
+            simulate(SimOptions(track=track, out=work / 'bags' / name, seed=seed, duration=10.0,
+                                progress=False, start_ns=parse_utc_iso(start),
+                                rig=moved if remounted else rig,
+                                advertise_rig=rig if remounted else None))
+        (work / 'season.yaml').write_text("""
+inputs: [bags/day*]
+steps:
+  ingest: {}
+  eval-depth: {options: {tiers: [lidar, mono-bbox, 3-tier]}}
+  eval-slam:
+    options: {variants: [ekf-nn, ekf-jcbb]}
+    grid: {range-noise: [0.1, 0.3]}
+  calib-check: {}
+""")
+        rep = run_many(work / 'season.yaml', work / 'out', 'local', max_parallel=2,
+                       progress=False)
+        print('\n'.join(rep.lines()))
+        dest = ROOT / 'reports' / 'run_many_season'
+        shutil.rmtree(dest, ignore_errors=True)
+        dest.mkdir(parents=True)
+        for f in ('season.md', 'season.json', 'season.png'):
+            text = (work / 'out' / f).read_bytes()
+            if f != 'season.png':
+                text = text.replace(str(work).encode(), b'<work>')
+            (dest / f).write_bytes(text)
+        (dest / 'season.yaml').write_text((work / 'season.yaml').read_text())
+
+
 if __name__ == '__main__':
-    main()
+    season_example() if '--season' in sys.argv[1:] else main()

@@ -100,7 +100,7 @@ def test_bad_spec_fails_before_any_job(season: Path, tmp_path: Path, text: str, 
     spec = season / f'bad-{abs(hash(text))}.yaml'
     spec.write_text(text)
     out = tmp_path / 'out'
-    code, stdout, err = _run_cli(['run-many', str(spec), '--out', str(out)], capsys)
+    code, _stdout, err = _run_cli(['run-many', str(spec), '--out', str(out)], capsys)
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and expect in lines[0] and str(spec) in lines[0], err
@@ -134,13 +134,13 @@ def test_local_run_results_and_season(local_run: tuple) -> None:
         assert res[f'{day}/calib-check']['status'] == ('result' if code else 'ok')
         assert res[f'{day}/calib-check']['exit_code'] == code
         assert json.loads((out / day / 'calib-check.json').read_text())['overall'] == overall
-    for day in STARTS:
+    for day, start in STARTS.items():
         # the failing job is reported with its error line; the others went on
         bad = res[f'{day}/bad-slam']
         assert bad['status'] == 'failed' and "--variants: unknown 'bogus'" in bad['error']
         assert not (out / day / 'bad-slam').exists()
         meta = json.loads((out / day / 'dataset' / 'dataset.json').read_text())
-        assert parse_utc_iso(meta['start_time']) == parse_utc_iso(STARTS[day])
+        assert parse_utc_iso(meta['start_time']) == parse_utc_iso(start)
     assert any('FAILED day1/bad-slam' in line for line in rep.lines())
     s = json.loads((out / 'season.json').read_text())
     assert [d['input'] for d in s['datasets']] == ['day1', 'day2']
@@ -187,7 +187,7 @@ def test_rerun_skips_up_to_date_and_runs_only_new_grid_points(local_run: tuple, 
                                                               capsys: pytest.CaptureFixture) -> None:
     out = local_run[0]
     before = folder_digest(out / 'day1')
-    rep = run_many(season / 'season.yaml', out, 'local', max_parallel=2, progress=False)
+    rep = run_many(season / 'season.yaml', out, 'local', max_parallel=1, progress=False)
     st = {k: r['status'] for k, r in rep.results.items()}
     assert st['day1/bad-slam'] == 'failed'                     # failed jobs are retried
     assert all(v == 'skipped' for k, v in st.items() if not k.endswith('bad-slam'))
@@ -196,14 +196,32 @@ def test_rerun_skips_up_to_date_and_runs_only_new_grid_points(local_run: tuple, 
     wider = season / 'wider.yaml'
     wider.write_text(_spec_with_bad().replace('[0.1, 0.3]', '[0.1, 0.3, 0.5]')
                      .replace("  - eval-slam: {name: bad-slam, options: {variants: bogus}}\n", ''))
-    rep = run_many(wider, out, 'local', max_parallel=2, progress=False)
+    rep = run_many(wider, out, 'local', max_parallel=1, progress=False)
     ran = sorted(k for k, r in rep.results.items() if r['status'] == 'ok')
     assert ran == ['day1/eval-slam/range-noise=0.5', 'day2/eval-slam/range-noise=0.5']
     # the same output asked for with other options is refused without --force
     other = season / 'other.yaml'
-    other.write_text(wider.read_text().replace('variants: ekf-nn', 'variants: ekf-nn-maha'))
+    other.write_text('inputs: [bags/day1]\nsteps:\n  ingest: {}\n  eval-slam: {options: '
+                     '{variants: ekf-nn-maha}, grid: {range-noise: [0.1]}}\n')
     code, stdout, _ = _run_cli(['run-many', str(other), '--out', str(out)], capsys)
     assert code == 1 and 'exists with other options or inputs; pass --force' in stdout
+    run = out / 'day1' / 'eval-slam' / 'range-noise=0.1'
+    assert (run / 'ekf-nn.tum').is_file()                      # refused: left as it was
+    code, stdout, _ = _run_cli(['run-many', str(other), '--out', str(out), '--force',
+                                '--max-parallel', '1'], capsys)
+    assert code == 0 and '1 ran' in stdout
+    assert (run / 'ekf-nn-maha.tum').is_file() and not (run / 'ekf-nn.tum').exists()
+
+
+def test_second_run_many_into_the_same_folder_fails_fast(local_run: tuple, season: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    from fsai_tools.runmany.jobs import run_lock
+
+    with run_lock(local_run[0]):
+        code, _, err = _run_cli(['run-many', str(season / 'season.yaml'), '--out',
+                                 str(local_run[0])], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert 'another run-many is writing here' in err
 
 
 # ------------------------------------------------------------------ Ray
@@ -225,7 +243,7 @@ def cluster() -> object:
 
 def test_ray_two_nodes_same_results_as_local(local_run: tuple, season: Path, cluster: object
                                              ) -> None:
-    local_out, local_rep, _, snap = local_run
+    _local_out, local_rep, _, snap = local_run
     out = season / 'out-ray'
     rep = run_many(season / 'season.yaml', out, 'ray', address=cluster.address,
                    progress=False)
@@ -245,8 +263,8 @@ def test_eval_depth_frames_on_ray_same_as_local(local_run: tuple, tmp_path: Path
 
     ds = local_run[0] / 'day2' / 'dataset'
     for ex in ('local', 'ray'):
-        run_eval_depth(DepthOptions(dataset=ds, out=tmp_path / ex, tiers=('mono-bbox',), max_frames=12,
-                                    progress=False, workers=2, executor=ex,
+        run_eval_depth(DepthOptions(dataset=ds, out=tmp_path / ex, tiers=('mono-bbox',),
+                                    max_frames=12, progress=False, workers=2, executor=ex,
                                     address=cluster.address))
     assert folder_digest(tmp_path / 'local') == folder_digest(tmp_path / 'ray')
 

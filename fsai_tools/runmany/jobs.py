@@ -23,7 +23,15 @@ from typing import Any
 
 from fsai_tools import __version__
 from fsai_tools.runmany import RunManyError
-from fsai_tools.runmany.spec import REF, Spec, StepConfig, cli_group, command_of, option_names, to_args
+from fsai_tools.runmany.spec import (
+    REF,
+    Spec,
+    StepConfig,
+    cli_group,
+    command_of,
+    option_names,
+    to_args,
+)
 
 STATE = '.runmany'
 

@@ -35,9 +35,9 @@ class RunManyReport:
         """The summary printed by the CLI."""
         n = {s: sum(r['status'] == s for r in self.results.values())
              for s in ('ok', 'result', 'skipped', 'failed', 'not run')}
-        out = [f'{len(self.jobs)} jobs: {n["ok"] + n["result"]} ran ({n["result"]} with a '
+        out = [(f'{len(self.jobs)} jobs: {n["ok"] + n["result"]} ran ({n["result"]} with a '
                f'failing verdict, e.g. calib-check), {n["skipped"]} up to date, {n["failed"]} '
-               f'failed, {n["not run"]} not run']
+               f'failed, {n["not run"]} not run')]
         for r in self.results.values():
             if r['status'] == 'result':
                 out.append(f'  result {r["id"]}: exit {r["exit_code"]}: {r["error"]}')

@@ -130,13 +130,21 @@ def collect(jobs: list[Job], results: dict[str, dict[str, Any]]) -> dict[str, An
                                for r in pooled_table1(runs, tiers)]
             group['n_datasets'] = len(runs)
     calib.sort(key=lambda c: (c['start_time'] or '~', c['input']))
+    worst = {'pass': 0, 'cannot-tell': 1, 'fail': 2}
+    days: dict[str, str] = {}
+    for c in calib:
+        if c['day'] and c['overall'] in worst:
+            have = days.get(c['day'])
+            if have is None or worst[c['overall']] > worst[have]:
+                days[c['day']] = c['overall']
     counts: dict[str, int] = {}
     for r in results.values():
         counts[r['status']] = counts.get(r['status'], 0) + 1
     failures = [{'id': r['id'], 'status': r['status'], 'error': r['error']}
                 for r in results.values() if r['status'] in ('failed', 'not run')]
     return _clean({'datasets': [datasets[k] for k in order], 'depth': depth, 'slam': slam,
-                   'calib': calib, 'jobs': {'counts': counts, 'failures': failures}})
+                   'calib': calib, 'calib_days': days,
+                   'jobs': {'counts': counts, 'failures': failures}})
 
 
 def _f(v: Any, nd: int = 2) -> str:
@@ -161,8 +169,8 @@ def season_markdown(season: dict[str, Any]) -> str:
         for label, g in groups.items():
             head = f'## Table 1: {step}' + ('' if label == 'default' else f' ({label})')
             cols = [n for n in names if n in g['per_dataset']]
-            lines += ['', head, '', 'Average relative error % [bootstrap 95 % interval] per '
-                      'dataset, and pooled over every cone of the season.', '',
+            lines += ['', head, '', ('Average relative error % [bootstrap 95 % interval] per '
+                      'dataset, and pooled over every cone of the season.'), '',
                       '| tier | ' + ' | '.join(cols) + ' | pooled | pooled <10 % of all |',
                       '|---|' + '---|' * (len(cols) + 2)]
             for i, p in enumerate(g['pooled']):
@@ -170,8 +178,8 @@ def season_markdown(season: dict[str, Any]) -> str:
                 lines.append(f'| {p["tier"]} | ' + ' | '.join(cells)
                              + f' | {_ci(p)} (n={p["n"]}) | {_f(p["pct_lt10_all"], 1)} |')
     for step, groups in season['slam'].items():
-        lines += ['', f'## SLAM: {step}', '', 'ATE RMSE (m) per dataset and grid point; mean '
-                  'over datasets last.', '']
+        lines += ['', f'## SLAM: {step}', '', ('ATE RMSE (m) per dataset and grid point; mean '
+                  'over datasets last.'), '']
         for label, per in groups.items():
             cols = [n for n in names if n in per]
             variants = [r['variant'] for r in per[cols[0]]] if cols else []
@@ -192,6 +200,9 @@ def season_markdown(season: dict[str, Any]) -> str:
             lines.append(f'| {c["day"] or "–"} | {c["input"]} | {c["overall"]} | '
                          + ' | '.join(c['checks'].get(k, {}).get('status', '–') for k in checks)
                          + ' |')
+    if season.get('calib_days'):
+        lines += ['', 'Per day (the worst of its recordings): ' + ', '.join(
+            f'{d} {v}' for d, v in sorted(season['calib_days'].items()))]
     j = season['jobs']
     lines += ['', '## Jobs', '', ', '.join(f'{v} {k}' for k, v in sorted(j['counts'].items()))]
     lines += [f'- {f["status"]} {f["id"]}: {f["error"]}' for f in j['failures']]
@@ -236,19 +247,25 @@ def season_figure(season: dict[str, Any], path: Path) -> bool:
             if c['input'] in when:
                 for k, v in c['checks'].items():
                     series.setdefault(k, []).append((when[c['input']], code.get(v['status'], 1)))
-        panels.append(('calib-check (0 pass, 1 cannot tell, 2 fail)', series))
+        panels.append(('calib-check status per check', series))
     panels = [p for p in panels if p[1]]
     if not panels:
         return False
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), squeeze=False)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.4 * len(panels)), squeeze=False,
+                             sharex=True)
     for ax, (title, series) in zip(axes[:, 0], panels):
         for name, pts in sorted(series.items()):
-            pts.sort()
+            pts.sort(key=lambda p: p[0])
             ax.plot([p[0] for p in pts], [p[1] for p in pts], marker='o', label=name)
         ax.set_title(title, fontsize=10)
         ax.legend(fontsize=7, ncol=3)
-        ax.xaxis.set_major_formatter(mdates.DateFormatter('%Y-%m-%d\n%H:%M'))
         ax.grid(alpha=0.3)
+        if title.startswith('calib-check'):
+            ax.set_yticks([0, 1, 2], ['pass', 'cannot tell', 'fail'])
+            ax.set_ylim(-0.4, 2.4)
+    loc = mdates.AutoDateLocator()
+    axes[-1, 0].xaxis.set_major_locator(loc)
+    axes[-1, 0].xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))
     axes[-1, 0].set_xlabel('recording start (UTC)')
     fig.tight_layout()
     fig.savefig(path, dpi=90, format='png', metadata={'Software': None})
