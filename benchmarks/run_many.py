@@ -7,8 +7,9 @@ latency. Measured in one run of this script, so the ratios share the machine's l
   (what a user does without run-many);
 - local and ray with --max-parallel 2 (the cores of this machine); ray includes starting a
   local Ray instance, reported separately;
-- local and ray with --max-parallel 1: scheduling overhead per job = (wall - the jobs' own
-  time inside their workers) / 20.
+- scheduling overhead per job = (wall x parallel jobs - the jobs' own time inside their
+  workers) / 20: worker or Ray start, scheduling, keys and logs (with --max-parallel 1 this is
+  the cleanest figure; on a loaded machine two jobs at once also slow each other down).
 
 Every run's outputs are compared by digest (timings removed): they must be identical.
 
@@ -72,7 +73,7 @@ def _timed_run(spec: Path, out: Path, executor: str, parallel: int) -> dict:
     inside = sum(r['seconds'] for r in rep.results.values())
     ok = sum(r['status'] == 'ok' for r in rep.results.values())
     return {'wall_s': round(wall, 2), 'jobs_ok': ok, 'job_seconds_sum': round(inside, 2),
-            'overhead_per_job_s': round((wall * 1 - inside / parallel) / len(rep.results), 3)}
+            'overhead_per_job_s': round((wall * parallel - inside) / len(rep.results), 3)}
 
 
 def main() -> None:
@@ -90,7 +91,8 @@ def main() -> None:
         spec = _spec(work, work / 'dataset')
         res['sequential_cli'] = {'wall_s': round(_sequential(work / 'dataset', work / 'seq'), 2)}
         t0 = time.perf_counter()
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False)
         res['ray_start_s'] = round(time.perf_counter() - t0, 2)
         ray.shutdown()
         for ex in ('local', 'ray'):
@@ -120,8 +122,9 @@ def main() -> None:
         lines.append(f'| {name} | {r["wall_s"]} | {r["speedup_vs_sequential"]:.2f}x | '
                      f'{r["job_seconds_sum"]} | {r["overhead_per_job_s"]} |')
     lines += ['', (f'Starting a local Ray instance alone: {res["ray_start_s"]} s (in the ray rows). '
-              'Overhead per job = (wall - jobs\' own time / parallel jobs) / 20: process or Ray '
-              'start, scheduling, keys and logs.'), '',
+              'Overhead per job = (wall x parallel jobs - jobs\' own time) / 20: worker or Ray '
+              'start, scheduling, keys and logs; a Ray start is '
+              f'{res["ray_start_s"] / res["jobs"]:.2f} s of it per job.'), '',
               (f'Outputs identical across all five runs (digests of {res["files_compared"]} files, '
               f'timings removed): {res["identical_outputs"]}.')]
     (out / 'run_many.md').write_text('\n'.join(lines) + '\n')

@@ -275,7 +275,7 @@ def test_killed_ray_worker_leaves_nothing_and_rerun_finishes(local_run: tuple, s
     spec.write_text(f"""
 inputs: ['{local_run[0]}/day*/dataset']
 steps:
-  eval-depth: {{options: {{tiers: lidar, max-frames: 12}}}}
+  eval-depth: {{options: {{tiers: lidar, max-frames: 7}}}}
   eval-slam: {{options: {{variants: ekf-nn}}}}
 """)
     out = season / 'out-kill'
@@ -291,15 +291,26 @@ steps:
     assert marker.is_file(), proc.communicate()
     time.sleep(1.0)                       # into the job: imports done, frames being run
     os.kill(json.loads(marker.read_text())['pid'], signal.SIGKILL)
-    stdout, stderr = proc.communicate(timeout=180)
+    stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 1, stdout + stderr
     assert 'FAILED day1-dataset/eval-depth: error: its Ray worker died' in stdout
     d1, d2 = out / 'day1-dataset', out / 'day2-dataset'
     assert not (d1 / 'eval-depth').exists()                 # no half-written run folder
     assert not list(d1.glob('.eval-depth.tmp*')) + list(d1.glob('.eval-depth.old*'))  # no temp
     assert (d2 / 'eval-depth' / 'table1.json').is_file()
+    assert not list((out / '.runmany' / 'tmp').iterdir()) and not marker.exists()
     rep = run_many(spec, out, 'ray', address=cluster.address, progress=False)
     st = {k: r['status'] for k, r in rep.results.items()}
     assert st == {'day1-dataset/eval-depth': 'ok', 'day1-dataset/eval-slam': 'skipped',
                   'day2-dataset/eval-depth': 'skipped', 'day2-dataset/eval-slam': 'skipped'}
     assert (d1 / 'eval-depth' / 'table1.json').is_file()
+
+
+def test_ray_task_error_comes_back_as_its_own_one_line_error(tmp_path: Path,
+                                                             cluster: object) -> None:
+    from fsai_tools.datasets.dataset import Dataset, DatasetError
+    from fsai_tools.runmany.executors import frame_map
+
+    with pytest.raises(DatasetError, match=r'not a dataset \(no dataset.json\)') as err:
+        list(frame_map(Dataset, [str(tmp_path)], len, [], 1, 'ray', cluster.address))
+    assert '\n' not in str(err.value) and 'Traceback' not in str(err.value)

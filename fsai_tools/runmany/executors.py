@@ -191,7 +191,7 @@ def run_graph(jobs: list[Job], executor: Any, out_dir: Path, entry: str,
             try:
                 res = executor.result(h)
             except RuntimeError as err:
-                sweep_job(job)
+                sweep_job(job, out_dir)
                 res = {'id': job.id, 'status': 'failed', 'exit_code': None,
                        'error': f'error: {err}', 'seconds': 0.0}
             results[job.id] = res
@@ -212,6 +212,22 @@ def _ray_frame_task(token: str, init: Callable[[Any], None], init_arg: Any,
     return fn(task)
 
 
+def _ray_get(ray: Any, ref: Any) -> Any:
+    """ray.get, with a task's own error re-raised as itself (one line, no remote traceback)."""
+    from fsai_tools.errors import FsaiError
+
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as err:
+        cause = getattr(err, 'cause', None)
+        if isinstance(cause, FsaiError):
+            raise cause from None
+        raise RunManyError(f'a Ray task failed ({type(cause).__name__}: {cause})') from None
+    except ray.exceptions.RayError as err:
+        line = str(err).strip().splitlines()[0] if str(err).strip() else ''
+        raise RunManyError(f'a Ray worker died ({type(err).__name__}: {line[:160]})') from None
+
+
 def frame_map(fn: Callable[[Any], Any], tasks: Iterable[Any], init: Callable[[Any], None],
               init_arg: Any, workers: int, executor: str = 'local',
               address: str | None = None) -> Iterator[Any]:
@@ -226,7 +242,7 @@ def frame_map(fn: Callable[[Any], Any], tasks: Iterable[Any], init: Callable[[An
             remote = ray.remote(_ray_frame_task).options(num_cpus=1)
             refs = [remote.remote(token, init, arg, fn, t) for t in tasks]
             for r in refs:
-                yield ray.get(r)
+                yield _ray_get(ray, r)
         finally:
             if started:
                 ray.shutdown()

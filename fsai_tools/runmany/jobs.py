@@ -212,7 +212,7 @@ def sweep(out_dir: Path, jobs: list[Job]) -> int:
             shutil.rmtree(p, ignore_errors=True)
             n += 1
     for job in jobs:
-        n += sweep_job(job)
+        n += sweep_job(job, out_dir)
     running = Path(out_dir) / STATE / 'running'
     if running.is_dir():
         for p in running.iterdir():
@@ -220,10 +220,16 @@ def sweep(out_dir: Path, jobs: list[Job]) -> int:
     return n
 
 
-def sweep_job(job: Job) -> int:
-    """Remove the temporary siblings a killed command left beside the job's output."""
+def sweep_job(job: Job, out_dir: Path) -> int:
+    """Remove what a killed job left: run-many's temp folder for it, the command's temporary
+    siblings beside its output, its running marker."""
     out = Path(job.out)
+    safe = job.id.replace('/', '__')
     n = 0
+    for p in (Path(out_dir) / STATE / 'tmp').glob(f'{safe}-*'):
+        shutil.rmtree(p, ignore_errors=True)
+        n += 1
+    (Path(out_dir) / STATE / 'running' / f'{safe}.json').unlink(missing_ok=True)
     if out.parent.is_dir():
         for p in out.parent.glob(f'.{out.name}.tmp*'):
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
