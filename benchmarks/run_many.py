@@ -106,8 +106,13 @@ def main() -> None:
     seq = res['sequential_cli']['wall_s']
     for k in ('local_p2', 'ray_p2', 'local_p1', 'ray_p1'):
         res[k]['speedup_vs_sequential'] = round(seq / res[k]['wall_s'], 2)
-    out = ROOT / 'reports'
-    (out / 'run_many.json').write_text(json.dumps(res, indent=2))
+    (ROOT / 'reports' / 'run_many.json').write_text(json.dumps(res, indent=2))
+    write_report(res)
+
+
+def write_report(res: dict) -> None:
+    """reports/run_many.md from the measured numbers."""
+    seq = res['sequential_cli']['wall_s']
     lines = [
         '# run-many: 20 small jobs', '',
         (f'eval-slam (ekf-nn) on a 2 s simulated run, a 5 x 4 grid of range noise and latency; '
@@ -125,9 +130,12 @@ def main() -> None:
               'Overhead per job = (wall x parallel jobs - jobs\' own time) / 20: worker or Ray '
               'start, scheduling, keys and logs; a Ray start is '
               f'{res["ray_start_s"] / res["jobs"]:.2f} s of it per job.'), '',
+              ('Most of the gain over the commands one after another is the Python start and '
+               'imports of each `fsai` command (about 1.8 s of CPU each here), paid once per '
+               'worker instead of once per job.'), '',
               (f'Outputs identical across all five runs (digests of {res["files_compared"]} files, '
               f'timings removed): {res["identical_outputs"]}.')]
-    (out / 'run_many.md').write_text('\n'.join(lines) + '\n')
+    (ROOT / 'reports' / 'run_many.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
 
 
@@ -180,4 +188,9 @@ steps:
 
 
 if __name__ == '__main__':
-    season_example() if '--season' in sys.argv[1:] else main()
+    if '--season' in sys.argv[1:]:
+        season_example()
+    elif '--report-only' in sys.argv[1:]:      # rewrite the .md from reports/run_many.json
+        write_report(json.loads((ROOT / 'reports' / 'run_many.json').read_text()))
+    else:
+        main()
