@@ -298,7 +298,7 @@ steps:
     assert not (d1 / 'eval-depth').exists()                 # no half-written run folder
     assert not list(d1.glob('.eval-depth.tmp*')) + list(d1.glob('.eval-depth.old*'))  # no temp
     assert (d2 / 'eval-depth' / 'table1.json').is_file()
-    assert not list((out / '.runmany' / 'tmp').iterdir()) and not marker.exists()
+    assert not list((out / '.runmany' / 'tmp').glob('*')) and not marker.exists()
     rep = run_many(spec, out, 'ray', address=cluster.address, progress=False)
     st = {k: r['status'] for k, r in rep.results.items()}
     assert st == {'day1-dataset/eval-depth': 'ok', 'day1-dataset/eval-slam': 'skipped',
