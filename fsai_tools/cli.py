@@ -270,6 +270,8 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
     from fsai_tools.weights import resolve
 
     names = tuple(t.strip() for t in tiers.split(',')) if tiers else DEFAULT_TIERS
+    if address is not None and executor != 'ray':
+        raise UsageError('--address is for --executor ray')
     if keypoints != 'gt':
         keypoints = str(resolve(keypoints))
     for name, v in (('--box-noise-px', box_noise_px), ('--keypoint-noise-px', keypoint_noise_px)):

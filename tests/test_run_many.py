@@ -117,6 +117,7 @@ def test_ray_missing_says_how_to_install(season: Path, tmp_path: Path,
     code, _, err = _run_cli(['run-many', str(spec), '--out', str(tmp_path / 'o'),
                              '--executor', 'ray'], capsys)
     assert code == 2 and "pip install 'fsai-tools[ray]'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / 'o').exists()
 
 
 # ------------------------------------------------------------------ local executor
@@ -314,3 +315,23 @@ def test_ray_task_error_comes_back_as_its_own_one_line_error(tmp_path: Path,
     with pytest.raises(DatasetError, match=r'not a dataset \(no dataset.json\)') as err:
         list(frame_map(Dataset, [str(tmp_path)], len, [], 1, 'ray', cluster.address))
     assert '\n' not in str(err.value) and 'Traceback' not in str(err.value)
+
+
+def test_digest_ignores_timings_and_nothing_else(tmp_path: Path) -> None:
+    table = '| variant | ATE (m) | runtime (s) |\n|---|---|---|\n| ekf-nn | {ate} | {rt} |\n'
+    for name, ate, rt in (('a', 0.1, 1.0), ('b', 0.1, 2.5), ('c', 0.2, 1.0)):
+        d = tmp_path / name
+        d.mkdir()
+        (d / 'slam.json').write_text(json.dumps([{'ate_rmse_m': ate, 'runtime_s': rt,
+                                                  'dataset': str(d / 'ds')}]))
+        (d / 'slam.md').write_text(table.format(ate=ate, rt=rt))
+    a, b, c = (folder_digest(tmp_path / n) for n in 'abc')
+    assert a == b
+    assert a['slam.json'] != c['slam.json'] and a['slam.md'] != c['slam.md']
+
+
+def test_inputs_are_named_by_their_shortest_distinct_path() -> None:
+    from fsai_tools.runmany.spec import _input_names
+
+    paths = [Path('/d/day1/run1'), Path('/d/day2/run1'), Path('/d/day2/run2'), Path('/x/old')]
+    assert _input_names(paths) == ['day1-run1', 'day2-run1', 'run2', 'old']

@@ -10,7 +10,7 @@ from typing import Any
 from tqdm import tqdm
 
 from fsai_tools.runmany import RunManyError
-from fsai_tools.runmany.executors import EXECUTORS, make_executor, run_graph
+from fsai_tools.runmany.executors import EXECUTORS, import_ray, make_executor, run_graph
 from fsai_tools.runmany.jobs import Job, expand, plan, run_lock, stored_result, sweep
 from fsai_tools.runmany.season import collect, write_season
 from fsai_tools.runmany.spec import load_spec
@@ -57,6 +57,10 @@ def run_many(spec_path: Path, out: Path, executor: str = 'local', address: str |
         raise RunManyError(f'--executor {executor}: choose {" or ".join(EXECUTORS)}')
     if max_parallel is not None and max_parallel < 1:
         raise RunManyError(f'--max-parallel {max_parallel}: must be 1 or more')
+    if address is not None and executor != 'ray':
+        raise RunManyError('--address is for --executor ray')
+    if executor == 'ray':
+        import_ray()                  # says how to install it, before anything is created
     spec = load_spec(Path(spec_path), executor, entry)
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():

@@ -102,6 +102,8 @@ def collect(jobs: list[Job], results: dict[str, dict[str, Any]]) -> dict[str, An
     slam: dict[str, Any] = {}
     calib: list[dict[str, Any]] = []
     for job in jobs:
+        if results.get(job.id, {}).get('status') not in ('ok', 'result', 'skipped'):
+            continue                  # failed, not run, or an output of other options (blocked)
         out = Path(job.out)
         label = point_label(job.point) or 'default'
         if job.step == 'eval-depth' and (out / 'table1.json').is_file():
