@@ -14,6 +14,7 @@ import click
 
 from fsai_tools import __version__
 from fsai_tools.errors import FsaiError, Terminated, UsageError
+from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, TIER_NAMES
 
 INTERNAL_ERROR_EXIT = 70  # an unexpected exception: a bug, never a user error
 
@@ -43,19 +44,25 @@ def cli() -> None:
 @click.option('--static', 'static_csv', type=click.Path(path_type=Path), help='Static-test CSV of measured cones: class and x,y or range_m,bearing_deg (vehicle frame).')
 @click.option('--left', help='Left image topic (default: found by type and name).')
 @click.option('--right', help='Right image topic.')
-@click.option('--lidar', help='PointCloud2 topic.')
+@click.option('--lidar', help='LiDAR topic: PointCloud2, or raw packets (velodyne_msgs/VelodyneScan, pandar_msgs/PandarScan) decoded at ingest.')
 @click.option('--odom', help='Odometry topic (nav_msgs/Odometry).')
 @click.option('--truth-pose', help='Ground-truth pose topic (Odometry or EUFS CarState).')
 @click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
 @click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
 @click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
+@click.option('--follow-symlinks', is_flag=True, help='Image sets: let symlinks inside the set point outside it (paths written in label files must stay inside either way).')
+@click.option('--frames-from', type=click.Choice(['left', 'lidar']), help='A frame per left image, or per LiDAR sweep (a LiDAR-only dataset; the default when the bag has no camera).')
+@click.option('--lidar-calibration', type=click.Path(path_type=Path), help="LiDAR packets: the sensor's calibration (Hesai angle-correction CSV, required for Pandar40P; velodyne_pointcloud YAML, default: the model's bundled one).")
+@click.option('--lidar-model', help='Velodyne packets without a product id: VLP16, PuckHiRes, VLP32A/B/C, HDL32E, HDL64E_S1/S2/S3, VLS128.')
 @click.option('--force', is_flag=True, help='Replace an existing dataset.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
            labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
-           require: str, skip_bad: bool, force: bool, json_path: Path | None, quiet: bool) -> None:
+           require: str, skip_bad: bool, follow_symlinks: bool, frames_from: str | None,
+           lidar_calibration: Path | None, lidar_model: str | None, force: bool,
+           json_path: Path | None, quiet: bool) -> None:
     """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
 
     \b
@@ -63,6 +70,7 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
       fsai ingest run1.mcap --out data/run1
       fsai ingest day2/ --out data/day2 --map survey.csv --require right,lidar
       fsai ingest fsoco_subset/ --out data/fsoco
+      fsai ingest pandar_bag/ --out data/lidar --lidar-calibration Pandar40P.csv
     """
     from fsai_tools.datasets.ingest import IngestOptions
     from fsai_tools.datasets.ingest import ingest as run_ingest
@@ -75,7 +83,9 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
                          overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
                                     'truth_pose': truth_pose},
                          tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
-                         progress=not quiet)
+                         progress=not quiet, follow_symlinks=follow_symlinks,
+                         frames_from=frames_from, lidar_calibration=lidar_calibration,
+                         lidar_model=lidar_model)
     report = run_ingest(list(sources), opts)
     click.echo('\n'.join(report.lines()))
     _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),
@@ -122,7 +132,11 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
     """
     from fsai_tools.datasets.export import export as run_export
 
-    path = run_export(fmt, dataset, out, force=force)
+    writers = {}
+    if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
+        from fsai_tools.pipelines.keypoints.data import write_mit_csv
+        writers['rektnet'] = write_mit_csv
+    path = run_export(fmt, dataset, out, force=force, writers=writers)
     click.echo(f'exported {dataset} as {fmt} to {path}')
 
 
@@ -139,13 +153,14 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
 @click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             start_time: str | None, force: bool, quiet: bool) -> None:
+             lidar_packets: bool, start_time: str | None, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -173,12 +188,14 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       rig=load_rig(rig_path) if rig_path else default_rig(),
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
-                      motion_blur=motion_blur, force=force, progress=not quiet, start_ns=start_ns,
+                      motion_blur=motion_blur, force=force, progress=not quiet,
+                      lidar_packets=lidar_packets, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share))
     summary = run_sim(opts)
     click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
-               f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '
+               f'{summary["frames"]} stereo frames, {summary["clouds"]} '
+               f'{"LiDAR packet sweeps" if lidar_packets else "clouds"}, '
                f'{summary["labels"]} cone labels ({summary["cones"]} cones, '
                f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
 
@@ -235,7 +252,7 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @cli.command('eval-depth')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
+@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: ' + ', '.join(TIER_NAMES) + '.')
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
 @click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
@@ -264,7 +281,7 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
       fsai eval-depth data/sim0 --out runs/det --boxes runs/yolo/detections.parquet
       fsai eval-depth data/sim0 --out runs/learned --boxes runs/det --keypoints weights/rektnet-sim.pt
     """
-    from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, run_eval_depth
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth
     from fsai_tools.report import table1_markdown
 
     from fsai_tools.weights import resolve
@@ -605,30 +622,24 @@ def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_p
     Example:
       fsai calib-check data/after_remount --curve curve.json --write-rig fixed.yaml
     """
-    from fsai_tools.evals.calib import Tolerances, run_calib_check
-    from fsai_tools.rig import rig_to_dict, save_rig
+    from fsai_tools.evals.calib import CalibOptions, Tolerances, run_calib_check
+    from fsai_tools.rig import save_rig
 
     tol = Tolerances(rotation_deg=tol_rotation_deg, translation_cm=tol_translation_cm,
                      time_offset_ms=tol_time_ms, vertical_disparity_px=tol_vertical_disparity_px,
                      stereo_scale_pct=tol_stereo_scale_pct, curve_drift_pct=tol_curve_drift_pct,
                      min_cones=min_cones)
-    res = run_calib_check(dataset, rig_path, curve, tol)
-    width = max(len(c['name']) for c in res['checks']) if res['checks'] else 10
-    for c in res['checks']:
-        click.echo(f'{c["status"].upper():12s} {c["name"]:{width}s}  {c["value"]}  '
-                   f'(tolerance {c["tolerance"]})')
-        if c['detail'].get('why'):
-            click.echo(f'{"":12s} {"":{width}s}  {c["detail"]["why"]}')
-    click.echo(f'overall: {res["overall"]}')
-    rig = res.pop('corrected_rig')
+    res = run_calib_check(CalibOptions(dataset, rig_path, curve, tol))
+    for line in res.lines():
+        click.echo(line)
     if write_rig is not None:
-        if rig is None:
+        if res.corrected_rig is None:
             raise FsaiError('--write-rig: no correction could be estimated from this data')
-        save_rig(rig, write_rig)
+        save_rig(res.corrected_rig, write_rig)
         click.echo(f'corrected rig written to {write_rig}')
-    _write_json(json_path, {**res, 'corrected_rig': rig_to_dict(rig) if rig else None})
-    if res['overall'] != 'pass':
-        raise SystemExit(1 if res['overall'] == 'fail' else 3)
+    _write_json(json_path, res.to_json())
+    if res.exit_code:
+        raise SystemExit(res.exit_code)
 
 
 @cli.command()

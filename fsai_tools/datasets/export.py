@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -32,13 +33,12 @@ def _boxed(labels: pd.DataFrame) -> pd.DataFrame:
 def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]:
     """Copy (or encode, for raw frames) a left image; returns file name and size."""
     row = ds.frames.loc[ds.frames['frame'] == frame].iloc[0]
-    src = ds.root / row['left']
+    src = ds.file(row['left'])
+    img = read_image(src, row['left_encoding'], ds.expected_size('left'))  # bounded decode
     if src.suffix in ('.jpg', '.png'):
         name = f'{frame:06d}{src.suffix}'
         shutil.copyfile(src, dest_dir / name)
-        img = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
     else:
-        img = read_image(src, row['left_encoding'])
         name = f'{frame:06d}.png'
         cv2.imwrite(str(dest_dir / name), img)
     return name, int(img.shape[1]), int(img.shape[0])
@@ -157,21 +157,24 @@ def export_tum(ds: Dataset, out: Path) -> None:
         raise ExportError(msg)
 
 
-def export_rektnet(ds: Dataset, out: Path) -> None:
-    """Cone crops and rektnet_label.csv, as MIT's RekTNet trainer reads them."""
-    from fsai_tools.pipelines.keypoints.data import write_mit_csv
+def export(fmt: str, dataset: Path, out: Path, force: bool = False,
+           writers: dict[str, Callable[[Dataset, Path], object]] | None = None) -> Path:
+    """Export a dataset; written to a temporary folder, then renamed.
 
-    write_mit_csv(ds, out)
-
-
-def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
-    """Export a dataset; written to a temporary folder, then renamed."""
+    ``writers`` gives the writers of formats that a higher layer makes (``rektnet``: the
+    keypoint pipeline cuts the crops), so that this layer imports no pipeline.
+    """
     if fmt not in FORMATS:
         msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
         raise ExportError(msg)
     ds = Dataset(dataset)
+    if fmt != 'tum':
+        ds.require_camera(f'export {fmt}')
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
-    fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,
-          'rektnet': export_rektnet}[fmt]
+    own = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}
+    fn = own.get(fmt) or (writers or {}).get(fmt)
+    if fn is None:
+        raise ExportError(f'export {fmt}: its writer lives in a pipeline; call it through '
+                          'fsai export (or pass writers=)')
     return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)

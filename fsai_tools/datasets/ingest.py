@@ -20,6 +20,7 @@ from fsai_tools.datasets.bags import BagError, BagSource
 from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels, utc_iso
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
+from fsai_tools.datasets.packets import PACKET_TYPES, make_decoder
 from fsai_tools.datasets.sync import FrameSync, PendingFrame
 from fsai_tools.datasets.topics import TopicPlan, plan_topics
 from fsai_tools.datasets.truth import TruthBuilder
@@ -45,6 +46,10 @@ class IngestOptions:
     force: bool = False
     progress: bool = True
     label_range_m: float = 40.0
+    follow_symlinks: bool = False
+    frames_from: str | None = None        # 'left' or 'lidar'; None: left when there is a camera
+    lidar_calibration: Path | None = None
+    lidar_model: str | None = None
 
 
 @dataclass
@@ -65,7 +70,7 @@ class IngestReport:
         for role, topic in self.topics.items():
             out.append(f'  {role:12s} {topic}')
         skipped = {k: v for k, v in c.items() if k.startswith(('skipped_', 'dropped_', 'bad_',
-                                                                'empty_', 'recovered'))
+                                                                'empty_', 'recovered', 'lost_'))
                    and v}
         for k, v in sorted(skipped.items()):
             out.append(f'  {k.replace("_", " ")}: {v}')
@@ -103,11 +108,22 @@ class _BagIngest:
         self.c = self.report.counts
         self.source = BagSource(sources, skip_bad=opts.skip_bad)
         self.plan: TopicPlan = plan_topics(self.source.topics, opts.overrides)
+        self.lidar_frames = opts.frames_from == 'lidar' or (
+            opts.frames_from is None and self.plan.left is None and self.plan.lidar is not None)
+        if self.lidar_frames:
+            self._lidar_only_plan(sources)
         self.report.topics = self.plan.describe()
-        if self.plan.left is None:
+        self.packets = None
+        if self.plan.lidar and self.source.topics[self.plan.lidar].msgtype in PACKET_TYPES:
+            self.packets = make_decoder(self.source.topics[self.plan.lidar].msgtype,
+                                        self.plan.lidar, opts.lidar_calibration,
+                                        opts.lidar_model, opts.skip_bad)
+        if self.plan.left is None and not self.lidar_frames:
             have = ', '.join(f'{n} ({t.msgtype})' for n, t in self.source.topics.items()) or 'none'
             msg = (f'{sources[0]}: no image topic (sensor_msgs/Image or CompressedImage) found; '
-                   f'topics: {have}; name one with --left')
+                   f'topics: {have}; name one with --left'
+                   + (', or make a frame per LiDAR sweep with --frames-from lidar'
+                      if self.plan.lidar else ''))
             raise BagError(msg)
         for req in opts.require:
             role = {'right': self.plan.right, 'lidar': self.plan.lidar}.get(req, 'x')
@@ -127,27 +143,72 @@ class _BagIngest:
         self.fixes: list[tuple[int, float, float, float]] = []
         self.imu: list[tuple[int, float]] = []
         self.frames: list[dict[str, Any]] = []
+        self.noted: set[str] = set()
+        self.writer: DatasetWriter | None = None
+
+    def _lidar_only_plan(self, sources: list[Path]) -> None:
+        """A frame per LiDAR sweep: camera topics are not used."""
+        if self.plan.lidar is None:
+            msg = (f'{sources[0]}: --frames-from lidar but the bag has no LiDAR topic '
+                   f'(PointCloud2, {", ".join(PACKET_TYPES)}); name one with --lidar')
+            raise BagError(msg)
+        for req in self.opts.require:
+            if req == 'right':
+                msg = '--require right: frames from LiDAR sweeps have no camera images'
+                raise BagError(msg)
+        if self.plan.left is not None:
+            self.report.notes.append(f'--frames-from lidar: a frame per sweep of '
+                                     f'{self.plan.lidar}; camera topics are not used')
+        else:
+            self.report.notes.append(f'no camera topic: a frame per LiDAR sweep of '
+                                     f'{self.plan.lidar} (a LiDAR-only dataset)')
+        for role in ('left', 'right', 'left_info', 'right_info', 'labels'):
+            setattr(self.plan, role, None)
 
     # ------------------------------------------------------------------ per message
+    def _size_ok(self, side: str, m: Any, w: int, h: int) -> bool:
+        """Whether a frame's header size is within the pixel limit and that of the side's
+        first frame (which the rig is checked against); else it is counted and skipped."""
+        where = f'{m.topic} at t={m.t_ns / 1e9:.3f} s'
+        try:
+            decode.check_size(w, h, where)
+        except decode.ImageSizeError as err:
+            self.c[f'skipped_{side}_images_over_pixel_limit'] += 1
+            self._note_once(f'over_{side}', str(err))
+            return False
+        have = self.sizes.setdefault(side, (w, h))
+        if have != (w, h):
+            self.c[f'skipped_{side}_images_wrong_size'] += 1
+            self._note_once(f'size_{side}', f'{where}: {w}x{h} pixels where the recording\'s '
+                            f'{side} images are {have[0]}x{have[1]}; such frames are skipped')
+            return False
+        return True
+
+    def _note_once(self, key: str, note: str) -> None:
+        if key not in self.noted:
+            self.noted.add(key)
+            self.report.notes.append(note)
+
     def _image_item(self, side: str, m: Any) -> tuple[str, Any] | None:
         if m.msgtype == mt.COMPRESSED:
-            kind = decode.compressed_kind(m.msg.data)
-            if kind is None:
+            size = decode.image_size(m.msg.data)  # from the header: nothing is decoded
+            if size is None:
                 self.c[f'bad_{side}_images'] += 1
                 return None
-            if side not in self.sizes:
-                img = cv2.imdecode(np.asarray(m.msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    self.c[f'bad_{side}_images'] += 1
-                    return None
-                self.sizes[side] = (img.shape[1], img.shape[0])
+            kind, w, h = size
+            if kind == 'bmp':  # a CompressedImage is JPEG or PNG
+                self.c[f'bad_{side}_images'] += 1
+                return None
+            if not self._size_ok(side, m, w, h):
+                return None
             return kind, m.msg.data
         try:
             arr, enc = decode.image_array(m.msg)
         except decode.DecodeError:
             self.c[f'bad_{side}_images'] += 1
             return None
-        self.sizes.setdefault(side, (arr.shape[1], arr.shape[0]))
+        if not self._size_ok(side, m, arr.shape[1], arr.shape[0]):
+            return None
         return enc, arr
 
     def _on_message(self, m: Any, sync: FrameSync) -> None:
@@ -160,6 +221,9 @@ class _BagIngest:
             item = self._image_item('right', m)
             if item is not None:
                 sync.add('right', decode.stamp_ns(msg.header), item)
+        elif m.topic == p.lidar and self.packets is not None:
+            for sw in self.packets.feed(msg, m.t_ns):
+                self._on_sweep(sw, sync)
         elif m.topic == p.lidar:
             try:
                 pts, dropped = decode.cloud_array(msg)
@@ -170,7 +234,10 @@ class _BagIngest:
             self.c['dropped_nan_points'] += dropped
             if len(pts) == 0:
                 self.c['empty_clouds'] += 1
-            sync.add('cloud', decode.stamp_ns(msg.header), pts)
+            if self.lidar_frames:
+                self._lidar_frame(decode.stamp_ns(msg.header), pts)
+            else:
+                sync.add('cloud', decode.stamp_ns(msg.header), pts)
         elif m.topic in (p.left_info, p.right_info):
             self.infos.setdefault('left' if m.topic == p.left_info else 'right', msg)
         elif m.topic == p.tf_static:
@@ -210,6 +277,27 @@ class _BagIngest:
             o = msg.orientation
             self.imu.append((decode.stamp_ns(msg.header), yaw_of_quat((o.x, o.y, o.z, o.w))))
 
+    def _on_sweep(self, sw: Any, sync: FrameSync) -> None:
+        """A sweep decoded from packets: a frame of its own, or attached to a camera frame."""
+        self.cloud_frame = self.cloud_frame or sw.frame_id
+        self.c['sweeps_decoded'] += 1
+        if len(sw.points) == 0:
+            self.c['empty_clouds'] += 1
+        if self.lidar_frames:
+            self._lidar_frame(sw.stamp_ns, sw.points)
+        else:
+            sync.add('cloud', sw.stamp_ns, sw.points)
+
+    def _lidar_frame(self, t_ns: int, pts: np.ndarray) -> None:
+        """A frame of a LiDAR-only dataset: the sweep, stamped at its start."""
+        idx = len(self.frames)
+        rel = f'clouds/{idx:06d}.npy'
+        self.writer.save_array(rel, pts)
+        self.frames.append({'frame': idx, 't_ns': int(t_ns), 'left': '', 'left_encoding': '',
+                            'right': '', 'right_encoding': '', 'cloud': rel,
+                            'dt_right_ms': np.nan, 'dt_cloud_ms': 0.0})
+        self.c['frames_with_cloud'] += 1
+
     # ------------------------------------------------------------------ frames
     def _write_image(self, writer: DatasetWriter, side: str, frame: int, item: tuple[str, Any]
                      ) -> tuple[str, str]:
@@ -244,10 +332,20 @@ class _BagIngest:
             row['cloud'] = rel
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
+        # the nearest sweep beyond the tolerance, kept for calib-check (tiers use 'cloud' only)
+        row['cloud_in_tolerance'] = has_cloud
+        row['nearest_cloud'], row['dt_nearest_cloud_ms'] = row['cloud'], row['dt_cloud_ms']
+        far = f.beyond_tolerance('cloud')
+        if far is not None:
+            row['nearest_cloud'] = f'clouds/{idx:06d}.npy'
+            writer.save_array(row['nearest_cloud'], far[1])
+            row['dt_nearest_cloud_ms'] = far[0] / 1e6
         self.frames.append(row)
 
     # ------------------------------------------------------------------ rig
     def _rig(self) -> Rig:
+        if self.lidar_frames and self.opts.rig is None:
+            return self._lidar_rig()
         if self.opts.rig is not None:
             rig = load_rig(self.opts.rig)
             src = f'--rig {self.opts.rig}'
@@ -267,6 +365,19 @@ class _BagIngest:
                 continue
             rig.check_image_size(side, w, h, f'{self.plan.left if side == "left" else self.plan.right}')
         return rig
+
+    def _lidar_rig(self) -> Rig:
+        """The LiDAR of a LiDAR-only dataset, mounted as /tf_static says (else at base_link)."""
+        tree = _tf_tree(self.tf, 'base_link')
+        lid = self.cloud_frame.lstrip('/') or 'lidar'
+        model = getattr(self.packets, 'model', None) or (
+            'Pandar40P' if self.packets is not None else 'VLP16')
+        if lid in tree:
+            return Rig(name='from-bag', lidar=Lidar(tree[lid], model, lid))
+        self.report.notes.append(f'no /tf_static chain from base_link to LiDAR frame {lid!r}: '
+                                 'base_link is taken as the LiDAR frame; pass --rig with '
+                                 'lidar.T_base_lidar for the real mounting')
+        return Rig(name='lidar-only', lidar=Lidar(np.eye(4), model, lid))
 
     def _rig_from_bag(self) -> Rig:
         tree = _tf_tree(self.tf, 'base_link')
@@ -303,10 +414,20 @@ class _BagIngest:
 
     # ------------------------------------------------------------------ run
     def run(self) -> IngestReport:
+        try:
+            return self._run()
+        except FsaiError as err:
+            damaged = [r for r in self.source.stats.recovered if 'damaged' in r]
+            if damaged:  # say what the salvage lost: it may be why nothing usable is left
+                raise type(err)(f'{err} (after salvaging {damaged[0]})') from None
+            raise
+
+    def _run(self) -> IngestReport:
         opts = self.opts
         total = sum(self.source.topics[t].count for t in self.plan.topics())
         sync = FrameSync(int(opts.tolerance_ms * 1e6))
         with DatasetWriter(opts.out, force=opts.force) as writer:
+            self.writer = writer
             bar = tqdm(total=total, unit='msg', desc='ingest', disable=not opts.progress,
                        leave=False)
             with self.source:
@@ -320,12 +441,20 @@ class _BagIngest:
                     n += 1
                     if n % 64 == 0:
                         bar.update(64)
+                for sw in self.packets.finish() if self.packets is not None else []:
+                    self._on_sweep(sw, sync)
                 for f in sync.release(None):
                     self._finish_frame(writer, f)
             bar.close()
+            if self.packets is not None:
+                self.c['packets_decoded'] = self.packets.stats.packets
+                self.c['bad_packets_skipped'] = self.packets.stats.bad_packets
+                self.report.notes += self.packets.stats.examples[:3]
             self.c['duplicate_left_stamps'] += sync.duplicates
+            self.report.notes += sync.tolerance_warnings()
             if not self.frames:
-                msg = f'{self.source.paths[0]}: no usable frame on {self.plan.left}'
+                msg = (f'{self.source.paths[0]}: no usable frame on '
+                       f'{self.plan.lidar if self.lidar_frames else self.plan.left}')
                 raise IngestError(msg)
             rig = self._rig()
             frames = pd.DataFrame(self.frames)
@@ -339,11 +468,16 @@ class _BagIngest:
             self.c['truth_poses'] = int((odom['source'] == 'truth').sum()) if len(odom) else 0
             self.c['recovered_files'] = len(self.source.stats.recovered)
             self.c['bad_messages_skipped'] = self.source.stats.bad_messages
+            self.c['skipped_damaged_chunks'] = self.source.stats.damaged_chunks
+            self.c['skipped_damaged_records'] = self.source.stats.damaged_records
+            self.c['lost_damaged_messages'] = self.source.stats.lost_messages
             self.report.notes += [f'recovered {r}' for r in self.source.stats.recovered]
             meta = {'kind': 'bag', 'sources': [str(p) for p in self.source.paths],
                     'topics': self.report.topics, 'counts': dict(self.c),
                     'notes': self.report.notes, 'tolerance_ms': opts.tolerance_ms,
-                    'truth': self.truth_sources, 'start_time': utc_iso(start_ns)}
+                    'truth': self.truth_sources,
+                    'frames_from': 'lidar' if self.lidar_frames else 'left',
+                    'start_time': utc_iso(start_ns)}
             writer.commit(meta, frames, labels, odom, rig)
         return self.report
 
@@ -392,7 +526,7 @@ class _BagIngest:
                 write_map(writer.path('map.csv'), cone_map)
             boxes = None
             if self.opts.labels is not None:
-                boxes = read_labels(self.opts.labels)
+                boxes = read_labels(self.opts.labels, follow_symlinks=self.opts.follow_symlinks)
                 self.truth_sources.append(f'boxes from {self.opts.labels}')
             static = None
             if self.opts.static_csv is not None:
@@ -453,19 +587,43 @@ class _BagIngest:
 
 def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
     report = IngestReport(opts.out)
-    recs: list[LabelledImage] = read_labels(source)
+    recs: list[LabelledImage] = read_labels(source, follow_symlinks=opts.follow_symlinks)
     rig = load_rig(opts.rig) if opts.rig else None
     frames, rows = [], []
+    noted: set[str] = set()
+
+    def skip(key: str, note: str) -> None:
+        report.counts[key] += 1
+        if key not in noted:
+            noted.add(key)
+            report.notes.append(note)
+
     with DatasetWriter(opts.out, force=opts.force) as writer:
         for rec in tqdm(recs, desc='ingest', unit='img', disable=not opts.progress, leave=False):
             if rec.image is None or not rec.image.is_file():
                 report.counts['skipped_labels_without_image'] += 1
                 continue
             data = rec.image.read_bytes()
-            kind = decode.compressed_kind(data)
-            if kind is None:
-                img = cv2.imread(str(rec.image))
-                if img is None:
+            size = decode.image_size(data)  # from the header, before any decode
+            if size is None:
+                report.counts['bad_left_images'] += 1
+                continue
+            kind, w, h = size
+            try:
+                decode.check_size(w, h, str(rec.image))
+            except decode.ImageSizeError as err:
+                skip('skipped_images_over_pixel_limit', str(err))
+                continue
+            if rig is not None:
+                rig.check_image_size('left', w, h, str(rec.image))
+            elif rec.width and (w, h) != (rec.width, rec.height):
+                skip('skipped_images_wrong_size', f'{rec.image}: {w}x{h} pixels but its '
+                     f'annotation says {rec.width}x{rec.height}; such images are skipped')
+                continue
+            if kind == 'bmp':
+                try:
+                    img = decode.decode_bounded(data, str(rec.image), (w, h), cv2.IMREAD_COLOR)
+                except decode.ImageSizeError:
                     report.counts['bad_left_images'] += 1
                     continue
                 kind = 'png'
@@ -473,8 +631,6 @@ def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
             idx = len(frames)
             rel = f'images/left/{idx:06d}.{kind}'
             writer.path(rel).write_bytes(data)
-            if rig is not None:
-                rig.check_image_size('left', rec.width, rec.height, str(rec.image))
             frames.append({'frame': idx, 't_ns': idx, 'left': rel, 'left_encoding': kind,
                            'right': '', 'right_encoding': '', 'cloud': '', 'source_image':
                            rec.image.name})
