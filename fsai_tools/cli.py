@@ -13,8 +13,10 @@ from pathlib import Path
 import click
 
 from fsai_tools import __version__
-from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.errors import FsaiError, Terminated, UsageError
 from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, TIER_NAMES
+
+INTERNAL_ERROR_EXIT = 70  # an unexpected exception: a bug, never a user error
 
 
 def _write_json(path: Path | None, data: object) -> None:
@@ -152,12 +154,13 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
 @click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
+@click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             lidar_packets: bool, force: bool, quiet: bool) -> None:
+             lidar_packets: bool, start_time: str | None, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -176,12 +179,17 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
             raise UsageError(f'{name} {share}: must lie between 0 and 1')
     if duration is not None and duration <= 0.5:
         raise UsageError(f'--duration {duration}: record at least one second')
+    from fsai_tools.datasets.dataset import parse_utc_iso
+    try:
+        start_ns = parse_utc_iso(start_time) if start_time is not None else None
+    except ValueError:
+        raise UsageError(f'--start-time {start_time!r}: not an ISO 8601 time; e.g. 2026-05-14T09:30:00Z') from None
     opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps,
                       rig=load_rig(rig_path) if rig_path else default_rig(),
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
-                      lidar_packets=lidar_packets,
+                      lidar_packets=lidar_packets, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share))
     summary = run_sim(opts)
@@ -253,11 +261,14 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--keypoint-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth keypoints.')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--max-frames', type=int, help='Evaluate only the first N labelled frames.')
+@click.option('--executor', type=click.Choice(['local', 'ray']), default='local', show_default=True, help='Where frames run: local worker processes, or Ray tasks (one very large dataset on a cluster; pip install \'fsai-tools[ray]\').')
+@click.option('--address', help='Ray cluster address for --executor ray (default: start a local Ray).')
 @click.option('--force', is_flag=True, help='Replace an existing run folder.')
 @click.option('--quiet', is_flag=True)
 def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, boxes: str,
                keypoints: str, min_score: float, box_noise_px: float, keypoint_noise_px: float,
-               seed: int, max_frames: int | None, force: bool, quiet: bool) -> None:
+               seed: int, max_frames: int | None, executor: str, address: str | None, force: bool,
+               quiet: bool) -> None:
     """Run every depth tier on every labelled cone and write Table 1.
 
     \b
@@ -276,6 +287,8 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
     from fsai_tools.weights import resolve
 
     names = tuple(t.strip() for t in tiers.split(',')) if tiers else DEFAULT_TIERS
+    if address is not None and executor != 'ray':
+        raise UsageError('--address is for --executor ray')
     if keypoints != 'gt':
         keypoints = str(resolve(keypoints))
     for name, v in (('--box-noise-px', box_noise_px), ('--keypoint-noise-px', keypoint_noise_px)):
@@ -285,7 +298,7 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
                                       boxes=boxes, keypoints=keypoints, box_noise_px=box_noise_px,
                                       keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
                                       progress=not quiet, max_frames=max_frames,
-                                      min_score=min_score))
+                                      min_score=min_score, executor=executor, address=address))
     click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
     if res['detections']:
         d = res['detections']
@@ -649,6 +662,36 @@ def compare(run_a: Path, run_b: Path, json_path: Path | None) -> None:
     _write_json(json_path, res)
 
 
+@cli.command('run-many')
+@click.argument('spec', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Season folder: DIR/<input>/<step>[/<grid point>] run folders, season.md, season.json, season.png.')
+@click.option('--executor', type=click.Choice(['local', 'ray']), default='local', show_default=True, help='local: a process pool on this machine; ray: tasks on a Ray cluster (pip install \'fsai-tools[ray]\').')
+@click.option('--address', help='Ray cluster address (host:6379 from `ray start --head`; default: start a local Ray).')
+@click.option('--max-parallel', type=click.IntRange(min=1), help='Jobs at once (default: the cores, or the cluster\'s CPUs).')
+@click.option('--force', is_flag=True, help='Replace outputs that exist with other options or inputs (up-to-date ones are always skipped).')
+def run_many_cmd(spec: Path, out: Path, executor: str, address: str | None,
+                 max_parallel: int | None, force: bool) -> None:
+    """Run steps over many recordings and option grids; write a season report.
+
+    SPEC (YAML) lists inputs (globs of bags or datasets) and steps (ingest, detect,
+    eval-detect, eval-depth, eval-slam, eval-keypoints, fit-curve, calib-check, train yolo)
+    with their options under the CLI's names and optional grids (one job per combination).
+    A job whose output exists with the same key (input identity + options) is skipped; a
+    failed job is reported and the others go on. See the README for the SPEC format.
+
+    \b
+    Examples:
+      fsai run-many season.yaml --out season/
+      fsai run-many season.yaml --out /mnt/season/out --executor ray --address head:6379
+    """
+    from fsai_tools.runmany.run import run_many
+
+    report = run_many(spec, out, executor, address, max_parallel, force, entry='fsai_tools.cli')
+    click.echo('\n'.join(report.lines()))
+    if report.failed:
+        raise SystemExit(1)
+
+
 @cli.command()
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
@@ -661,8 +704,25 @@ def demo(out: Path, work: Path, seed: int) -> None:
         click.echo(line)
 
 
+def _raise_terminated(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the CLI, turning toolkit errors into one-line messages."""
+    """Entry point: run the CLI, turning toolkit errors into one-line messages.
+
+    SIGTERM and SIGHUP raise :class:`~fsai_tools.errors.Terminated` (a KeyboardInterrupt),
+    so temporary outputs are removed as on Ctrl-C. Any other exception is a bug: it is
+    reported in one line (exit 70) unless ``FSAI_DEBUG=1`` asks for the traceback.
+    """
+    import os
+    import signal
+    import threading
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, _raise_terminated)
     try:
         cli.main(args=argv, prog_name='fsai', standalone_mode=False)
     except FsaiError as err:
@@ -676,12 +736,25 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as err:
         return int(err.code or 0)
+    except Terminated as err:
+        click.echo(f'terminated by {signal.Signals(err.signum).name}', err=True)
+        return 128 + err.signum
     except KeyboardInterrupt:
         click.echo('interrupted', err=True)
         return 130
     except OSError as err:
         click.echo(f'error: {err}', err=True)
         return 1
+    except Exception as err:  # the one top-level handler: a bug, told in one line
+        if os.environ.get('FSAI_DEBUG', '') not in ('', '0'):
+            raise
+        text = ' '.join(str(err).split())[:300]
+        click.echo(f'internal error ({type(err).__name__}: {text}); this is a bug in fsai: '
+                   'run with FSAI_DEBUG=1 for the traceback', err=True)
+        return INTERNAL_ERROR_EXIT
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 

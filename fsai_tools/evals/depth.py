@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -143,6 +141,8 @@ class DepthOptions:
     max_frames: int | None = None
     workers: int | None = None        # processes (default: the cores, at most 4)
     min_score: float = 0.25           # detections scored lower are dropped
+    executor: str = 'local'           # frames on a local process pool, or 'ray' (runmany.executors)
+    address: str | None = None        # the Ray cluster for executor 'ray'
 
 
 def _gt_boxes(lab: pd.DataFrame, box_noise_px: float, keypoint_noise_px: float, seed: int
@@ -214,7 +214,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     if opts.keypoints != 'gt':
         boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress)
     est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
-                                       opts.progress)
+                                       opts.progress, opts.executor, opts.address)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
     result['wall_s'] = round(time.perf_counter() - t_start, 2)
 
@@ -267,9 +267,10 @@ def tier_estimates(ds: Dataset, tier: str, curve: Curve | None = None, *,
 
 def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
                recorded: pd.DataFrame | None, boxes: pd.DataFrame, workers: int | None,
-               progress: bool) -> tuple[pd.DataFrame, dict[str, float], int]:
-    """Every tier on every box, frames in chunks over worker processes: (estimate rows,
-    seconds per tier, frames)."""
+               progress: bool, executor: str = 'local', address: str | None = None
+               ) -> tuple[pd.DataFrame, dict[str, float], int]:
+    """Every tier on every box, frames in chunks over worker processes (or Ray tasks):
+    (estimate rows, seconds per tier, frames)."""
     frame_ids = sorted(boxes['frame'].unique())
     job = _Job(str(ds.root), list(names), curve, recorded)
     chunks = [frame_ids[i:i + 6] for i in range(0, len(frame_ids), 6)]
@@ -279,15 +280,14 @@ def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
     workers = workers or min(os.cpu_count() or 1, 4)
     bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not progress,
                leave=False)
-    if workers > 1 and len(chunks) > 1:
-        ctx = mp.get_context('spawn')
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(job,)) as pool:
-            for r, tm, n in pool.map(_run_chunk, tasks):
-                rows += r
-                for k, v in tm.items():
-                    timing[k] += v
-                bar.update(n)
+    if executor == 'ray' or (workers > 1 and len(chunks) > 1):
+        from fsai_tools.runmany.executors import frame_map
+        for r, tm, n in frame_map(_run_chunk, tasks, _init_worker, job, workers, executor,
+                                  address):
+            rows += r
+            for k, v in tm.items():
+                timing[k] += v
+            bar.update(n)
     else:
         _init_worker(job)
         for task in tasks:
