@@ -8,7 +8,6 @@ tables. The bag and dataset are cached in ``--work`` (keyed by seed and tool ver
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +19,7 @@ from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.export import export
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+from fsai_tools.outputs import atomic_output, check_output
 from fsai_tools.overlay import show
 
 DEMO_TRACK = 'small_track'
@@ -87,6 +87,7 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
 def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     """Run the demo, yielding the lines it prints."""
     start = time.perf_counter()
+    check_output(Path(out), True, [work], 'dir', option='--out')
     cache = Path(work) / f'v{__version__}-{DEMO_TRACK}-seed{seed}'
     bag, data = cache / 'bag', cache / 'dataset'
     if not (bag / 'metadata.yaml').exists():
@@ -103,9 +104,16 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     else:
         yield f'reusing the cached dataset {data}'
     ds = Dataset(data)
-    tmp = out.parent / f'.{out.name}.tmp'
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    with atomic_output(out, force=True, inputs=[work]) as tmp:
+        yield from _reports(ds, data, tmp)
+    yield ''
+    yield 'Labelled cones by range (ground truth of the simulated run):'
+    yield from _label_table(ds)
+    yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
+
+
+def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
+    """Every evaluation of the demo, written into the reports folder being built."""
     frames = [int(f) for f in ds.frames['frame']]
     show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
     export('tum', data, tmp / 'tum', force=True)
@@ -150,10 +158,3 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
                'evaluations': evaluations + ['eval-slam', 'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    yield ''
-    yield 'Labelled cones by range (ground truth of the simulated run):'
-    yield from table
-    yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'

@@ -47,9 +47,7 @@ def _overlap(out: Path, inputs: Iterable[Path | str | None]) -> tuple[Path, str]
         if raw is None or str(raw) in ('', 'gt'):
             continue
         p = Path(raw)
-        if not p.exists() and not p.is_symlink():
-            continue
-        p_r = _real(p)
+        p_r = _real(p)  # an input not there yet (a cache) is compared by its name
         if out_r == p_r:
             return p, 'is'
         if out_r.is_relative_to(p_r):
@@ -142,8 +140,10 @@ class AtomicOutput:
 
     def __init__(self, out: Path | str, force: bool = False,
                  inputs: Iterable[Path | str | None] = (), kind: Kind = 'dir',
-                 error: type[FsaiError] = OutputError, option: str = '--out') -> None:
+                 error: type[FsaiError] = OutputError, option: str = '--out',
+                 keep: bool = False) -> None:
         self.out = Path(out)
+        self.keep = keep
         self.force = force
         self.inputs = list(inputs)
         self.kind: Kind = kind
@@ -184,7 +184,9 @@ class AtomicOutput:
             tag = f'{os.getpid()}-{secrets.token_hex(4)}'
             suffix = out.suffix if self.kind == 'file' else ''
             self.tmp = out.parent / f'.{out.name}.tmp-{tag}{suffix}'
-            if self.kind == 'dir':
+            if self.kind == 'dir' and self.keep and out.is_dir():
+                shutil.copytree(out, self.tmp, symlinks=True)
+            elif self.kind == 'dir':
                 self.tmp.mkdir()
         except BaseException:
             self._release()
@@ -242,13 +244,16 @@ class AtomicOutput:
 @contextlib.contextmanager
 def atomic_output(out: Path | str, force: bool = False,
                   inputs: Iterable[Path | str | None] = (), kind: Kind = 'dir',
-                  error: type[FsaiError] = OutputError, option: str = '--out') -> Iterator[Path]:
+                  error: type[FsaiError] = OutputError, option: str = '--out',
+                  keep: bool = False) -> Iterator[Path]:
     """Build ``out`` in a temporary path beside it; rename on success, remove on any error.
 
     Refuses (one line, ``error``) an existing ``out`` without ``force``, one of the other
     ``kind``, one that is, contains or lies inside an input, and one another run is writing.
+    ``keep`` (a folder with force): the temporary starts as a copy of the existing ``out``
+    (a training run continued with ``--resume``).
     """
-    job = AtomicOutput(out, force, inputs, kind, error, option)
+    job = AtomicOutput(out, force, inputs, kind, error, option, keep)
     tmp = job.open()
     try:
         yield tmp
@@ -265,3 +270,59 @@ def write_atomic(out: Path, force: bool, build: Callable[[Path], None],
     with atomic_output(out, force=force, inputs=inputs, kind='dir', error=error) as tmp:
         build(tmp)
     return Path(out)
+
+
+def _json_default(value: object) -> object:
+    """numpy scalars and arrays, paths and other objects as JSON can hold them."""
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def write_file(path: Path | str, write: Callable[[Path], object], force: bool = False,
+               inputs: Iterable[Path | str | None] = (), option: str = '--out',
+               error: type[FsaiError] = OutputError) -> Path:
+    """One file written atomically: ``write(tmp)`` fills a temporary that replaces ``path``."""
+    with atomic_output(path, force=force, inputs=inputs, kind='file', error=error,
+                       option=option) as tmp:
+        write(tmp)
+    return Path(path)
+
+
+def write_json(path: Path | str, data: object, force: bool = False,
+               inputs: Iterable[Path | str | None] = (), option: str = '--json') -> Path:
+    """``data`` as indented JSON in one file written atomically."""
+    import json
+
+    text = json.dumps(data, indent=2, default=_json_default)
+    return write_file(path, lambda tmp: tmp.write_text(text + '\n'), force, inputs, option)
+
+
+def check_files(force: bool, inputs: Iterable[Path | str | None],
+                files: dict[str, Path | None], outs: Iterable[Path | None] = ()) -> None:
+    """Refuse file outputs (option -> path) before any work.
+
+    Two options may not share one file, and no file may lie inside a folder the command
+    creates (``outs``: it would change that output after it was written).
+    """
+    inputs = list(inputs)
+    folders = [_abs(Path(o)) for o in outs if o is not None]
+    seen: dict[Path, str] = {}
+    for option, path in files.items():
+        if path is None:
+            continue
+        key = _abs(Path(path))
+        if key in seen:
+            msg = f'{option} {path}: {seen[key]} names the same file; give each its own'
+            raise OutputError(msg)
+        for folder in folders:
+            if key == folder or key.is_relative_to(folder):
+                msg = (f'{option} {path}: lies inside the output {folder}; write it beside the '
+                       'output instead')
+                raise OutputError(msg)
+        seen[key] = option
+        check_output(Path(path), force, inputs, 'file', OutputError, option)

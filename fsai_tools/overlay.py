@@ -9,8 +9,10 @@ import cv2
 import numpy as np
 
 from fsai_tools.cones import BODY_BGR
-from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.dataset import Dataset, DatasetError
+from fsai_tools.errors import UsageError
 from fsai_tools.geometry import project, transform_points
+from fsai_tools.outputs import atomic_output
 
 
 def range_colour(r: np.ndarray, max_range: float = 30.0) -> np.ndarray:
@@ -59,20 +61,25 @@ def draw_frame(ds: Dataset, frame: int) -> np.ndarray:
     return img
 
 
-def show(ds: Dataset, frames: list[int], out: Path) -> list[Path]:
-    """Write one overlay JPEG per frame into out."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for f in frames:
-        p = out / f'frame_{f:06d}.jpg'
-        cv2.imwrite(str(p), draw_frame(ds, f), [cv2.IMWRITE_JPEG_QUALITY, 92])
-        paths.append(p)
-    return paths
+def show(ds: Dataset, frames: list[int], out: Path, force: bool = False) -> list[Path]:
+    """Write one overlay JPEG per frame into the folder out (atomically: all or nothing)."""
+    names = []
+    with atomic_output(out, force=force, inputs=[ds.root], kind='dir', error=DatasetError) as tmp:
+        for f in frames:
+            name = f'frame_{f:06d}.jpg'
+            if not cv2.imwrite(str(tmp / name), draw_frame(ds, f), [cv2.IMWRITE_JPEG_QUALITY, 92]):
+                msg = f'{out}: cannot write {name}'
+                raise DatasetError(msg)
+            names.append(name)
+    return [Path(out) / n for n in names]
 
 
 def parse_frames(spec: str | None, available: list[int], default_count: int = 10) -> list[int]:
-    """'0,5,10-20,100' into frame numbers; default: evenly spread frames."""
-    if not spec:
+    """'0,5,10-20,100' into the frame numbers of ``available`` it names; default: spread frames.
+
+    Raises :class:`~fsai_tools.errors.UsageError` naming ``--frames`` and the bad entry.
+    """
+    if spec is None or not spec.strip():
         if len(available) <= default_count:
             return list(available)
         idx = np.linspace(0, len(available) - 1, default_count).round().astype(int)
@@ -80,10 +87,18 @@ def parse_frames(spec: str | None, available: list[int], default_count: int = 10
     out: list[int] = []
     for part in spec.split(','):
         part = part.strip()
-        if '-' in part:
-            a, b = part.split('-', 1)
-            out += list(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    have = set(available)
-    return [f for f in out if f in have]
+        if not part:
+            continue
+        a, sep, b = part.partition('-')
+        try:
+            lo = int(a)
+            hi = int(b) if sep else lo
+        except ValueError:
+            msg = (f'--frames {spec!r}: {part!r} is not a frame number or range; '
+                   'write e.g. "0,10,20-25"')
+            raise UsageError(msg) from None
+        if lo < 0 or hi < lo:
+            msg = f'--frames {spec!r}: {part!r} is not an increasing range of frames (0 or more)'
+            raise UsageError(msg)
+        out += [f for f in available if lo <= f <= hi]
+    return list(dict.fromkeys(out))

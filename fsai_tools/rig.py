@@ -215,7 +215,11 @@ def _camera_from_yaml(node: Any, key: str) -> Camera:
         msg = f'{key}.distortion_model: {model!r} is not one of {", ".join(DISTORTION_MODELS)}'
         raise RigError(msg)
     d_raw = node.get('D', [])
-    d = np.asarray(d_raw if d_raw is not None else [], dtype=float).ravel()
+    try:
+        d = np.asarray(d_raw if d_raw is not None else [], dtype=float).ravel()
+    except (TypeError, ValueError):
+        msg = f'{key}.D: distortion coefficients must be numbers, got {d_raw!r}'
+        raise RigError(msg) from None
     if not np.all(np.isfinite(d)):
         msg = f'{key}.D: distortion coefficients must be finite'
         raise RigError(msg)
@@ -271,6 +275,9 @@ def load_rig(path: Path | str) -> Rig:
         raise RigError(msg)
     try:
         data = yaml.safe_load(path.read_text())
+    except UnicodeDecodeError:
+        msg = f'{path}: not a text file; a rig is a YAML file (fsai-rig/1)'
+        raise RigError(msg) from None
     except yaml.YAMLError as err:
         msg = f'{path}: not valid YAML ({str(err).splitlines()[0]})'
         raise RigError(msg) from None

@@ -7,8 +7,6 @@ complete, so a failed ingest leaves nothing behind. It is never changed afterwar
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -23,9 +21,11 @@ import pandas as pd
 from fsai_tools import __version__
 from fsai_tools.datasets.decode import CLOUD_DTYPE, to_bgr
 from fsai_tools.errors import FsaiError
+from fsai_tools.outputs import AtomicOutput
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
 SCHEMA_VERSION = 1
+_AGAIN = 'the dataset is damaged: ingest its source again'
 KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
 LABEL_COLUMNS = {
     'frame': 'int64', 'label': 'int64', 'cls': 'object', 'x1': 'float64', 'y1': 'float64',
@@ -44,6 +44,59 @@ ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 
 
 class DatasetError(FsaiError):
     """A dataset is missing, incomplete or of another schema."""
+
+
+# The column kinds a table must have: i integer, f number (integer or float), b bool, O any
+FRAME_KINDS = {'frame': 'i', 't_ns': 'i', 'left': 'O', 'left_encoding': 'O', 'right': 'O',
+               'right_encoding': 'O', 'cloud': 'O', 'dt_right_ms': 'f', 'dt_cloud_ms': 'f'}
+LABEL_KINDS = {c: {'int64': 'i', 'float64': 'f', 'bool': 'b', 'object': 'O'}[t]
+               for c, t in LABEL_COLUMNS.items()}
+ODOM_KINDS = {'t_ns': 'i', 'source': 'O', 'x': 'f', 'y': 'f', 'yaw': 'f'}
+_KIND_OK = {'i': 'iu', 'f': 'iuf', 'b': 'b', 'O': 'OSUiufb'}
+_KIND_NAME = {'i': 'integers', 'f': 'numbers', 'b': 'booleans', 'O': 'values'}
+
+
+def read_table(path: Path, kinds: dict[str, str] | None = None,
+               hint: str = 'write it again with fsai') -> pd.DataFrame:
+    """A parquet table, checked: unreadable, cut or missing columns are one-line errors.
+
+    ``kinds`` maps each required column to its kind (i, f, b or O); ``hint`` says what
+    to do about a bad file.
+    """
+    import pyarrow as pa
+
+    path = Path(path)
+    if not path.is_file():
+        msg = f'{path}: missing; {hint}'
+        raise DatasetError(msg)
+    try:
+        df = pd.read_parquet(path)
+    except (pa.ArrowException, OSError) as err:
+        why = ' '.join(str(err).split())[:120]
+        msg = f'{path}: not a readable parquet table ({why}); {hint}'
+        raise DatasetError(msg) from None
+    for col, kind in (kinds or {}).items():
+        if col not in df.columns:
+            msg = f'{path}: no column {col!r}; {hint}'
+            raise DatasetError(msg)
+        if len(df) and df[col].dtype.kind not in _KIND_OK[kind]:
+            msg = (f'{path}: column {col!r} holds {df[col].dtype}, not {_KIND_NAME[kind]}; '
+                   f'{hint}')
+            raise DatasetError(msg)
+    return df
+
+
+def read_json(path: Path, hint: str = 'write it again with fsai') -> Any:
+    """A JSON file; unreadable or invalid JSON is a one-line error naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        msg = f'{path}: missing; {hint}'
+        raise DatasetError(msg) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        msg = f'{path}: not valid JSON ({err}); {hint}'
+        raise DatasetError(msg) from None
 
 
 def empty_labels() -> pd.DataFrame:
@@ -69,24 +122,31 @@ def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
 
 @dataclass
 class DatasetWriter:
-    """Builds a dataset in a temporary folder; :meth:`commit` renames it into place."""
+    """Builds a dataset in a temporary folder; :meth:`commit` renames it into place.
+
+    The folder, its lock and its refusals (existing without force, overlapping an input)
+    are :class:`fsai_tools.outputs.AtomicOutput`'s.
+    """
 
     out: Path
     force: bool = False
+    inputs: tuple[Path, ...] = ()
     tmp: Path = field(init=False)
     max_pending: int = 48
+    _job: AtomicOutput = field(init=False, repr=False)
     _pool: ThreadPoolExecutor = field(init=False, repr=False)
     _pending: deque[Future] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
-        if self.out.exists() and not self.force:
-            msg = f'{self.out}: exists already; pass --force to replace it'
-            raise DatasetError(msg)
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.out.parent / f'.{self.out.name}.tmp-{os.getpid()}-{time.monotonic_ns()}'
-        for sub in ('images/left', 'images/right', 'clouds'):
-            (self.tmp / sub).mkdir(parents=True)
+        self._job = AtomicOutput(self.out, self.force, self.inputs, 'dir', DatasetError)
+        self.tmp = self._job.open()
+        try:
+            for sub in ('images/left', 'images/right', 'clouds'):
+                (self.tmp / sub).mkdir(parents=True)
+        except BaseException:
+            self._job.discard()
+            raise
         # File writes run beside the bag reading; at most max_pending buffers are held.
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='fsai-write')
         self._pending = deque()
@@ -96,8 +156,7 @@ class DatasetWriter:
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
-        if self.tmp.exists():
-            shutil.rmtree(self.tmp, ignore_errors=True)
+        self._job.discard()
 
     def _submit(self, fn: object, *args: object) -> None:
         while len(self._pending) >= self.max_pending:
@@ -135,14 +194,7 @@ class DatasetWriter:
         meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}',
                 'created_unix': round(time.time(), 3), **meta}
         (self.tmp / 'dataset.json').write_text(json.dumps(meta, indent=2, default=str))
-        if self.out.exists():
-            trash = self.out.parent / f'.{self.out.name}.old-{os.getpid()}'
-            self.out.rename(trash)
-            self.tmp.rename(self.out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            self.tmp.rename(self.out)
-        return self.out
+        return self._job.commit()
 
 
 class Dataset:
@@ -154,11 +206,10 @@ class Dataset:
         if not meta_path.is_file():
             msg = f'{self.root}: not a dataset (no dataset.json); create one with fsai ingest'
             raise DatasetError(msg)
-        try:
-            self.meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as err:
-            msg = f'{meta_path}: not valid JSON ({err})'
-            raise DatasetError(msg) from None
+        self.meta = read_json(meta_path, 'ingest the source again')
+        if not isinstance(self.meta, dict):
+            msg = f'{meta_path}: not a dataset description (a JSON object); ingest it again'
+            raise DatasetError(msg)
         version = self.meta.get('schema_version')
         if version != SCHEMA_VERSION:
             msg = (f'{meta_path}: schema_version {version!r}, this fsai reads {SCHEMA_VERSION}; '
@@ -168,7 +219,7 @@ class Dataset:
             if not (self.root / name).is_file():
                 msg = f'{self.root / name}: missing; the dataset is incomplete, ingest it again'
                 raise DatasetError(msg)
-        self.frames = pd.read_parquet(self.root / 'frames.parquet')
+        self.frames = read_table(self.root / 'frames.parquet', FRAME_KINDS, _AGAIN)
         self._labels: pd.DataFrame | None = None
         self._odometry: pd.DataFrame | None = None
         self._rig: Rig | None | bool = False
@@ -177,14 +228,14 @@ class Dataset:
     def labels(self) -> pd.DataFrame:
         """labels.parquet (read on first use)."""
         if self._labels is None:
-            self._labels = pd.read_parquet(self.root / 'labels.parquet')
+            self._labels = read_table(self.root / 'labels.parquet', LABEL_KINDS, _AGAIN)
         return self._labels
 
     @property
     def odometry(self) -> pd.DataFrame:
         """odometry.parquet (read on first use)."""
         if self._odometry is None:
-            self._odometry = pd.read_parquet(self.root / 'odometry.parquet')
+            self._odometry = read_table(self.root / 'odometry.parquet', ODOM_KINDS, _AGAIN)
         return self._odometry
 
     @property
@@ -229,8 +280,17 @@ class Dataset:
         rel = row.iloc[0]['cloud'] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
-        arr = np.load(self.root / rel)
-        return arr.astype(CLOUD_DTYPE, copy=False)
+        path = self.root / rel
+        try:
+            arr = np.load(path)
+            return arr.astype(CLOUD_DTYPE, copy=False)
+        except FileNotFoundError:
+            msg = f'{path}: missing; {_AGAIN}'
+            raise DatasetError(msg) from None
+        except (OSError, ValueError, EOFError, TypeError) as err:
+            why = ' '.join(str(err).split())[:100]
+            msg = f'{path}: not a point cloud array ({why}); {_AGAIN}'
+            raise DatasetError(msg) from None
 
     def summary(self) -> dict[str, Any]:
         """Counts for a human summary."""
@@ -247,9 +307,17 @@ def _write_buffer(path: Path, data: object) -> None:
 def read_image(path: Path, encoding: str) -> np.ndarray:
     """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding)."""
     if path.suffix == '.npy':
-        return np.ascontiguousarray(to_bgr(np.load(path), encoding))
+        try:
+            return np.ascontiguousarray(to_bgr(np.load(path), encoding))
+        except (OSError, ValueError, EOFError) as err:
+            why = ' '.join(str(err).split())[:100]
+            msg = f'{path}: not a raw image array ({why}); {_AGAIN}'
+            raise DatasetError(msg) from None
+    if not path.is_file():
+        msg = f'{path}: missing; {_AGAIN}'
+        raise DatasetError(msg)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        msg = f'{path}: cannot be decoded as an image'
+        msg = f'{path}: cannot be decoded as an image; {_AGAIN}'
         raise DatasetError(msg)
     return img

@@ -15,7 +15,7 @@ import yaml
 from fsai_tools.cones import CLASS_ID, CLASSES, FSOCO_NAMES, KEYPOINT_NAMES
 from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
 from fsai_tools.errors import FsaiError
-from fsai_tools.outputs import write_atomic
+from fsai_tools.outputs import check_output, write_atomic
 
 FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet')
 
@@ -35,8 +35,8 @@ def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]
     src = ds.root / row['left']
     if src.suffix in ('.jpg', '.png'):
         name = f'{frame:06d}{src.suffix}'
+        img = read_image(src, row['left_encoding'])
         shutil.copyfile(src, dest_dir / name)
-        img = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
     else:
         img = read_image(src, row['left_encoding'])
         name = f'{frame:06d}.png'
@@ -169,9 +169,10 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False) -> Path:
     if fmt not in FORMATS:
         msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
         raise ExportError(msg)
+    check_output(Path(out), force, [dataset], 'dir', ExportError)
     ds = Dataset(dataset)
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
     fn = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,
           'rektnet': export_rektnet}[fmt]
-    return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)
+    return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError, [dataset])

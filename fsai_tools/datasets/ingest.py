@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from fsai_tools import cones as cone_defs
+from fsai_tools.progress import progress_bar
 from fsai_tools.datasets import decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
@@ -24,6 +24,7 @@ from fsai_tools.datasets.sync import FrameSync, PendingFrame
 from fsai_tools.datasets.topics import TopicPlan, plan_topics
 from fsai_tools.datasets.truth import TruthBuilder
 from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.outputs import check_output
 from fsai_tools.geometry import geodetic_to_enu, interpolate_poses, yaw_of_quat
 from fsai_tools.rig import (Lidar, Rig, RigError, baseline_from_info, camera_from_info,
                             default_rig, load_rig)
@@ -45,6 +46,12 @@ class IngestOptions:
     force: bool = False
     progress: bool = True
     label_range_m: float = 40.0
+    sources: tuple[Path, ...] = ()
+
+    def inputs(self) -> tuple[Path, ...]:
+        """Every path read: the output may never be, contain or lie inside one of them."""
+        named = (self.rig, self.map_csv, self.labels, self.static_csv)
+        return (*self.sources, *(Path(p) for p in named if p is not None))
 
 
 @dataclass
@@ -55,6 +62,11 @@ class IngestReport:
     counts: Counter = field(default_factory=Counter)
     topics: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        """What ``ingest --json`` writes."""
+        return {'out': str(self.out), 'counts': dict(self.counts), 'topics': self.topics,
+                'notes': self.notes}
 
     def lines(self) -> list[str]:
         """A human summary."""
@@ -304,11 +316,15 @@ class _BagIngest:
     # ------------------------------------------------------------------ run
     def run(self) -> IngestReport:
         opts = self.opts
+        given = [o for o, v in (('--labels', opts.labels), ('--static', opts.static_csv)) if v]
+        if self.plan.labels and given:
+            msg = (f'{given[0]}: {self.source.paths[0]} has a labels topic ({self.plan.labels}) '
+                   f'whose labels are used; {given[0]} would be ignored: drop it')
+            raise UsageError(msg)
         total = sum(self.source.topics[t].count for t in self.plan.topics())
         sync = FrameSync(int(opts.tolerance_ms * 1e6))
-        with DatasetWriter(opts.out, force=opts.force) as writer:
-            bar = tqdm(total=total, unit='msg', desc='ingest', disable=not opts.progress,
-                       leave=False)
+        with DatasetWriter(opts.out, force=opts.force, inputs=opts.inputs()) as writer:
+            bar = progress_bar(total=total, unit='msg', desc='ingest', enabled=opts.progress)
             with self.source:
                 n = 0
                 for m in self.source.messages(self.plan.topics()):
@@ -455,8 +471,8 @@ def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
     recs: list[LabelledImage] = read_labels(source)
     rig = load_rig(opts.rig) if opts.rig else None
     frames, rows = [], []
-    with DatasetWriter(opts.out, force=opts.force) as writer:
-        for rec in tqdm(recs, desc='ingest', unit='img', disable=not opts.progress, leave=False):
+    with DatasetWriter(opts.out, force=opts.force, inputs=opts.inputs()) as writer:
+        for rec in progress_bar(recs, desc='ingest', unit='img', enabled=opts.progress):
             if rec.image is None or not rec.image.is_file():
                 report.counts['skipped_labels_without_image'] += 1
                 continue
@@ -513,6 +529,12 @@ def ingest(sources: list[Path], opts: IngestOptions) -> IngestReport:
         if not Path(s).exists():
             msg = f'{s}: no such file or folder'
             raise IngestError(msg)
+    opts = replace(opts, sources=tuple(Path(s) for s in sources))
+    check_output(opts.out, opts.force, opts.inputs(), 'dir', IngestError)
+    if opts.static_csv is not None:  # a bad file is refused before the bags are read
+        TruthBuilder.read_static(opts.static_csv)
+    if opts.labels is not None and not is_image_set(Path(sources[0])):
+        read_labels(opts.labels)
     sets = [s for s in sources if is_image_set(Path(s))]
     if sets:
         if len(sources) > 1:

@@ -29,7 +29,11 @@ def read_map(path: Path | str) -> pd.DataFrame:
     if not path.is_file():
         msg = f'{path}: map file not found'
         raise MapError(msg)
-    text = path.read_text().strip().splitlines()
+    try:
+        text = path.read_text().strip().splitlines()
+    except UnicodeDecodeError:
+        msg = f'{path}: not a text file; a cone map is an EUFS CSV (tag,x,y,...)'
+        raise MapError(msg) from None
     if not text:
         msg = f'{path}: empty map file'
         raise MapError(msg)

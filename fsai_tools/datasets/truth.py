@@ -105,22 +105,31 @@ class TruthBuilder:
         """A static-test CSV: class plus x, y (vehicle frame, m) or range_m, bearing_deg."""
         try:
             df = pd.read_csv(path)
-        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
-            msg = f'{path}: not a CSV ({err})'
+        except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
+            why = ' '.join(str(err).split())[:100]
+            msg = f'{path}: not a CSV ({why})'
             raise TruthError(msg) from None
         df.columns = [c.strip().lower() for c in df.columns]
         cls_col = 'class' if 'class' in df else 'cls' if 'cls' in df else 'tag' if 'tag' in df else None
         if cls_col is None:
             msg = f'{path}: needs a class column and x,y or range_m,bearing_deg'
             raise TruthError(msg)
-        if {'x', 'y'} <= set(df):
-            x, y = df['x'].astype(float), df['y'].astype(float)
-        elif {'range_m', 'bearing_deg'} <= set(df):
-            r, b = df['range_m'].astype(float), np.radians(df['bearing_deg'].astype(float))
-            x, y = r * np.cos(b), r * np.sin(b)
-        else:
+        cols = ('x', 'y') if {'x', 'y'} <= set(df) else ('range_m', 'bearing_deg') if {
+            'range_m', 'bearing_deg'} <= set(df) else None
+        if cols is None:
             msg = f'{path}: needs columns x,y or range_m,bearing_deg (got {", ".join(df.columns)})'
             raise TruthError(msg)
+        vals = pd.DataFrame({c: pd.to_numeric(df[c], errors='coerce') for c in cols})
+        bad = ~np.isfinite(vals.to_numpy(float)).all(axis=1)
+        if bad.any():
+            row = int(np.nonzero(bad)[0][0]) + 2
+            msg = f'{path}: line {row}: {" and ".join(cols)} must be finite numbers'
+            raise TruthError(msg)
+        if cols == ('x', 'y'):
+            x, y = vals['x'], vals['y']
+        else:
+            r, b = vals['range_m'], np.radians(vals['bearing_deg'])
+            x, y = r * np.cos(b), r * np.sin(b)
         try:
             cls = [normalize_class(c) for c in df[cls_col]]
         except ValueError as err:

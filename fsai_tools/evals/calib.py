@@ -361,9 +361,13 @@ def run_calib_check(dataset: Path, rig_path: Path | None = None, curve_path: Pat
     """All checks; returns the report (checks, overall status, corrected rig)."""
     from fsai_tools.rig import load_rig
 
+    from fsai_tools.pipelines.depth.curve import load_curve
+
     tol = tol or Tolerances()
     ds = Dataset(dataset)
     rig = load_rig(rig_path) if rig_path else ds.rig
+    if curve_path is not None:
+        load_curve(curve_path)  # a bad curve file is refused before the work
     if rig is None or not rig.has('left', 'lidar'):
         raise EvalError(f'{dataset}: calib-check needs a rig with a left camera and a LiDAR')
     pose_at = odometry_interpolator(ds.odometry)
@@ -469,3 +473,16 @@ def _curve_check(ds: Dataset, curve_path: Path, tol: Tolerances) -> Check:
                  'pass' if drift <= tol.curve_drift_pct else 'fail',
                  {'stored_avg_error_pct': e_old, 'fresh_avg_error_pct': e_new,
                   'fresh_a': fresh.small.a, 'fresh_b': fresh.small.b})
+
+
+def report_lines(res: dict[str, Any]) -> list[str]:
+    """The human summary calib-check prints: one line per check (and why), then overall."""
+    width = max(len(c['name']) for c in res['checks']) if res['checks'] else 10
+    out = []
+    for c in res['checks']:
+        out.append(f'{c["status"].upper():12s} {c["name"]:{width}s}  {c["value"]}  '
+                   f'(tolerance {c["tolerance"]})')
+        if c['detail'].get('why'):
+            out.append(f'{"":12s} {"":{width}s}  {c["detail"]["why"]}')
+    out.append(f'overall: {res["overall"]}')
+    return out

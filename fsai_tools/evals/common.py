@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +10,7 @@ import pandas as pd
 
 from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import interpolate_poses
+from fsai_tools.outputs import check_output
 from fsai_tools.outputs import write_atomic as _write_atomic
 
 
@@ -40,6 +41,12 @@ def odometry_interpolator(odometry: pd.DataFrame, source: str = 'odom') -> Calla
     return pose_at
 
 
-def write_atomic(out: Path, force: bool, build: Callable[[Path], None]) -> Path:
-    """A run folder written atomically (see :func:`fsai_tools.outputs.write_atomic`)."""
-    return _write_atomic(out, force, build, EvalError)
+def write_atomic(out: Path, force: bool, build: Callable[[Path], None],
+                 inputs: Iterable[Path | str | None] = ()) -> Path:
+    """A run folder written atomically (see :func:`fsai_tools.outputs.atomic_output`)."""
+    return _write_atomic(out, force, build, EvalError, inputs)
+
+
+def check_run_folder(out: Path, force: bool, inputs: Iterable[Path | str | None] = ()) -> None:
+    """Refuse a run folder before the work (exists without force, overlaps an input)."""
+    check_output(out, force, inputs, 'dir', EvalError)

@@ -8,13 +8,13 @@ flagged. eval-slam runs are compared on slam.json's fields.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from fsai_tools.datasets.dataset import DatasetError, read_json, read_table
 from fsai_tools.evals.common import EvalError
 
 N_BOOT = 2000
@@ -40,12 +40,28 @@ def _share_lt10(x: np.ndarray, axis: int) -> np.ndarray:
     return 100.0 * np.mean(np.where(np.isfinite(x), x < 0.10, False), axis=axis)
 
 
-def _load_depth(run: Path) -> tuple[list[dict], pd.DataFrame]:
+_RERUN = 'run that evaluation again'
+EST_KINDS = {'tier': 'O', 'frame': 'i', 'label': 'i', 'rel_error': 'f'}
+
+
+def _rows(path: Path, keys: tuple[str, ...]) -> list[dict]:
+    """A run's JSON table: a list of objects with these keys, or a one-line error."""
     try:
-        rows = json.loads((run / 'table1.json').read_text())
-        est = pd.read_parquet(run / 'estimates.parquet')
-    except (OSError, json.JSONDecodeError) as err:
-        raise EvalError(f'{run}: not an eval-depth run ({err})') from None
+        rows = read_json(path, _RERUN)
+    except DatasetError as err:
+        raise EvalError(str(err)) from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and all(k in r for k in keys)
+                                             for r in rows):
+        raise EvalError(f'{path}: not a list of rows with {", ".join(keys)}; {_RERUN}')
+    return rows
+
+
+def _load_depth(run: Path) -> tuple[list[dict], pd.DataFrame]:
+    rows = _rows(run / 'table1.json', ('tier', 'avg_error_pct'))
+    try:
+        est = read_table(run / 'estimates.parquet', EST_KINDS, _RERUN)
+    except DatasetError as err:
+        raise EvalError(str(err)) from None
     return rows, est
 
 
@@ -107,9 +123,9 @@ def compare_depth(run_a: Path, run_b: Path) -> dict[str, Any]:
 
 def compare_slam(run_a: Path, run_b: Path) -> dict[str, Any]:
     """Variant by variant changes between two eval-slam runs (no per-step bootstrap)."""
-    ra = {r['variant']: r for r in json.loads((run_a / 'slam.json').read_text())}
-    rb = {r['variant']: r for r in json.loads((run_b / 'slam.json').read_text())}
     fields = ('ate_rmse_m', 'rpe_rmse_m', 'map_rmse_m', 'assoc_precision', 'assoc_recall')
+    ra = {r['variant']: r for r in _rows(run_a / 'slam.json', ('variant', *fields))}
+    rb = {r['variant']: r for r in _rows(run_b / 'slam.json', ('variant', *fields))}
     lines = [f'A = {run_a}', f'B = {run_b}', '']
     rows = []
     for v in [v for v in ra if v in rb]:

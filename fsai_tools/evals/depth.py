@@ -13,14 +13,15 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
-from fsai_tools.datasets.dataset import Dataset
-from fsai_tools.evals.common import EvalError, odometry_interpolator, time_blocks, write_atomic
+from fsai_tools.progress import progress_bar
+from fsai_tools.datasets.dataset import Dataset, DatasetError, read_table
+from fsai_tools.evals.common import (EvalError, check_run_folder, odometry_interpolator,
+                                     time_blocks, write_atomic)
 from fsai_tools.geometry import camera_range, optical_depth
 from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relative_errors, summarize
 from fsai_tools.pipelines.depth import PAPER_NAMES, TIERS, build_tiers
-from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput
+from fsai_tools.pipelines.depth.base import KP_COLS, DepthError, FrameInput
 from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
 from fsai_tools.metrics.matching import match_detections
 
@@ -63,6 +64,31 @@ class CurveReport:
     heldout: dict[str, Any]
     points: pd.DataFrame = field(repr=False)
 
+    def to_json(self) -> dict[str, Any]:
+        """The fit and the held-out table (what ``fit-curve --json`` writes)."""
+        return {'curve': self.curve.to_json(), 'heldout': self.heldout}
+
+    def lines(self) -> list[str]:
+        """The human summary fit-curve prints."""
+        from fsai_tools.report import _f
+
+        c, js = self.curve, self.curve.to_json()
+        out = [f'z = {c.small.a:.4f} * h^{c.small.b:.4f}   (h normalized by image height: '
+               f'z = {js["small"]["a_normalized_height"]:.4f} * h^{c.small.b:.4f})',
+               f'  fitted on {c.small.n} cones, {c.small.n_rejected} rejected as outliers; '
+               f'log residual std {c.small.residual_std_log:.4f}']
+        if c.large is not None:
+            out.append(f'  large orange: z = {c.large.a:.4f} * h^{c.large.b:.4f} '
+                       f'({c.large.n} cones)')
+        out += [f'  {k}: z = {v.a:.4f} * h^{v.b:.4f} ({v.n} cones)' for k, v in c.per_class.items()]
+        h = self.heldout
+        out.append(f'held out ({self.n_heldout} cones): avg error {_f(h["avg_error_pct"])} %, '
+                   f'median {_f(h["median_error_pct"])} %, <5 % {_f(h["pct_lt5"], 1)}, <10 % '
+                   f'{_f(h["pct_lt10"], 1)}, <20 % {_f(h["pct_lt20"], 1)}')
+        out += [f'  {name:>6} m: {b["n"]:5d} cones, avg error {_f(b["avg_error_pct"])} %'
+                for name, b in h['by_distance'].items() if b['n']]
+        return out
+
 
 def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
     """Upright, fully visible cones: box height and optical depth."""
@@ -71,6 +97,15 @@ def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
               & (lab['occluded'].fillna(0.0) <= 0.01)].copy()
     sel['h'] = sel['y2'] - sel['y1']
     return sel
+
+
+def _left_camera(ds: Dataset) -> Any:
+    """The dataset's left camera; a one-line error for a dataset without a rig."""
+    rig = ds.rig
+    if rig is None or rig.left is None:
+        raise EvalError(f'{ds.root}: no rig with a left camera (rig.yaml); the depth curve needs '
+                        'the camera: ingest with --rig RIG.yaml')
+    return rig.left
 
 
 def run_fit_curve(dataset: Path, by_class: bool = False, n_blocks: int = 6) -> CurveReport:
@@ -88,9 +123,9 @@ def run_fit_curve(dataset: Path, by_class: bool = False, n_blocks: int = 6) -> C
     if len(test) < 5:
         train, test = pts, pts.iloc[0:0]
     try:
-        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], ds.rig.left,
+        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], _left_camera(ds),
                                  by_class=by_class)
-    except Exception as err:  # DepthError: name the dataset
+    except DepthError as err:  # name the dataset
         raise EvalError(f'{dataset}: {err}') from None
     pts['split'] = np.where(block % 2 == 0, 'train', 'heldout') if len(test) else 'train'
     pts['z_fit'] = [curve.depth(h, c) for h, c in zip(pts['h'], pts['cls'])]
@@ -178,8 +213,8 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     if opts.curve is not None:
         curve = load_curve(opts.curve)
         try:
-            curve.check_camera(ds.rig.left, str(opts.curve))
-        except Exception as err:
+            curve.check_camera(_left_camera(ds), str(opts.curve))
+        except DepthError as err:
             raise EvalError(str(err)) from None
         return curve, f'curve from {opts.curve}', lab
     if not needs:
@@ -187,17 +222,35 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     block = time_blocks(lab['t_ns'].to_numpy())
     fit_set = curve_points(lab[block % 2 == 0])
     try:
-        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], ds.rig.left)
-    except Exception as err:
+        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], _left_camera(ds))
+    except DepthError as err:
         raise EvalError(f'{opts.dataset}: {err}') from None
     note = (f'no --curve given: fitted z = {curve.small.a:.4g} h^{curve.small.b:.4g} on '
             f'{len(fit_set)} cones of the even time blocks; the evaluation uses the odd blocks only')
     return curve, note, lab[block % 2 == 1]
 
 
+def eval_depth_lines(res: dict[str, Any], min_score: float) -> list[str]:
+    """The human summary eval-depth prints: Table 1, detection counts and the checks."""
+    from fsai_tools.report import table1_markdown
+
+    out = table1_markdown(res).split('\n## Average error')[0].rstrip().splitlines()
+    if res['detections']:
+        d = res['detections']
+        out.append(f'detections (score >= {min_score:g}): {d["detections"]}, matched '
+                   f'{d["matched"]}, false {d["false_detections"]}, cones missed '
+                   f'{d["missed_cones"]}')
+    bad = [c for c in res['checks'] if not c['ok']]
+    out.append(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold')
+    out += [f'  NOT: {c["check"]} in {c["bin"]} m' for c in bad]
+    return out
+
+
 def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     """Run every tier on every labelled cone; write the run folder; return table1 rows."""
     t_start = time.perf_counter()
+    inputs = (opts.dataset, opts.curve, opts.boxes, opts.keypoints)
+    check_run_folder(opts.out, opts.force, inputs)
     ds = Dataset(opts.dataset)
     lab_all = usable_labels(ds)
     if lab_all.empty:
@@ -209,7 +262,10 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
         if not p.is_file():
             raise EvalError(f'{opts.dataset}: tier recorded needs the car\'s recorded cones, '
                             'which this dataset does not have')
-        recorded = pd.read_parquet(p)
+        try:
+            recorded = read_table(p, {'frame': 'i', 'x': 'f', 'y': 'f'}, 'ingest the bag again')
+        except DatasetError as err:
+            raise EvalError(str(err)) from None
     tiers = build_tiers(list(opts.tiers), curve, recorded)
     if opts.max_frames is not None:
         keep = sorted(lab['frame'].unique())[:opts.max_frames]
@@ -234,17 +290,26 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     timing = {t.name: 0.0 for t in tiers}
     workers = opts.workers or min(os.cpu_count() or 1, 4)
-    bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not opts.progress,
-               leave=False)
+    bar = progress_bar(total=len(frame_ids), desc='eval-depth', unit='frame',
+                       enabled=opts.progress)
     if workers > 1 and len(chunks) > 1:
         ctx = mp.get_context('spawn')
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(job,)) as pool:
+        before = set(mp.active_children())
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                   initargs=(job,))
+        try:
             for r, tm, n in pool.map(_run_chunk, tasks):
                 rows += r
                 for k, v in tm.items():
                     timing[k] += v
                 bar.update(n)
+        except BaseException:
+            # Ctrl-C, SIGTERM or a failed chunk: stop now, not after every queued task
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in set(mp.active_children()) - before:
+                proc.terminate()
+            raise
+        pool.shutdown(wait=True)
     else:
         _init_worker(job)
         for task in tasks:
@@ -267,7 +332,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
         if curve is not None:
             curve.save(tmp / 'curve.json')
 
-    write_atomic(opts.out, opts.force, build)
+    write_atomic(opts.out, opts.force, build, inputs)
     return result
 
 
@@ -328,7 +393,7 @@ def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
     out = boxes.copy()
     kp = np.full((len(out), len(KP_COLS)), np.nan)
     pos = {ix: i for i, ix in enumerate(out.index)}
-    for f, g in tqdm(out.groupby('frame'), desc='keypoints', disable=not progress, leave=False):
+    for f, g in progress_bar(out.groupby('frame'), desc='keypoints', enabled=progress):
         pred = model.predict(ds.load_image(int(f), 'left'),
                              g[['x1', 'y1', 'x2', 'y2']].to_numpy(float))
         kp[[pos[ix] for ix in g.index]] = pred.reshape(len(g), -1)
@@ -341,10 +406,14 @@ def _read_detections(path: Path, ds: Dataset) -> pd.DataFrame:
         path = path / 'detections.parquet'
     if not path.is_file():
         raise EvalError(f'{path}: no detections file (write one with fsai detect)')
-    det = pd.read_parquet(path)
-    need = {'frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'}
-    if not need <= set(det.columns):
-        raise EvalError(f'{path}: needs columns {", ".join(sorted(need))}')
+    kinds = {'frame': 'i', 'cls': 'O', 'score': 'f', 'x1': 'f', 'y1': 'f', 'x2': 'f', 'y2': 'f'}
+    try:
+        det = read_table(path, kinds, 'write it again with fsai detect')
+    except DatasetError as err:
+        raise EvalError(str(err)) from None
+    if not np.isfinite(det[['score', 'x1', 'y1', 'x2', 'y2']].to_numpy(float)).all():
+        raise EvalError(f'{path}: a detection box or score is not finite; write it again with '
+                        'fsai detect')
     missing = set(det['frame']) - set(ds.frames['frame'])
     if missing:
         raise EvalError(f'{path}: detections for frames the dataset lacks (e.g. {min(missing)})')

@@ -15,6 +15,7 @@ from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.evals.common import EvalError
 from fsai_tools.metrics.depth import BINS
 from fsai_tools.metrics.detection import coco_map, yolo_map
+from fsai_tools.outputs import atomic_output
 
 
 def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) -> pd.DataFrame:
@@ -31,13 +32,24 @@ def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) 
         if not txt.stem.isdigit() or int(txt.stem) not in frames:
             raise EvalError(f'{txt}: the dataset has no frame {txt.stem!r} (files are named by '
                             'frame number, as fsai export yolo names the images)')
-        for n, line in enumerate(txt.read_text().splitlines(), 1):
+        try:
+            text = txt.read_text()
+        except UnicodeDecodeError:
+            raise EvalError(f'{txt}: not a text file; prediction files are YOLO text '
+                            '(class cx cy w h conf per line)') from None
+        for n, line in enumerate(text.splitlines(), 1):
             p = line.split()
             if not p:
                 continue
-            if len(p) != 6:
-                raise EvalError(f'{txt}:{n}: expected "class cx cy w h conf", got {line!r}')
-            c, cx, cy, w, h, s = int(p[0]), *map(float, p[1:])
+            try:
+                if len(p) != 6:
+                    raise ValueError
+                c, cx, cy, w, h, s = int(p[0]), *map(float, p[1:])
+            except ValueError:
+                raise EvalError(f'{txt}:{n}: expected "class cx cy w h conf" (numbers), got '
+                                f'{line[:80]!r}') from None
+            if not np.isfinite([cx, cy, w, h, s]).all() or w < 0 or h < 0:
+                raise EvalError(f'{txt}:{n}: box or score not finite or negative in {line[:80]!r}')
             if not 0 <= c < len(CLASSES):
                 raise EvalError(f'{txt}:{n}: class id {c} outside 0..{len(CLASSES) - 1}')
             rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': s,
@@ -144,13 +156,18 @@ def _pr(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int]) -> dict[str, li
     return res
 
 
-def write_report(out: Path, res: dict[str, Any]) -> None:
-    """metrics.json and pr_curve.png."""
+def write_report(out: Path, res: dict[str, Any], force: bool = False,
+                 inputs: tuple[Path | str | None, ...] = ()) -> None:
+    """metrics.json and pr_curve.png in the folder ``out`` (written atomically)."""
+    with atomic_output(out, force=force, inputs=inputs, error=EvalError) as tmp:
+        _write_report(tmp, res)
+
+
+def _write_report(out: Path, res: dict[str, Any]) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps({k: v for k, v in res.items() if k != 'pr_curve'},
                                                  indent=2, default=float))
     fig, ax = plt.subplots(figsize=(6, 5))
@@ -165,3 +182,19 @@ def write_report(out: Path, res: dict[str, Any]) -> None:
     fig.tight_layout()
     fig.savefig(out / 'pr_curve.png', dpi=110)
     plt.close(fig)
+
+
+def summary_lines(res: dict[str, Any]) -> list[str]:
+    """The human summary eval-detect prints (COCO and YOLOv5 mAP, per class, subsets)."""
+    c, y = res['coco'], res['yolov5']
+    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections',
+           f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}',
+           f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}']
+    for k, v in c['per_class'].items():
+        yv = y['per_class'].get(k, {})
+        out.append(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
+                   f'P {yv.get("precision", float("nan")):.3f}  '
+                   f'R {yv.get("recall", float("nan")):.3f} (at the best F1)')
+    out += [f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}'
+            for k, v in res.get('subsets', {}).items()]
+    return out

@@ -143,7 +143,7 @@ def plot_by_height(path: Path, rows: pd.DataFrame) -> None:
 
 
 def write_eval_keypoints(out: Path, force: bool, res: dict[str, Any], rows: pd.DataFrame,
-                         extra) -> None:
+                         extra, inputs: tuple[Path, ...] = ()) -> None:
     """metrics.json, keypoints.md, errors.parquet, crops.png and error_by_height.png."""
     crops, pred, true = extra
 
@@ -154,4 +154,4 @@ def write_eval_keypoints(out: Path, force: bool, res: dict[str, Any], rows: pd.D
         plot_crops(tmp / 'crops.png', crops, pred, true, rows)
         plot_by_height(tmp / 'error_by_height.png', rows)
 
-    write_atomic(out, force, build)
+    write_atomic(out, force, build, inputs)

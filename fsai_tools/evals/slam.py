@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.dataset import Dataset, DatasetError, read_table
 from fsai_tools.datasets.export import tum_lines
 from fsai_tools.datasets.mapcsv import read_map, write_map
-from fsai_tools.evals.common import EvalError, write_atomic
+from fsai_tools.evals.common import EvalError, check_run_folder, write_atomic
 from fsai_tools.geometry import interpolate_poses
 from fsai_tools.metrics import mapping, trajectory
 from fsai_tools.pipelines.slam import VARIANTS
@@ -124,10 +124,16 @@ def _estimates(ds: Dataset, opts: SlamOptions) -> pd.DataFrame:
         path = path / 'estimates.parquet' if path.is_dir() else path
         if not path.is_file():
             raise EvalError(f'{path}: no estimates file (write one with fsai eval-depth)')
-        est = pd.read_parquet(path)
+        try:
+            est = read_table(path, {'tier': 'O', 'frame': 'i', 'label': 'i', 'x': 'f', 'y': 'f'},
+                             'write it again with fsai eval-depth')
+        except DatasetError as err:
+            raise EvalError(str(err)) from None
         tiers = list(dict.fromkeys(est['tier']))
-        tier = opts.cones_tier if opts.cones_tier in tiers else tiers[0]
-        return est[est['tier'] == tier]
+        if opts.cones_tier not in tiers:
+            raise EvalError(f'--cones-tier {opts.cones_tier}: not in {path} (it has '
+                            f'{", ".join(tiers) or "no tier"}); choose one of those')
+        return est[est['tier'] == opts.cones_tier]
     # a tier name: run it on the dataset with the default ground-truth boxes
     import tempfile
 
@@ -187,6 +193,8 @@ def _score(name: str, t_est: np.ndarray, est: np.ndarray, truth_t: np.ndarray,
 
 def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
     """Run the variants; write slam.json, slam.md, TUM files, maps and figures."""
+    inputs = (opts.dataset, None if opts.cones == 'gt' else opts.cones)
+    check_run_folder(opts.out, opts.force, inputs)
     ds = Dataset(opts.dataset)
     if not (ds.root / 'map.csv').is_file():
         raise EvalError(f'{opts.dataset}: no true cone map (map.csv); eval-slam scores maps '
@@ -283,7 +291,7 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
                                                                'y': r['lms'][:, 1]}))
         slam_figures(tmp, runs, truth_t, truth, cone_map)
 
-    write_atomic(opts.out, opts.force, build)
+    write_atomic(opts.out, opts.force, build, inputs)
     return result
 
 

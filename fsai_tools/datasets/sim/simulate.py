@@ -14,15 +14,13 @@ Topics (what the car records, plus truth):
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
+from fsai_tools.progress import progress_bar
 from fsai_tools.cones import CLASS_ID, EUFS_ARRAYS
 from fsai_tools.datasets.msgtypes import typestore
 from fsai_tools.datasets.sim.camera import Renderer
@@ -32,6 +30,7 @@ from fsai_tools.datasets.sim.track import load_track
 from fsai_tools.datasets.sim.vehicle import DriveConfig, Trajectory, drive
 from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import make_T, matrix_to_quat, rpy_to_matrix, world_to_vehicle
+from fsai_tools.outputs import atomic_output, check_output
 from fsai_tools.rig import Rig, default_rig
 
 LEFT_TOPIC = '/zed/zed_node/left/image_rect_color/compressed'
@@ -63,6 +62,7 @@ class SimOptions:
     progress: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
+    inputs: tuple[Path, ...] = ()     # files read (rig YAMLs): the output may not touch them
 
 
 class _Msgs:
@@ -175,9 +175,9 @@ def simulate(opts: SimOptions) -> dict[str, object]:
     rig.require('left')
     advertised = opts.advertise_rig or rig
     out = Path(opts.out)
-    if out.exists() and not opts.force:
-        msg = f'{out}: exists already; pass --force to replace it'
-        raise SimError(msg)
+    track_file = Path(opts.track) if Path(opts.track).suffix else None
+    inputs = (*opts.inputs, track_file)
+    check_output(out, opts.force, inputs, 'dir', SimError)
     track = load_track(opts.track)
     cones = build_scene(track, opts.seed, opts.scene)
     traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive)
@@ -197,11 +197,9 @@ def simulate(opts: SimOptions) -> dict[str, object]:
                             dtype=np.int64)
     offset_ns = int(round(opts.time_offset_ms * 1e6))
     world = np.array([c.position for c in cones])
-    tmp = out.parent / f'.{out.name}.tmp-{os.getpid()}'
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
     counts = {'frames': 0, 'labels': 0, 'clouds': 0, 'odometry': 0}
-    try:
+    with atomic_output(out, force=opts.force, inputs=inputs, error=SimError) as tmp:
+        tmp.rmdir()  # rosbag2's writer creates the folder itself (the name stays this run's)
         with Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as w:
             conns: dict[str, object] = {}
 
@@ -219,8 +217,8 @@ def simulate(opts: SimOptions) -> dict[str, object]:
             events: list[tuple[int, int, int]] = [(int(t), 0, k) for k, t in enumerate(odo_times)]
             events += [(int(t), 1, k) for k, t in enumerate(frame_times)]
             events.sort()
-            bar = tqdm(total=len(frame_times), desc='simulate', unit='frame',
-                       disable=not opts.progress, leave=False)
+            bar = progress_bar(total=len(frame_times), desc='simulate', unit='frame',
+                               enabled=opts.progress)
             for t, kind, k in events:
                 if kind == 0:
                     i = min(int(odo_idx[k]), len(traj.t_ns) - 1)
@@ -240,18 +238,12 @@ def simulate(opts: SimOptions) -> dict[str, object]:
                        rng_stack, advertised, offset_ns, counts)
                 bar.update()
             bar.close()
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
         # rosbag2 names the storage file after the folder it was written in
-        old = out / f'{tmp.name}.mcap'
+        old = tmp / f'{tmp.name}.mcap'
         if old.exists():
-            old.rename(out / f'{out.name}.mcap')
-            meta = out / 'metadata.yaml'
+            old.rename(tmp / f'{out.name}.mcap')
+            meta = tmp / 'metadata.yaml'
             meta.write_text(meta.read_text().replace(tmp.name, out.name))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     seconds = (t_end - t0) / 1e9
     return {'bag': str(out), 'track': track.name, 'seconds': round(seconds, 2),
             'cones': len(cones), 'knocked_over': sum(c.knocked_over for c in cones),
@@ -312,3 +304,11 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
                          py + rng_stack.normal(0, sigma)))
         put('/perception/cones', 'eufs_msgs/msg/ConeArrayWithCovariance', stamp,
             m.cone_array(stamp, 'base_link', seen, 0.01))
+
+
+def summary_lines(summary: dict[str, object]) -> list[str]:
+    """The one-line human summary of :func:`simulate`'s result."""
+    s = summary
+    return [f'wrote {s["bag"]}: {s["seconds"]} s on {s["track"]}, {s["frames"]} stereo frames, '
+            f'{s["clouds"]} clouds, {s["labels"]} cone labels ({s["cones"]} cones, '
+            f'{s["knocked_over"]} knocked over, {s["displaced"]} displaced)']

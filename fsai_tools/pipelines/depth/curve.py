@@ -8,6 +8,7 @@ was fitted for and is refused for another.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -160,6 +161,15 @@ def load_curve(path: Path) -> Curve:
         curve = Curve(one(data['small']), one(data.get('large')), data['camera'],
                       {k: one(v) for k, v in (data.get('per_class') or {}).items()},
                       data.get('info', {}))
+        cam = curve.camera
+        if not isinstance(cam, dict) or not all(
+                isinstance(cam.get(k), (int, float)) and math.isfinite(cam[k]) and cam[k] > 0
+                for k in ('width', 'height', 'fx')):
+            raise ValueError('camera needs positive width, height and fx')
+        fits = [curve.small, curve.large, *curve.per_class.values()]
+        if curve.small is None or not all(f is None or (math.isfinite(f.a) and f.a > 0
+                                                        and math.isfinite(f.b)) for f in fits):
+            raise ValueError('a and b must be finite numbers, a above 0')
     except FileNotFoundError:
         raise DepthError(f'{path}: curve file not found') from None
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:

@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
+from fsai_tools.progress import progress_bar
 from fsai_tools.cones import CLASSES
+from fsai_tools.outputs import atomic_output
 from fsai_tools.pipelines.detection.checkpoint import CheckpointError, load_weights, save_weights
 from fsai_tools.pipelines.detection.data import Augment, Samples, letterbox, make_batch
 from fsai_tools.pipelines.detection.loss import YoloLoss
@@ -143,14 +144,23 @@ def evaluate(model: YOLOv5, samples: Samples, frames: list[int], imgsz: int) -> 
 
 
 def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: bool = False,
-          progress: bool = True, frames: list[int] | None = None) -> dict[str, Any]:
+          progress: bool = True, frames: list[int] | None = None, force: bool = False,
+          inputs: tuple[Path, ...] = ()) -> dict[str, Any]:
     """Train; writes last.pt, best.pt, results.csv, curves.png and split.json into out.
 
+    The run folder is built beside ``out`` and renamed into place when training ends
+    (:func:`fsai_tools.outputs.atomic_output`); ``resume`` continues a copy of it.
     ``frames`` restricts training to those frames (validated on themselves).
     """
+    with atomic_output(out, force=force or resume, inputs=inputs, error=CheckpointError,
+                       keep=resume) as tmp:
+        return _train_in(ds, tmp, cfg, weights, resume, progress, frames)
+
+
+def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: bool,
+              progress: bool, frames: list[int] | None) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    out.mkdir(parents=True, exist_ok=True)
     train_f, val_f = (list(frames), list(frames)) if frames else split_frames(ds, cfg.val_blocks)
     if not train_f:
         raise CheckpointError(f'{ds.root}: no frame has labelled boxes to train on')
@@ -206,8 +216,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         model.train()
         order = rng.permutation(train_f) if not cfg.balance else \
             rng.choice(train_f, len(train_f), p=train_s.frame_weights(train_f))
-        bar = tqdm(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not progress,
-                   leave=False)
+        bar = progress_bar(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', enabled=progress)
         tot, parts = 0.0, torch.zeros(3)
         for bi in bar:
             it = bi + nb * epoch
@@ -312,7 +321,7 @@ def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float =
     frames = [int(f) for f in ds.frames['frame']] if frames is None else [int(f) for f in frames]
     samples = Samples(ds, frames)
     parts = []
-    for i in tqdm(range(0, len(frames), 64), desc='detect', disable=not progress, leave=False):
+    for i in progress_bar(range(0, len(frames), 64), desc='detect', enabled=progress):
         parts.append(predict_frames(model, samples, frames[i:i + 64], imgsz, conf, iou))
         samples._cache.clear()
     det = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
@@ -330,3 +339,10 @@ def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float =
                                                 'conf': conf, 'iou': iou, **{k: v for k, v in meta.items()
                                                                              if isinstance(v, (int, float, str))}}))
     return det
+
+
+def summary_lines(res: dict[str, Any], out: Path) -> list[str]:
+    """The human summary train yolo prints."""
+    last = next((r for r in reversed(res['log']) if math.isfinite(r['map50'])), {})
+    return [f'trained {res["epochs"]} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
+            f'{last.get("map50", float("nan")):.3f}; weights in {Path(out) / "best.pt"}']

@@ -11,12 +11,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from fsai_tools.datasets.dataset import KP_COLS
 from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, region, to_crop
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, KPT_NAMES
+from fsai_tools.progress import progress_bar
 
 MIN_HEIGHT_PX = 10      # MIT skips crops under 10 px high
 MAX_OCCLUDED = 0.3
@@ -99,7 +99,7 @@ def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1
         raise KeypointError(f'{ds.root}: no label has a box >= {MIN_HEIGHT_PX} px and all 7 '
                             'keypoints (kp0_u..kp6_v) to train or evaluate RekTNet on')
     patches, bounds, kpts, rows = [], [], [], []
-    for f, g in tqdm(lab.groupby('frame'), desc='crops', disable=not progress, leave=False):
+    for f, g in progress_bar(lab.groupby('frame'), desc='crops', enabled=progress):
         img = ds.load_image(int(f), 'left')
         if img.ndim == 2:
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
@@ -124,8 +124,12 @@ def read_mit_csv(csv_path: Path, image_dir: Path | None = None) -> CropSet:
     image_dir = Path(image_dir) if image_dir else csv_path.parent
     if not csv_path.is_file():
         raise KeypointError(f'{csv_path}: no such label CSV')
-    with csv_path.open(newline='') as fh:
-        rows = list(csv.reader(fh))
+    try:
+        with csv_path.open(newline='') as fh:
+            rows = list(csv.reader(fh))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise KeypointError(f'{csv_path}: not a text CSV ({type(err).__name__}); give MIT\'s '
+                            'rektnet_label.csv') from None
     if not rows:
         raise KeypointError(f'{csv_path}: empty')
     head = [h.strip() for h in rows[0]]

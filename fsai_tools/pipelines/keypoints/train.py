@@ -18,14 +18,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
 from fsai_tools.metrics.keypoints import l2_errors, layout_errors
-from fsai_tools.pipelines.keypoints.checkpoint import load_weights, save_weights
+from fsai_tools.outputs import atomic_output
+from fsai_tools.pipelines.keypoints.checkpoint import KeypointError, load_weights, save_weights
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_image
 from fsai_tools.pipelines.keypoints.data import CropSet
 from fsai_tools.pipelines.keypoints.loss import rektnet_loss
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet, soft_argmax
+from fsai_tools.progress import progress_bar
 
 
 @dataclass
@@ -87,11 +88,22 @@ def mean_layout_error(train: CropSet, val: CropSet) -> float:
 
 def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
                   weights: Path | None = None, progress: bool = True,
-                  source: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train; writes best.pt, last.pt, results.csv and curves.png into out."""
+                  source: dict[str, Any] | None = None, force: bool = False,
+                  inputs: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Train; writes best.pt, last.pt, results.csv and curves.png into out.
+
+    The run folder is built beside ``out`` and renamed into place when training ends
+    (:func:`fsai_tools.outputs.atomic_output`).
+    """
+    with atomic_output(out, force=force, inputs=inputs, error=KeypointError) as tmp:
+        return _train_in(train, val, tmp, cfg, weights, progress, source)
+
+
+def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
+              weights: Path | None, progress: bool, source: dict[str, Any] | None
+              ) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    out.mkdir(parents=True, exist_ok=True)
     model = load_weights(weights)[0] if weights is not None else RekTNet()
     bf16 = cfg.precision == 'bf16'
     if bf16:
@@ -110,8 +122,7 @@ def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainCon
         order = rng.permutation(len(train)) if per_epoch >= len(train) else \
             rng.choice(len(train), per_epoch, replace=False)
         tot = 0.0
-        bar = tqdm(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not progress,
-                   leave=False)
+        bar = progress_bar(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', enabled=progress)
         for bi in bar:
             it = epoch * nb + bi
             lr = cfg.lr * (cfg.lrf + (1 - cfg.lrf) * (1 + math.cos(math.pi * it / (cfg.epochs * nb))) / 2)
@@ -192,3 +203,11 @@ class KeypointModel:
             img = np.repeat(img[..., None], 3, axis=2)
         b = crop_bounds(boxes, self.margin)
         return to_image(predict_crops(self.model, cut(img, b)), b)
+
+
+def summary_lines(res: dict[str, Any], out: Path, epochs: int) -> list[str]:
+    """The human summary train rektnet prints."""
+    return [f'trained {epochs} epochs in {res["wall_s"]} s; held-out error '
+            f'{res["best_val_err_80px"]:.2f} px (80x80) against '
+            f'{res["mean_layout_err_80px"]:.2f} for the mean layout; weights in '
+            f'{Path(out) / "best.pt"}']
