@@ -6,22 +6,56 @@ one-line ``error:`` message and its exit code in :func:`main`.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import click
 
 from fsai_tools import __version__
+from fsai_tools.cliparams import SEED, FiniteFloat, NameList, count, default_of
 from fsai_tools.errors import FsaiError, Terminated, UsageError
 
 INTERNAL_ERROR_EXIT = 70  # an unexpected exception: a bug, never a user error
 
 
-def _write_json(path: Path | None, data: object) -> None:
+_INGEST = 'fsai_tools.datasets.ingest', 'IngestOptions'
+_SIM = 'fsai_tools.datasets.sim.simulate', 'SimOptions'
+_SCENE = 'fsai_tools.datasets.sim.scene', 'SceneConfig'
+_DEPTH = 'fsai_tools.evals.depth', 'DepthOptions'
+_SLAM = 'fsai_tools.evals.slam', 'SlamOptions'
+_YOLO = 'fsai_tools.pipelines.detection.train', 'TrainConfig'
+_KP = 'fsai_tools.pipelines.keypoints.train', 'KeypointTrainConfig'
+_TOL = 'fsai_tools.evals.calib', 'Tolerances'
+
+
+def _tier_names() -> list[str]:
+    from fsai_tools.pipelines.depth import TIERS
+    return list(TIERS)
+
+
+def _variant_names() -> list[str]:
+    from fsai_tools.pipelines.slam import VARIANTS
+    return list(VARIANTS)
+
+
+def _check_files(force: bool, inputs: object, outs: object = (), **files: Path | None) -> None:
+    """Refuse single-file outputs before any work (keyword: the option, _ for -)."""
+    from fsai_tools.outputs import check_files
+
+    check_files(force, list(inputs), {f'--{k.replace("_", "-")}': v for k, v in files.items()},
+                list(outs))
+
+
+def _write_json(path: Path | None, data: object, force: bool = False,
+                inputs: object = ()) -> None:
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(data, indent=2, default=str))
+        from fsai_tools.outputs import write_json
+        write_json(path, data, force, list(inputs))
+
+
+def _echo(lines: list[str]) -> None:
+    for line in lines:
+        click.echo(line)
 
 
 @click.group(context_settings={'help_option_names': ['-h', '--help'], 'max_content_width': 100})
@@ -46,16 +80,17 @@ def cli() -> None:
 @click.option('--lidar', help='PointCloud2 topic.')
 @click.option('--odom', help='Odometry topic (nav_msgs/Odometry).')
 @click.option('--truth-pose', help='Ground-truth pose topic (Odometry or EUFS CarState).')
-@click.option('--tolerance-ms', default=20.0, show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
-@click.option('--require', default='', help='Keep only frames that have these: right,lidar.')
+@click.option('--tolerance-ms', type=FiniteFloat(0, 1000), default=default_of(*_INGEST, 'tolerance_ms'), show_default=True, help='Max stamp difference to attach a right image or cloud to a left image.')
+@click.option('--require', type=NameList(['right', 'lidar']), default='', help='Keep only frames that have these: right,lidar.')
 @click.option('--skip-bad', is_flag=True, help='Skip messages that cannot be decoded (counted) instead of stopping.')
-@click.option('--force', is_flag=True, help='Replace an existing dataset.')
+@click.option('--force', is_flag=True, help='Replace an existing dataset (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path | None,
            labels: Path | None, static_csv: Path | None, left: str | None, right: str | None,
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
-           require: str, skip_bad: bool, force: bool, json_path: Path | None, quiet: bool) -> None:
+           require: tuple[str, ...], skip_bad: bool, force: bool, json_path: Path | None,
+           quiet: bool) -> None:
     """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
 
     \b
@@ -67,41 +102,41 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
     from fsai_tools.datasets.ingest import IngestOptions
     from fsai_tools.datasets.ingest import ingest as run_ingest
 
-    req = tuple(r.strip() for r in require.split(',') if r.strip())
-    bad = [r for r in req if r not in ('right', 'lidar')]
-    if bad:
-        raise UsageError(f'--require: unknown {bad[0]!r}; use right and/or lidar')
     opts = IngestOptions(out=out, rig=rig, map_csv=map_csv, labels=labels, static_csv=static_csv,
                          overrides={'left': left, 'right': right, 'lidar': lidar, 'odom': odom,
                                     'truth_pose': truth_pose},
-                         tolerance_ms=tolerance_ms, require=req, skip_bad=skip_bad, force=force,
-                         progress=not quiet)
+                         tolerance_ms=tolerance_ms, require=require, skip_bad=skip_bad,
+                         force=force, progress=not quiet, sources=sources)
+    _check_files(force, opts.inputs(), [out], json=json_path)
     report = run_ingest(list(sources), opts)
-    click.echo('\n'.join(report.lines()))
-    _write_json(json_path, {'out': str(report.out), 'counts': dict(report.counts),
-                            'topics': report.topics, 'notes': report.notes})
+    _echo(report.lines())
+    _write_json(json_path, report.to_json(), force, opts.inputs())
 
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--frames', help='Frames to draw, e.g. "0,10,20-25" (default: 10 spread over the run).')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder for the pictures.')
-def show(dataset: Path, frames: str | None, out: Path) -> None:
+@click.option('--force', is_flag=True, help='Replace an existing --out folder.')
+def show(dataset: Path, frames: str | None, out: Path, force: bool) -> None:
     """Overlay pictures: boxes with class and true range, keypoints, LiDAR points by range.
 
     \b
     Example:
       fsai show data/run1 --frames 0,50-55 --out look/
     """
-    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.datasets.dataset import Dataset, DatasetError
+    from fsai_tools.outputs import check_output
     from fsai_tools.overlay import parse_frames
     from fsai_tools.overlay import show as run_show
 
+    parse_frames(frames, [])
+    check_output(out, force, [dataset], 'dir', DatasetError)
     ds = Dataset(dataset)
     sel = parse_frames(frames, [int(f) for f in ds.frames['frame']])
     if not sel:
         raise UsageError(f'--frames {frames!r}: none of these frames is in {dataset}')
-    paths = run_show(ds, sel, out)
+    paths = run_show(ds, sel, out, force)
     click.echo(f'wrote {len(paths)} pictures to {out}')
 
 
@@ -129,22 +164,23 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @cli.command()
 @click.option('--track', default='small_track', show_default=True, help='Bundled track (small_track, FSDS_Training, peanut, acceleration, skidpad), an EUFS/FSDS CSV, or random:SEED.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='rosbag2 folder to write (metadata.yaml + .mcap).')
-@click.option('--seed', default=0, show_default=True, help='Seed of every random choice: same seed, same bag.')
-@click.option('--duration', type=float, help='Seconds to record (default: the laps or the event).')
-@click.option('--laps', default=1, show_default=True, help='Laps of a loop track.')
+@click.option('--seed', type=SEED, default=default_of(*_SIM, 'seed'), show_default=True, help='Seed of every random choice: same seed, same bag.')
+@click.option('--duration', type=FiniteFloat(1, 3600), help='Seconds to record, 1 to 3600 (default: the laps or the event).')
+@click.option('--laps', type=count(1, 100), default=default_of(*_SIM, 'laps'), show_default=True, help='Laps of a loop track.')
 @click.option('--rig', 'rig_path', type=click.Path(path_type=Path), help='Rig YAML the scene is rendered with (default: ZED 2i + VLP16).')
 @click.option('--advertise-rig', type=click.Path(path_type=Path), help='Fault: write this rig into camera_info and /tf_static instead (a stale calibration).')
-@click.option('--time-offset-ms', default=0.0, show_default=True, help='Fault: shift the camera stamps against the LiDAR by this much.')
+@click.option('--time-offset-ms', type=FiniteFloat(-1000, 1000), default=default_of(*_SIM, 'time_offset_ms'), show_default=True, help='Fault: shift the camera stamps against the LiDAR by this much.')
 @click.option('--stack-output', is_flag=True, help='Also record a simulated online stack: noisy cones in base_link and a drifting pose.')
-@click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
-@click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
+@click.option('--knocked-share', type=FiniteFloat(0, 1), default=default_of(*_SCENE, 'knocked_share'), show_default=True, help='Share of cones knocked over (0 to 1).')
+@click.option('--displaced-share', type=FiniteFloat(0, 1), default=default_of(*_SCENE, 'displaced_share'), show_default=True, help='Share of cones displaced by 0.2-0.5 m (0 to 1).')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
-@click.option('--force', is_flag=True, help='Replace an existing bag.')
+@click.option('--force', is_flag=True, help='Replace an existing bag (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             force: bool, quiet: bool) -> None:
+             force: bool, json_path: Path | None, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -154,27 +190,25 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
       fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
     """
     from fsai_tools.datasets.sim.scene import SceneConfig
-    from fsai_tools.datasets.sim.simulate import SimOptions
+    from fsai_tools.datasets.sim.simulate import SimError, SimOptions, summary_lines
     from fsai_tools.datasets.sim.simulate import simulate as run_sim
+    from fsai_tools.outputs import check_output
     from fsai_tools.rig import default_rig, load_rig
 
-    for name, share in (('--knocked-share', knocked_share), ('--displaced-share', displaced_share)):
-        if not 0 <= share <= 1:
-            raise UsageError(f'{name} {share}: must lie between 0 and 1')
-    if duration is not None and duration <= 0.5:
-        raise UsageError(f'--duration {duration}: record at least one second')
+    inputs = [p for p in (rig_path, advertise_rig) if p is not None]
+    check_output(out, force, inputs, 'dir', SimError)
+    _check_files(force, inputs, [out], json=json_path)
     opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps,
                       rig=load_rig(rig_path) if rig_path else default_rig(),
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
                       scene=SceneConfig(knocked_share=knocked_share,
-                                        displaced_share=displaced_share))
+                                        displaced_share=displaced_share),
+                      inputs=tuple(inputs))
     summary = run_sim(opts)
-    click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
-               f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '
-               f'{summary["labels"]} cone labels ({summary["cones"]} cones, '
-               f'{summary["knocked_over"]} knocked over, {summary["displaced"]} displaced)')
+    _echo(summary_lines(summary))
+    _write_json(json_path, summary, force, inputs)
 
 
 @cli.command('fit-curve')
@@ -183,8 +217,9 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
 @click.option('--plot', type=click.Path(path_type=Path), help='PNG of the points, the curve and the residuals.')
 @click.option('--by-class', is_flag=True, help='Also fit a curve per cone class.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the fit and the held-out table as JSON.')
+@click.option('--force', is_flag=True, help='Replace existing --out, --plot or --json files.')
 def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: bool,
-                  json_path: Path | None) -> None:
+                  json_path: Path | None, force: bool) -> None:
     """Fit the monocular depth curve z = a*h^b on upright, fully visible cones.
 
     h is the box height in pixels and z the optical-axis depth of the cone. The fit is in
@@ -196,53 +231,39 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
     Example:
       fsai fit-curve data/sim0 --out curve.json --plot curve.png
     """
-    from fsai_tools.evals.depth import run_fit_curve
-    from fsai_tools.report import _f
+    from fsai_tools.evals.depth import plot_curve, run_fit_curve
+    from fsai_tools.outputs import write_file
 
+    _check_files(force, [dataset], out=out, plot=plot, json=json_path)
     rep = run_fit_curve(dataset, by_class=by_class)
-    c = rep.curve
-    js = c.to_json()
-    click.echo(f'z = {c.small.a:.4f} * h^{c.small.b:.4f}   (h normalized by image height: '
-               f'z = {js["small"]["a_normalized_height"]:.4f} * h^{c.small.b:.4f})')
-    click.echo(f'  fitted on {c.small.n} cones, {c.small.n_rejected} rejected as outliers; '
-               f'log residual std {c.small.residual_std_log:.4f}')
-    if c.large is not None:
-        click.echo(f'  large orange: z = {c.large.a:.4f} * h^{c.large.b:.4f} ({c.large.n} cones)')
-    for k, v in c.per_class.items():
-        click.echo(f'  {k}: z = {v.a:.4f} * h^{v.b:.4f} ({v.n} cones)')
-    h = rep.heldout
-    click.echo(f'held out ({rep.n_heldout} cones): avg error {_f(h["avg_error_pct"])} %, median '
-               f'{_f(h["median_error_pct"])} %, <5 % {_f(h["pct_lt5"], 1)}, <10 % '
-               f'{_f(h["pct_lt10"], 1)}, <20 % {_f(h["pct_lt20"], 1)}')
-    for name, b in h['by_distance'].items():
-        if b['n']:
-            click.echo(f'  {name:>6} m: {b["n"]:5d} cones, avg error {_f(b["avg_error_pct"])} %')
+    _echo(rep.lines())
     if out is not None:
-        c.save(out)
+        write_file(out, rep.curve.save, force, [dataset], '--out')
         click.echo(f'curve written to {out}')
     if plot is not None:
-        from fsai_tools.evals.depth import plot_curve
-        plot_curve(rep, plot)
-    _write_json(json_path, {'curve': js, 'heldout': h})
+        write_file(plot, lambda tmp: plot_curve(rep, tmp), force, [dataset], '--plot')
+    _write_json(json_path, rep.to_json(), force, [dataset])
 
 
 @cli.command('eval-depth')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--tiers', default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
+@click.option('--tiers', type=NameList(_tier_names), default=None, help='Comma-separated tiers (default: all but recorded). Names: lidar, lidar-centroid, mono-bbox, mono-pnp, stereo-{full,slender}-top{1,2}, mono-stereo, 3-tier, recorded.')
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
 @click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
-@click.option('--min-score', default=0.25, show_default=True, help='With --boxes DETECTIONS: drop detections scored below this.')
-@click.option('--box-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
-@click.option('--keypoint-noise-px', default=1.0, show_default=True, help='Gaussian noise on ground-truth keypoints.')
-@click.option('--seed', default=0, show_default=True)
-@click.option('--max-frames', type=int, help='Evaluate only the first N labelled frames.')
-@click.option('--force', is_flag=True, help='Replace an existing run folder.')
-@click.option('--quiet', is_flag=True)
-def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, boxes: str,
-               keypoints: str, min_score: float, box_noise_px: float, keypoint_noise_px: float,
-               seed: int, max_frames: int | None, force: bool, quiet: bool) -> None:
+@click.option('--min-score', type=FiniteFloat(0, 1), default=default_of(*_DEPTH, 'min_score'), show_default=True, help='With --boxes DETECTIONS: drop detections scored below this.')
+@click.option('--box-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'box_noise_px'), show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
+@click.option('--keypoint-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'keypoint_noise_px'), show_default=True, help='Gaussian noise on ground-truth keypoints.')
+@click.option('--seed', type=SEED, default=default_of(*_DEPTH, 'seed'), show_default=True)
+@click.option('--max-frames', type=count(1), help='Evaluate only the first N labelled frames (1 or more).')
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (Table 1 rows, checks) as JSON.')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def eval_depth(dataset: Path, out: Path, tiers: tuple[str, ...] | None, curve: Path | None,
+               boxes: str, keypoints: str, min_score: float, box_noise_px: float,
+               keypoint_noise_px: float, seed: int, max_frames: int | None, force: bool,
+               json_path: Path | None, quiet: bool) -> None:
     """Run every depth tier on every labelled cone and write Table 1.
 
     \b
@@ -255,41 +276,36 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
       fsai eval-depth data/sim0 --out runs/det --boxes runs/yolo/detections.parquet
       fsai eval-depth data/sim0 --out runs/learned --boxes runs/det --keypoints weights/rektnet-sim.pt
     """
-    from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, run_eval_depth
-    from fsai_tools.report import table1_markdown
-
+    from fsai_tools.evals.common import check_run_folder
+    from fsai_tools.evals.depth import DEFAULT_TIERS, DepthOptions, eval_depth_lines, run_eval_depth
     from fsai_tools.weights import resolve
 
-    names = tuple(t.strip() for t in tiers.split(',')) if tiers else DEFAULT_TIERS
+    if tiers == ():
+        raise UsageError('--tiers: give at least one tier name')
     if keypoints != 'gt':
         keypoints = str(resolve(keypoints))
-    for name, v in (('--box-noise-px', box_noise_px), ('--keypoint-noise-px', keypoint_noise_px)):
-        if v < 0:
-            raise UsageError(f'{name} {v}: must be 0 or more')
-    res = run_eval_depth(DepthOptions(dataset=dataset, out=out, tiers=names, curve=curve,
-                                      boxes=boxes, keypoints=keypoints, box_noise_px=box_noise_px,
+    inputs = [dataset, curve, None if boxes == 'gt' else boxes, None if keypoints == 'gt' else keypoints]
+    check_run_folder(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
+    res = run_eval_depth(DepthOptions(dataset=dataset, out=out, tiers=tiers or DEFAULT_TIERS,
+                                      curve=curve, boxes=boxes, keypoints=keypoints,
+                                      box_noise_px=box_noise_px,
                                       keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
                                       progress=not quiet, max_frames=max_frames,
                                       min_score=min_score))
-    click.echo(table1_markdown(res).split('\n## Average error')[0].rstrip())
-    if res['detections']:
-        d = res['detections']
-        click.echo(f'detections (score >= {min_score:g}): {d["detections"]}, matched {d["matched"]}, '
-                   f'false {d["false_detections"]}, cones missed {d["missed_cones"]}')
-    bad = [c for c in res['checks'] if not c['ok']]
-    click.echo(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold'
-               + (''.join(f'\n  NOT: {c["check"]} in {c["bin"]} m' for c in bad)))
+    _echo(eval_depth_lines(res, min_score))
     click.echo(f'run written to {out} ({res["wall_s"]} s)')
+    _write_json(json_path, res, force, inputs)
 
 
 @cli.command('eval-keypoints')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--weights', required=True, type=click.Path(path_type=Path), help='RekTNet weights (fsai train rektnet, or MIT\'s checkpoint), or rektnet-sim for the shipped ones.')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json, keypoints.md, errors.parquet, crops.png, error_by_height.png.')
-@click.option('--min-height', default=10.0, show_default=True, help='Evaluate boxes at least this many pixels high (MIT skips crops under 10 px).')
+@click.option('--min-height', type=FiniteFloat(0, 10000), default=10.0, show_default=True, help='Evaluate boxes at least this many pixels high (MIT skips crops under 10 px).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
-@click.option('--force', is_flag=True, help='Replace an existing --out folder.')
-@click.option('--quiet', is_flag=True)
+@click.option('--force', is_flag=True, help='Replace an existing --out folder (and --json file).')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
 def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: float,
                    json_path: Path | None, force: bool, quiet: bool) -> None:
     """RekTNet keypoint error on the dataset's labelled cones (their boxes, their projected
@@ -300,45 +316,48 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
     Example:
       fsai eval-keypoints data/sim0 --weights weights/rektnet-sim.pt --out runs/kp
     """
-    import json
-
-    from fsai_tools.evals.keypoints import (keypoints_markdown, run_eval_keypoints,
-                                            write_eval_keypoints)
-
+    from fsai_tools.evals.common import check_run_folder
+    from fsai_tools.evals.keypoints import (
+        keypoints_markdown,
+        run_eval_keypoints,
+        write_eval_keypoints,
+    )
     from fsai_tools.weights import resolve
 
-    if out is not None and out.exists() and not force:
-        raise UsageError(f'{out}: exists already; pass --force to replace it')
-    res, rows, extra = run_eval_keypoints(dataset, resolve(weights), min_height,
-                                          progress=not quiet)
+    weights = resolve(weights)
+    inputs = (dataset, weights)
+    if out is not None:
+        check_run_folder(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
+    res, rows, extra = run_eval_keypoints(dataset, weights, min_height, progress=not quiet)
     click.echo(keypoints_markdown(res).rstrip())
     if out is not None:
-        write_eval_keypoints(out, force, res, rows, extra)
+        write_eval_keypoints(out, force, res, rows, extra, inputs)
         click.echo(f'written to {out}')
-    if json_path is not None:
-        json_path.write_text(json.dumps(res, indent=2))
+    _write_json(json_path, res, force, inputs)
 
 
 @cli.command('eval-slam')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--variants', default=None, help='Comma-separated: ekf-nn, ekf-nn-maha, ekf-jcbb, mrpt-nn, mrpt-jcbb, recorded (default: all that can run).')
+@click.option('--variants', type=NameList(_variant_names), default=None, help='Comma-separated: ekf-nn, ekf-nn-maha, ekf-jcbb, mrpt-nn, mrpt-jcbb, recorded (default: all that can run).')
 @click.option('--cones', default='gt', show_default=True, help='gt (true labels with the noise below), a depth tier name, or an estimates.parquet from eval-depth.')
-@click.option('--cones-tier', default='3-tier', show_default=True, help='Which tier of an estimates.parquet to use.')
-@click.option('--range-noise', default=0.15, show_default=True, help='Range sigma (m) for --cones gt.')
-@click.option('--bearing-noise', default=1.0, show_default=True, help='Bearing sigma (deg) for --cones gt.')
-@click.option('--miss-rate', default=0.1, show_default=True, help='Share of visible cones not observed (--cones gt).')
-@click.option('--false-per-frame', default=0.3, show_default=True, help='Mean false cones per frame (--cones gt).')
-@click.option('--max-range', default=20.0, show_default=True, help='Observations beyond this range are dropped (m).')
-@click.option('--latency-ms', default=0.0, show_default=True, help='Measurement-update latency L.')
-@click.option('--schedule', type=click.Choice(['serial', 'parallel']), default='parallel', show_default=True, help='How motion and measurement updates share time (see README).')
-@click.option('--seed', default=0, show_default=True)
-@click.option('--mrpt-timeout', default=300.0, show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
-@click.option('--force', is_flag=True, help='Replace an existing run folder.')
-def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_tier: str,
-              range_noise: float, bearing_noise: float, miss_rate: float, false_per_frame: float,
-              max_range: float, latency_ms: float, schedule: str, seed: int, mrpt_timeout: float,
-              force: bool) -> None:
+@click.option('--cones-tier', type=str, default=default_of(*_SLAM, 'cones_tier'), show_default=True, help='Which tier of an estimates.parquet to use (one the file holds).')
+@click.option('--range-noise', type=FiniteFloat(0, 10), default=default_of(*_SLAM, 'range_noise'), show_default=True, help='Range sigma (m) for --cones gt.')
+@click.option('--bearing-noise', type=FiniteFloat(0, 90), default=default_of(*_SLAM, 'bearing_noise_deg'), show_default=True, help='Bearing sigma (deg) for --cones gt.')
+@click.option('--miss-rate', type=FiniteFloat(0, 1, max_open=True), default=default_of(*_SLAM, 'miss_rate'), show_default=True, help='Share of visible cones not observed (--cones gt), 0 to below 1.')
+@click.option('--false-per-frame', type=FiniteFloat(0, 100), default=default_of(*_SLAM, 'false_per_frame'), show_default=True, help='Mean false cones per frame (--cones gt).')
+@click.option('--max-range', type=FiniteFloat(0, 200, min_open=True), default=default_of(*_SLAM, 'max_range'), show_default=True, help='Observations beyond this range are dropped (m).')
+@click.option('--latency-ms', type=FiniteFloat(0, 2000), default=default_of(*_SLAM, 'latency_ms'), show_default=True, help='Measurement-update latency L.')
+@click.option('--schedule', type=click.Choice(['serial', 'parallel']), default=default_of(*_SLAM, 'schedule'), show_default=True, help='How motion and measurement updates share time (see README).')
+@click.option('--seed', type=SEED, default=default_of(*_SLAM, 'seed'), show_default=True)
+@click.option('--mrpt-timeout', type=FiniteFloat(0, 86400, min_open=True), default=default_of(*_SLAM, 'mrpt_timeout_s'), show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (one row per variant) as JSON.')
+def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones: str,
+              cones_tier: str, range_noise: float, bearing_noise: float, miss_rate: float,
+              false_per_frame: float, max_range: float, latency_ms: float, schedule: str,
+              seed: int, mrpt_timeout: float, force: bool, json_path: Path | None) -> None:
     """Run every SLAM variant on the same observations and score it against the truth.
 
     \b
@@ -350,20 +369,16 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
       fsai eval-slam data/sim0 --out runs/slam1 --range-noise 0.3 --bearing-noise 2
       fsai eval-slam data/sim0 --out runs/slam2 --cones 3-tier --latency-ms 60 --schedule serial
     """
+    from fsai_tools.evals.common import check_run_folder
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
-    from fsai_tools.pipelines.slam import VARIANTS
     from fsai_tools.report import slam_markdown
 
-    names = tuple(v.strip() for v in variants.split(',')) if variants else None
-    if names:
-        bad = [v for v in names if v not in VARIANTS]
-        if bad:
-            raise UsageError(f'--variants: unknown {bad[0]!r}; choose from {", ".join(VARIANTS)}')
-    for name, v in (('--range-noise', range_noise), ('--bearing-noise', bearing_noise),
-                    ('--latency-ms', latency_ms)):
-        if v < 0:
-            raise UsageError(f'{name} {v}: must be 0 or more')
-    res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=names, cones=cones,
+    if variants == ():
+        raise UsageError('--variants: give at least one variant name')
+    inputs = [dataset, None if cones == 'gt' else cones]
+    check_run_folder(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
+    res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=variants, cones=cones,
                                     cones_tier=cones_tier, range_noise=range_noise,
                                     bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
                                     false_per_frame=false_per_frame, max_range=max_range,
@@ -371,6 +386,7 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
                                     force=force, mrpt_timeout_s=mrpt_timeout))
     click.echo(slam_markdown(res).rstrip())
     click.echo(f'run written to {out}')
+    _write_json(json_path, res, force, inputs)
 
 
 @cli.group()
@@ -381,27 +397,28 @@ def train() -> None:
 @train.command('yolo')
 @click.argument('datasets', nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder (checkpoints, results.csv, curves.png, split.json).')
-@click.option('--model', 'size', type=click.Choice(['n', 's']), default='n', show_default=True)
-@click.option('--epochs', default=50, show_default=True)
-@click.option('--imgsz', default=640, show_default=True)
-@click.option('--batch', default=16, show_default=True)
-@click.option('--lr0', default=0.01, show_default=True)
-@click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default='sgd', show_default=True)
-@click.option('--schedule', type=click.Choice(['cosine', 'linear']), default='cosine', show_default=True)
+@click.option('--model', 'size', type=click.Choice(['n', 's']), default=default_of(*_YOLO, 'size'), show_default=True)
+@click.option('--epochs', type=count(1, 10000), default=default_of(*_YOLO, 'epochs'), show_default=True)
+@click.option('--imgsz', type=count(32, 4096), default=default_of(*_YOLO, 'imgsz'), show_default=True, help='Training size, long side (a multiple of 32).')
+@click.option('--batch', type=count(1, 1024), default=default_of(*_YOLO, 'batch'), show_default=True)
+@click.option('--lr0', type=FiniteFloat(0, 1, min_open=True), default=default_of(*_YOLO, 'lr0'), show_default=True)
+@click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default=default_of(*_YOLO, 'optimizer'), show_default=True)
+@click.option('--schedule', type=click.Choice(['cosine', 'linear']), default=default_of(*_YOLO, 'schedule'), show_default=True)
 @click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt, or yolov5n-sim).')
-@click.option('--device', type=click.Choice(['cpu', 'cuda']), default='cpu', show_default=True)
+@click.option('--device', type=click.Choice(['cpu', 'cuda']), default=default_of(*_YOLO, 'device'), show_default=True)
 @click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')
-@click.option('--crop', default=0, show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
-@click.option('--val-max', default=0, show_default=True, help='Validate on at most this many held-out frames (0: all).')
-@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
+@click.option('--crop', type=count(0, 4096), default=default_of(*_YOLO, 'crop'), show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
+@click.option('--val-max', type=count(0), default=default_of(*_YOLO, 'val_max'), show_default=True, help='Validate on at most this many held-out frames (0: all).')
+@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default=default_of(*_YOLO, 'precision'), show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
 @click.option('--balance', is_flag=True, help='Sample frames (and crop centres) by inverse class frequency, so rare classes (large orange) are seen often enough.')
-@click.option('--seed', default=0, show_default=True)
-@click.option('--force', is_flag=True, help='Write into an existing run folder.')
+@click.option('--seed', type=SEED, default=default_of(*_YOLO, 'seed'), show_default=True)
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the training log as JSON.')
 def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, imgsz: int, batch: int,
                lr0: float, optimizer: str, schedule: str, weights: Path | None, device: str,
                resume: bool, no_augment: bool, crop: int, val_max: int, precision: str,
-               balance: bool, seed: int, force: bool) -> None:
+               balance: bool, seed: int, force: bool, json_path: Path | None) -> None:
     """Train YOLOv5 on the boxes of one or more datasets (held out: the last of 6 time blocks
     of each).
 
@@ -411,24 +428,31 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
       fsai train yolo data/day1 data/day2 --out runs/yolo --imgsz 1280 --crop 640 --precision bf16
     """
     from fsai_tools.datasets.concat import DatasetSet
-    from fsai_tools.pipelines.detection.train import TrainConfig
+    from fsai_tools.outputs import check_output
+    from fsai_tools.pipelines.detection.checkpoint import CheckpointError
+    from fsai_tools.pipelines.detection.train import TrainConfig, summary_lines
     from fsai_tools.pipelines.detection.train import train as run_train
+    from fsai_tools.weights import resolve
 
-    if out.exists() and not (force or resume):
-        raise UsageError(f'{out}: exists already; pass --force, or --resume to continue')
     if imgsz % 32 or crop % 64:
         raise UsageError(f'--imgsz {imgsz} / --crop {crop}: must be multiples of 32 / 64')
+    if resume and not (out / 'last.pt').is_file():
+        raise UsageError(f'--resume: {out / "last.pt"} does not exist; train without --resume')
+    weights = resolve(weights) if weights is not None else None
+    inputs = [*datasets, weights]
+    if out.exists() and not (force or resume):
+        raise CheckpointError(f'{out}: exists already; pass --force to replace it, or --resume '
+                              'to continue it')
+    check_output(out, True, inputs, 'dir', CheckpointError)
+    _check_files(force, inputs, [out], json=json_path)
     cfg = TrainConfig(size=size, epochs=epochs, imgsz=imgsz, batch=batch, lr0=lr0,
                       optimizer=optimizer, schedule=schedule, device=device, seed=seed,
                       augment=not no_augment, crop=crop, val_max=val_max, precision=precision,
                       balance=balance)
-    from fsai_tools.weights import resolve
-
-    res = run_train(DatasetSet(list(datasets)), out, cfg,
-                    resolve(weights) if weights is not None else None, resume)
-    last = res['log'][-1] if res['log'] else {}
-    click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
-               f'{last.get("map50", float("nan")):.3f}; weights in {out / "best.pt"}')
+    res = run_train(DatasetSet(list(datasets)), out, cfg, weights, resume, force=force,
+                    inputs=tuple(p for p in inputs if p is not None))
+    _echo(summary_lines(res, out))
+    _write_json(json_path, res, force, inputs)
 
 
 @train.command('rektnet')
@@ -436,22 +460,24 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder (best.pt, last.pt, results.csv, curves.png).')
 @click.option('--mit-csv', type=click.Path(path_type=Path), help="Also train on MIT's rektnet_label.csv (crop images and \"[x, y]\" columns by name).")
 @click.option('--mit-images', type=click.Path(path_type=Path), help='Folder of the CSV\'s crop images (default: beside the CSV).')
-@click.option('--epochs', default=10, show_default=True)
-@click.option('--crops-per-epoch', default=0, show_default=True, help='A fresh random draw of this many crops per epoch (0: all).')
-@click.option('--batch', default=32, show_default=True)
-@click.option('--lr', default=1e-3, show_default=True, help='Adam learning rate (cosine schedule).')
-@click.option('--jitter', default=0.08, show_default=True, help='Crop edges moved by up to this share of the crop.')
-@click.option('--geo-vert', default=0.0, show_default=True, help='Weight of the vertical collinearity term.')
-@click.option('--geo-horz', default=0.0, show_default=True, help='Weight of the horizontal parallelism term.')
-@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast, channels-last (3-4x faster on CPUs with AMX).')
+@click.option('--epochs', type=count(1, 10000), default=default_of(*_KP, 'epochs'), show_default=True)
+@click.option('--crops-per-epoch', type=count(0), default=default_of(*_KP, 'crops_per_epoch'), show_default=True, help='A fresh random draw of this many crops per epoch (0: all).')
+@click.option('--batch', type=count(1, 4096), default=default_of(*_KP, 'batch'), show_default=True)
+@click.option('--lr', type=FiniteFloat(0, 1, min_open=True), default=default_of(*_KP, 'lr'), show_default=True, help='Adam learning rate (cosine schedule).')
+@click.option('--jitter', type=FiniteFloat(0, 0.5), default=default_of(*_KP, 'jitter'), show_default=True, help='Crop edges moved by up to this share of the crop.')
+@click.option('--geo-vert', type=FiniteFloat(0, 100), default=default_of(*_KP, 'gamma_vert'), show_default=True, help='Weight of the vertical collinearity term.')
+@click.option('--geo-horz', type=FiniteFloat(0, 100), default=default_of(*_KP, 'gamma_horz'), show_default=True, help='Weight of the horizontal parallelism term.')
+@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default=default_of(*_KP, 'precision'), show_default=True, help='bf16: bfloat16 autocast, channels-last (3-4x faster on CPUs with AMX).')
 @click.option('--weights', type=click.Path(path_type=Path), help='Start from these RekTNet weights (toolkit or MIT checkpoint, or rektnet-sim).')
 @click.option('--no-augment', is_flag=True)
-@click.option('--seed', default=0, show_default=True)
-@click.option('--force', is_flag=True, help='Write into an existing run folder.')
+@click.option('--seed', type=SEED, default=default_of(*_KP, 'seed'), show_default=True)
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the training result as JSON.')
 def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
                   mit_images: Path | None, epochs: int, crops_per_epoch: int, batch: int,
                   lr: float, jitter: float, geo_vert: float, geo_horz: float, precision: str,
-                  weights: Path | None, no_augment: bool, seed: int, force: bool) -> None:
+                  weights: Path | None, no_augment: bool, seed: int, force: bool,
+                  json_path: Path | None) -> None:
     """Train RekTNet (7 cone keypoints) on crops cut from datasets' labels, with crop jitter.
 
     Crops are the label box widened by 10 % on each side, resized to 80x80; the held-out
@@ -462,37 +488,41 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
       fsai train rektnet data/sim0 data/sim1 --out runs/rektnet --epochs 10 --precision bf16
       fsai train rektnet --mit-csv rektnet_label.csv --out runs/mit
     """
+    from fsai_tools.outputs import check_output
+    from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
     from fsai_tools.pipelines.keypoints.data import training_crops
-    from fsai_tools.pipelines.keypoints.train import KeypointTrainConfig, train_rektnet as run
+    from fsai_tools.pipelines.keypoints.train import KeypointTrainConfig, summary_lines
+    from fsai_tools.pipelines.keypoints.train import train_rektnet as run
+    from fsai_tools.weights import resolve
 
     if not datasets and mit_csv is None:
         raise UsageError('give one or more datasets, or --mit-csv')
-    if out.exists() and not force:
-        raise UsageError(f'{out}: exists already; pass --force to write into it')
+    weights = resolve(weights) if weights is not None else None
+    inputs = [*datasets, mit_csv, mit_images, weights]
+    check_output(out, force, inputs, 'dir', KeypointError)
+    _check_files(force, inputs, [out], json=json_path)
     train_c, val_c, source = training_crops(list(datasets), mit_csv, mit_images)
     cfg = KeypointTrainConfig(epochs=epochs, batch=batch, lr=lr, crops_per_epoch=crops_per_epoch,
                               jitter=jitter, augment=not no_augment, gamma_vert=geo_vert,
                               gamma_horz=geo_horz, precision=precision, seed=seed)
     click.echo(f'{len(train_c)} training crops, {len(val_c)} held out')
-    from fsai_tools.weights import resolve
-
-    res = run(train_c, val_c, out, cfg, resolve(weights) if weights is not None else None,
-              source=source)
-    click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; held-out error '
-               f'{res["best_val_err_80px"]:.2f} px (80x80) against {res["mean_layout_err_80px"]:.2f} '
-               f'for the mean layout; weights in {out / "best.pt"}')
+    res = run(train_c, val_c, out, cfg, weights, source=source, force=force,
+              inputs=tuple(p for p in inputs if p is not None))
+    _echo(summary_lines(res, out, epochs))
+    _write_json(json_path, res, force, inputs)
 
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or yolov5n-sim for the shipped ones.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet and labels/<frame>.txt.')
-@click.option('--imgsz', type=int, help='Inference size, long side (default: what the weights were trained at, else 640).')
-@click.option('--conf', default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
-@click.option('--iou', default=0.6, show_default=True, help='NMS IoU threshold.')
-@click.option('--force', is_flag=True)
+@click.option('--imgsz', type=count(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
+@click.option('--conf', type=FiniteFloat(0, 1), default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
+@click.option('--iou', type=FiniteFloat(0, 1), default=0.6, show_default=True, help='NMS IoU threshold.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the counts as JSON.')
 def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: float, iou: float,
-           force: bool) -> None:
+           force: bool, json_path: Path | None) -> None:
     """Detect cones in every frame: detections.parquet (for eval-depth --boxes) and YOLO files.
 
     \b
@@ -500,30 +530,36 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
       fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
     """
     from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.evals.common import write_atomic
+    from fsai_tools.evals.common import check_run_folder, write_atomic
     from fsai_tools.pipelines.detection.train import detect as run_detect
     from fsai_tools.weights import resolve
 
-    ds = Dataset(dataset)
     weights = resolve(weights)
+    inputs = [dataset, weights]
+    check_run_folder(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
+    ds = Dataset(dataset)
     box = {}
 
     def build(tmp: Path) -> None:
         box['det'] = run_detect(ds, weights, tmp, imgsz, conf, iou)
 
-    write_atomic(out, force, build)
+    write_atomic(out, force, build, inputs)
     click.echo(f'{len(box["det"])} detections in {len(ds.frames)} frames written to {out}')
+    _write_json(json_path, {'out': str(out), 'detections': len(box['det']),
+                            'frames': len(ds.frames)}, force, inputs)
 
 
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
 @click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run first.')
-@click.option('--imgsz', type=int, help='Inference size with --weights (default: what they were trained at, else 640).')
+@click.option('--imgsz', type=count(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json and pr_curve.png.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
+@click.option('--force', is_flag=True, help='Replace an existing --out folder or --json file.')
 def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: int | None,
-                out: Path | None, json_path: Path | None) -> None:
+                out: Path | None, json_path: Path | None, force: bool) -> None:
     """Detection mAP@0.5 and mAP@0.5:0.95 by COCO's definition (as pycocotools) and by
     YOLOv5's, per class, per distance bin and for good against bad cones.
 
@@ -532,14 +568,24 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
       fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
     """
     from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.evals.detect import read_yolo_predictions, run_eval_detect, write_report
+    from fsai_tools.evals.common import check_run_folder
+    from fsai_tools.evals.detect import (
+        read_yolo_predictions,
+        run_eval_detect,
+        summary_lines,
+        write_report,
+    )
+    from fsai_tools.weights import resolve
 
     if (weights is None) == (pred is None):
         raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
+    weights = resolve(weights) if weights is not None else None
+    inputs = [dataset, pred, weights]
+    if out is not None:
+        check_run_folder(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
     ds = Dataset(dataset)
     if weights is not None:
-        from fsai_tools.weights import resolve
-        weights = resolve(weights)
         import tempfile
 
         from fsai_tools.pipelines.detection.train import detect as run_detect
@@ -549,21 +595,11 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
         img = ds.load_image(int(ds.frames['frame'].iloc[0]))
         det = read_yolo_predictions(pred, ds, img.shape[1], img.shape[0])
     res = run_eval_detect(dataset, det)
-    c, y = res['coco'], res['yolov5']
-    click.echo(f'{res["n_labels"]} labels, {res["n_detections"]} detections')
-    click.echo(f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}')
-    click.echo(f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}')
-    for k, v in c['per_class'].items():
-        yv = y['per_class'].get(k, {})
-        click.echo(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
-                   f'P {yv.get("precision", float("nan")):.3f}  R {yv.get("recall", float("nan")):.3f}'
-                   ' (at the best F1)')
-    for k, v in res.get('subsets', {}).items():
-        click.echo(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
+    _echo(summary_lines(res))
     if out is not None:
-        write_report(out, res)
+        write_report(out, res, force, inputs)
         click.echo(f'report written to {out}')
-    _write_json(json_path, {k: v for k, v in res.items() if k != 'pr_curve'})
+    _write_json(json_path, {k: v for k, v in res.items() if k != 'pr_curve'}, force, inputs)
 
 
 @cli.command('calib-check')
@@ -572,17 +608,18 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
 @click.option('--curve', type=click.Path(path_type=Path), help='Stored curve.json to check for drift.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the report as JSON.')
 @click.option('--write-rig', type=click.Path(path_type=Path), help='Save the corrected rig as YAML.')
-@click.option('--tol-rotation-deg', default=0.5, show_default=True)
-@click.option('--tol-translation-cm', default=2.0, show_default=True)
-@click.option('--tol-time-ms', default=10.0, show_default=True)
-@click.option('--tol-vertical-disparity-px', default=0.7, show_default=True)
-@click.option('--tol-stereo-scale-pct', default=2.0, show_default=True)
-@click.option('--tol-curve-drift-pct', default=2.0, show_default=True, help='Points of average error the stored curve may lose against a fresh fit.')
-@click.option('--min-cones', default=30, show_default=True, help='Cones seen by both sensors needed to judge.')
+@click.option('--tol-rotation-deg', type=FiniteFloat(0, 45, min_open=True), default=default_of(*_TOL, 'rotation_deg'), show_default=True)
+@click.option('--tol-translation-cm', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_TOL, 'translation_cm'), show_default=True)
+@click.option('--tol-time-ms', type=FiniteFloat(0, 1000, min_open=True), default=default_of(*_TOL, 'time_offset_ms'), show_default=True)
+@click.option('--tol-vertical-disparity-px', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_TOL, 'vertical_disparity_px'), show_default=True)
+@click.option('--tol-stereo-scale-pct', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_TOL, 'stereo_scale_pct'), show_default=True)
+@click.option('--tol-curve-drift-pct', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_TOL, 'curve_drift_pct'), show_default=True, help='Points of average error the stored curve may lose against a fresh fit.')
+@click.option('--min-cones', type=count(1, 100000), default=default_of(*_TOL, 'min_cones'), show_default=True, help='Cones seen by both sensors needed to judge.')
+@click.option('--force', is_flag=True, help='Replace existing --json or --write-rig files.')
 def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_path: Path | None,
                 write_rig: Path | None, tol_rotation_deg: float, tol_translation_cm: float,
                 tol_time_ms: float, tol_vertical_disparity_px: float, tol_stereo_scale_pct: float,
-                tol_curve_drift_pct: float, min_cones: int) -> None:
+                tol_curve_drift_pct: float, min_cones: int, force: bool) -> None:
     """After a sensor remount: is the rig still calibrated, and what to fix.
 
     \b
@@ -594,28 +631,26 @@ def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_p
     Example:
       fsai calib-check data/after_remount --curve curve.json --write-rig fixed.yaml
     """
-    from fsai_tools.evals.calib import Tolerances, run_calib_check
+    from fsai_tools.evals.calib import Tolerances, report_lines, run_calib_check
+    from fsai_tools.outputs import write_file
     from fsai_tools.rig import rig_to_dict, save_rig
 
+    inputs = [dataset, rig_path, curve]
+    _check_files(force, inputs, json=json_path, write_rig=write_rig)
     tol = Tolerances(rotation_deg=tol_rotation_deg, translation_cm=tol_translation_cm,
                      time_offset_ms=tol_time_ms, vertical_disparity_px=tol_vertical_disparity_px,
                      stereo_scale_pct=tol_stereo_scale_pct, curve_drift_pct=tol_curve_drift_pct,
                      min_cones=min_cones)
     res = run_calib_check(dataset, rig_path, curve, tol)
-    width = max(len(c['name']) for c in res['checks']) if res['checks'] else 10
-    for c in res['checks']:
-        click.echo(f'{c["status"].upper():12s} {c["name"]:{width}s}  {c["value"]}  '
-                   f'(tolerance {c["tolerance"]})')
-        if c['detail'].get('why'):
-            click.echo(f'{"":12s} {"":{width}s}  {c["detail"]["why"]}')
-    click.echo(f'overall: {res["overall"]}')
+    _echo(report_lines(res))
     rig = res.pop('corrected_rig')
+    _write_json(json_path, {**res, 'corrected_rig': rig_to_dict(rig) if rig else None}, force,
+                inputs)
     if write_rig is not None:
         if rig is None:
             raise FsaiError('--write-rig: no correction could be estimated from this data')
-        save_rig(rig, write_rig)
+        write_file(write_rig, lambda tmp: save_rig(rig, tmp), force, inputs, '--write-rig')
         click.echo(f'corrected rig written to {write_rig}')
-    _write_json(json_path, {**res, 'corrected_rig': rig_to_dict(rig) if rig else None})
     if res['overall'] != 'pass':
         raise SystemExit(1 if res['overall'] == 'fail' else 3)
 
@@ -624,7 +659,8 @@ def calib_check(dataset: Path, rig_path: Path | None, curve: Path | None, json_p
 @click.argument('run_a', type=click.Path(path_type=Path))
 @click.argument('run_b', type=click.Path(path_type=Path))
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the comparison as JSON.')
-def compare(run_a: Path, run_b: Path, json_path: Path | None) -> None:
+@click.option('--force', is_flag=True, help='Replace an existing --json file.')
+def compare(run_a: Path, run_b: Path, json_path: Path | None, force: bool) -> None:
     """Two eval-depth (or eval-slam) runs side by side: each row's change with a bootstrap
     95 % interval, and which changes are outside the noise.
 
@@ -634,16 +670,16 @@ def compare(run_a: Path, run_b: Path, json_path: Path | None) -> None:
     """
     from fsai_tools.evals.compare import compare_runs
 
+    _check_files(force, [run_a, run_b], json=json_path)
     res = compare_runs(run_a, run_b)
-    for line in res['lines']:
-        click.echo(line)
-    _write_json(json_path, res)
+    _echo(res['lines'])
+    _write_json(json_path, res, force, [run_a, run_b])
 
 
 @cli.command()
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
-@click.option('--seed', default=0, show_default=True, help='Seed of the recording.')
+@click.option('--seed', type=SEED, default=0, show_default=True, help='Seed of the recording.')
 def demo(out: Path, work: Path, seed: int) -> None:
     """The whole job on the bundled default track: record, ingest, evaluate, print the tables."""
     from fsai_tools.demo import run_demo
@@ -676,12 +712,17 @@ def main(argv: list[str] | None = None) -> int:
     except FsaiError as err:
         click.echo(f'error: {err}', err=True)
         return err.exit_code
-    except click.exceptions.Abort:
-        click.echo('aborted', err=True)
+    except click.exceptions.Abort as err:
+        if isinstance(err.__context__, Terminated):  # click turns a signal into Abort
+            click.echo(f'terminated by {signal.Signals(err.__context__.signum).name}', err=True)
+            return 128 + err.__context__.signum
+        click.echo('interrupted', err=True)
         return 130
     except click.ClickException as err:
-        err.show()
-        return 2
+        ctx = getattr(err, 'ctx', None)
+        hint = f' (see {ctx.command_path} --help)' if ctx is not None else ''
+        click.echo(f'error: {" ".join(err.format_message().split())}{hint}', err=True)
+        return err.exit_code if err.exit_code != 1 else 2
     except SystemExit as err:
         return int(err.code or 0)
     except Terminated as err:

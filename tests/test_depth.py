@@ -282,8 +282,9 @@ def test_bad_input(sim_dataset: Path, tmp_path: Path) -> None:
     from fsai_tools.pipelines.depth.base import DepthError
     with pytest.raises(DepthError, match='not a curve file'):
         load_curve(tmp_path / 'junk.json')
+    # an unknown tier is refused by the option's type: bad usage (2), before anything runs
     assert main(['eval-depth', str(sim_dataset), '--out', str(tmp_path / 'y'), '--tiers',
-                 'lidar,warp-drive']) == 1
+                 'lidar,warp-drive']) == 2
 
 
 def test_compare_flags_a_real_change(sim_dataset: Path, tmp_path: Path) -> None:
