@@ -86,9 +86,9 @@ def test_dead_runs_are_swept_and_write_atomic_still_works(tmp_path: Path) -> Non
 
 def test_a_second_writer_fails_fast_and_a_killed_one_leaves_no_lock(tmp_path: Path) -> None:
     busy = tmp_path / 'v'
-    with atomic_output(busy), pytest.raises(OutputError, match='another fsai run is writing'):
-        with atomic_output(busy):
-            pass
+    with (atomic_output(busy), pytest.raises(OutputError, match='another fsai run is writing'),
+          atomic_output(busy)):
+        pass
     out = tmp_path / 'w'
     code = ('import sys, time; from fsai_tools.outputs import atomic_output\n'
             f'with atomic_output({str(out)!r}) as t:\n'
