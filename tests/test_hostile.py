@@ -753,6 +753,69 @@ def test_a_refusal_from_the_real_entry_point(world: World, tmp_path: Path) -> No
     assert list(tmp_path.iterdir()) == []
 
 
+# ------------------------------------------------------------------ progress bars and --json
+
+
+def _ingest_stderr(world: World, out: Path, on_tty: bool) -> str:
+    """stderr of an ingest without --quiet, on a pipe or on a pseudo-terminal."""
+    import pty
+
+    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
+    args = [sys.executable, '-m', 'fsai_tools.cli', 'ingest', str(world.bag), '--out', str(out)]
+    if not on_tty:
+        return subprocess.run(args, env=env, capture_output=True, text=True, check=True,
+                              timeout=120).stderr
+    import fcntl
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack('HHHH', 24, 100, 0, 0))  # a real size
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.wait(timeout=120) == 0
+    return b''.join(chunks).decode(errors='replace')
+
+
+def test_progress_bars_only_on_a_terminal(world: World, tmp_path: Path) -> None:
+    piped = _ingest_stderr(world, tmp_path / 'a', on_tty=False)
+    assert '\r' not in piped and 'ingest' not in piped, piped
+    shown = _ingest_stderr(world, tmp_path / 'b', on_tty=True)
+    assert '\r' in shown and 'ingest' in shown, shown
+
+
+def test_file_outputs_are_replaced_whole_with_force_and_json_is_written(world: World,
+                                                                        tmp_path: Path) -> None:
+    files = {'--out': tmp_path / 'curve.json', '--plot': tmp_path / 'curve.png',
+             '--json': tmp_path / 'fit.json'}
+    for p in files.values():
+        p.write_text('old')
+    args = ['fit-curve', str(world.dataset)] + [x for k, p in files.items() for x in (k, str(p))]
+    code, _out, err = invoke(args)
+    assert code == 1 and 'exists already' in err
+    assert all(p.read_text() == 'old' for p in files.values())
+    code, _out, err = invoke([*args, '--force'])
+    assert code == 0, err
+    assert json.loads(files['--out'].read_text())['small']['a'] > 0
+    assert json.loads(files['--json'].read_text())['curve']['small']['b'] < 0
+    assert files['--plot'].read_bytes()[:4] == b'\x89PNG'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['curve.json', 'curve.png', 'fit.json']
+    code, _out, err = invoke(['compare', str(world.depth_run), str(world.depth_run), '--json',
+                              str(tmp_path / 'c.json')])
+    assert code == 0, err
+    assert json.loads((tmp_path / 'c.json').read_text())['kind'] == 'depth'
+
+
 def test_the_world_was_never_written(world: World) -> None:
     assert sha(world.root) == world.extra['hash']
     assert stat_tree(world.root)
