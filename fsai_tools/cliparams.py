@@ -18,45 +18,29 @@ from typing import Any
 import click
 
 
-class FiniteFloat(click.ParamType):
-    """A finite float with optional bounds (``min_open``/``max_open``: bound excluded)."""
+class FiniteFloat(click.FloatRange):
+    """A finite float with optional bounds (``min_open``/``max_open``: bound excluded).
 
-    name = 'number'
+    ``click.FloatRange`` alone lets NaN through (every comparison with NaN is false);
+    NaN and infinities are refused here first. ``--help`` shows the range.
+    """
+
+    name = 'float'
 
     def __init__(self, min: float | None = None, max: float | None = None,
                  min_open: bool = False, max_open: bool = False) -> None:
-        self.min, self.max, self.min_open, self.max_open = min, max, min_open, max_open
-
-    def _range(self) -> str:
-        lo = '' if self.min is None else f'{self.min:g}' + (' (excluded)' if self.min_open else '')
-        hi = '' if self.max is None else f'{self.max:g}' + (' (excluded)' if self.max_open else '')
-        if lo and hi:
-            return f'between {lo} and {hi}'
-        return f'at least {lo}' if lo else f'at most {hi}'
-
-    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
-        """FLOAT in the help."""
-        return 'FLOAT'
+        super().__init__(min, max, min_open, max_open)
 
     def convert(self, value: Any, param: click.Parameter | None,
                 ctx: click.Context | None) -> float:
-        """The float, or a one-line refusal naming the value and the range."""
-        if isinstance(value, float) and math.isfinite(value) and self._inside(value):
-            return value
+        """The float, or a one-line refusal naming the value (and the range)."""
         try:
             x = float(value)
         except (TypeError, ValueError):
             self.fail(f'{value!r} is not a number', param, ctx)
         if not math.isfinite(x):
             self.fail(f'{value!r} is not a finite number', param, ctx)
-        if not self._inside(x):
-            self.fail(f'{value!r}: must be {self._range()}', param, ctx)
-        return x
-
-    def _inside(self, x: float) -> bool:
-        if self.min is not None and (x < self.min or (self.min_open and x == self.min)):
-            return False
-        return not (self.max is not None and (x > self.max or (self.max_open and x == self.max)))
+        return float(super().convert(x, param, ctx))
 
 
 def count(min: int = 0, max: int | None = None) -> click.IntRange:

@@ -492,6 +492,12 @@ def _cases() -> list[Case]:
     cases.append(Case('train rektnet binary MIT CSV', lambda w, d: [
         'train', 'rektnet', '--mit-csv', d / 'm.csv', '--out', d / 'run'],
         setup=lambda w, d: junk(d / 'm.csv'), names='m.csv'))
+    head = ',,top,mid_R_top,mid_R_bot,bot_R,bot_L,mid_L_bot,mid_L_top\n'
+    for kind, cell in (('text cell', '[abc]'), ('three numbers', '[1 2 3]'), ('NaN', '[nan, 1]')):
+        cases.append(Case(f'train rektnet MIT CSV {kind}', lambda w, d: [
+            'train', 'rektnet', '--mit-csv', d / 'm.csv', '--out', d / 'run'],
+            setup=lambda w, d, c=cell: (d / 'm.csv').write_text(
+                head + f'a.jpg,x,"{c}",' + ','.join(['"[1, 2]"'] * 6) + '\n'), names='m.csv'))
     cases.append(Case('train rektnet missing MIT CSV', lambda w, d: [
         'train', 'rektnet', '--mit-csv', d / 'm.csv', '--out', d / 'run'], names='m.csv'))
 
