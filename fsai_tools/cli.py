@@ -375,7 +375,7 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
 
     if variants == ():
         raise UsageError('--variants: give at least one variant name')
-    inputs = [dataset, None if cones == 'gt' else cones]
+    inputs = [dataset, cones if Path(cones).exists() else None]  # gt or a tier: no file
     check_run_folder(out, force, inputs)
     _check_files(force, inputs, [out], json=json_path)
     res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=variants, cones=cones,

@@ -193,7 +193,7 @@ def _score(name: str, t_est: np.ndarray, est: np.ndarray, truth_t: np.ndarray,
 
 def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
     """Run the variants; write slam.json, slam.md, TUM files, maps and figures."""
-    inputs = (opts.dataset, None if opts.cones == 'gt' else opts.cones)
+    inputs = (opts.dataset, opts.cones if Path(opts.cones).exists() else None)
     check_run_folder(opts.out, opts.force, inputs)
     ds = Dataset(opts.dataset)
     if not (ds.root / 'map.csv').is_file():
