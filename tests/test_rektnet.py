@@ -222,9 +222,10 @@ def test_eval_keypoints_cli(sim_dataset: Path, trained: dict, tmp_path: Path) ->
     assert np.isclose(rows['err80_top'].mean(), res['all']['80px']['per_keypoint']['top']['mean'])
     for f in ('metrics.json', 'keypoints.md', 'crops.png', 'error_by_height.png'):
         assert (tmp_path / 'kp' / f).is_file()
-    # an existing folder is not replaced without --force; YOLO weights are refused clearly
+    # an existing folder is not replaced without --force (exit 1 as for every command's
+    # existing output, refused before the evaluation runs); YOLO weights are refused clearly
     assert main(['eval-keypoints', str(sim_dataset), '--weights', w, '--out',
-                 str(tmp_path / 'kp'), '--quiet']) == 2
+                 str(tmp_path / 'kp'), '--quiet']) == 1
     from fsai_tools.pipelines.detection.checkpoint import save_weights as save_yolo
     from fsai_tools.pipelines.detection.yolo import YOLOv5
     save_yolo(YOLOv5(5, 'n'), tmp_path / 'yolo.pt')
@@ -295,7 +296,7 @@ def test_train_rektnet_cli_on_a_dataset_and_an_mit_csv(sim_dataset: Path, tmp_pa
     assert main(args) == 0
     _, meta = load_weights(out / 'best.pt')
     assert meta['source']['mit_csv'].endswith('labels.csv') and meta['source']['datasets']
-    assert main(args) == 2                       # the run folder exists: --force needed
+    assert main(args) == 1                       # the run folder exists: --force needed
     assert main(['train', 'rektnet', '--out', str(tmp_path / 'none')]) == 2
 
 
