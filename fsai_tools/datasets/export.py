@@ -16,7 +16,7 @@ import yaml
 from fsai_tools.cones import CLASS_ID, CLASSES, FSOCO_NAMES, KEYPOINT_NAMES
 from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
 from fsai_tools.errors import FsaiError
-from fsai_tools.outputs import write_atomic
+from fsai_tools.outputs import check_output, write_atomic
 
 FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet')
 
@@ -37,6 +37,7 @@ def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]
     img = read_image(src, row['left_encoding'], ds.expected_size('left'))  # bounded decode
     if src.suffix in ('.jpg', '.png'):
         name = f'{frame:06d}{src.suffix}'
+        img = read_image(src, row['left_encoding'])
         shutil.copyfile(src, dest_dir / name)
     else:
         name = f'{frame:06d}.png'
@@ -167,6 +168,7 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False,
     if fmt not in FORMATS:
         msg = f'unknown export format {fmt!r}; choose one of {", ".join(FORMATS)}'
         raise ExportError(msg)
+    check_output(Path(out), force, [dataset], 'dir', ExportError)
     ds = Dataset(dataset)
     if fmt != 'tum':
         ds.require_camera(f'export {fmt}')
@@ -177,4 +179,4 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False,
     if fn is None:
         raise ExportError(f'export {fmt}: its writer lives in a pipeline; call it through '
                           'fsai export (or pass writers=)')
-    return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError)
+    return write_atomic(Path(out), force, lambda tmp: fn(ds, tmp), ExportError, [dataset])

@@ -249,6 +249,15 @@ def frame_map(fn: Callable[[Any], Any], tasks: Iterable[Any], init: Callable[[An
         return
     if executor != 'local':
         raise RunManyError(f'--executor {executor}: choose local or ray')
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context('spawn'), initializer=init,
-                             initargs=(init_arg,)) as pool:
+    before = set(mp.active_children())
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context('spawn'), initializer=init,
+                               initargs=(init_arg,))
+    try:
         yield from pool.map(fn, tasks)
+    except BaseException:
+        # Ctrl-C, SIGTERM or a failed chunk: stop now, not after every queued task
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in set(mp.active_children()) - before:
+            proc.terminate()
+        raise
+    pool.shutdown(wait=True)
