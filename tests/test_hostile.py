@@ -57,12 +57,13 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
 
 
 def copy_dataset(w: W, d: Path, name: str = 'ds') -> Path:
-    """A private copy of the good dataset (tables and metadata; images and clouds linked)."""
+    """A private copy of the good dataset: tables and metadata copied, images and clouds
+    hard-linked (inside the copy, as containment wants; replace a file, never write into it)."""
     dst = d / name
     dst.mkdir()
     for p in w.dataset.iterdir():
         if p.is_dir():
-            (dst / p.name).symlink_to(p)
+            shutil.copytree(p, dst / p.name, copy_function=os.link)
         else:
             shutil.copy(p, dst / p.name)
     return dst
@@ -124,12 +125,10 @@ def bad_dataset(kind: str) -> object:
             text = (ds / 'rig.yaml').read_text().replace('D:\n    - 0.0', 'D:\n    - abc', 1)
             (ds / 'rig.yaml').write_text(text)
         elif kind in ('image', 'cloud'):
-            # one frame's image (or cloud) replaced by junk: a private images/ (clouds/) copy
-            sub = 'images' if kind == 'image' else 'clouds'
-            (ds / sub).unlink()
-            shutil.copytree(w.dataset / sub, ds / sub)
+            # one frame's image (or cloud) replaced by junk (a new file: the link is dropped)
             f = pd.read_parquet(ds / 'frames.parquet')
             rel = f['left' if kind == 'image' else 'cloud'].iloc[0]
+            (ds / rel).unlink()
             junk(ds / rel, 500)
         else:
             raise AssertionError(kind)

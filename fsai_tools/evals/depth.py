@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools.datasets.cone_truth import true_bad, usable_labels  # noqa: F401 - evals' API
-from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.dataset import Dataset, DatasetError, read_table
 from fsai_tools.datasets.splits import N_BLOCKS, held_out
 from fsai_tools.evals.common import EvalError, check_run_folder, odometry_interpolator, write_atomic
 from fsai_tools.evals.depth_rows import DepthRow
