@@ -21,13 +21,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from fsai_tools.progress import progress_bar
 from fsai_tools.cones import CLASSES
 from fsai_tools.outputs import atomic_output
 from fsai_tools.pipelines.detection.checkpoint import CheckpointError, load_weights, save_weights
 from fsai_tools.pipelines.detection.data import Augment, Samples, letterbox, make_batch
 from fsai_tools.pipelines.detection.loss import YoloLoss
 from fsai_tools.pipelines.detection.yolo import YOLOv5, postprocess
+from fsai_tools.progress import progress_bar
 
 
 @dataclass
