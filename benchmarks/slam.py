@@ -19,9 +19,10 @@ import numpy as np
 
 from fsai_tools.datasets.sim.track import random_track
 from fsai_tools.datasets.sim.vehicle import drive
+from fsai_tools.geometry import se2_between, se2_compose
 from fsai_tools.pipelines.slam.ekf import EKFConfig
 from fsai_tools.pipelines.slam.mrpt import kf_slam_path, run_kf_slam
-from fsai_tools.pipelines.slam.runner import Frame, compose, relative, run_ekf
+from fsai_tools.pipelines.slam.runner import Frame, run_ekf
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,9 +35,9 @@ def scenario(seed: int = 0):
     rng = np.random.default_rng(seed)
     odo = [true[0]]
     for k in range(1, len(t)):
-        d = relative(true[k - 1], true[k])
+        d = se2_between(true[k - 1], true[k])
         d = d + rng.normal(0, [0.002, 0.002, 0.0005])
-        odo.append(compose(odo[-1], d))
+        odo.append(se2_compose(odo[-1], d))
     cones = tr.cones[['x', 'y']].to_numpy()
     frames = []
     for k in range(0, len(t), 10):

@@ -145,8 +145,17 @@ def se2_inverse(p: np.ndarray) -> np.ndarray:
 
 
 def se2_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """⊖a ⊕ b: pose b expressed in the frame of pose a (the odometry increment from a to b)."""
-    return se2_compose(se2_inverse(a), b)
+    """⊖a ⊕ b: pose b expressed in the frame of pose a (the odometry increment from a to b).
+
+    Computed as R(a)ᵀ (t_b − t_a) rather than through ``se2_inverse``: the same value without
+    the cancellation of two large translations, so increments far from the origin stay exact.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[..., 2] - a[..., 2])],
+                    axis=-1)
 
 
 def se2_apply(pose: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:

@@ -214,10 +214,10 @@ def slam_markdown(result: dict[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: np.ndarray,
+def slam_figures(out: Path, runs: dict[str, Any], truth_t: np.ndarray, truth: np.ndarray,
                  cone_map: pd.DataFrame) -> None:
     """Trajectories over the true map with landmark ellipses, error over time, map error
-    against cones observed."""
+    against cones observed (``runs``: variant name -> its SlamResult)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -234,15 +234,15 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
                    zorder=2)
     ax.plot(truth[:, 0], truth[:, 1], 'k-', lw=1.2, label='truth')
     for name, r in runs.items():
-        ax.plot(r['pose'][:, 0], r['pose'][:, 1], lw=0.9, label=name)
-        if r.get('cov') is not None and name == 'ekf-jcbb':
-            for (x, y), cov in zip(r['lms'], r['cov']):
+        ax.plot(r.poses[:, 0], r.poses[:, 1], lw=0.9, label=name)
+        if r.landmark_cov is not None and name == 'ekf-jcbb':
+            for (x, y), cov in zip(r.landmarks, r.landmark_cov):
                 w, v = np.linalg.eigh(cov)
                 ang = np.degrees(np.arctan2(v[1, 1], v[0, 1]))
                 ax.add_patch(Ellipse((x, y), 2 * 2.45 * np.sqrt(max(w[1], 0)),
                                      2 * 2.45 * np.sqrt(max(w[0], 0)), angle=ang, fill=False,
                                      color='tab:purple', lw=0.6))
-            ax.scatter(r['lms'][:, 0], r['lms'][:, 1], marker='+', c='tab:purple', s=18,
+            ax.scatter(r.landmarks[:, 0], r.landmarks[:, 1], marker='+', c='tab:purple', s=18,
                        label='ekf-jcbb map (95 % ellipses)')
     ax.set_aspect('equal')
     ax.legend(fontsize=7)
@@ -252,9 +252,9 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, r in runs.items():
-        ref = interpolate_poses(r['t'], truth_t, *truth.T)
-        err = np.hypot(*(r['pose'][:, :2] - ref[:, :2]).T)
-        ax.plot((r['t'] - truth_t[0]) / 1e9, err, lw=0.8, label=name)
+        ref = interpolate_poses(r.t_ns, truth_t, *truth.T)
+        err = np.hypot(*(r.poses[:, :2] - ref[:, :2]).T)
+        ax.plot((r.t_ns - truth_t[0]) / 1e9, err, lw=0.8, label=name)
     ax.set_xlabel('time (s)')
     ax.set_ylabel('position error (m)')
     ax.legend(fontsize=7)
@@ -265,7 +265,7 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
     fig, ax = plt.subplots(figsize=(7, 4))
     true_xy = cone_map[['x', 'y']].to_numpy(float)
     for name, r in runs.items():
-        run = r.get('run')
+        run = r.run
         if run is None or not run.map_over_time:
             continue
         n_obs = [len(m) for _, m in run.map_over_time]

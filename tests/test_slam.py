@@ -12,11 +12,12 @@ import pytest
 from fsai_tools.cli import main
 from fsai_tools.datasets.sim.track import load_track
 from fsai_tools.datasets.sim.vehicle import drive
+from fsai_tools.geometry import se2_apply, se2_between, se2_compose
 from fsai_tools.metrics import trajectory
 from fsai_tools.pipelines.slam import association as assoc
 from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
 from fsai_tools.pipelines.slam.mrpt import MrptError, kf_slam_path, run_kf_slam
-from fsai_tools.pipelines.slam.runner import Frame, compose, relative, run_ekf
+from fsai_tools.pipelines.slam.runner import Frame, run_ekf
 from scipy.stats import chi2
 
 
@@ -32,10 +33,10 @@ def _scenario(seed: int, std_r: float, std_b_deg: float, odo_noise: bool = True,
     ekf = EKFSlam((0, 0, 0), cfg)
     odo = [true[0]]
     for k in range(1, len(t)):
-        d = relative(true[k - 1], true[k])
+        d = se2_between(true[k - 1], true[k])
         if odo_noise:
             d = d + rng.multivariate_normal(np.zeros(3), ekf.odometry_cov(d))
-        odo.append(compose(odo[-1], d))
+        odo.append(se2_compose(odo[-1], d))
     odo = np.array(odo)
     cones = tr.cones[['x', 'y']].to_numpy()
     frames = []
@@ -172,10 +173,10 @@ def test_real_kf_slam_tracks_and_maps(method: str, tmp_path: Path) -> None:
     f_true = true[np.searchsorted(t, f_t)]
     res = run_kf_slam(frames, f_true, method, 0.05, 0.3, 12.0, workdir=tmp_path / 'work',
                       timeout_s=200)
-    poses = np.array([compose(f_true[0], p) for p in res.poses])
+    poses = se2_compose(f_true[0], res.poses)
     ate = np.sqrt(np.mean(np.sum((poses[:, :2] - f_true[:len(poses), :2]) ** 2, axis=1)))
     assert ate < 0.15, ate
-    lms = np.array([compose(f_true[0], np.array([x, y, 0.0]))[:2] for x, y in res.landmarks])
+    lms = se2_apply(f_true[0], res.landmarks)
     seen = np.unique(np.concatenate([f.true_id for f in frames]))
     assert abs(len(lms) - len(seen)) <= 0.1 * len(seen) + 1
     from fsai_tools.metrics.mapping import map_scores

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +17,10 @@ from fsai_tools.datasets.mapcsv import read_map, write_map
 from fsai_tools.evals.common import EvalError, write_atomic
 from fsai_tools.geometry import interpolate_poses
 from fsai_tools.metrics import mapping, trajectory
-from fsai_tools.pipelines.slam import VARIANTS
-from fsai_tools.pipelines.slam.ekf import EKFConfig
-from fsai_tools.pipelines.slam.mrpt import MrptError, kf_slam_path, install_hint, run_kf_slam
-from fsai_tools.pipelines.slam.runner import Frame, compose, run_ekf
+from fsai_tools.pipelines.slam.base import RecordedOutput, SlamInputs, SlamResult
+from fsai_tools.pipelines.slam.errors import VariantUnavailable
+from fsai_tools.pipelines.slam.runner import Frame
+from fsai_tools.pipelines.slam.variants import REGISTRY
 
 
 @dataclass
@@ -151,13 +151,44 @@ def _estimates(ds: Dataset, opts: SlamOptions) -> pd.DataFrame:
     return est
 
 
-def _score(name: str, t_est: np.ndarray, est: np.ndarray, truth_t: np.ndarray,
-           truth: np.ndarray, lms: np.ndarray, lm_cls: list[str], cone_map: pd.DataFrame,
-           assocs: list[dict], runtime: float, duration: float) -> dict[str, Any]:
-    i_ref, i_est = trajectory.associate(truth_t / 1e9, t_est / 1e9)
-    ref, e = truth[i_ref], est[i_est]
+@dataclass
+class SlamRow:
+    """One variant's scores: a row of slam.json and of the SLAM table."""
+
+    variant: str
+    ate_rmse_m: float
+    ate_rmse_aligned_m: float
+    rpe_rmse_m: float
+    map_rmse_m: float
+    n_landmarks: int
+    n_true_cones: int
+    n_missed: int
+    n_observed_cones: int
+    n_missed_observed: int
+    n_duplicates: int
+    n_spurious: int
+    colour_accuracy: float
+    assoc_precision: float
+    assoc_recall: float
+    runtime_s: float
+    realtime_factor: float
+    n_poses_scored: int
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Variant-specific fields (the EKF's update times, kf-slam's time-out), in row order."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The row as slam.json writes it (the extra fields after the common ones)."""
+        row = {f.name: getattr(self, f.name) for f in fields(self) if f.name != 'extra'}
+        return {**row, **self.extra}
+
+
+def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
+           cone_map: pd.DataFrame, duration: float) -> SlamRow:
+    i_ref, i_est = trajectory.associate(truth_t / 1e9, res.t_ns / 1e9)
+    ref, e = truth[i_ref], res.poses[i_est]
+    lms, assocs, runtime = res.landmarks, res.associations, res.runtime_s
     true_xy = cone_map[['x', 'y']].to_numpy(float)
-    ms = mapping.map_scores(lms, lm_cls, true_xy, list(cone_map['cls']))
+    ms = mapping.map_scores(lms, res.landmark_classes, true_xy, list(cone_map['cls']))
     lm_to_true = mapping.assign(lms, true_xy)
     true_index = {int(c): i for i, c in enumerate(cone_map['cone_id'])}
     if assocs:
@@ -168,21 +199,34 @@ def _score(name: str, t_est: np.ndarray, est: np.ndarray, truth_t: np.ndarray,
         sc = {'assoc_precision': float('nan'), 'assoc_recall': float('nan')}
     observed = {int(a['true_id']) for a in assocs if a['true_id'] >= 0} if assocs else set()
     seen_rows = {true_index[c] for c in observed if c in true_index}
-    return {'variant': name,
-            'ate_rmse_m': trajectory.stats(trajectory.ape(ref[:, :2], e[:, :2]))['rmse'],
-            'ate_rmse_aligned_m': trajectory.stats(trajectory.ape(ref[:, :2], e[:, :2],
-                                                                   align=True))['rmse'],
-            'rpe_rmse_m': trajectory.stats(trajectory.rpe(ref, e, 1.0))['rmse'],
-            'map_rmse_m': ms['map_rmse_m'], 'n_landmarks': ms['n_landmarks'],
-            'n_true_cones': int(len(cone_map)), 'n_missed': ms['n_missed'],
-            'n_observed_cones': len(seen_rows),
-            'n_missed_observed': len(seen_rows - set(lm_to_true.values())),
-            'n_duplicates': ms['n_duplicates'], 'n_spurious': ms['n_spurious'],
-            'colour_accuracy': ms['colour_accuracy'],
-            'assoc_precision': sc['assoc_precision'], 'assoc_recall': sc['assoc_recall'],
-            'runtime_s': round(runtime, 3),
-            'realtime_factor': round(duration / runtime, 2) if runtime > 0 else float('inf'),
-            'n_poses_scored': int(len(i_ref))}
+    return SlamRow(
+        variant=name,
+        ate_rmse_m=trajectory.stats(trajectory.ape(ref[:, :2], e[:, :2]))['rmse'],
+        ate_rmse_aligned_m=trajectory.stats(trajectory.ape(ref[:, :2], e[:, :2],
+                                                           align=True))['rmse'],
+        rpe_rmse_m=trajectory.stats(trajectory.rpe(ref, e, 1.0))['rmse'],
+        map_rmse_m=ms['map_rmse_m'], n_landmarks=ms['n_landmarks'],
+        n_true_cones=int(len(cone_map)), n_missed=ms['n_missed'],
+        n_observed_cones=len(seen_rows),
+        n_missed_observed=len(seen_rows - set(lm_to_true.values())),
+        n_duplicates=ms['n_duplicates'], n_spurious=ms['n_spurious'],
+        colour_accuracy=ms['colour_accuracy'],
+        assoc_precision=sc['assoc_precision'], assoc_recall=sc['assoc_recall'],
+        runtime_s=round(runtime, 3),
+        realtime_factor=round(duration / runtime, 2) if runtime > 0 else float('inf'),
+        n_poses_scored=int(len(i_ref)), extra=dict(res.row_fields))
+
+
+def _recorded(ds: Dataset) -> RecordedOutput | None:
+    """The car's own recorded pose and saved map, if the dataset has them."""
+    rec = ds.odometry[ds.odometry['source'] == 'recorded'].sort_values('t_ns') \
+        if len(ds.odometry) else ds.odometry
+    if not len(rec):
+        return None
+    mp = ds.root / 'recorded_map.csv'
+    rm = read_map(mp) if mp.is_file() else pd.DataFrame({'cls': [], 'x': [], 'y': []})
+    return RecordedOutput(rec['t_ns'].to_numpy(), rec[['x', 'y', 'yaw']].to_numpy(float),
+                          rm[['x', 'y']].to_numpy(float), list(rm['cls']))
 
 
 def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
@@ -201,87 +245,51 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
         counts['before_first_pose'] = int(sum(1 for f in frames if f.t_ns < truth_t[0]))
     frames = [f for f in frames if f.t_ns >= odo_t[0]]
     duration = (odo_t[-1] - odo_t[0]) / 1e9
-    variants = list(opts.variants or VARIANTS)
-    unknown = [v for v in variants if v not in VARIANTS]
+    variants = list(opts.variants or REGISTRY)
+    unknown = [v for v in variants if v not in REGISTRY]
     if unknown:
-        raise EvalError(f'unknown variant {unknown[0]!r}; variants: {", ".join(VARIANTS)}')
-    rows, runs, skipped = [], {}, {}
-    cfg_base = dict(std_range=opts.range_noise if opts.cones == 'gt' else 0.15,
-                    std_bearing_deg=opts.bearing_noise_deg if opts.cones == 'gt' else 1.0,
-                    max_range=opts.max_range)
+        raise EvalError(f'unknown variant {unknown[0]!r}; variants: {", ".join(REGISTRY)}')
+    gt = opts.cones == 'gt'
+    inputs = SlamInputs(odo_t, odo, frames, first,
+                        std_range=opts.range_noise if gt else 0.15,
+                        std_bearing_deg=opts.bearing_noise_deg if gt else 1.0,
+                        max_range=opts.max_range, latency_ms=opts.latency_ms,
+                        schedule=opts.schedule, mrpt_timeout_s=opts.mrpt_timeout_s,
+                        recorded=_recorded(ds))
+    rows: list[SlamRow] = []
+    results: dict[str, SlamResult] = {}
+    skipped: dict[str, str] = {}
     for v in variants:
-        if v.startswith('ekf-'):
-            cfg = EKFConfig(association=v[4:], **cfg_base)
-            run = run_ekf(odo_t, odo, frames, first, cfg, opts.latency_ms, opts.schedule,
-                          map_every=10)
-            runs[v] = {'t': odo_t, 'pose': run.output, 'lms': run.landmarks,
-                       'cov': run.landmark_cov, 'cls': run.landmark_classes, 'run': run}
-            row = _score(v, odo_t, run.output, truth_t, truth, run.landmarks,
-                         run.landmark_classes, cone_map, run.associations, run.runtime_s,
-                         duration)
-            row.update(skipped_frames=run.skipped_frames, jcbb_fallbacks=run.fallbacks,
-                       max_assoc_ms=round(max(run.assoc_ms, default=0.0), 2),
-                       mean_update_ms=round(float(np.mean(run.frame_ms)) if run.frame_ms else 0.0, 3))
-            rows.append(row)
-        elif v.startswith('mrpt-'):
-            if kf_slam_path() is None:
-                skipped[v] = install_hint()
-                continue
-            f_t = np.array([f.t_ns for f in frames])
-            f_odo = interpolate_poses(f_t, odo_t, *odo.T)
-            try:
-                res = run_kf_slam(frames, f_odo, v[5:], cfg_base['std_range'],
-                                  cfg_base['std_bearing_deg'], opts.max_range,
-                                  timeout_s=opts.mrpt_timeout_s)
-            except MrptError as err:
-                skipped[v] = str(err)
-                continue
-            # kf-slam starts at its own origin: put its poses and map in the map frame
-            poses = np.array([compose(first, p) for p in res.poses])
-            lms = np.array([compose(first, np.array([x, y, 0.0]))[:2] for x, y in res.landmarks]) \
-                if len(res.landmarks) else np.zeros((0, 2))
-            t_p = f_t[:len(poses)]
-            runs[v] = {'t': t_p, 'pose': poses, 'lms': lms, 'cov': None,
-                       'cls': res.landmark_classes}
-            row = _score(v, t_p, poses, truth_t, truth, lms, res.landmark_classes, cone_map,
-                         res.associations, res.runtime_s, duration)
-            row['timed_out'] = res.timed_out
-            rows.append(row)
-        elif v == 'recorded':
-            rec = ds.odometry[ds.odometry['source'] == 'recorded'].sort_values('t_ns')
-            mp = ds.root / 'recorded_map.csv'
-            if not len(rec):
-                skipped[v] = 'the dataset has no recorded pose of the car\'s own stack'
-                continue
-            rm = read_map(mp) if mp.is_file() else pd.DataFrame({'cls': [], 'x': [], 'y': []})
-            pose = rec[['x', 'y', 'yaw']].to_numpy(float)
-            lms = rm[['x', 'y']].to_numpy(float)
-            runs[v] = {'t': rec['t_ns'].to_numpy(), 'pose': pose, 'lms': lms, 'cov': None,
-                       'cls': list(rm['cls'])}
-            rows.append(_score(v, rec['t_ns'].to_numpy(), pose, truth_t, truth, lms,
-                               list(rm['cls']), cone_map, [], float('nan'), duration))
+        try:
+            res = REGISTRY[v].run(inputs)
+        except VariantUnavailable as err:
+            skipped[v] = str(err)
+            continue
+        results[v] = res
+        rows.append(_score(v, res, truth_t, truth, cone_map, duration))
     result = {'dataset': str(opts.dataset), 'cones': opts.cones, 'observations': counts,
               'noise': {'range_m': opts.range_noise, 'bearing_deg': opts.bearing_noise_deg,
                         'miss_rate': opts.miss_rate, 'false_per_frame': opts.false_per_frame,
-                        'max_range_m': opts.max_range} if opts.cones == 'gt' else None,
+                        'max_range_m': opts.max_range} if gt else None,
               'latency_ms': opts.latency_ms, 'schedule': opts.schedule,
-              'duration_s': round(duration, 2), 'skipped_variants': skipped, 'rows': rows}
+              'duration_s': round(duration, 2), 'skipped_variants': skipped,
+              'rows': [r.to_json() for r in rows]}
 
     def build(tmp: Path) -> None:
         from fsai_tools.report import slam_figures, slam_markdown
 
-        (tmp / 'slam.json').write_text(json.dumps(rows, indent=2, default=float))
+        (tmp / 'slam.json').write_text(json.dumps(result['rows'], indent=2, default=float))
         (tmp / 'summary.json').write_text(json.dumps({k: v for k, v in result.items()
                                                       if k != 'rows'}, indent=2, default=float))
         (tmp / 'slam.md').write_text(slam_markdown(result))
         _write_tum(tmp / 'truth.tum', truth_t, truth)
-        for v, r in runs.items():
-            _write_tum(tmp / f'{v}.tum', r['t'], r['pose'])
-            if len(r['lms']):
-                write_map(tmp / f'{v}_map.csv', pd.DataFrame({'cls': r['cls'],
-                                                               'x': r['lms'][:, 0],
-                                                               'y': r['lms'][:, 1]}))
-        slam_figures(tmp, runs, truth_t, truth, cone_map)
+        for v, r in results.items():
+            _write_tum(tmp / f'{v}.tum', r.t_ns, r.poses)
+            if len(r.landmarks):
+                write_map(tmp / f'{v}_map.csv', pd.DataFrame({'cls': r.landmark_classes,
+                                                               'x': r.landmarks[:, 0],
+                                                               'y': r.landmarks[:, 1]}))
+        slam_figures(tmp, results, truth_t, truth, cone_map)
 
     write_atomic(opts.out, opts.force, build)
     return result

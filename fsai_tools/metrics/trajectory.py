@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsai_tools.geometry import se2
+
 
 def associate(t_ref: np.ndarray, t_est: np.ndarray, max_diff: float = 0.01
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -65,11 +67,6 @@ def ape(ref_xy: np.ndarray, est_xy: np.ndarray, align: bool = False) -> np.ndarr
     return np.linalg.norm(est - ref, axis=1)
 
 
-def _se2(p: np.ndarray) -> np.ndarray:
-    c, s = np.cos(p[2]), np.sin(p[2])
-    return np.array([[c, -s, p[0]], [s, c, p[1]], [0, 0, 1.0]])
-
-
 def path_pairs(xy: np.ndarray, delta: float) -> list[tuple[int, int]]:
     """evo's filter_pairs_by_path (consecutive pairs, every delta metres of travel)."""
     ids = [0]
@@ -86,9 +83,9 @@ def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
     """Translation RPE over ``delta`` metres of the reference path (associated (N, 3) poses)."""
     out = []
     for i, j in path_pairs(ref[:, :2], delta):
-        q = np.linalg.inv(_se2(ref[i])) @ _se2(ref[j])
-        p = np.linalg.inv(_se2(est[i])) @ _se2(est[j])
-        e = np.linalg.inv(q) @ p
+        q = np.linalg.inv(se2(*ref[i])) @ se2(*ref[j])
+        p = np.linalg.inv(se2(*est[i])) @ se2(*est[j])
+        e = np.linalg.inv(q) @ p          # as evo: homogeneous matrices, not the SE(2) shortcut
         out.append(np.hypot(e[0, 2], e[1, 2]))
     return np.array(out)
 

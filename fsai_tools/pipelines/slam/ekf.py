@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fsai_tools.cones import CLASSES
+from fsai_tools.geometry import se2_apply, wrap_angle
 from fsai_tools.pipelines.slam import association as assoc
 
 
@@ -60,11 +61,6 @@ class UpdateStats:
     new_landmarks: list[int]
     assoc_ms: float
     fell_back: bool
-
-
-def wrap(a: np.ndarray | float) -> np.ndarray | float:
-    """Angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 class EKFSlam:
@@ -112,9 +108,9 @@ class EKFSlam:
         F = np.array([[1.0, 0.0, -dx * s - dy * c], [0.0, 1.0, dx * c - dy * s], [0.0, 0.0, 1.0]])
         G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         Q = self.odometry_cov(d) if Q is None else Q
-        self.mu[0] += dx * c - dy * s
-        self.mu[1] += dx * s + dy * c
-        self.mu[2] = float(wrap(th + dth))
+        # mu (+) d, the increment rotated into the map frame first and then added in one term
+        self.mu[:2] += se2_apply(np.array([0.0, 0.0, th]), np.array([[dx, dy]]))[0]
+        self.mu[2] = float(wrap_angle(th + dth))
         self.P[:3, :3] = F @ self.P[:3, :3] @ F.T + G @ Q @ G.T
         self.F_pending = F @ self.F_pending
 
@@ -131,7 +127,7 @@ class EKFSlam:
         d = lm - self.mu[:2]
         q = np.maximum(np.einsum('ij,ij->i', d, d), 1e-12)
         r = np.sqrt(q)
-        z = np.stack([r, wrap(np.arctan2(d[:, 1], d[:, 0]) - self.mu[2])], axis=1)
+        z = np.stack([r, wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - self.mu[2])], axis=1)
         Hr = np.zeros((len(idx), 2, 3))
         Hr[:, 0, 0], Hr[:, 0, 1] = -d[:, 0] / r, -d[:, 1] / r
         Hr[:, 1, 0], Hr[:, 1, 1], Hr[:, 1, 2] = d[:, 1] / q, -d[:, 0] / q, -1.0
@@ -153,7 +149,7 @@ class EKFSlam:
             return np.zeros((k, 0, 2)), np.zeros((k, 0)), None, near
         zh, Hr, Hl = self._predict_obs(near)
         nu = z[:, None, :] - zh[None, :, :]
-        nu[..., 1] = wrap(nu[..., 1])
+        nu[..., 1] = wrap_angle(nu[..., 1])
         P = self.P
         Prr = P[:3, :3]
         li = 3 + 2 * near
@@ -241,7 +237,7 @@ class EKFSlam:
         zh, Hr, Hl = self._predict_obs(lms)
         m = len(lms)
         nu = (z - zh)
-        nu[:, 1] = wrap(nu[:, 1])
+        nu[:, 1] = wrap_angle(nu[:, 1])
         N = len(self.mu)
         # P H^T built from column slices: H touches the robot and one landmark per row pair
         PHt = np.zeros((N, 2 * m))
@@ -255,7 +251,7 @@ class EKFSlam:
         S = HPHt + np.kron(np.eye(m), self.R)
         K = np.linalg.solve(S, PHt.T).T
         self.mu += K @ nu.reshape(-1)
-        self.mu[2] = float(wrap(self.mu[2]))
+        self.mu[2] = float(wrap_angle(self.mu[2]))
         self.P -= K @ PHt.T
         self.P = 0.5 * (self.P + self.P.T)
 

@@ -18,20 +18,18 @@ import struct
 import subprocess
 import tempfile
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fsai_tools.errors import FsaiError
-from fsai_tools.pipelines.slam.runner import Frame, relative
+from fsai_tools.geometry import se2_between
+from fsai_tools.pipelines.slam.errors import MrptError
+from fsai_tools.pipelines.slam.runner import Frame
 
 KF_SLAM = 'kf-slam'
 EPOCH_1601 = 116444736000000000
-
-
-class MrptError(FsaiError):
-    """kf-slam is missing, failed, or gave output that cannot be trusted."""
 
 
 def kf_slam_path() -> str | None:
@@ -109,7 +107,7 @@ def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray, noise
             return
         prev = frame_poses[0]
         for f, pose in zip(frames, frame_poses):
-            fh.write(action(relative(prev, pose), f.t_ns, noise))
+            fh.write(action(se2_between(prev, pose), f.t_ns, noise))
             fh.write(sensory_frame(f.z, f.t_ns, std_range, std_yaw, max_range))
             prev = pose
 
@@ -245,7 +243,8 @@ def _rebuild(log: Path, frames: list[Frame], poses: np.ndarray
             cls.setdefault(lid, []).append(str(f.cls[idx]))
     ids = sorted(pts)
     lms = np.array([np.mean(pts[i], axis=0) for i in ids]) if ids else np.zeros((0, 2))
-    classes = [max(set(cls[i]), key=cls[i].count) if cls[i] else 'unknown' for i in ids]
+    # most seen class, ties to the first seen (a set's order would depend on the hash seed)
+    classes = [Counter(cls[i]).most_common(1)[0][0] if cls[i] else 'unknown' for i in ids]
     remap = {lid: n for n, lid in enumerate(ids)}
     for a in assocs:
         a['landmark'] = remap.get(a['landmark'], -1)

@@ -13,12 +13,12 @@ A frame that arrives while the previous update is still running is skipped (coun
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from fsai_tools.geometry import se2_between, se2_compose
 from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
 
 
@@ -53,21 +53,6 @@ class SlamRun:
     pose_cov: np.ndarray | None = None   # (N, 3, 3) zero-latency covariance
 
 
-def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Increment from pose a to pose b in a's frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy,
-                     (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi])
-
-
-def compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """a (+) d."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1],
-                     (a[2] + d[2] + math.pi) % (2 * math.pi) - math.pi])
-
-
 def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
             cfg: EKFConfig, latency_ms: float = 0.0, schedule: str = 'parallel',
             keep_cov: bool = False, map_every: int = 0) -> SlamRun:
@@ -98,9 +83,10 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     assocs: list[dict] = []
     frame_ms, assoc_ms, lm_time, map_time = [], [], [], []
     skipped = 0
+    steps = se2_between(odo_pose[:-1], odo_pose[1:]) if n > 1 else np.zeros((0, 3))
     for k in range(n):
         if k > 0:
-            ekf.predict(relative(odo_pose[k - 1], odo_pose[k]))
+            ekf.predict(steps[k - 1])
         while fi < len(frames) and frames[fi].t_ns <= odo_t[k]:
             f = frames[fi]
             fi += 1
@@ -150,6 +136,5 @@ def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: 
         else:
             # the old estimate carried by the odometry since capture: pose(t) is
             # post (+) odo(t_c -> t), so the published one is pre (+) (post^-1 (+) pose(t))
-            for i in win:
-                out[i] = compose(pre, relative(post, poses[i]))
+            out[win] = se2_compose(pre, se2_between(post, poses[win]))
     return out
