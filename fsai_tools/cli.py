@@ -137,12 +137,14 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', default=0.05, show_default=True, help='Share of cones knocked over.')
 @click.option('--displaced-share', default=0.05, show_default=True, help='Share of cones displaced by 0.2-0.5 m.')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
+@click.option('--no-cameras', is_flag=True, help='SLAM-only recording: odometry, truth and cone labels from projection (no occlusion), one grey placeholder left image per frame; no rendering, right image or LiDAR.')
+@click.option('--odom-bias-scale', default=1.0, show_default=True, type=click.FloatRange(0, 100), help='Multiply the odometry\'s speed-scale error and gyro bias (the same seeded draws): 2 doubles them.')
 @click.option('--force', is_flag=True, help='Replace an existing bag.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             force: bool, quiet: bool) -> None:
+             no_cameras: bool, odom_bias_scale: float, force: bool, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -150,6 +152,7 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
       fsai simulate --track small_track --out runs/sim0 --seed 0
       fsai simulate --track random:7 --out runs/r7 --duration 60 --stack-output
       fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
+      fsai simulate --track random:3 --out runs/r3 --duration 60 --no-cameras --odom-bias-scale 2
     """
     from fsai_tools.datasets.sim.scene import SceneConfig
     from fsai_tools.datasets.sim.simulate import SimOptions
@@ -167,7 +170,8 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
                       scene=SceneConfig(knocked_share=knocked_share,
-                                        displaced_share=displaced_share))
+                                        displaced_share=displaced_share),
+                      no_cameras=no_cameras, odom_bias_scale=odom_bias_scale)
     summary = run_sim(opts)
     click.echo(f'wrote {summary["bag"]}: {summary["seconds"]} s on {summary["track"]}, '
                f'{summary["frames"]} stereo frames, {summary["clouds"]} clouds, '

@@ -168,6 +168,37 @@ class Renderer:
             img = cv2.filter2D(img, -1, kern)
         return img, views
 
+    def geometric_views(self, cam: Camera, t_map_base: np.ndarray) -> list[ConeView]:
+        """The views of cones in front of the camera and inside its image, without drawing.
+
+        For ``fsai simulate --no-cameras``: no occlusion test (a cone hidden behind another
+        is still labelled); the box is the bounds of the projected mesh clipped to the image,
+        ``visible_fraction`` the share of that bound inside the image, ``pixels`` its area.
+        """
+        t_map_cam = t_map_base @ cam.T_base_cam
+        t_cam_map = invert_T(t_map_cam)
+        cam_pos = t_map_cam[:3, 3]
+        views = []
+        for i, cone in enumerate(self.cones):
+            if np.linalg.norm(self.centres[i, :2] - cam_pos[:2]) >= MAX_CONE_RANGE:
+                continue
+            vc = self.world[i][0] @ t_cam_map[:3, :3].T + t_cam_map[:3, 3]
+            if vc[:, 2].min() < 0.2:
+                continue
+            uv = np.stack([cam.K[0, 0] * vc[:, 0] / vc[:, 2] + cam.K[0, 2],
+                           cam.K[1, 1] * vc[:, 1] / vc[:, 2] + cam.K[1, 2]], axis=1)
+            full = np.array([*uv.min(axis=0), *uv.max(axis=0)])
+            box = np.clip(full, 0, [cam.width, cam.height, cam.width, cam.height])
+            area = float(np.prod(np.maximum(box[2:] - box[:2], 0)))
+            if area < MIN_LABEL_PIXELS:
+                continue
+            frac = area / max(float(np.prod(full[2:] - full[:2])), 1e-9)
+            kp = np.full((7, 2), np.nan)
+            if not cone.knocked_over:
+                kp = project_keypoints(cone, cam, t_cam_map, cam_pos)
+            views.append(ConeView(i, box, min(1.0, frac), bool(frac < 1.0), kp, int(area)))
+        return views
+
     def _view(self, cam: Camera, ids: np.ndarray, i: int, lo: np.ndarray, full: int,
               t_cam_map: np.ndarray, cam_pos: np.ndarray) -> ConeView | None:
         verts = self.world[i][0]

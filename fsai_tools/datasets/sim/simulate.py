@@ -9,6 +9,11 @@ Topics (what the car records, plus truth):
   /ground_truth/odom, /ground_truth/track                  true pose (100 Hz) and cone map
   /fsai/labels                                             fsai_msgs/ConeLabelArray per frame
   /perception/cones, /slam/odom   (--stack-output)         a simulated online stack's output
+
+--no-cameras keeps odometry, truth, /tf_static, camera_info and the labels (cone id, class,
+base_link position; box and keypoints from projection, no occlusion), writes one constant
+grey left JPEG per frame so ingest still makes frames, and drops rendering, the right image
+and the LiDAR sweep: a SLAM-only recording at a small fraction of the cost.
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ from __future__ import annotations
 import math
 import os
 import shutil
-from dataclasses import dataclass, field
+from functools import lru_cache
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -63,6 +69,10 @@ class SimOptions:
     progress: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
+    # --no-cameras: no rendering, no right image, no LiDAR; labels from geometry alone and a
+    # constant grey left image per frame (so ingest still makes frames); for SLAM runs
+    no_cameras: bool = False
+    odom_bias_scale: float = 1.0    # scales the odometry's speed-scale error and gyro bias
 
 
 class _Msgs:
@@ -163,6 +173,12 @@ def _label(msgs: _Msgs, cone, view_l, view_r, pos_vehicle: np.ndarray) -> object
         truncated=bool(view_l.truncated), displaced=bool(cone.displaced))
 
 
+@lru_cache(maxsize=4)
+def _grey_jpeg(width: int, height: int) -> np.ndarray:
+    """The placeholder left image of --no-cameras: one mid-grey JPEG, encoded once."""
+    return cv2.imencode('.jpg', np.full((height, width, 3), 128, np.uint8))[1].ravel()
+
+
 def _pose_T(x: float, y: float, yaw: float) -> np.ndarray:
     return make_T(rpy_to_matrix(0.0, 0.0, yaw), [x, y, 0.0])
 
@@ -180,7 +196,11 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         raise SimError(msg)
     track = load_track(opts.track)
     cones = build_scene(track, opts.seed, opts.scene)
-    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive)
+    # the same seeded draws times the factor: bias_scale 2 doubles this seed's own bias
+    drive_cfg = replace(opts.drive,
+                        speed_scale_sigma=opts.drive.speed_scale_sigma * opts.odom_bias_scale,
+                        gyro_bias_sigma=opts.drive.gyro_bias_sigma * opts.odom_bias_scale)
+    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, drive_cfg)
     if len(traj.t_ns) < 2:
         msg = f'track {opts.track}: the car did not move; check the track file'
         raise SimError(msg)
@@ -270,14 +290,19 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
     if opts.motion_blur:
         blur = abs(traj.wz[i]) * rig.left.fx * 0.01 + traj.v[i] * 0.5
     stamp = t + offset_ns
-    img_l, views_l = renderer.render(rig.left, t_map_base, exposure, blur)
     quality = [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality]
+    if opts.no_cameras:
+        views_l = renderer.geometric_views(rig.left, t_map_base)
+        jpeg_l = _grey_jpeg(rig.left.width, rig.left.height)
+    else:
+        img_l, views_l = renderer.render(rig.left, t_map_base, exposure, blur)
+        jpeg_l = cv2.imencode('.jpg', img_l, quality)[1].ravel()
     put(LEFT_TOPIC, 'sensor_msgs/msg/CompressedImage', stamp,
-        m.image(stamp, rig.left.frame_id, cv2.imencode('.jpg', img_l, quality)[1].ravel()))
+        m.image(stamp, rig.left.frame_id, jpeg_l))
     put('/zed/zed_node/left/camera_info', 'sensor_msgs/msg/CameraInfo', stamp,
         m.info(stamp, advertised.left, 0.0))
     views_r = {}
-    if rig.right is not None:
+    if rig.right is not None and not opts.no_cameras:
         img_r, vr = renderer.render(rig.right, t_map_base, exposure, blur)
         views_r = {v.index: v for v in vr}
         put(RIGHT_TOPIC, 'sensor_msgs/msg/CompressedImage', stamp,
@@ -292,7 +317,7 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
                                             labels=labels))
     counts['frames'] += 1
     counts['labels'] += len(labels)
-    if lidar is not None:
+    if lidar is not None and not opts.no_cameras:
         t_sweep = t  # the sweep starts when the camera fires; stamped at its start
         times = t_sweep + (np.arange(AZIMUTHS) * (SWEEP_S * 1e9 / AZIMUTHS)).astype(np.int64)
         pts = lidar.sweep(traj.pose_at(times), rng_lidar)
