@@ -336,11 +336,14 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
 @click.option('--schedule', type=click.Choice(['serial', 'parallel']), default='parallel', show_default=True, help='How motion and measurement updates share time (see README).')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--mrpt-timeout', default=300.0, show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
+@click.option('--noise', default='auto', show_default=True, help='Noise model of every variant: auto (fitted on the true poses of the first 20 % of the run, which is then not scored) or a noise.yaml (every run folder holds the one it used).')
+@click.option('--noise-from', type=click.Path(path_type=Path, exists=True, file_okay=False), help='With --noise auto: fit on this dataset\'s whole run instead (all of this run is scored).')
+@click.option('--no-bias-states', is_flag=True, help='The 3-state EKF (no odometry-scale and gyro-bias states), for comparison.')
 @click.option('--force', is_flag=True, help='Replace an existing run folder.')
 def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_tier: str,
               range_noise: float, bearing_noise: float, miss_rate: float, false_per_frame: float,
               max_range: float, latency_ms: float, schedule: str, seed: int, mrpt_timeout: float,
-              force: bool) -> None:
+              noise: str, noise_from: Path | None, no_bias_states: bool, force: bool) -> None:
     """Run every SLAM variant on the same observations and score it against the truth.
 
     \b
@@ -351,6 +354,8 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
       fsai eval-slam data/sim0 --out runs/slam0
       fsai eval-slam data/sim0 --out runs/slam1 --range-noise 0.3 --bearing-noise 2
       fsai eval-slam data/sim0 --out runs/slam2 --cones 3-tier --latency-ms 60 --schedule serial
+      fsai eval-slam data/sim1 --out runs/slam3 --noise runs/slam0/noise.yaml
+      fsai eval-slam data/sim1 --out runs/slam4 --noise-from data/sim0 --no-bias-states
     """
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
     from fsai_tools.pipelines.slam import VARIANTS
@@ -370,7 +375,8 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
                                     bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
                                     false_per_frame=false_per_frame, max_range=max_range,
                                     latency_ms=latency_ms, schedule=schedule, seed=seed,
-                                    force=force, mrpt_timeout_s=mrpt_timeout))
+                                    force=force, mrpt_timeout_s=mrpt_timeout, noise=noise,
+                                    noise_from=noise_from, bias_states=not no_bias_states))
     click.echo(slam_markdown(res).rstrip())
     click.echo(f'run written to {out}')
 

@@ -15,10 +15,13 @@ from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.export import tum_lines
 from fsai_tools.datasets.mapcsv import read_map, write_map
 from fsai_tools.evals.common import EvalError, write_atomic
-from fsai_tools.geometry import interpolate_poses
+from fsai_tools.errors import UsageError
+from fsai_tools.geometry import interpolate_poses, wrap_angle
 from fsai_tools.metrics import mapping, trajectory
 from fsai_tools.pipelines.slam.base import RecordedOutput, SlamInputs, SlamResult
 from fsai_tools.pipelines.slam.errors import VariantUnavailable
+from fsai_tools.pipelines.slam.noise import (FIT_SHARE, AssociationSettings, MeasurementNoise,
+                                             NoiseModel, fit_measurement, fit_odometry)
 from fsai_tools.pipelines.slam.runner import Frame
 from fsai_tools.pipelines.slam.variants import REGISTRY
 
@@ -42,6 +45,9 @@ class SlamOptions:
     seed: int = 0
     force: bool = False
     mrpt_timeout_s: float = 300.0
+    noise: str = 'auto'              # auto (fit on the first 20 %, or on noise_from) | a YAML
+    noise_from: Path | None = None   # fit the odometry noise on this dataset's whole run
+    bias_states: bool = True         # False: the 3-state EKF (no scale / gyro-bias states)
 
 
 def _truth_pose(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -173,6 +179,12 @@ class SlamRow:
     runtime_s: float
     realtime_factor: float
     n_poses_scored: int
+    nees_in_bounds_share: float = float('nan')
+    """Share of scored steps whose pose NEES lies in its 95 % chi-square(3) bounds."""
+    landmarks_confirmed: int = 0
+    map_rmse_confirmed_m: float = float('nan')
+    duplicates_confirmed: int = 0
+    """The confirmed map (landmarks seen at least twice; the EKF's map is all confirmed)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Variant-specific fields (the EKF's update times, kf-slam's time-out), in row order."""
 
@@ -183,12 +195,28 @@ class SlamRow:
 
 
 def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
-           cone_map: pd.DataFrame, duration: float) -> SlamRow:
-    i_ref, i_est = trajectory.associate(truth_t / 1e9, res.t_ns / 1e9)
-    ref, e = truth[i_ref], res.poses[i_est]
-    lms, assocs, runtime = res.landmarks, res.associations, res.runtime_s
+           cone_map: pd.DataFrame, duration: float, score_from_ns: int = 0) -> SlamRow:
+    """Scores of one variant; poses and associations before ``score_from_ns`` are not scored
+    (the part of the run the noise model was fitted on). The map is the final one."""
+    scored = res.t_ns >= score_from_ns
+    i_ref, i_est = trajectory.associate(truth_t / 1e9, res.t_ns[scored] / 1e9)
+    ref, e = truth[i_ref], res.poses[scored][i_est]
+    lms, runtime = res.landmarks, res.runtime_s
+    assocs = [a for a in res.associations if a['t_ns'] >= score_from_ns]
     true_xy = cone_map[['x', 'y']].to_numpy(float)
     ms = mapping.map_scores(lms, res.landmark_classes, true_xy, list(cone_map['cls']))
+    conf = np.ones(len(lms), bool) if res.confirmed is None else np.asarray(res.confirmed, bool)
+    mc = mapping.map_scores(lms[conf], [c for c, k in zip(res.landmark_classes, conf) if k],
+                            true_xy, list(cone_map['cls']))
+    nees_share = float('nan')
+    if res.pose_cov is not None:
+        g = interpolate_poses(res.t_ns, truth_t, *truth.T)
+        err = res.poses - g
+        err[:, 2] = wrap_angle(err[:, 2])
+        ok = scored & np.isfinite(err).all(axis=1)
+        ok[0] = False                    # the start pose is given, not estimated
+        if ok.any():
+            nees_share = trajectory.nees_in_bounds_share(err[ok], res.pose_cov[ok])
     lm_to_true = mapping.assign(lms, true_xy)
     true_index = {int(c): i for i, c in enumerate(cone_map['cone_id'])}
     if assocs:
@@ -214,7 +242,77 @@ def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
         assoc_precision=sc['assoc_precision'], assoc_recall=sc['assoc_recall'],
         runtime_s=round(runtime, 3),
         realtime_factor=round(duration / runtime, 2) if runtime > 0 else float('inf'),
-        n_poses_scored=int(len(i_ref)), extra=dict(res.row_fields))
+        n_poses_scored=int(len(i_ref)), nees_in_bounds_share=nees_share,
+        landmarks_confirmed=mc['n_landmarks'], map_rmse_confirmed_m=mc['map_rmse_m'],
+        duplicates_confirmed=mc['n_duplicates'], extra=dict(res.row_fields))
+
+
+def _has_truth(ds: Dataset) -> bool:
+    odo = ds.odometry
+    return bool(len(odo)) and bool((odo['source'] == 'truth').any())
+
+
+def _noise_model(ds: Dataset, opts: SlamOptions, odo_t: np.ndarray, odo: np.ndarray,
+                 truth_t: np.ndarray, truth: np.ndarray, frames: list[Frame]
+                 ) -> tuple[NoiseModel, int]:
+    """The noise model for this run and the first stamp scored (0: all of it).
+
+    ``--noise FILE``: as saved. ``--noise auto --noise-from D``: odometry noise fitted on all
+    of dataset D. ``--noise auto``: fitted on the first 20 % of this run, which is then not
+    scored. Measurement noise: for --cones gt the noise eval-slam itself adds; for a tier's
+    estimates, fitted on the same window (auto on this run) or 0.15 m / 1 deg.
+    """
+    gt = opts.cones == 'gt'
+    if opts.noise != 'auto':
+        return NoiseModel.load(Path(opts.noise)), 0
+    assoc = AssociationSettings()
+    meas = MeasurementNoise(opts.range_noise, opts.bearing_noise_deg) if gt else MeasurementNoise()
+    if opts.noise_from is not None:
+        other = Dataset(opts.noise_from)
+        if not _has_truth(other):
+            raise UsageError(f'--noise-from {opts.noise_from}: no true pose to fit the noise '
+                             'model on; pass --noise FILE instead')
+        o_t, o = _odometry(other)
+        g_t, g = _truth_pose(other)
+        fit = fit_odometry(o_t, o, interpolate_poses(o_t, g_t, *g.T))
+        src = {'fitted_from': str(opts.noise_from), 'window_s': [0.0, round(fit.seconds, 3)]}
+        score_from = 0
+    else:
+        t_end = int(odo_t[0] + FIT_SHARE * (odo_t[-1] - odo_t[0]))
+        win = odo_t <= t_end
+        fit = fit_odometry(odo_t[win], odo[win], interpolate_poses(odo_t[win], truth_t, *truth.T))
+        src = {'fitted_from': str(opts.dataset),
+               'window_s': [0.0, round((t_end - odo_t[0]) / 1e9, 3)]}
+        score_from = t_end + 1
+        if not gt:
+            z, z_true = _fit_window_observations(ds, frames, t_end)
+            meas = fit_measurement(z, z_true) if len(z) >= 20 else meas
+    src.update(measured_scale_error=round(fit.measured_scale_error, 6),
+               measured_gyro_bias_rad_s=round(fit.measured_gyro_bias_rad_s, 6),
+               note='measured values are reported here only; filters get the allowances',
+               measurement='eval-slam --range-noise/--bearing-noise' if gt else
+               'fitted on the window' if opts.noise_from is None else 'defaults')
+    return NoiseModel(fit.noise, meas, assoc, src), score_from
+
+
+def _fit_window_observations(ds: Dataset, frames: list[Frame], t_end: int
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """(range, bearing) observed and true for known cones in frames up to t_end."""
+    lab = ds.labels[ds.labels[['pos_x', 'pos_y']].notna().all(axis=1)]
+    fr = ds.frames.set_index('t_ns')['frame']
+    truth = {(int(a), int(b)): (x, y) for a, b, x, y in
+             zip(lab['frame'], lab['cone_id'], lab['pos_x'], lab['pos_y'])}
+    z, zt = [], []
+    for f in frames:
+        if f.t_ns > t_end or f.t_ns not in fr.index:
+            continue
+        k = int(fr.loc[f.t_ns]) if np.ndim(fr.loc[f.t_ns]) == 0 else int(fr.loc[f.t_ns].iloc[0])
+        for (r, b), tid in zip(f.z, f.true_id):
+            xy = truth.get((k, int(tid)))
+            if xy is not None:
+                z.append((r, b))
+                zt.append((math.hypot(*xy), math.atan2(xy[1], xy[0])))
+    return np.array(z, float).reshape(-1, 2), np.array(zt, float).reshape(-1, 2)
 
 
 def _recorded(ds: Dataset) -> RecordedOutput | None:
@@ -236,6 +334,9 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
         raise EvalError(f'{opts.dataset}: no true cone map (map.csv); eval-slam scores maps '
                         'against it')
     cone_map = read_map(ds.root / 'map.csv')
+    if opts.noise == 'auto' and opts.noise_from is None and not _has_truth(ds):
+        raise UsageError(f'{opts.dataset}: no true pose to fit the noise model on (--noise '
+                         'auto); pass --noise FILE (a noise.yaml, e.g. from another run)')
     truth_t, truth = _truth_pose(ds)
     odo_t, odo = _odometry(ds)
     frames, counts = _observations(ds, opts, cone_map)
@@ -250,10 +351,9 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
     if unknown:
         raise EvalError(f'unknown variant {unknown[0]!r}; variants: {", ".join(REGISTRY)}')
     gt = opts.cones == 'gt'
-    inputs = SlamInputs(odo_t, odo, frames, first,
-                        std_range=opts.range_noise if gt else 0.15,
-                        std_bearing_deg=opts.bearing_noise_deg if gt else 1.0,
-                        max_range=opts.max_range, latency_ms=opts.latency_ms,
+    model, score_from = _noise_model(ds, opts, odo_t, odo, truth_t, truth, frames)
+    inputs = SlamInputs(odo_t, odo, frames, first, max_range=opts.max_range, noise=model,
+                        bias_states=opts.bias_states, latency_ms=opts.latency_ms,
                         schedule=opts.schedule, mrpt_timeout_s=opts.mrpt_timeout_s,
                         recorded=_recorded(ds))
     rows: list[SlamRow] = []
@@ -266,13 +366,15 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
             skipped[v] = str(err)
             continue
         results[v] = res
-        rows.append(_score(v, res, truth_t, truth, cone_map, duration))
+        rows.append(_score(v, res, truth_t, truth, cone_map, duration, score_from))
     result = {'dataset': str(opts.dataset), 'cones': opts.cones, 'observations': counts,
               'noise': {'range_m': opts.range_noise, 'bearing_deg': opts.bearing_noise_deg,
                         'miss_rate': opts.miss_rate, 'false_per_frame': opts.false_per_frame,
                         'max_range_m': opts.max_range} if gt else None,
               'latency_ms': opts.latency_ms, 'schedule': opts.schedule,
               'duration_s': round(duration, 2), 'skipped_variants': skipped,
+              'scored_from_s': round((score_from - odo_t[0]) / 1e9, 3) if score_from else 0.0,
+              'bias_states': opts.bias_states, 'noise_model': model.to_json(),
               'rows': [r.to_json() for r in rows]}
 
     def build(tmp: Path) -> None:
@@ -282,13 +384,18 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
         (tmp / 'summary.json').write_text(json.dumps({k: v for k, v in result.items()
                                                       if k != 'rows'}, indent=2, default=float))
         (tmp / 'slam.md').write_text(slam_markdown(result))
+        model.save(tmp / 'noise.yaml')
         _write_tum(tmp / 'truth.tum', truth_t, truth)
         for v, r in results.items():
-            _write_tum(tmp / f'{v}.tum', r.t_ns, r.poses)
+            # only the scored poses: evo_ape / evo_rpe on these files give slam.json's values
+            keep = r.t_ns >= score_from
+            _write_tum(tmp / f'{v}.tum', r.t_ns[keep], r.poses[keep])
             if len(r.landmarks):
-                write_map(tmp / f'{v}_map.csv', pd.DataFrame({'cls': r.landmark_classes,
-                                                               'x': r.landmarks[:, 0],
-                                                               'y': r.landmarks[:, 1]}))
+                conf = np.ones(len(r.landmarks), bool) if r.confirmed is None else r.confirmed
+                for suffix, keep in (('', np.ones(len(r.landmarks), bool)), ('_confirmed', conf)):
+                    write_map(tmp / f'{v}_map{suffix}.csv', pd.DataFrame(
+                        {'cls': [c for c, k in zip(r.landmark_classes, keep) if k],
+                         'x': r.landmarks[keep, 0], 'y': r.landmarks[keep, 1]}))
         slam_figures(tmp, results, truth_t, truth, cone_map)
 
     write_atomic(opts.out, opts.force, build)

@@ -93,3 +93,16 @@ def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
 def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Normalized estimation error squared per step (err (N, d), cov (N, d, d))."""
     return np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
+
+
+def nees_in_bounds_share(err: np.ndarray, cov: np.ndarray, p: float = 0.95) -> float:
+    """Share of steps whose NEES lies inside the two-sided ``p`` chi-square bounds (dof = d)."""
+    from scipy.stats import chi2
+
+    e = np.asarray(err, float)
+    if not len(e):
+        return float('nan')
+    n = nees(e, np.asarray(cov, float))
+    dof = e.shape[1]
+    lo, hi = chi2.ppf((1 - p) / 2, dof), chi2.ppf((1 + p) / 2, dof)
+    return float(np.mean((n >= lo) & (n <= hi)))

@@ -7,6 +7,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from fsai_tools.pipelines.slam.noise import NoiseModel
 from fsai_tools.pipelines.slam.runner import Frame, SlamRun
 
 
@@ -28,9 +29,9 @@ class SlamInputs:
     odo: np.ndarray                   # (N, 3) dead-reckoned odometry poses (odom frame)
     frames: list[Frame]               # cone observations in base_link, from odo_t[0] on
     pose0: np.ndarray                 # (3,) true map-frame pose at odo_t[0]
-    std_range: float                  # m, the measurement model's range sigma
-    std_bearing_deg: float
-    max_range: float                  # m
+    max_range: float = 20.0           # m
+    noise: NoiseModel = field(default_factory=NoiseModel)   # odometry, measurement, gates
+    bias_states: bool = True          # the EKF's odometry scale and gyro bias states
     latency_ms: float = 0.0
     schedule: str = 'parallel'
     mrpt_timeout_s: float = 300.0
@@ -48,6 +49,8 @@ class SlamResult:
     associations: list[dict[str, Any]]   # per observation: t_ns, obs, landmark, created, true_id
     runtime_s: float
     landmark_cov: np.ndarray | None = None    # (n, 2, 2) where the variant has one
+    pose_cov: np.ndarray | None = None        # (M, 3, 3) of ``poses``, for NEES
+    confirmed: np.ndarray | None = None       # (n,) bool: landmarks seen twice (None = all)
     run: SlamRun | None = None                # the EKF's full run record
     row_fields: dict[str, Any] = field(default_factory=dict)   # variant-specific row fields
 

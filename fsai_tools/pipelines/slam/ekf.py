@@ -1,4 +1,10 @@
-"""EKF SLAM on (x, y, theta, landmarks) with range-bearing cones (Thrun et al., Table 10.1).
+"""EKF SLAM on (x, y, theta[, k, b], landmarks) with range-bearing cones (Thrun et al., Table 10.1).
+
+Bias states (the default): odometry is biased, not white. k multiplies the odometry's
+translation (speed-scale error) and b is the gyro bias (rad/s), subtracted from its heading
+increment as b dt; both random walks with priors from the noise model's allowances, so the
+filter learns them from the cones instead of following the drift. ``bias_states=False`` is
+the earlier 3-state filter.
 
 Motion: odometry increments (dx, dy, dtheta) in the robot frame, composed as MRPT's
 CPose2D +. The landmark rows of P are brought up to date lazily: the product of the motion
@@ -41,6 +47,11 @@ class EKFConfig:
     max_range: float = 30.0
     jcbb_max_nodes: int = 20000
     initial_std: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
+    bias_states: bool = True         # odometry scale k and gyro bias b in the state
+    scale_std0: float = 0.02         # prior sigma of k - 1
+    gyro_bias_std0: float = 0.01     # prior sigma of b, rad/s
+    scale_walk: float = 1e-4         # random walk of k, 1/sqrt(s)
+    gyro_bias_walk: float = 1e-4     # random walk of b, rad/s/sqrt(s)
 
 
 @dataclass
@@ -68,9 +79,12 @@ class EKFSlam:
 
     def __init__(self, pose0: tuple[float, float, float], cfg: EKFConfig | None = None) -> None:
         self.cfg = cfg or EKFConfig()
-        self.mu = np.array(pose0, dtype=float)
-        self.P = np.diag(np.square(self.cfg.initial_std)).astype(float)
-        self.F_pending = np.eye(3)
+        c = self.cfg
+        self.nr = 5 if c.bias_states else 3          # robot state: pose (+ k, b)
+        std0 = [*c.initial_std, c.scale_std0, c.gyro_bias_std0][:self.nr]
+        self.mu = np.array([*pose0, 1.0, 0.0][:self.nr], dtype=float)
+        self.P = np.diag(np.square(std0)).astype(float)
+        self.F_pending = np.eye(self.nr)
         self.cls_hist: list[np.ndarray] = []
         self.tentative: list[Tentative] = []
         self.frame = 0
@@ -80,12 +94,12 @@ class EKFSlam:
     @property
     def n(self) -> int:
         """Number of landmarks."""
-        return (len(self.mu) - 3) // 2
+        return (len(self.mu) - self.nr) // 2
 
     @property
     def landmarks(self) -> np.ndarray:
         """(n, 2) landmark positions."""
-        return self.mu[3:].reshape(-1, 2)
+        return self.mu[self.nr:].reshape(-1, 2)
 
     def landmark_classes(self) -> list[str]:
         """Most frequent class seen per landmark."""
@@ -100,8 +114,16 @@ class EKFSlam:
         sth = c.odo_th_min + c.odo_th_per_rad * abs(d[2]) + c.odo_th_per_m * dist
         return np.diag([sxy * sxy, sxy * sxy, sth * sth])
 
-    def predict(self, d: np.ndarray, Q: np.ndarray | None = None) -> None:
-        """Apply one odometry increment (dx, dy, dtheta) in the robot frame."""
+    @property
+    def odometry_bias(self) -> tuple[float, float]:
+        """Estimated (scale k, gyro bias b rad/s); (1, 0) without bias states."""
+        return (float(self.mu[3]), float(self.mu[4])) if self.nr == 5 else (1.0, 0.0)
+
+    def predict(self, d: np.ndarray, Q: np.ndarray | None = None, dt: float = 0.01) -> None:
+        """Apply one odometry increment (dx, dy, dtheta) in the robot frame, dt seconds long."""
+        if self.nr == 5:
+            self._predict_biased(np.asarray(d, float), Q, dt)
+            return
         dx, dy, dth = d
         th = self.mu[2]
         c, s = math.cos(th), math.sin(th)
@@ -114,15 +136,41 @@ class EKFSlam:
         self.P[:3, :3] = F @ self.P[:3, :3] @ F.T + G @ Q @ G.T
         self.F_pending = F @ self.F_pending
 
+    def _predict_biased(self, d: np.ndarray, Q: np.ndarray | None, dt: float) -> None:
+        """x' = x (+) (k dx, k dy, dtheta - b dt); k and b random walks."""
+        dx, dy, dth = d
+        th, k, b = self.mu[2], self.mu[3], self.mu[4]
+        c, s = math.cos(th), math.sin(th)
+        F = np.eye(5)
+        F[0, 2], F[1, 2] = -k * (dx * s + dy * c), k * (dx * c - dy * s)
+        F[0, 3], F[1, 3] = dx * c - dy * s, dx * s + dy * c
+        F[2, 4] = -dt
+        G = np.zeros((5, 3))
+        G[:2, :2] = k * np.array([[c, -s], [s, c]])
+        G[2, 2] = 1.0
+        Q = self.odometry_cov(d) if Q is None else Q
+        self.mu[:2] += se2_apply(np.array([0.0, 0.0, th]), np.array([[k * dx, k * dy]]))[0]
+        self.mu[2] = float(wrap_angle(th + dth - b * dt))
+        P = F @ self.P[:5, :5] @ F.T + G @ Q @ G.T
+        P[3, 3] += self.cfg.scale_walk ** 2 * dt
+        P[4, 4] += self.cfg.gyro_bias_walk ** 2 * dt
+        self.P[:5, :5] = P
+        self.F_pending = F @ self.F_pending
+
     def _flush(self) -> None:
-        if self.n and not np.array_equal(self.F_pending, np.eye(3)):
-            self.P[:3, 3:] = self.F_pending @ self.P[:3, 3:]
-            self.P[3:, :3] = self.P[:3, 3:].T
-        self.F_pending = np.eye(3)
+        nr = self.nr
+        if self.n and not np.array_equal(self.F_pending, np.eye(nr)):
+            self.P[:nr, nr:] = self.F_pending @ self.P[:nr, nr:]
+            self.P[nr:, :nr] = self.P[:nr, nr:].T
+        self.F_pending = np.eye(nr)
 
     # ------------------------------------------------------------------ measurement
     def _predict_obs(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Predicted (r, b), robot Jacobian (m,2,3) and landmark Jacobian (m,2,2)."""
+        """Predicted (r, b), pose Jacobian (m,2,3) and landmark Jacobian (m,2,2).
+
+        The observation does not depend on k or b: their Jacobian columns are zero, so
+        every product below uses the pose block and the landmark block alone.
+        """
         lm = self.landmarks[idx]
         d = lm - self.mu[:2]
         q = np.maximum(np.einsum('ij,ij->i', d, d), 1e-12)
@@ -152,7 +200,7 @@ class EKFSlam:
         nu[..., 1] = wrap_angle(nu[..., 1])
         P = self.P
         Prr = P[:3, :3]
-        li = 3 + 2 * near
+        li = self.nr + 2 * near
         Prl = np.stack([P[:3, a:a + 2] for a in li])              # (m, 3, 2)
         Pll = np.stack([P[a:a + 2, a:a + 2] for a in li])         # (m, 2, 2)
         S = (Hr @ Prr @ Hr.transpose(0, 2, 1) + Hr @ Prl @ Hl.transpose(0, 2, 1)
@@ -242,11 +290,11 @@ class EKFSlam:
         # P H^T built from column slices: H touches the robot and one landmark per row pair
         PHt = np.zeros((N, 2 * m))
         for t in range(m):
-            a = 3 + 2 * lms[t]
+            a = self.nr + 2 * lms[t]
             PHt[:, 2 * t:2 * t + 2] = self.P[:, :3] @ Hr[t].T + self.P[:, a:a + 2] @ Hl[t].T
         HPHt = np.zeros((2 * m, 2 * m))
         for t in range(m):
-            a = 3 + 2 * lms[t]
+            a = self.nr + 2 * lms[t]
             HPHt[2 * t:2 * t + 2] = Hr[t] @ PHt[:3] + Hl[t] @ PHt[a:a + 2]
         S = HPHt + np.kron(np.eye(m), self.R)
         K = np.linalg.solve(S, PHt.T).T

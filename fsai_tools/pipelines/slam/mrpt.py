@@ -2,11 +2,20 @@
 
 The odometry and observations are written as an MRPT rawlog (actions and sensory frames
 alternating, every landmark id -1 so kf-slam's own association runs), with an ini for
-the 2D filter (assocNN or assocJCBB, sensor noise from the data). kf-slam runs headless;
-the trajectory comes from its per-step "Mean pose" lines, the association from
-``data_association.log``, and the landmark positions are rebuilt by averaging each
-landmark's projected observations (kf-slam writes no landmark means as text). Colour is
-restored from the classes of the observations associated to each landmark.
+the 2D filter (assocNN or assocJCBB). Its odometry noise is the shared noise model's, in
+kf-slam's per-action Gaussian form (``noise.mrpt_odometry``); sensor noise and the
+association threshold come from the same model. kf-slam runs headless; the trajectory comes
+from its per-step "Mean pose" lines, the association from ``data_association.log``, and
+its own final map from the last ``kf_state_*.3Dscene`` it writes (one CEllipsoid2D per
+landmark, named by its state index; see ../shared/reference/slam.md). kf-slam keeps every
+unassociated observation as a landmark, so each landmark's sightings are counted too
+(``seen``): the confirmed map is the landmarks seen at least twice. Colour is restored from
+the classes of the observations associated to each landmark.
+
+Limitation (MRPT 2.5.8): its candidate search is a kd-tree over plain (range m, bearing rad)
+that stops at the first candidate past 6 chi2inv in that space, so with a low chi-square
+threshold the true match can go untested and a duplicate landmark appears; the threshold
+0.999999 removes most of it.
 """
 
 from __future__ import annotations
@@ -17,6 +26,7 @@ import shutil
 import struct
 import subprocess
 import tempfile
+import gzip
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -26,6 +36,7 @@ import numpy as np
 
 from fsai_tools.geometry import se2_between
 from fsai_tools.pipelines.slam.errors import MrptError
+from fsai_tools.pipelines.slam.noise import MrptOdometryModel, OdometryNoise, mrpt_odometry
 from fsai_tools.pipelines.slam.runner import Frame
 
 KF_SLAM = 'kf-slam'
@@ -61,16 +72,8 @@ def _pose3d_identity() -> bytes:
     return _obj('CPose3D', 3, struct.pack('<3d', 0, 0, 0) + struct.pack('<9d', *np.eye(3).ravel()))
 
 
-@dataclass
-class OdoNoise:
-    """MRPT's Gaussian odometry model: sigma = min + a * |motion|."""
-
-    a1: float = 0.02       # xy per metre
-    a2: float = 0.0        # xy per radian
-    a3: float = 0.002      # phi per metre
-    a4: float = 0.02       # phi per radian
-    min_std_xy: float = 0.005
-    min_std_phi: float = math.radians(0.2)
+OdoNoise = MrptOdometryModel
+MRPT_IC_QUANTILE = 0.999999     # data_assoc_IC_chi2_thres (see the module's limitation note)
 
 
 def action(delta: np.ndarray, t_ns: int, noise: OdoNoise) -> bytes:
@@ -113,16 +116,17 @@ def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray, noise
 
 
 def write_ini(path: Path, rawlog: Path, out_dir: Path, method: str, std_range: float,
-              std_yaw_deg: float) -> None:
-    """The kf-slam configuration (2D filter, no per-step files)."""
+              std_yaw_deg: float, ic_quantile: float = MRPT_IC_QUANTILE,
+              save_every: int = 100000000) -> None:
+    """The kf-slam configuration (2D filter; per-step files and scenes every ``save_every``)."""
     path.write_text(f"""[MappingApplication]
 kf_implementation = CRangeBearingKFSLAM2D
 rawlog_file = {rawlog}
 rawlog_offset = 0
 logOutput_dir = {out_dir}
-SAVE_LOG_FREQUENCY = 100000000
+SAVE_LOG_FREQUENCY = {save_every}
 SAVE_DA_LOG = true
-SAVE_3D_SCENES = false
+SAVE_3D_SCENES = true
 SAVE_MAP_REPRESENTATIONS = false
 SHOW_3D_LIVE = false
 CAMERA_3DSCENE_FOLLOWS_ROBOT = false
@@ -136,7 +140,7 @@ create_simplemap = false
 data_assoc_method = {'assocJCBB' if method == 'jcbb' else 'assocNN'}
 data_assoc_metric = metricMaha
 data_assoc_IC_metric = metricMaha
-data_assoc_IC_chi2_thres = 0.99
+data_assoc_IC_chi2_thres = {ic_quantile}
 data_assoc_IC_ml_threshold = 0
 
 [RangeBearingKFSLAM_KalmanFilter]
@@ -154,25 +158,30 @@ MEAN_POSE = re.compile(r'Mean pose:\s*\(\s*([-\d.eE+]+)\s*,\s*([-\d.eE+]+)\s*,\s
 
 @dataclass
 class MrptResult:
-    """What kf-slam gave back."""
+    """What kf-slam gave back (poses and map in kf-slam's frame: the first action's pose)."""
 
     poses: np.ndarray            # (steps, 3) per frame
-    landmarks: np.ndarray        # (n, 2) rebuilt
+    landmarks: np.ndarray        # (n, 2) kf-slam's own final map
     landmark_classes: list[str]
+    seen: np.ndarray             # (n,) observations associated to each landmark, its first included
     associations: list[dict]
     runtime_s: float
     timed_out: bool
     stdout_tail: str
+    map_step: int = -1           # the step of the scene the map was read from
 
 
 def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_range: float,
                 std_bearing_deg: float, max_range: float, noise: OdoNoise | None = None,
-                timeout_s: float = 300.0, workdir: Path | None = None) -> MrptResult:
+                timeout_s: float = 300.0, workdir: Path | None = None,
+                ic_quantile: float = MRPT_IC_QUANTILE) -> MrptResult:
     """Write the rawlog and ini, run kf-slam, read and check its output."""
     exe = kf_slam_path()
     if exe is None:
         raise MrptError(install_hint())
-    noise = noise or OdoNoise()
+    if noise is None:
+        hz = 1e9 / float(np.median(np.diff([f.t_ns for f in frames]))) if len(frames) > 1 else 10.0
+        noise = mrpt_odometry(OdometryNoise(), hz)
     tmp_ctx = tempfile.TemporaryDirectory(prefix='fsai-mrpt-') if workdir is None else None
     work = Path(tmp_ctx.name) if tmp_ctx else Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
@@ -180,7 +189,9 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
         rawlog, ini, out = work / 'cones.rawlog', work / 'kf-slam.ini', work / 'OUT'
         write_rawlog(rawlog, frames, frame_poses, noise, std_range, math.radians(std_bearing_deg),
                      max_range)
-        write_ini(ini, rawlog, out, method, std_range, std_bearing_deg)
+        # scenes at step 0 and at the last step (n - 1) only: the last one holds the final map
+        write_ini(ini, rawlog, out, method, std_range, std_bearing_deg, ic_quantile,
+                  save_every=max(len(frames) - 1, 1))
         t0 = time.perf_counter()
         timed_out = False
         try:
@@ -202,50 +213,79 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
                             'trusted): the rawlog may hold no action/observation pairs')
         if not timed_out and len(poses) < len(frames) - 1:
             raise MrptError(f'kf-slam processed {len(poses)} of {len(frames)} frames')
-        assocs, lms, classes = _rebuild(out / 'data_association.log', frames, poses)
-        return MrptResult(poses, lms, classes, assocs, runtime, timed_out, stdout[-2000:])
+        assocs, seen_by_id, cls_by_id = _associations(out / 'data_association.log', frames)
+        step, scene = _last_scene(out)
+        ids = sorted(scene)
+        lms = np.array([scene[i] for i in ids], float).reshape(-1, 2)
+        classes = [Counter(cls_by_id[i]).most_common(1)[0][0] if cls_by_id.get(i) else 'unknown'
+                   for i in ids]
+        seen = np.array([seen_by_id.get(i, 0) for i in ids], int)
+        remap = {lid: n for n, lid in enumerate(ids)}
+        for a in assocs:
+            a['landmark'] = remap.get(a['landmark'], -1)
+        return MrptResult(poses, lms, classes, seen, assocs, runtime, timed_out, stdout[-2000:],
+                          step)
     finally:
         if tmp_ctx:
             tmp_ctx.cleanup()
 
 
-def _rebuild(log: Path, frames: list[Frame], poses: np.ndarray
-             ) -> tuple[list[dict], np.ndarray, list[str]]:
-    """Associations and landmark means from data_association.log and the per-step poses."""
+def read_scene_landmarks(path: Path) -> dict[int, tuple[float, float]]:
+    """Landmark means of one ``kf_state_*.3Dscene``: {state index: (x, y)} in kf-slam's frame.
+
+    Each landmark is a CEllipsoid2D named by its index; after the class name come a version
+    byte, 0xFF, one byte, a uint16 name length, the name, 4 bytes, then x, y as float32. The
+    robot's own ellipse has an empty name and is skipped.
+    """
+    try:
+        raw = gzip.decompress(path.read_bytes())
+    except (OSError, EOFError) as err:
+        raise MrptError(f'{path}: not a gzip-compressed 3Dscene ({err})') from None
+    key = b'CEllipsoid2D'
+    out: dict[int, tuple[float, float]] = {}
+    at = raw.find(key)
+    while at >= 0:
+        j = at + len(key)
+        if j + 5 <= len(raw) and raw[j + 1] == 0xFF:
+            (n,) = struct.unpack_from('<H', raw, j + 3)
+            name = raw[j + 5:j + 5 + n]
+            if name.isdigit() and j + 5 + n + 12 <= len(raw):
+                x, y = struct.unpack_from('<2f', raw, j + 5 + n + 4)
+                out[int(name)] = (float(x), float(y))
+        at = raw.find(key, j)
+    return out
+
+
+def _last_scene(out: Path) -> tuple[int, dict[int, tuple[float, float]]]:
+    """The latest scene kf-slam wrote (its step) and its landmarks."""
+    scenes = sorted(out.glob('kf_state_*.3Dscene'))
+    if not scenes:
+        raise MrptError(f'kf-slam wrote no kf_state_*.3Dscene in {out}; cannot read its map')
+    last = scenes[-1]
+    return int(last.stem.split('_')[-1]), read_scene_landmarks(last)
+
+
+def _associations(log: Path, frames: list[Frame]
+                  ) -> tuple[list[dict], dict[int, int], dict[int, list[str]]]:
+    """Per-observation associations, sightings per landmark id and their classes."""
     if not log.is_file():
-        raise MrptError(f'kf-slam wrote no {log.name}; cannot rebuild its map')
+        raise MrptError(f'kf-slam wrote no {log.name}; cannot score its association')
     by_ts = {f.t_ns / 1e9: k for k, f in enumerate(frames)}   # the log prints unix seconds
     stamps = np.array(sorted(by_ts))
     assocs = []
-    pts: dict[int, list[np.ndarray]] = {}
+    seen: dict[int, int] = {}
     cls: dict[int, list[str]] = {}
-    seen_ids: set[int] = set()
     for line in log.read_text().splitlines():
         if not line.strip() or line.lstrip().startswith('%'):
             continue
         parts = line.split()
         ts, idx, lid = float(parts[0]), int(parts[1]), int(parts[2])
-        j = int(np.argmin(np.abs(stamps - ts)))
-        k = by_ts[stamps[j]]
-        f = frames[k]
-        created = lid >= 0 and lid not in seen_ids
-        seen_ids.add(lid)
+        f = frames[by_ts[stamps[int(np.argmin(np.abs(stamps - ts)))]]]
+        created = lid >= 0 and lid not in seen
+        c = str(f.cls[idx]) if idx < len(f.cls) else 'unknown'
         assocs.append({'t_ns': f.t_ns, 'obs': idx, 'landmark': lid, 'created': created,
-                       'true_id': int(f.true_id[idx]) if idx < len(f.true_id) else -1,
-                       'cls': str(f.cls[idx]) if idx < len(f.cls) else 'unknown'})
-        # one "Mean pose" per action/frame pair, printed after that frame's update
-        step = min(k, len(poses) - 1)
-        if lid >= 0 and idx < len(f.z):
-            x, y, th = poses[step]
-            r, b = f.z[idx]
-            pts.setdefault(lid, []).append(np.array([x + r * math.cos(th + b),
-                                                     y + r * math.sin(th + b)]))
-            cls.setdefault(lid, []).append(str(f.cls[idx]))
-    ids = sorted(pts)
-    lms = np.array([np.mean(pts[i], axis=0) for i in ids]) if ids else np.zeros((0, 2))
-    # most seen class, ties to the first seen (a set's order would depend on the hash seed)
-    classes = [Counter(cls[i]).most_common(1)[0][0] if cls[i] else 'unknown' for i in ids]
-    remap = {lid: n for n, lid in enumerate(ids)}
-    for a in assocs:
-        a['landmark'] = remap.get(a['landmark'], -1)
-    return assocs, lms, classes
+                       'true_id': int(f.true_id[idx]) if idx < len(f.true_id) else -1, 'cls': c})
+        if lid >= 0:
+            seen[lid] = seen.get(lid, 0) + 1
+            cls.setdefault(lid, []).append(c)
+    return assocs, seen, cls

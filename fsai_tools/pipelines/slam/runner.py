@@ -51,6 +51,7 @@ class SlamRun:
     fallbacks: int = 0
     runtime_s: float = 0.0
     pose_cov: np.ndarray | None = None   # (N, 3, 3) zero-latency covariance
+    odometry_bias: tuple[float, float] = (1.0, 0.0)   # final (scale k, gyro bias b rad/s)
 
 
 def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
@@ -84,9 +85,10 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     frame_ms, assoc_ms, lm_time, map_time = [], [], [], []
     skipped = 0
     steps = se2_between(odo_pose[:-1], odo_pose[1:]) if n > 1 else np.zeros((0, 3))
+    dts = np.diff(np.asarray(odo_t, float)) / 1e9
     for k in range(n):
         if k > 0:
-            ekf.predict(steps[k - 1])
+            ekf.predict(steps[k - 1], dt=float(dts[k - 1]))
         while fi < len(frames) and frames[fi].t_ns <= odo_t[k]:
             f = frames[fi]
             fi += 1
@@ -112,12 +114,13 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
         if covs is not None:
             covs[k] = ekf.P[:3, :3]
     n_lm = ekf.n
-    cov = np.stack([ekf.P[3 + 2 * i:5 + 2 * i, 3 + 2 * i:5 + 2 * i] for i in range(n_lm)]) \
+    o = ekf.nr
+    cov = np.stack([ekf.P[o + 2 * i:o + 2 + 2 * i, o + 2 * i:o + 2 + 2 * i] for i in range(n_lm)]) \
         if n_lm else np.zeros((0, 2, 2))
     out = delayed_output(odo_t, poses, updates, lat, schedule)
     return SlamRun(odo_t, poses, out, ekf.landmarks.copy(), cov, ekf.landmark_classes(), assocs,
                    frame_ms, assoc_ms, lm_time, map_time, skipped, ekf.fallbacks,
-                   time.perf_counter() - start, covs)
+                   time.perf_counter() - start, covs, ekf.odometry_bias)
 
 
 def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: int,

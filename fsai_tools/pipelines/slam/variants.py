@@ -10,11 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsai_tools.geometry import interpolate_poses, se2_apply, se2_compose
+from fsai_tools.geometry import interpolate_poses, se2_apply, se2_between, se2_compose
 from fsai_tools.pipelines.slam.base import SlamInputs, SlamResult, SlamVariant
 from fsai_tools.pipelines.slam.ekf import EKFConfig
 from fsai_tools.pipelines.slam.errors import MrptError, VariantUnavailable
 from fsai_tools.pipelines.slam.mrpt import install_hint, kf_slam_path, run_kf_slam
+from fsai_tools.pipelines.slam.noise import at_rate, mrpt_odometry, white_bias
 from fsai_tools.pipelines.slam.recorded import RecordedVariant
 from fsai_tools.pipelines.slam.runner import run_ekf
 
@@ -28,20 +29,43 @@ class EkfVariant:
     description: str
 
     def config(self, inputs: SlamInputs) -> EKFConfig:
-        """The filter's configuration for these inputs."""
-        return EKFConfig(association=self.association, std_range=inputs.std_range,
-                         std_bearing_deg=inputs.std_bearing_deg, max_range=inputs.max_range)
+        """The filter's configuration: the noise model at the dataset's odometry rate.
+
+        With bias states the allowances are the priors (and random walks) of k and b; the
+        3-state filter (``bias_states=False``) has no such states, so, as for kf-slam, the
+        bias magnitude enters its white noise (``noise.white_bias``).
+        """
+        hz = 1e9 / float(np.median(np.diff(inputs.odo_t))) if len(inputs.odo_t) > 1 else 100.0
+        o, m = at_rate(inputs.noise.odometry, hz), inputs.noise.measurement
+        xy_per_m, th_min = o.xy_std_per_m, o.yaw_std_min_rad
+        if not inputs.bias_states:
+            add_xy, add_yaw = white_bias(inputs.noise.odometry, hz)
+            xy_per_m += add_xy
+            th_min += add_yaw
+        return EKFConfig(association=self.association, std_range=m.range_std_m,
+                         std_bearing_deg=m.bearing_std_deg, max_range=inputs.max_range,
+                         odo_xy_per_m=xy_per_m, odo_xy_min=o.xy_std_min_m,
+                         odo_th_per_rad=o.yaw_std_per_rad, odo_th_per_m=o.yaw_std_per_m,
+                         odo_th_min=th_min, bias_states=inputs.bias_states,
+                         scale_std0=o.scale_error_std, gyro_bias_std0=o.gyro_bias_std_rad_s,
+                         scale_walk=o.scale_walk_per_sqrt_s,
+                         gyro_bias_walk=o.gyro_bias_walk_rad_s_per_sqrt_s)
 
     def run(self, inputs: SlamInputs) -> SlamResult:
         """Filter the odometry and frames from the true first pose (so already map frame)."""
         run = run_ekf(inputs.odo_t, inputs.odo, inputs.frames, inputs.pose0, self.config(inputs),
-                      inputs.latency_ms, inputs.schedule, map_every=10)
+                      inputs.latency_ms, inputs.schedule, keep_cov=True, map_every=10)
         fields = {'skipped_frames': run.skipped_frames, 'jcbb_fallbacks': run.fallbacks,
                   'max_assoc_ms': round(max(run.assoc_ms, default=0.0), 2),
                   'mean_update_ms': round(float(np.mean(run.frame_ms)) if run.frame_ms else 0.0,
                                           3)}
+        k, b = run.odometry_bias
+        fields.update(odometry_scale_estimate=round(k, 6), gyro_bias_estimate_rad_s=round(b, 6))
+        # the covariance belongs to the filter's own poses: with latency the output lags them
+        cov = run.pose_cov if inputs.latency_ms <= 0 else None
         return SlamResult(inputs.odo_t, run.output, run.landmarks, run.landmark_classes,
-                          run.associations, run.runtime_s, run.landmark_cov, run, fields)
+                          run.associations, run.runtime_s, landmark_cov=run.landmark_cov,
+                          run=run, row_fields=fields, pose_cov=cov)
 
 
 @dataclass(frozen=True)
@@ -57,18 +81,27 @@ class MrptVariant:
         if kf_slam_path() is None:
             raise VariantUnavailable(install_hint())
         f_t = np.array([f.t_ns for f in inputs.frames])
+        if len(f_t) < 2:
+            raise VariantUnavailable('kf-slam needs at least two cone frames')
         f_odo = interpolate_poses(f_t, inputs.odo_t, *inputs.odo.T)
+        nm = inputs.noise
+        hz = 1e9 / float(np.median(np.diff(f_t)))
         try:
-            res = run_kf_slam(inputs.frames, f_odo, self.method, inputs.std_range,
-                              inputs.std_bearing_deg, inputs.max_range,
-                              timeout_s=inputs.mrpt_timeout_s)
+            res = run_kf_slam(inputs.frames, f_odo, self.method, nm.measurement.range_std_m,
+                              nm.measurement.bearing_std_deg, inputs.max_range,
+                              noise=mrpt_odometry(nm.odometry, hz),
+                              timeout_s=inputs.mrpt_timeout_s,
+                              ic_quantile=nm.association.mrpt_ic_quantile)
         except MrptError as err:
             raise VariantUnavailable(str(err)) from None
-        # kf-slam starts at its own origin: the true first pose puts it in the map frame
-        poses = se2_compose(inputs.pose0, res.poses).reshape(-1, 3)
-        lms = se2_apply(inputs.pose0, res.landmarks) if len(res.landmarks) else np.zeros((0, 2))
+        # kf-slam's origin is the pose of its first action (the first frame): the true first
+        # pose carried there by the odometry, as the EKF gets it
+        origin = se2_compose(inputs.pose0, se2_between(inputs.odo[0], f_odo[0]))
+        poses = se2_compose(origin, res.poses).reshape(-1, 3)
+        lms = se2_apply(origin, res.landmarks) if len(res.landmarks) else np.zeros((0, 2))
         return SlamResult(f_t[:len(poses)], poses, lms, res.landmark_classes, res.associations,
-                          res.runtime_s, row_fields={'timed_out': res.timed_out})
+                          res.runtime_s, row_fields={'timed_out': res.timed_out},
+                          confirmed=res.seen >= 2)
 
 
 REGISTRY: dict[str, SlamVariant] = {v.name: v for v in (
