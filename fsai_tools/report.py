@@ -180,8 +180,9 @@ SLAM_COLUMNS = [('variant', 'variant'), ('ate_rmse_m', 'ATE (m)'), ('ate_rmse_al
                 ('rpe_rmse_m', 'RPE 1 m'), ('map_rmse_m', 'map RMSE'), ('n_landmarks', 'landmarks'),
                 ('n_true_cones', 'true'), ('n_missed', 'missed'), ('n_duplicates', 'dup.'),
                 ('colour_accuracy', 'colour'), ('assoc_precision', 'assoc. P'),
-                ('assoc_recall', 'assoc. R'), ('runtime_s', 'runtime (s)'),
-                ('realtime_factor', 'x real time')]
+                ('assoc_recall', 'assoc. R'), ('landmarks_confirmed', 'confirmed'),
+                ('duplicates_confirmed', 'dup. confirmed'), ('nees_in_bounds_share', 'NEES in 95 %'),
+                ('runtime_s', 'runtime (s)'), ('realtime_factor', 'x real time')]
 
 
 def slam_markdown(result: dict[str, Any]) -> str:
@@ -209,9 +210,42 @@ def slam_markdown(result: dict[str, Any]) -> str:
         lines.append(f'\n{v} skipped: {why}')
     lines += ['', 'ATE: translation APE RMSE in the map frame, the filter started at the true first '
               'pose; aligned: after Umeyama SE(2) alignment; RPE over 1 m of the true path; map '
-              'RMSE after one-to-one assignment within 1 m. TUM files are in this folder: '
-              '`evo_ape tum truth.tum ekf-jcbb.tum` checks them.']
+              'RMSE after one-to-one assignment within 1 m (the final map, raw; "confirmed": '
+              'landmarks seen at least twice); NEES in 95 %: share of steps whose pose NEES lies '
+              'in its two-sided 95 % chi-square(3) bounds.']
+    lines += _slam_notes(result)
     return '\n'.join(lines) + '\n'
+
+
+def _slam_notes(result: dict[str, Any]) -> list[str]:
+    """Noise model, scoring window, evo commands and kf-slam's limitation."""
+    out = ['', '## Notes', '']
+    m = result.get('noise_model')
+    if m:
+        o, src = m['odometry'], m.get('source', {})
+        where = src.get('loaded_from') or src.get('fitted_from', '?')
+        out.append(f'- Noise model (noise.yaml) from {where}: odometry σ {o["xy_std_min_m"]:.2g} m '
+                   f'+ {o["xy_std_per_m"]:.2g}/m, yaw {o["yaw_std_min_rad"]:.2g} rad per step at '
+                   f'{o["rate_hz"]:g} Hz; bias allowance: scale {o["scale_error_std"]:.3g}, gyro '
+                   f'{o["gyro_bias_std_rad_s"]:.3g} rad/s; EKF '
+                   f'{"with" if result.get("bias_states", True) else "without"} bias states.')
+    if result.get('scored_from_s'):
+        out.append(f'- The first {result["scored_from_s"]} s (20 %) fitted the noise model and '
+                   'are not scored (trajectory, association, NEES); the map is the final one.')
+    v = next((r['variant'] for r in result['rows'] if r['variant'].startswith('ekf-jcbb')),
+             result['rows'][0]['variant'] if result['rows'] else 'ekf-jcbb')
+    out.append(f'- evo reproduces ATE and RPE from this folder\'s TUM files (they hold the scored '
+               f'poses): `evo_ape tum truth.tum {v}.tum` (ATE), `evo_ape tum truth.tum {v}.tum -a` '
+               f'(aligned), `evo_rpe tum truth.tum {v}.tum --delta 1 --delta_unit m '
+               '--pairs_from_reference` (RPE).')
+    if any(r['variant'].startswith('mrpt-') for r in result['rows']):
+        out.append('- kf-slam (MRPT 2.5.8) limitation: its association candidates come from a '
+                   'kd-tree over plain (range m, bearing rad) that stops at the first candidate '
+                   'past 6·chi2inv in that space, so with a low chi-square threshold the true '
+                   'match can go untested and a duplicate landmark appears; eval-slam sets '
+                   'data_assoc_IC_chi2_thres 0.999999. kf-slam confirms nothing: every '
+                   'unassociated observation becomes a landmark, hence the confirmed map.')
+    return out
 
 
 def slam_figures(out: Path, runs: dict[str, Any], truth_t: np.ndarray, truth: np.ndarray,

@@ -1,0 +1,260 @@
+"""SLAM robustness: every variant on tracks and odometry it was not tuned on.
+
+The grid: the three bundled closed tracks (small_track, FSDS_Training, peanut) and three
+random tracks (random:101, random:202, random:303), seeds 1-3, 60 s each, recorded with
+``fsai simulate --no-cameras`` at the simulator's default odometry bias and at twice it
+(``--odom-bias-scale 2``). Every run's noise model is fitted on another seed's run of the
+same track and bias (``--noise-from``), so the whole run is scored. Variants: all of the
+registry, plus the 3-state EKF (``--no-bias-states``) as ``ekf-jcbb-3state`` for comparison.
+
+Also: kf-slam's ATE against the bias horizon H that turns a bias magnitude into white noise
+(``noise.white_bias``), on the first runs of the grid.
+
+Writes reports/slam_robustness.{json,md,png}; datasets are cached under --work.
+
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/slam_robustness.py
+    .venv/bin/python benchmarks/slam_robustness.py --quick     # 2 tracks x 1 seed, 30 s
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from fsai_tools.datasets.ingest import IngestOptions, ingest
+from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+from fsai_tools.pipelines.slam import VARIANTS
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACKS = ('small_track', 'FSDS_Training', 'peanut', 'random:101', 'random:202', 'random:303')
+SEEDS = (1, 2, 3)
+BIAS = (1.0, 2.0)
+HORIZONS = (0.1, 1.0, 3.0, 10.0)
+
+
+def dataset(work: Path, track: str, seed: int, bias: float, seconds: float) -> Path:
+    """Simulate (no cameras) and ingest one run, cached."""
+    name = f'{track.replace(":", "")}-s{seed}-b{bias:g}-{seconds:g}s'
+    ds = work / name / 'dataset'
+    if (ds / 'dataset.json').is_file():
+        return ds
+    simulate(SimOptions(track=track, out=work / name / 'bag', seed=seed, duration=seconds,
+                        laps=20, no_cameras=True, odom_bias_scale=bias, force=True,
+                        progress=False))
+    ingest([work / name / 'bag'], IngestOptions(out=ds, force=True, progress=False))
+    return ds
+
+
+def evaluate(work: Path, ds: Path, other: Path, tag: str) -> list[dict]:
+    """Every variant, then the 3-state EKF, with the noise fitted on ``other``."""
+    rows = []
+    for bias_states, names, suffix in ((True, VARIANTS, ''), (False, ('ekf-jcbb',), '-3state')):
+        names = tuple(v for v in names if v != 'recorded')
+        out = work / 'eval' / f'{tag}{suffix}'
+        res = run_eval_slam(SlamOptions(ds, out, variants=names, noise_from=other,
+                                        bias_states=bias_states, force=True))
+        for r in res['rows']:
+            rows.append({**r, 'variant': r['variant'] + suffix, 'run': tag})
+        for v, why in res['skipped_variants'].items():
+            rows.append({'variant': v + suffix, 'run': tag, 'skipped': why})
+    return rows
+
+
+def horizon_study(work: Path, runs: list[tuple[str, Path, Path]]) -> list[dict]:
+    """kf-slam's ATE for each bias horizon H (the other settings as in the grid)."""
+    from fsai_tools.pipelines.slam.noise import NoiseModel
+
+    out = []
+    for tag, ds, other in runs:
+        base = work / 'eval' / f'{tag}-h'
+        res = run_eval_slam(SlamOptions(ds, base, variants=('ekf-jcbb',), noise_from=other,
+                                        force=True))
+        model = NoiseModel.load(base / 'noise.yaml')
+        for h in HORIZONS:
+            m = replace(model, odometry=replace(model.odometry, bias_horizon_s=h))
+            path = work / 'eval' / f'{tag}-h{h:g}.yaml'
+            m.save(path)
+            r = run_eval_slam(SlamOptions(ds, work / 'eval' / f'{tag}-h{h:g}',
+                                          variants=('mrpt-jcbb',), noise=str(path), force=True))
+            row = r['rows'][0] if r['rows'] else {}
+            out.append({'run': tag, 'horizon_s': h, 'ate_rmse_m': row.get('ate_rmse_m'),
+                        'ekf_jcbb_ate_m': res['rows'][0]['ate_rmse_m']})
+    return out
+
+
+def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per bias level and variant: ATE median/max, association, duplicates, NEES, runtime."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for b in BIAS:
+        key = f'bias x{b:g}'
+        out[key] = {}
+        sel = [r for r in rows if r.get('bias') == b and 'skipped' not in r]
+        for v in dict.fromkeys(r['variant'] for r in sel):
+            g = [r for r in sel if r['variant'] == v]
+
+            def arr(k: str) -> np.ndarray:
+                return np.array([r.get(k, math.nan) for r in g], float)
+
+            out[key][v] = {
+                'runs': len(g), 'ate_median_m': float(np.nanmedian(arr('ate_rmse_m'))),
+                'ate_max_m': float(np.nanmax(arr('ate_rmse_m'))),
+                'assoc_precision': float(np.nanmean(arr('assoc_precision'))),
+                'assoc_recall': float(np.nanmean(arr('assoc_recall'))),
+                'duplicates': float(np.nanmean(arr('n_duplicates'))),
+                'duplicates_confirmed': float(np.nanmean(arr('duplicates_confirmed'))),
+                'nees_in_bounds_share': float(np.nanmedian(arr('nees_in_bounds_share')))
+                if np.isfinite(arr('nees_in_bounds_share')).any() else math.nan,
+                'nees_runs_ge_90pct': int(np.sum(arr('nees_in_bounds_share') >= 0.9)),
+                'runtime_s': float(np.nanmean(arr('runtime_s')))}
+    return out
+
+
+def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict) -> str:
+    """The report."""
+    lines = ['# SLAM robustness', '',
+             f'{meta["runs"]} of {meta.get("runs_planned", meta["runs"])} runs: tracks {", ".join(meta["tracks"])}; seeds '
+             f'{", ".join(map(str, meta["seeds"]))}; {meta["seconds"]:g} s each; '
+             'odometry bias x1 (the simulator\'s default) and x2; noise fitted on another '
+             'seed\'s run (`--noise-from`). `ekf-jcbb-3state`: the EKF without bias states. '
+             f'Wall time {meta["wall_s"]:.0f} s.', '',
+             'Command: `OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python '
+             'benchmarks/slam_robustness.py`', '']
+    for key, by_v in summary.items():
+        lines += [f'## {key}', '',
+                  '| variant | runs | ATE median (m) | ATE max (m) | assoc. P | assoc. R | '
+                  'dup. raw | dup. confirmed | NEES in bounds (median) | runs NEES >= 90 % | '
+                  'runtime (s) |', '|---|---|---|---|---|---|---|---|---|---|---|']
+        for v, s in by_v.items():
+            lines.append(f'| {v} | {s["runs"]} | {s["ate_median_m"]:.3f} | {s["ate_max_m"]:.3f} | '
+                         f'{s["assoc_precision"]:.3f} | {s["assoc_recall"]:.3f} | '
+                         f'{s["duplicates"]:.1f} | {s["duplicates_confirmed"]:.1f} | '
+                         f'{s["nees_in_bounds_share"]:.2f} | {s["nees_runs_ge_90pct"]} | '
+                         f'{s["runtime_s"]:.2f} |')
+        lines.append('')
+    d = summary.get('bias x1', {})
+    if 'ekf-jcbb' in d and 'mrpt-jcbb' in d:
+        e, m = d['ekf-jcbb'], d['mrpt-jcbb']
+        checks = [('ekf-jcbb ATE median <= 0.15 m', e['ate_median_m'] <= 0.15),
+                  ('ekf-jcbb ATE max <= 0.4 m', e['ate_max_m'] <= 0.4),
+                  ('mrpt-jcbb median within 1.5x of ekf-jcbb',
+                   m['ate_median_m'] <= 1.5 * e['ate_median_m'])]
+        lines += ['## Must hold (default odometry)', '']
+        lines += [f'- {"PASS" if ok else "FAIL"}: {name}' for name, ok in checks]
+        lines.append('')
+    if horizons:
+        lines += ['## kf-slam against the bias horizon H', '',
+                  'mrpt-jcbb ATE (m) with the bias magnitude turned into white noise over H '
+                  '(`bias_horizon_s`); ekf-jcbb on the same run for scale.', '',
+                  '| run | ekf-jcbb | ' + ' | '.join(f'H = {h:g} s' for h in HORIZONS) + ' |',
+                  '|---|---|' + '---|' * len(HORIZONS)]
+        for run in dict.fromkeys(h['run'] for h in horizons):
+            hs = [h for h in horizons if h['run'] == run]
+            lines.append(f'| {run} | {hs[0]["ekf_jcbb_ate_m"]:.3f} | ' + ' | '.join(
+                f'{h["ate_rmse_m"]:.3f}' if h['ate_rmse_m'] is not None else '–' for h in hs)
+                + ' |')
+        lines.append('')
+    worst = sorted((r for r in rows if 'skipped' not in r and r['variant'] == 'ekf-jcbb'),
+                   key=lambda r: -r['ate_rmse_m'])[:3]
+    lines += ['## Worst ekf-jcbb runs', '']
+    lines += [f'- {r["run"]}: ATE {r["ate_rmse_m"]:.3f} m, assoc. P {r["assoc_precision"]:.3f}, '
+              f'NEES in bounds {r["nees_in_bounds_share"]:.2f}' for r in worst]
+    lines += ['', 'Notes: kf-slam (MRPT 2.5.8) searches association candidates in a kd-tree '
+              'over plain (range m, bearing rad) and stops at the first candidate past '
+              '6 chi2inv in that space, so with a low chi-square threshold the true match can go '
+              'untested and duplicates appear; the toolkit sets data_assoc_IC_chi2_thres '
+              '0.999999. kf-slam keeps every unassociated observation as a landmark: '
+              '"dup. confirmed" counts duplicates among landmarks seen at least twice.']
+    skipped = sorted({(r['variant'], r['skipped']) for r in rows if 'skipped' in r})
+    lines += [f'- skipped {v}: {why}' for v, why in skipped]
+    return '\n'.join(lines) + '\n'
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    """ATE distribution per variant, default and doubled bias side by side."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if 'skipped' not in r]
+    names = list(dict.fromkeys(r['variant'] for r in ok))
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for k, b in enumerate(BIAS):
+        data = [[r['ate_rmse_m'] for r in ok if r['variant'] == v and r['bias'] == b]
+                for v in names]
+        pos = np.arange(len(names)) * 3 + k
+        ax.boxplot([d or [np.nan] for d in data], positions=pos, widths=0.8,
+                   patch_artist=True, boxprops={'facecolor': ('tab:blue', 'tab:orange')[k],
+                                                'alpha': 0.5})
+        for p, d in zip(pos, data):
+            ax.scatter(np.full(len(d), p), d, s=8, c='k', zorder=3)
+    ax.set_xticks(np.arange(len(names)) * 3 + 0.5)
+    ax.set_xticklabels(names, rotation=25, fontsize=8)
+    ax.set_yscale('log')
+    ax.set_ylabel('ATE RMSE (m)')
+    ax.axhline(0.15, color='grey', ls=':', lw=0.8)
+    ax.axhline(0.4, color='grey', ls='--', lw=0.8)
+    ax.set_title('ATE per variant: default odometry bias (blue), doubled (orange)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    """Run the grid and write the report."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--work', type=Path, default=ROOT / '.bench' / 'slam_robustness')
+    ap.add_argument('--quick', action='store_true', help='2 tracks x 1 seed x 30 s')
+    ap.add_argument('--out', type=Path, default=ROOT / 'reports')
+    args = ap.parse_args()
+    tracks, seeds, seconds = (TRACKS[:1] + TRACKS[3:4], SEEDS[:2], 30.0) if args.quick \
+        else (TRACKS, SEEDS, 60.0)
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    first: list[tuple[str, Path, Path]] = []
+    name = 'slam_robustness_quick' if args.quick else 'slam_robustness'
+    args.out.mkdir(parents=True, exist_ok=True)
+    total = len(tracks) * len(seeds) * len(BIAS)
+
+    def write(horizons: list[dict]) -> None:
+        meta = {'tracks': list(tracks), 'seeds': list(seeds), 'seconds': seconds,
+                'runs': len({r['run'] for r in rows}), 'runs_planned': total,
+                'wall_s': time.perf_counter() - t0}
+        summary = summarise(rows)
+        (args.out / f'{name}.json').write_text(json.dumps(
+            {'meta': meta, 'summary': summary, 'horizons': horizons, 'rows': rows}, indent=2,
+            default=float))
+        (args.out / f'{name}.md').write_text(markdown(summary, rows, horizons, meta))
+        figure(rows, args.out / f'{name}.png')
+
+    # default bias over every track first, so a stopped run still has the must-hold grid
+    for b in BIAS:
+        for track in tracks:
+            sets = {s: dataset(args.work, track, s, b, seconds) for s in seeds}
+            for i, s in enumerate(seeds):
+                other = sets[seeds[(i + 1) % len(seeds)]]
+                tag = f'{track.replace(":", "")}-s{s}-b{b:g}'
+                t1 = time.perf_counter()
+                got = evaluate(args.work, sets[s], other, tag)
+                for r in got:
+                    r.update(track=track, seed=s, bias=b)
+                rows += got
+                ate = {r['variant']: r.get('ate_rmse_m') for r in got}
+                print(f'{tag}: ' + ', '.join(f'{v} {a:.3f}' for v, a in ate.items()
+                                             if a is not None)
+                      + f' ({time.perf_counter() - t1:.0f} s)', flush=True)
+                if i == 0 and len(first) < 2:
+                    first.append((tag, sets[s], other))
+                write([])
+    write(horizon_study(args.work, first))
+    print((args.out / f'{name}.md').read_text())
+
+
+if __name__ == '__main__':
+    main()
