@@ -99,7 +99,7 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
         for v in dict.fromkeys(r['variant'] for r in sel):
             g = [r for r in sel if r['variant'] == v]
 
-            def arr(k: str) -> np.ndarray:
+            def arr(k: str, g: list[dict] = g) -> np.ndarray:
                 return np.array([r.get(k, math.nan) for r in g], float)
 
             out[key][v] = {

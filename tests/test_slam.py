@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from fsai_tools.cli import main
 from fsai_tools.datasets.sim.track import load_track
@@ -18,7 +19,6 @@ from fsai_tools.pipelines.slam import association as assoc
 from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
 from fsai_tools.pipelines.slam.mrpt import MrptError, kf_slam_path, run_kf_slam
 from fsai_tools.pipelines.slam.runner import Frame, run_ekf
-from scipy.stats import chi2
 
 
 def _scenario(seed: int, std_r: float, std_b_deg: float, odo_noise: bool = True,

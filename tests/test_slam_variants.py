@@ -34,7 +34,7 @@ def _readme_example() -> type:
     """The dead-reckoning class exactly as README.md's SLAM section writes it."""
     text = README.read_text()
     code = re.search(r'```python\n(# fsai_tools/pipelines/slam/dead_reckoning.py\n.*?)```', text,
-                     re.S)
+                     re.DOTALL)
     assert code, 'README lost its "how to add a SLAM variant" example'
     ns: dict = {}
     exec(compile(code.group(1), 'README.md', 'exec'), ns)   # noqa: S102 - our own README

@@ -14,14 +14,20 @@ import pandas as pd
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.export import tum_lines
 from fsai_tools.datasets.mapcsv import read_map, write_map
-from fsai_tools.evals.common import EvalError, write_atomic
 from fsai_tools.errors import UsageError
+from fsai_tools.evals.common import EvalError, write_atomic
 from fsai_tools.geometry import interpolate_poses, wrap_angle
 from fsai_tools.metrics import mapping, trajectory
 from fsai_tools.pipelines.slam.base import RecordedOutput, SlamInputs, SlamResult
 from fsai_tools.pipelines.slam.errors import VariantUnavailable
-from fsai_tools.pipelines.slam.noise import (FIT_SHARE, AssociationSettings, MeasurementNoise,
-                                             NoiseModel, fit_measurement, fit_odometry)
+from fsai_tools.pipelines.slam.noise import (
+    FIT_SHARE,
+    AssociationSettings,
+    MeasurementNoise,
+    NoiseModel,
+    fit_measurement,
+    fit_odometry,
+)
 from fsai_tools.pipelines.slam.runner import Frame
 from fsai_tools.pipelines.slam.variants import REGISTRY
 
@@ -234,7 +240,7 @@ def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
                                                            align=True))['rmse'],
         rpe_rmse_m=trajectory.stats(trajectory.rpe(ref, e, 1.0))['rmse'],
         map_rmse_m=ms['map_rmse_m'], n_landmarks=ms['n_landmarks'],
-        n_true_cones=int(len(cone_map)), n_missed=ms['n_missed'],
+        n_true_cones=len(cone_map), n_missed=ms['n_missed'],
         n_observed_cones=len(seen_rows),
         n_missed_observed=len(seen_rows - set(lm_to_true.values())),
         n_duplicates=ms['n_duplicates'], n_spurious=ms['n_spurious'],
@@ -242,7 +248,7 @@ def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
         assoc_precision=sc['assoc_precision'], assoc_recall=sc['assoc_recall'],
         runtime_s=round(runtime, 3),
         realtime_factor=round(duration / runtime, 2) if runtime > 0 else float('inf'),
-        n_poses_scored=int(len(i_ref)), nees_in_bounds_share=nees_share,
+        n_poses_scored=len(i_ref), nees_in_bounds_share=nees_share,
         landmarks_confirmed=mc['n_landmarks'], map_rmse_confirmed_m=mc['map_rmse_m'],
         duplicates_confirmed=mc['n_duplicates'], extra=dict(res.row_fields))
 

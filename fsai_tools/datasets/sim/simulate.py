@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 import os
 import shutil
-from functools import lru_cache
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 
 import cv2

@@ -20,13 +20,13 @@ threshold the true match can go untested and a duplicate landmark appears; the t
 
 from __future__ import annotations
 
+import gzip
 import math
 import re
 import shutil
 import struct
 import subprocess
 import tempfile
-import gzip
 import time
 from collections import Counter
 from dataclasses import dataclass
