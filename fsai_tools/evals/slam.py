@@ -239,18 +239,18 @@ def _score(name: str, res: SlamResult, truth_t: np.ndarray, truth: np.ndarray,
         ate_rmse_aligned_m=trajectory.stats(trajectory.ape(ref[:, :2], e[:, :2],
                                                            align=True))['rmse'],
         rpe_rmse_m=trajectory.stats(trajectory.rpe(ref, e, 1.0))['rmse'],
-        map_rmse_m=ms['map_rmse_m'], n_landmarks=ms['n_landmarks'],
-        n_true_cones=len(cone_map), n_missed=ms['n_missed'],
+        map_rmse_m=ms['map_rmse_m'], n_landmarks=int(ms['n_landmarks']),
+        n_true_cones=len(cone_map), n_missed=int(ms['n_missed']),
         n_observed_cones=len(seen_rows),
         n_missed_observed=len(seen_rows - set(lm_to_true.values())),
-        n_duplicates=ms['n_duplicates'], n_spurious=ms['n_spurious'],
+        n_duplicates=int(ms['n_duplicates']), n_spurious=int(ms['n_spurious']),
         colour_accuracy=ms['colour_accuracy'],
         assoc_precision=sc['assoc_precision'], assoc_recall=sc['assoc_recall'],
         runtime_s=round(runtime, 3),
         realtime_factor=round(duration / runtime, 2) if runtime > 0 else float('inf'),
         n_poses_scored=len(i_ref), nees_in_bounds_share=nees_share,
-        landmarks_confirmed=mc['n_landmarks'], map_rmse_confirmed_m=mc['map_rmse_m'],
-        duplicates_confirmed=mc['n_duplicates'], extra=dict(res.row_fields))
+        landmarks_confirmed=int(mc['n_landmarks']), map_rmse_confirmed_m=mc['map_rmse_m'],
+        duplicates_confirmed=int(mc['n_duplicates']), extra=dict(res.row_fields))
 
 
 def _has_truth(ds: Dataset) -> bool:
@@ -281,7 +281,8 @@ def _noise_model(ds: Dataset, opts: SlamOptions, odo_t: np.ndarray, odo: np.ndar
         o_t, o = _odometry(other)
         g_t, g = _truth_pose(other)
         fit = fit_odometry(o_t, o, interpolate_poses(o_t, g_t, *g.T))
-        src = {'fitted_from': str(opts.noise_from), 'window_s': [0.0, round(fit.seconds, 3)]}
+        src: dict[str, Any] = {'fitted_from': str(opts.noise_from),
+                               'window_s': [0.0, round(fit.seconds, 3)]}
         score_from = 0
     else:
         t_end = int(odo_t[0] + FIT_SHARE * (odo_t[-1] - odo_t[0]))

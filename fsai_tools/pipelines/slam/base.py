@@ -56,10 +56,17 @@ class SlamResult:
 
 
 class SlamVariant(Protocol):
-    """One registered SLAM variant."""
+    """One registered SLAM variant (frozen dataclasses fit: the attributes are read-only)."""
 
-    name: str
-    description: str
+    @property
+    def name(self) -> str:
+        """The name eval-slam and --variants use."""
+        ...
+
+    @property
+    def description(self) -> str:
+        """One line for tables and --help."""
+        ...
 
     def run(self, inputs: SlamInputs) -> SlamResult:
         """Run on the inputs; raise VariantUnavailable when it cannot run here."""
