@@ -212,15 +212,37 @@ def main() -> None:
     ap.add_argument('--work', type=Path, default=ROOT / '.bench' / 'slam_robustness')
     ap.add_argument('--quick', action='store_true', help='2 tracks x 1 seed x 30 s')
     ap.add_argument('--out', type=Path, default=ROOT / 'reports')
+    ap.add_argument('--bias', type=float, nargs='+', default=list(BIAS),
+                    help='odometry bias scales to run (a subset writes slam_robustness_bB.*)')
+    ap.add_argument('--merge', type=Path, nargs='+',
+                    help='combine the JSONs of runs split by --bias into slam_robustness.*')
     args = ap.parse_args()
+    if args.merge:
+        parts = [json.loads(p.read_text()) for p in args.merge]
+        rows = [r for p in parts for r in p['rows']]
+        horizons = [h for p in parts for h in p['horizons']]
+        meta = {**parts[0]['meta'], 'runs': len({r['run'] for r in rows}),
+                'runs_planned': sum(p['meta'].get('runs_planned', 0) for p in parts),
+                'wall_s': sum(p['meta']['wall_s'] for p in parts)}
+        summary = summarise(rows)
+        (args.out / 'slam_robustness.json').write_text(json.dumps(
+            {'meta': meta, 'summary': summary, 'horizons': horizons, 'rows': rows}, indent=2,
+            default=float))
+        (args.out / 'slam_robustness.md').write_text(markdown(summary, rows, horizons, meta))
+        figure(rows, args.out / 'slam_robustness.png')
+        print((args.out / 'slam_robustness.md').read_text())
+        return
     tracks, seeds, seconds = (TRACKS[:1] + TRACKS[3:4], SEEDS[:2], 30.0) if args.quick \
         else (TRACKS, SEEDS, 60.0)
     t0 = time.perf_counter()
     rows: list[dict] = []
     first: list[tuple[str, Path, Path]] = []
+    biases = tuple(args.bias)
     name = 'slam_robustness_quick' if args.quick else 'slam_robustness'
+    if biases != BIAS:
+        name += '_b' + '_'.join(f'{b:g}' for b in biases)
     args.out.mkdir(parents=True, exist_ok=True)
-    total = len(tracks) * len(seeds) * len(BIAS)
+    total = len(tracks) * len(seeds) * len(biases)
 
     def write(horizons: list[dict]) -> None:
         meta = {'tracks': list(tracks), 'seeds': list(seeds), 'seconds': seconds,
@@ -234,7 +256,7 @@ def main() -> None:
         figure(rows, args.out / f'{name}.png')
 
     # default bias over every track first, so a stopped run still has the must-hold grid
-    for b in BIAS:
+    for b in biases:
         for track in tracks:
             sets = {s: dataset(args.work, track, s, b, seconds) for s in seeds}
             for i, s in enumerate(seeds):

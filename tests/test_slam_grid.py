@@ -123,3 +123,35 @@ def test_noise_model_file_round_trip_and_bad_files(grid: dict, tmp_path: Path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'typo.yaml' in err[0] and 'xy_sdt_per_m' in err[0]
     assert not (tmp_path / 'o').exists()
+
+
+def test_no_cameras_and_bias_scale_recordings(grid: dict) -> None:
+    import numpy as np
+
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.geometry import interpolate_poses
+    from fsai_tools.pipelines.slam.noise import fit_odometry
+
+    fits = {}
+    for bias in (1.0, 2.0):
+        ds = Dataset(grid[('small_track', 4, bias)])
+        s = ds.summary()
+        assert s['frames'] > 100 and s['with_cloud'] == 0 and s['with_right'] == 0
+        lab = ds.labels
+        assert len(lab) > 10 * s['frames'] and lab[['pos_x', 'pos_y']].notna().all().all()
+        img = ds.load_image(int(ds.frames['frame'].iloc[0]))
+        assert img is not None and int(img.max()) - int(img.min()) <= 4   # grey placeholder
+        assert ds.load_image(int(ds.frames['frame'].iloc[0]), 'right') is None
+        odo = ds.odometry
+        o = odo[odo['source'] == 'odom'].sort_values('t_ns')
+        g = odo[odo['source'] == 'truth'].sort_values('t_ns')
+        t = o['t_ns'].to_numpy()
+        fits[bias] = fit_odometry(t, o[['x', 'y', 'yaw']].to_numpy(float),
+                                  interpolate_poses(t, g['t_ns'].to_numpy(),
+                                                    *g[['x', 'y', 'yaw']].to_numpy(float).T))
+    # the same seeded draws, doubled
+    assert fits[2.0].measured_scale_error == pytest.approx(2 * fits[1.0].measured_scale_error,
+                                                           rel=0.15)
+    assert fits[2.0].measured_gyro_bias_rad_s == pytest.approx(
+        2 * fits[1.0].measured_gyro_bias_rad_s, rel=0.15)
+    assert np.isfinite(fits[1.0].noise.xy_std_min_m)
