@@ -370,6 +370,9 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
                     ('--latency-ms', latency_ms)):
         if v < 0:
             raise UsageError(f'{name} {v}: must be 0 or more')
+    if noise_from is not None and noise != 'auto':
+        raise UsageError('--noise-from fits a noise model: use it with --noise auto, not '
+                         f'with --noise {noise}')
     res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=names, cones=cones,
                                     cones_tier=cones_tier, range_noise=range_noise,
                                     bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
