@@ -214,6 +214,8 @@ def main() -> None:
     ap.add_argument('--out', type=Path, default=ROOT / 'reports')
     ap.add_argument('--bias', type=float, nargs='+', default=list(BIAS),
                     help='odometry bias scales to run (a subset writes slam_robustness_bB.*)')
+    ap.add_argument('--tracks', nargs='+', help='a subset of the tracks (with --name)')
+    ap.add_argument('--name', help='base name of the report files (default from --bias)')
     ap.add_argument('--merge', type=Path, nargs='+',
                     help='combine the JSONs of runs split by --bias into slam_robustness.*')
     args = ap.parse_args()
@@ -238,9 +240,12 @@ def main() -> None:
     rows: list[dict] = []
     first: list[tuple[str, Path, Path]] = []
     biases = tuple(args.bias)
+    if args.tracks:
+        tracks = tuple(args.tracks)
     name = 'slam_robustness_quick' if args.quick else 'slam_robustness'
     if biases != BIAS:
         name += '_b' + '_'.join(f'{b:g}' for b in biases)
+    name = args.name or name
     args.out.mkdir(parents=True, exist_ok=True)
     total = len(tracks) * len(seeds) * len(biases)
 
