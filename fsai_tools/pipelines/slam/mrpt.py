@@ -153,6 +153,7 @@ use_analytic_observation_jacobian = true
 
 # ---------------------------------------------------------------------- run and parse
 
+N_LANDMARKS = re.compile(r'# of landmarks in the map:\s*(\d+)')
 MEAN_POSE = re.compile(r'Mean pose:\s*\(\s*([-\d.eE+]+)\s*,\s*([-\d.eE+]+)\s*,\s*([-\d.eE+]+)\s*deg')
 
 
@@ -215,6 +216,11 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
             raise MrptError(f'kf-slam processed {len(poses)} of {len(frames)} frames')
         assocs, seen_by_id, cls_by_id = _associations(out / 'data_association.log', frames)
         step, scene = _last_scene(out)
+        counts = N_LANDMARKS.findall(stdout)
+        if not timed_out and step >= len(poses) - 1 and counts and int(counts[-1]) != len(scene):
+            raise MrptError(f'kf-slam reported {counts[-1]} landmarks but its last scene '
+                            f'({out.name}/kf_state_{step:05d}.3Dscene) holds {len(scene)}: the '
+                            'scene could not be read')
         ids = sorted(scene)
         lms = np.array([scene[i] for i in ids], float).reshape(-1, 2)
         classes = [Counter(cls_by_id[i]).most_common(1)[0][0] if cls_by_id.get(i) else 'unknown'
