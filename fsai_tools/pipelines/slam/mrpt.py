@@ -209,6 +209,9 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
             raise MrptError(f'kf-slam exited with {rc}: {tail.strip().splitlines()[-1] if tail.strip() else "no output"}')
         poses = np.array([[float(a), float(b), math.radians(float(c))]
                           for a, b, c in MEAN_POSE.findall(stdout)])
+        if len(poses) == 0 and timed_out:
+            raise MrptError(f'kf-slam did not finish within {timeout_s:g} s (raise '
+                            '--mrpt-timeout; its JCBB is slow on large maps)')
         if len(poses) == 0:
             raise MrptError('kf-slam ran but reported no pose (its output was checked, not '
                             'trusted): the rawlog may hold no action/observation pairs')
