@@ -123,7 +123,9 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict) 
              f'{", ".join(map(str, meta["seeds"]))}; {meta["seconds"]:g} s each; '
              'odometry bias x1 (the simulator\'s default) and x2; noise fitted on another '
              'seed\'s run (`--noise-from`). `ekf-jcbb-3state`: the EKF without bias states. '
-             f'Wall time {meta["wall_s"]:.0f} s.', '',
+             f'Wall time {meta["wall_s"]:.0f} s'
+             + (f' ({meta["processes"]} processes in parallel, on a shared 2-core machine)'
+                if meta.get('processes') else '') + '.', '',
              'Command: `OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python '
              'benchmarks/slam_robustness.py`', '']
     for key, by_v in summary.items():
@@ -223,9 +225,9 @@ def main() -> None:
         parts = [json.loads(p.read_text()) for p in args.merge]
         rows = [r for p in parts for r in p['rows']]
         horizons = [h for p in parts for h in p['horizons']]
-        meta = {**parts[0]['meta'], 'runs': len({r['run'] for r in rows}),
-                'runs_planned': sum(p['meta'].get('runs_planned', 0) for p in parts),
-                'wall_s': sum(p['meta']['wall_s'] for p in parts)}
+        meta = {**parts[0]['meta'], 'tracks': list(TRACKS), 'runs': len({r['run'] for r in rows}),
+                'runs_planned': len(TRACKS) * len(SEEDS) * len(BIAS),
+                'wall_s': max(p['meta']['wall_s'] for p in parts), 'processes': len(parts)}
         summary = summarise(rows)
         (args.out / 'slam_robustness.json').write_text(json.dumps(
             {'meta': meta, 'summary': summary, 'horizons': horizons, 'rows': rows}, indent=2,
