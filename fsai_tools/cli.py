@@ -188,14 +188,16 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
 @click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
 @click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
+@click.option('--no-cameras', is_flag=True, help='SLAM-only recording: odometry, truth and cone labels from projection (no occlusion), one grey placeholder left image per frame; no rendering, right image or LiDAR.')
+@click.option('--odom-bias-scale', default=default_of(*_SIM, 'odom_bias_scale'), show_default=True, type=FiniteFloat(0, 100), help='Multiply the odometry\'s speed-scale error and gyro bias (the same seeded draws): 2 doubles them.')
 @click.option('--force', is_flag=True, help='Replace an existing bag (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             lidar_packets: bool, start_time: str | None, force: bool, json_path: Path | None,
-             quiet: bool) -> None:
+             lidar_packets: bool, start_time: str | None, no_cameras: bool,
+             odom_bias_scale: float, force: bool, json_path: Path | None, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -203,6 +205,7 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
       fsai simulate --track small_track --out runs/sim0 --seed 0
       fsai simulate --track random:7 --out runs/r7 --duration 60 --stack-output
       fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
+      fsai simulate --track random:3 --out runs/r3 --duration 60 --no-cameras --odom-bias-scale 2
     """
     from fsai_tools.datasets.sim.scene import SceneConfig
     from fsai_tools.datasets.sim.simulate import SimError, SimOptions, summary_lines
@@ -226,7 +229,8 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       lidar_packets=lidar_packets, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share),
-                      inputs=tuple(inputs))
+                      inputs=tuple(inputs), no_cameras=no_cameras,
+                      odom_bias_scale=odom_bias_scale)
     summary = run_sim(opts)
     _echo(summary_lines(summary))
     _write_json(json_path, summary, force, inputs)
@@ -377,12 +381,16 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
 @click.option('--schedule', type=click.Choice(['serial', 'parallel']), default=default_of(*_SLAM, 'schedule'), show_default=True, help='How motion and measurement updates share time (see README).')
 @click.option('--seed', type=SEED, default=default_of(*_SLAM, 'seed'), show_default=True)
 @click.option('--mrpt-timeout', type=FiniteFloat(0, 86400, min_open=True), default=default_of(*_SLAM, 'mrpt_timeout_s'), show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
+@click.option('--noise', default='auto', show_default=True, help='Noise model of every variant: auto (fitted on the true poses of the first 20 % of the run, which is then not scored) or a noise.yaml (every run folder holds the one it used).')
+@click.option('--noise-from', type=click.Path(path_type=Path, exists=True, file_okay=False), help='With --noise auto: fit on this dataset\'s whole run instead (all of this run is scored).')
+@click.option('--no-bias-states', is_flag=True, help='The 3-state EKF (no odometry-scale and gyro-bias states), for comparison.')
 @click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (one row per variant) as JSON.')
 def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones: str,
               cones_tier: str, range_noise: float, bearing_noise: float, miss_rate: float,
               false_per_frame: float, max_range: float, latency_ms: float, schedule: str,
-              seed: int, mrpt_timeout: float, force: bool, json_path: Path | None) -> None:
+              seed: int, mrpt_timeout: float, noise: str, noise_from: Path | None,
+              no_bias_states: bool, force: bool, json_path: Path | None) -> None:
     """Run every SLAM variant on the same observations and score it against the truth.
 
     \b
@@ -393,6 +401,8 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
       fsai eval-slam data/sim0 --out runs/slam0
       fsai eval-slam data/sim0 --out runs/slam1 --range-noise 0.3 --bearing-noise 2
       fsai eval-slam data/sim0 --out runs/slam2 --cones 3-tier --latency-ms 60 --schedule serial
+      fsai eval-slam data/sim1 --out runs/slam3 --noise runs/slam0/noise.yaml
+      fsai eval-slam data/sim1 --out runs/slam4 --noise-from data/sim0 --no-bias-states
     """
     from fsai_tools.evals.common import check_run_folder
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
@@ -400,7 +410,11 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
 
     if variants == ():
         raise UsageError('--variants: give at least one variant name')
-    inputs = [dataset, cones if Path(cones).exists() else None]  # gt or a tier: no file
+    if noise_from is not None and noise != 'auto':
+        raise UsageError('--noise-from fits a noise model: use it with --noise auto, not '
+                         f'with --noise {noise}')
+    inputs = [dataset, cones if Path(cones).exists() else None,  # gt or a tier: no file
+              noise if noise != 'auto' else None, noise_from]
     check_run_folder(out, force, inputs)
     _check_files(force, inputs, [out], json=json_path)
     res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=variants, cones=cones,
@@ -408,7 +422,8 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
                                     bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
                                     false_per_frame=false_per_frame, max_range=max_range,
                                     latency_ms=latency_ms, schedule=schedule, seed=seed,
-                                    force=force, mrpt_timeout_s=mrpt_timeout))
+                                    force=force, mrpt_timeout_s=mrpt_timeout, noise=noise,
+                                    noise_from=noise_from, bias_states=not no_bias_states))
     click.echo(slam_markdown(res).rstrip())
     click.echo(f'run written to {out}')
     _write_json(json_path, res, force, inputs)

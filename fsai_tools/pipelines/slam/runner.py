@@ -13,12 +13,12 @@ A frame that arrives while the previous update is still running is skipped (coun
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from fsai_tools.geometry import se2_between, se2_compose
 from fsai_tools.pipelines.slam.ekf import EKFConfig, EKFSlam
 
 
@@ -51,21 +51,7 @@ class SlamRun:
     fallbacks: int = 0
     runtime_s: float = 0.0
     pose_cov: np.ndarray | None = None   # (N, 3, 3) zero-latency covariance
-
-
-def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Increment from pose a to pose b in a's frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy,
-                     (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi])
-
-
-def compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """a (+) d."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1],
-                     (a[2] + d[2] + math.pi) % (2 * math.pi) - math.pi])
+    odometry_bias: tuple[float, float] = (1.0, 0.0)   # final (scale k, gyro bias b rad/s)
 
 
 def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
@@ -98,9 +84,11 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     assocs: list[dict] = []
     frame_ms, assoc_ms, lm_time, map_time = [], [], [], []
     skipped = 0
+    steps = se2_between(odo_pose[:-1], odo_pose[1:]) if n > 1 else np.zeros((0, 3))
+    dts = np.diff(np.asarray(odo_t, float)) / 1e9
     for k in range(n):
         if k > 0:
-            ekf.predict(relative(odo_pose[k - 1], odo_pose[k]))
+            ekf.predict(steps[k - 1], dt=float(dts[k - 1]))
         while fi < len(frames) and frames[fi].t_ns <= odo_t[k]:
             f = frames[fi]
             fi += 1
@@ -126,12 +114,13 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
         if covs is not None:
             covs[k] = ekf.P[:3, :3]
     n_lm = ekf.n
-    cov = np.stack([ekf.P[3 + 2 * i:5 + 2 * i, 3 + 2 * i:5 + 2 * i] for i in range(n_lm)]) \
+    o = ekf.nr
+    cov = np.stack([ekf.P[o + 2 * i:o + 2 + 2 * i, o + 2 * i:o + 2 + 2 * i] for i in range(n_lm)]) \
         if n_lm else np.zeros((0, 2, 2))
     out = delayed_output(odo_t, poses, updates, lat, schedule)
     return SlamRun(odo_t, poses, out, ekf.landmarks.copy(), cov, ekf.landmark_classes(), assocs,
                    frame_ms, assoc_ms, lm_time, map_time, skipped, ekf.fallbacks,
-                   time.perf_counter() - start, covs)
+                   time.perf_counter() - start, covs, ekf.odometry_bias)
 
 
 def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: int,
@@ -150,6 +139,5 @@ def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: 
         else:
             # the old estimate carried by the odometry since capture: pose(t) is
             # post (+) odo(t_c -> t), so the published one is pre (+) (post^-1 (+) pose(t))
-            for i in win:
-                out[i] = compose(pre, relative(post, poses[i]))
+            out[win] = se2_compose(pre, se2_between(post, poses[win]))
     return out
