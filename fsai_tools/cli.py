@@ -371,6 +371,55 @@ def eval_slam(dataset: Path, out: Path, variants: str | None, cones: str, cones_
     click.echo(f'run written to {out}')
 
 
+@cli.command('plan')
+@click.argument('map_spec', metavar='MAP')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create (path.csv, plan.json, plan.png).')
+@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Delaunay midpoints (the paper), cone-pair midpoints (the older baseline), or the minimum-curvature line inside the track.')
+@click.option('--a-lat', default=6.0, show_default=True, help='Lateral acceleration limit of the speed profile (m/s^2).')
+@click.option('--a-acc', default=3.0, show_default=True, help='Acceleration limit (m/s^2).')
+@click.option('--a-brake', default=5.0, show_default=True, help='Braking limit (m/s^2).')
+@click.option('--v-max', default=12.0, show_default=True, help='Top speed (m/s).')
+@click.option('--truth', 'truth_spec', help='Score the path against this map\'s boundaries (e.g. the dataset when MAP is a SLAM map); default MAP itself.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, a_brake: float,
+             v_max: float, truth_spec: str | None, force: bool) -> None:
+    """Plan a path on a cone map and write it with its speed profile.
+
+    MAP is a dataset folder (its true map), an EUFS/FSDS track CSV, a SLAM run's map CSV
+    (eval-slam's VARIANT_map.csv), a bundled track name or random:SEED. Blue cones are the
+    left boundary, yellow the right; cones without a colour are given their side's colour.
+    \b
+    Writes path.csv (s_m, x_m, y_m, heading_rad, curvature_radpm, speed_mps), plan.json
+    (n_midpoints, length, max curvature, lap time, deviation from the centre line) and
+    plan.png (cones, triangulation, path coloured by speed).
+    \b
+    Examples:
+      fsai plan data/sim0 --out runs/plan0
+      fsai plan small_track --out runs/plan1 --method min-curvature
+      fsai plan runs/slam0/ekf-jcbb_map.csv --out runs/plan2 --method pairs
+    """
+    from fsai_tools.evals.plan import load_cone_map, plan_lines, run_plan, write_plan
+    from fsai_tools.pipelines.planning.planner import PlanParams
+
+    limits = _speed_limits(a_lat, a_acc, a_brake, v_max)
+    truth = load_cone_map(truth_spec) if truth_spec else None
+    cmap = load_cone_map(map_spec, start=truth.start if truth else None)
+    res = run_plan(cmap, PlanParams(method=method, limits=limits), truth)
+    write_plan(res, out, force)
+    click.echo('\n'.join(plan_lines(res)))
+    click.echo(f'written to {out}')
+
+
+def _speed_limits(a_lat: float, a_acc: float, a_brake: float, v_max: float) -> object:
+    from fsai_tools.pipelines.planning.path import SpeedLimits
+
+    for name, v in (('--a-lat', a_lat), ('--a-acc', a_acc), ('--a-brake', a_brake),
+                    ('--v-max', v_max)):
+        if not v > 0:
+            raise UsageError(f'{name} {v}: must be more than 0')
+    return SpeedLimits(a_lat=a_lat, a_acc=a_acc, a_brake=a_brake, v_max=v_max)
+
+
 @cli.group()
 def train() -> None:
     """Train the cone detector (yolo) or the keypoint network (rektnet)."""
