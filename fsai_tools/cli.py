@@ -410,6 +410,99 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
     click.echo(f'written to {out}')
 
 
+@cli.command('eval-control')
+@click.argument('map_spec', metavar='MAP')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
+@click.option('--controllers', default='stanley,pure-pursuit', show_default=True, help='Comma-separated: stanley, pure-pursuit.')
+@click.option('--event', type=click.Choice(['trackdrive', 'autocross', 'skidpad', 'acceleration']), default=None, help='Default: skidpad or acceleration for those maps, else trackdrive.')
+@click.option('--laps', type=int, default=None, help='Laps (trackdrive 10, others 1).')
+@click.option('--plan-from', 'plan_from', default='truth', show_default=True, help='truth, or a map CSV (e.g. runs/slam0/ekf-jcbb_map.csv) to plan on; cones hit and off-course are always judged on MAP.')
+@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Planner of the global path (laps 2 to N of trackdrive).')
+@click.option('--local', is_flag=True, help='Plan every lap online from the cones in view (trackdrive plans lap 1 so anyway; autocross and acceleration always do).')
+@click.option('--tier', default='3-tier', show_default=True, help='Depth tier whose range and bearing noise the cones in view get: gt, lidar, mono-bbox, stereo, 3-tier.')
+@click.option('--sensor-range', default=20.0, show_default=True, help='Cones seen up to this range (m).')
+@click.option('--fov', default=120.0, show_default=True, help='Field of view (deg) centred on the heading.')
+@click.option('--remove-cones', default=0.0, show_default=True, help='Share of cones the car never sees (seeded).')
+@click.option('--wrong-colours', default=0.0, show_default=True, help='Share of blue/yellow cones seen with the other colour (seeded).')
+@click.option('--model', type=click.Choice(['kinematic', 'dynamic']), default='kinematic', show_default=True, help='Vehicle model: the simulator\'s kinematic bicycle, or a dynamic bicycle with linear tyres.')
+@click.option('--steer-rate', default=60.0, show_default=True, help='Steering-rate limit (deg/s).')
+@click.option('--delay-ms', default=50.0, show_default=True, help='Actuator delay (ms).')
+@click.option('--a-lat', default=6.0, show_default=True, help='Speed profile: lateral acceleration (m/s^2).')
+@click.option('--a-acc', default=3.0, show_default=True, help='Speed profile: acceleration (m/s^2).')
+@click.option('--a-brake', default=5.0, show_default=True, help='Speed profile: braking (m/s^2).')
+@click.option('--v-max', default=12.0, show_default=True, help='Speed profile: top speed (m/s).')
+@click.option('--stanley-k', default=None, type=float, help='Stanley cross-track gain (default: the tuned value).')
+@click.option('--stanley-soft', default=None, type=float, help='Stanley softening speed k_s (m/s).')
+@click.option('--pp-k', default=None, type=float, help='Pure Pursuit look-ahead per speed (s).')
+@click.option('--pp-lfc', default=None, type=float, help='Pure Pursuit minimum look-ahead (m).')
+@click.option('--cone-penalty', default=2.0, show_default=True, help='Seconds per cone hit.')
+@click.option('--off-course-penalty', default=10.0, show_default=True, help='Seconds per off-course.')
+@click.option('--seed', default=0, show_default=True, help='Seed of the observation noise and the removed/recoloured cones.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+def eval_control(map_spec: str, out: Path, controllers: str, event: str | None, laps: int | None,
+                 plan_from: str, method: str, local: bool, tier: str, sensor_range: float,
+                 fov: float, remove_cones: float, wrong_colours: float, model: str,
+                 steer_rate: float, delay_ms: float, a_lat: float, a_acc: float, a_brake: float,
+                 v_max: float, stanley_k: float | None, stanley_soft: float | None,
+                 pp_k: float | None, pp_lfc: float | None, cone_penalty: float,
+                 off_course_penalty: float, seed: int, force: bool) -> None:
+    """Drive an event closed-loop with each controller and score it on the true cones.
+
+    MAP is the truth (a dataset, a track CSV, a bundled track or random:SEED). The path is
+    planned on --plan-from; trackdrive plans lap 1 online from the cones in view, then
+    drives laps 2 to N on that path. Skidpad runs the trigger state machine (two laps
+    right, two left; the second on each circle is timed); acceleration plans online only.
+    \b
+    Writes control.json ({"rows": [...]}, one per controller), control.md, settings.json,
+    driven.csv, driven.png (driven line coloured by cross-track error) and cte.png.
+    \b
+    Examples:
+      fsai eval-control small_track --out runs/ctl0 --laps 3
+      fsai eval-control data/sim0 --out runs/ctl1 --plan-from runs/slam0/ekf-jcbb_map.csv
+      fsai eval-control skidpad --out runs/ctl2
+      fsai eval-control random:4 --out runs/ctl3 --event autocross --remove-cones 0.1 --wrong-colours 0.05
+    """
+    import dataclasses
+    import math
+
+    from fsai_tools.evals.control import ControlOptions, control_markdown, run_eval_control, write_control
+    from fsai_tools.pipelines.control import CONTROLLERS
+    from fsai_tools.pipelines.control.closed_loop import ControlParams
+    from fsai_tools.pipelines.planning.local import TIER_NOISE, SensorModel
+
+    names = tuple(c.strip() for c in controllers.split(',') if c.strip())
+    bad = [c for c in names if c not in CONTROLLERS]
+    if bad or not names:
+        raise UsageError(f'--controllers: unknown {bad[0] if bad else controllers!r}; choose from {", ".join(CONTROLLERS)}')
+    if tier not in TIER_NOISE:
+        raise UsageError(f'--tier {tier}: choose from {", ".join(TIER_NOISE)}')
+    for name, v in (('--remove-cones', remove_cones), ('--wrong-colours', wrong_colours)):
+        if not 0 <= v < 1:
+            raise UsageError(f'{name} {v}: a share in [0, 1)')
+    for name, v in (('--sensor-range', sensor_range), ('--fov', fov), ('--steer-rate', steer_rate)):
+        if not v > 0:
+            raise UsageError(f'{name} {v}: must be more than 0')
+    if delay_ms < 0 or (laps is not None and laps < 1):
+        raise UsageError('--delay-ms must be 0 or more and --laps at least 1')
+    base = ControlParams()
+    prm = dataclasses.replace(
+        base, limits=_speed_limits(a_lat, a_acc, a_brake, v_max),
+        vehicle=dataclasses.replace(base.vehicle, model=model, steer_rate=math.radians(steer_rate),
+                                    delay=delay_ms / 1000),
+        stanley=dataclasses.replace(base.stanley, **{k: v for k, v in (('k', stanley_k), ('k_soft', stanley_soft)) if v is not None}),
+        pure_pursuit=dataclasses.replace(base.pure_pursuit, **{k: v for k, v in (('k', pp_k), ('l_fc', pp_lfc)) if v is not None}))
+    opts = ControlOptions(controllers=names, event=event, laps=laps, plan_from=plan_from,
+                          method=method, local=local,
+                          sensor=SensorModel.for_tier(tier, max_range=sensor_range, fov_deg=fov),
+                          remove_share=remove_cones, wrong_colour_share=wrong_colours,
+                          cone_penalty_s=cone_penalty, off_course_penalty_s=off_course_penalty,
+                          seed=seed, params=prm)
+    res = run_eval_control(map_spec, opts)
+    write_control(res, out, force)
+    click.echo(control_markdown(res).rstrip())
+    click.echo(f'run written to {out}')
+
+
 def _speed_limits(a_lat: float, a_acc: float, a_brake: float, v_max: float) -> object:
     from fsai_tools.pipelines.planning.path import SpeedLimits
 

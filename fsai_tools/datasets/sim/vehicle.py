@@ -60,6 +60,13 @@ class Trajectory:
         return np.stack([x, y, yaw], axis=-1)
 
 
+def kinematic_step(x: float, y: float, yaw: float, v: float, wz: float,
+                   dt: float) -> tuple[float, float, float]:
+    """One Euler step of the rear-axle kinematic bicycle at speed v and yaw rate wz."""
+    return (x + v * math.cos(yaw) * dt, y + v * math.sin(yaw) * dt,
+            float(wrap_angle(yaw + wz * dt)))
+
+
 def speed_profile(path: np.ndarray, closed: bool, cfg: DriveConfig) -> np.ndarray:
     """Speed at each path point from curvature and acceleration limits."""
     p = np.vstack([path[-3:], path, path[:3]]) if closed else path
@@ -129,9 +136,7 @@ def drive(track: Track, duration: float | None, laps: int, seed: int,
         v_meas = v * scale + rng.normal(0, cfg.speed_noise)
         wz_meas = wz + bias + rng.normal(0, cfg.gyro_noise)
         rows.append((t, x, y, yaw, v, wz, ox, oy, oyaw, v_meas, wz_meas))
-        x += v * math.cos(yaw) * dt
-        y += v * math.sin(yaw) * dt
-        yaw = float(wrap_angle(yaw + wz * dt))
+        x, y, yaw = kinematic_step(x, y, yaw, v, wz, dt)
         ox += v_meas * math.cos(oyaw) * dt
         oy += v_meas * math.sin(oyaw) * dt
         oyaw = float(wrap_angle(oyaw + wz_meas * dt))

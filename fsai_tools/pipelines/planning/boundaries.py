@@ -50,20 +50,26 @@ def order_boundary(xy: np.ndarray, max_gap: float = 12.0) -> tuple[np.ndarray, b
     return line, closed
 
 
-def segment_distance(pts: np.ndarray, line: np.ndarray, closed: bool) -> np.ndarray:
-    """Distance of each point (M, 2) to the polyline (K, 2)."""
+def segment_distance(pts: np.ndarray, line: np.ndarray, closed: bool,
+                     with_ends: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Distance of each point (M, 2) to the polyline (K, 2); with_ends also says whether
+    the nearest point is one of an open line's two ends."""
     pts = np.asarray(pts, dtype=float)
     a = line if closed else line[:-1]
     b = np.roll(line, -1, axis=0) if closed else line[1:]
     ab = b - a
     len2 = np.maximum((ab ** 2).sum(axis=1), 1e-12)
     out = np.full(len(pts), np.inf)
+    end = np.zeros(len(pts), bool)
     for lo in range(0, len(pts), 2048):
         p = pts[lo:lo + 2048, None, :]
         t = np.clip(((p - a) * ab).sum(axis=2) / len2, 0, 1)
         d = np.hypot(*(p - (a + t[..., None] * ab)).transpose(2, 0, 1))
-        out[lo:lo + 2048] = d.min(axis=1)
-    return out
+        k = d.argmin(axis=1)
+        out[lo:lo + 2048] = d[np.arange(len(k)), k]
+        tk = t[np.arange(len(k)), k]
+        end[lo:lo + 2048] = ((k == 0) & (tk <= 0)) | ((k == len(a) - 1) & (tk >= 1))
+    return (out, end) if with_ends else out
 
 
 class Boundaries:
@@ -90,14 +96,16 @@ class Boundaries:
 
     def inside(self, pts: np.ndarray) -> np.ndarray:
         """Whether each point lies on the track: between the two closed boundaries, or, for
-        an open track, with d_blue + d_yellow no more than the local width (m) plus 0.2 m."""
+        an open track, with d_blue + d_yellow no more than the local width plus 0.2 m (points
+        beyond both lines' ends, before the first cones or after the last, count as on it)."""
         pts = np.asarray(pts, dtype=float)
         if self.closed:
             in_b = MplPath(self.blue).contains_points(pts)
             in_y = MplPath(self.yellow).contains_points(pts)
             return in_b != in_y
-        db, dy = self.distances(pts)
-        return db + dy <= _open_width(self, pts)
+        db, end_b = segment_distance(pts, self.blue, self.blue_closed, with_ends=True)
+        dy, end_y = segment_distance(pts, self.yellow, self.yellow_closed, with_ends=True)
+        return (db + dy <= _open_width(self, pts)) | (end_b & end_y)
 
 
 def _open_width(bnd: Boundaries, pts: np.ndarray) -> np.ndarray:

@@ -67,8 +67,8 @@ def spline_path(points: np.ndarray, closed: bool, step: float = 0.25,
     """Fit a cubic spline through points (smoothing ``smooth`` m^2 per point), resample it
     every ``step`` m of arc length, and give heading, curvature and the speed profile."""
     pts = _dedupe(np.asarray(points, dtype=float), closed)
-    if len(pts) < 3:
-        msg = f'a path needs at least 3 distinct points, got {len(pts)}'
+    if len(pts) < (3 if closed else 2):
+        msg = f'a path needs at least {3 if closed else 2} distinct points, got {len(pts)}'
         raise PlanningError(msg)
     if not closed and len(pts) < 5:
         cum = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])

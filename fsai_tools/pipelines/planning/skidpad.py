@@ -20,6 +20,8 @@ class SkidpadLayout:
     radius: float
     crossing: np.ndarray
     start: tuple[float, float, float]
+    r_inner: float = 7.625        # m, the rings the cones stand on
+    r_outer: float = 10.625
 
     @property
     def forward(self) -> np.ndarray:
@@ -46,6 +48,11 @@ class SkidpadLayout:
         s = np.arange(0.0, length, step)
         return self.crossing + s[:, None] * self.forward
 
+    def on_track(self, pts: np.ndarray, lane: float = 1.5) -> np.ndarray:
+        """Whether points lie between a circle's inner and outer ring or on the entry/exit
+        lane (lane m either side of the entry line)."""
+        return _on_skidpad(self, pts, lane)
+
     def event_path(self, laps: int = 2, step: float = 0.25) -> np.ndarray:
         """The whole event: entry, laps right, laps left, exit."""
         parts = [self.entry(step)]
@@ -66,17 +73,20 @@ def skidpad_layout(xy: np.ndarray, cls: np.ndarray,
     if (side > 1).sum() < 6 or (side < -1).sum() < 6:
         msg = 'a skidpad needs cones of both circles on either side of the entry line'
         raise PlanningError(msg)
-    centres = [_two_ring_fit(pts[sel])[0] for sel in (side > 1, side < -1)]
+    fits = [_two_ring_fit(pts[sel]) for sel in (side > 1, side < -1)]
+    centres = [f[0] for f in fits]
     cross = (centres[0] + centres[1]) / 2
     # the two centre lines touch at the crossing: radius half the centres' distance
     radius = float(np.hypot(*(centres[0] - centres[1]))) / 2
     return SkidpadLayout(centres[0], centres[1], radius, cross,
-                         (float(x0), float(y0), float(yaw)))
+                         (float(x0), float(y0), float(yaw)),
+                         float(np.mean([f[1] for f in fits])),
+                         float(np.mean([f[2] for f in fits])))
 
 
-def _two_ring_fit(pts: np.ndarray) -> tuple[np.ndarray, float]:
+def _two_ring_fit(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Concentric inner and outer rings by linear least squares (x^2 + y^2 = 2 cx x +
-    2 cy y + c_ring); returns the centre and the radius halfway between the rings."""
+    2 cy y + c_ring); returns the centre and the two radii."""
     c = pts.mean(axis=0)
     for _ in range(3):
         d = np.hypot(*(pts - c).T)
@@ -89,4 +99,17 @@ def _two_ring_fit(pts: np.ndarray) -> tuple[np.ndarray, float]:
         c = sol[:2]
     r_in = math.sqrt(max(sol[2] + c @ c, 0.0))
     r_out = math.sqrt(max(sol[3] + c @ c, 0.0))
-    return c, (r_in + r_out) / 2
+    return c, r_in, r_out
+
+
+def _on_skidpad(lay: SkidpadLayout, pts: np.ndarray, lane: float) -> np.ndarray:
+    pts = np.asarray(pts, dtype=float)
+    ok = np.zeros(len(pts), bool)
+    for c in (lay.centre_right, lay.centre_left):
+        r = np.hypot(*(pts - c).T)
+        ok |= (r >= lay.r_inner) & (r <= lay.r_outer)
+    rel = pts - np.asarray(lay.start[:2])
+    fwd = rel @ lay.forward
+    lat = rel @ np.array([-lay.forward[1], lay.forward[0]])
+    ok |= (np.abs(lat) <= lane) & (fwd >= -5.0)
+    return ok

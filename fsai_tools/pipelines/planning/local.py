@@ -1,0 +1,120 @@
+"""Online planning as on the car's first lap: the cones seen from the current pose
+(within range and field of view, with a depth tier's range and bearing noise) are the
+only map, and the path is planned from the car forward."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fsai_tools.pipelines.planning import PlanningError
+from fsai_tools.pipelines.planning.path import PlannedPath
+from fsai_tools.pipelines.planning.planner import PlanParams, plan_path
+
+# Relative range sigma and bearing sigma (deg) per depth tier: the average errors without
+# outliers of Table 1 on the demo's simulated run (reports/demo/depth/table1.md).
+TIER_NOISE: dict[str, tuple[float, float]] = {
+    'gt': (0.0, 0.0),
+    'lidar': (0.0026, 0.2),
+    'mono-bbox': (0.0726, 0.5),
+    'stereo': (0.046, 0.5),
+    '3-tier': (0.033, 0.5),
+}
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """What the car sees: range, field of view and noise of the cone observations."""
+
+    max_range: float = 20.0          # m
+    fov_deg: float = 120.0           # centred on the heading
+    range_rel_sigma: float = TIER_NOISE['3-tier'][0]
+    bearing_sigma_deg: float = TIER_NOISE['3-tier'][1]
+
+    @classmethod
+    def for_tier(cls, tier: str, **kw: float) -> SensorModel:
+        """The sensor with a depth tier's noise."""
+        if tier not in TIER_NOISE:
+            msg = f'unknown depth tier {tier!r}; choose from {", ".join(TIER_NOISE)}'
+            raise PlanningError(msg)
+        rel, bear = TIER_NOISE[tier]
+        return cls(range_rel_sigma=rel, bearing_sigma_deg=bear, **kw)
+
+
+@dataclass
+class LocalPlanner:
+    """Plans from the cones the car sees at each call; counts calls and failures."""
+
+    xy: np.ndarray
+    cls: np.ndarray
+    sensor: SensorModel = field(default_factory=SensorModel)
+    params: PlanParams = field(default_factory=PlanParams)
+    seed: int = 0
+    calls: int = 0
+    failures: int = 0
+
+    def __post_init__(self) -> None:
+        self.xy = np.asarray(self.xy, dtype=float)
+        self.cls = np.asarray(self.cls, dtype=object)
+        self._tree = cKDTree(self.xy)
+        self._rng = np.random.default_rng(self.seed)
+
+    def observe(self, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Cones seen from the pose, in the map frame, with range and bearing noise."""
+        x, y, yaw = pose
+        idx = np.array(self._tree.query_ball_point((x, y), self.sensor.max_range), dtype=int)
+        if len(idx) == 0:
+            return np.zeros((0, 2)), np.zeros(0, dtype=object)
+        d = self.xy[idx] - (x, y)
+        rng = np.hypot(d[:, 0], d[:, 1])
+        bearing = np.arctan2(d[:, 1], d[:, 0]) - yaw
+        bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+        keep = np.abs(bearing) <= math.radians(self.sensor.fov_deg) / 2
+        idx, rng, bearing = idx[keep], rng[keep], bearing[keep]
+        rng = rng * (1 + self.sensor.range_rel_sigma * self._rng.standard_normal(len(rng)))
+        bearing = bearing + math.radians(self.sensor.bearing_sigma_deg) * \
+            self._rng.standard_normal(len(bearing))
+        pts = np.stack([x + rng * np.cos(yaw + bearing), y + rng * np.sin(yaw + bearing)], 1)
+        return pts, self.cls[idx]
+
+    def plan(self, pose: tuple[float, float, float]) -> PlannedPath:
+        """An open path from the pose through the midpoints of the cones seen, ending at
+        standstill (the car must be able to stop within what it sees). Cones whose colour
+        contradicts their side of a first path are recoloured and the path planned again."""
+        self.calls += 1
+        pts, cls = self.observe(pose)
+        try:
+            first = plan_path(pts, cls, pose, self.params, closed=False, v_end=0.0).path
+            fixed = recolour_by_side(pts, cls, first)
+            if (fixed != cls).any():
+                try:
+                    return plan_path(pts, fixed, pose, self.params, closed=False,
+                                     v_end=0.0).path
+                except PlanningError:
+                    return first
+            return first
+        except PlanningError:
+            self.failures += 1
+            raise
+
+
+def recolour_by_side(xy: np.ndarray, cls: np.ndarray, path: PlannedPath,
+                     min_lat: float = 0.8, max_lat: float = 3.0) -> np.ndarray:
+    """Blue cones clearly right of the path become yellow and yellow cones clearly left of
+    it blue (between min_lat and max_lat m off it, beside its interior points)."""
+    out = np.asarray(cls, dtype=object).copy()
+    bound = np.isin(out, ('blue', 'yellow'))
+    if len(path.xy) < 3 or not bound.any():
+        return out
+    _, j = cKDTree(path.xy).query(xy)
+    h = path.heading[j]
+    d = xy - path.xy[j]
+    lat = np.cos(h) * d[:, 1] - np.sin(h) * d[:, 0]
+    beside = (j > 0) & (j < len(path.xy) - 1) & (np.abs(lat) >= min_lat) & \
+        (np.abs(lat) <= max_lat) & bound
+    out[beside & (lat > 0)] = 'blue'
+    out[beside & (lat < 0)] = 'yellow'
+    return out
