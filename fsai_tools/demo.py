@@ -136,6 +136,14 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
     yield ''
     yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
+    from fsai_tools.evals.control import demo_drive
+
+    t_drive = time.perf_counter()
+    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
+    yield ''
+    yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
+           f'true cones; {time.perf_counter() - t_drive:.1f} s):')
+    yield from drive
     from fsai_tools.evals.calib import run_calib_check
 
     cal = run_calib_check(data, curve_path=tmp / 'curve.json')
@@ -147,7 +155,8 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
         yield f'  {c["status"].upper():12s} {c["name"]:13s} {c["value"]}'
     yield f'  overall: {cal["overall"]}'
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
-               'evaluations': evaluations + ['eval-slam', 'calib-check']}
+               'evaluations': evaluations + ['eval-slam', 'plan', 'eval-control',
+                                             'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():

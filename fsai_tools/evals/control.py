@@ -304,3 +304,42 @@ def write_control(run: ControlRun, out: Path, force: bool) -> Path:
         plot_control(run, tmp)
 
     return write_atomic(Path(out), force, build, ControlError)
+
+
+def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
+               laps: int = 2) -> list[str]:
+    """``fsai demo``'s planning and control: plan and drive on the true map and on the
+    best SLAM variant's map (least map RMSE), judged on the true cones; writes
+    ``out/{truth,VARIANT}/`` (plan and control runs) and returns the lines to print."""
+    from fsai_tools.evals.plan import write_plan
+
+    maps = [r for r in slam_rows if (slam_dir / f'{r["variant"]}_map.csv').is_file()
+            and np.isfinite(r.get('map_rmse_m', np.nan))]
+    sources = [('truth', 'truth')]
+    if maps:
+        best = min(maps, key=lambda r: r['map_rmse_m'])['variant']
+        sources.append((best, str(slam_dir / f'{best}_map.csv')))
+    truth = load_cone_map(dataset)
+    lines = ['| map planned on | n midpoints | centre dev. mean / max (m) | planned lap (s) | '
+             'controller | completed | lap 2 (s) | mean abs CTE (m) | cones hit |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for name, src in sources:
+        cmap = truth if src == 'truth' else load_cone_map(src, start=truth.start)
+        try:
+            plan = run_plan(cmap, PlanParams(), truth)
+            write_plan(plan, out / name / 'plan', force=True)
+            run = run_eval_control(str(dataset), ControlOptions(laps=laps, plan_from=src))
+        except (PlanningError, ControlError) as err:
+            lines.append(f'| {name} | – | – | – | – | no: {err} | – | – | – |')
+            continue
+        write_control(run, out / name / 'control', force=True)
+        s = plan.summary
+        for r in run.rows:
+            lap2 = f'{r["lap_times_s"][1]:.2f}' if len(r['lap_times_s']) > 1 else '–'
+            lines.append(f'| {name} | {s["n_midpoints"]} | {s["mean_centre_dev_m"]:.3f} / '
+                         f'{s["max_centre_dev_m"]:.3f} | {s["lap_time_s"]:.2f} | '
+                         f'{r["controller"]} | {"yes" if r["completed"] else "no"} | {lap2} | '
+                         f'{r["mean_abs_cte_m"]:.3f} | {r["cones_hit"]} |')
+    (out / 'drive.md').write_text('# Planning and control on the true and the SLAM map\n\n'
+                                  + '\n'.join(lines) + '\n')
+    return lines

@@ -23,6 +23,9 @@ from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polylin
 from fsai_tools.pipelines.planning.skidpad import SkidpadLayout
 
 
+LOST_S = 3.0     # s without a local plan before the run is given up
+
+
 @dataclass(frozen=True)
 class ControlParams:
     """Controller, gains, vehicle and loop settings."""
@@ -188,8 +191,10 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
         on_local = local is not None and (len(lap_times) < local_laps or glob is None)
         if on_local:
             ref = _local_step(local, car, state, prm, st.t, extra)
-            if ref is None:
-                reason = 'no local plan from the start'
+            if extra['plan_ok'][-1]:
+                state['last_ok'] = st.t
+            elif st.t - state.get('last_ok', 0.0) > LOST_S:
+                reason = f'no local plan for {LOST_S:.0f} s: lost the track'
                 break
         else:
             if state.get('switched') is None and glob is not None:
@@ -227,8 +232,10 @@ def drive_acceleration(local: LocalPlanner, start: tuple[float, float, float],
     reason, completed = 'time limit', False
     while st.t < 60.0:
         ref = _local_step(local, car, state, prm, st.t, extra)
-        if ref is None:
-            reason = 'no local plan from the start'
+        if extra['plan_ok'][-1]:
+            state['last_ok'] = st.t
+        elif finish is None and st.t - state.get('last_ok', 0.0) > LOST_S:
+            reason = f'no local plan for {LOST_S:.0f} s: lost the track'
             break
         f = (car.x - start[0]) * fx + (car.y - start[1]) * fy
         if finish is None and f >= length:

@@ -14,8 +14,8 @@ from fsai_tools.pipelines.control.reference import Reference
 class PurePursuitGains:
     """Look-ahead time k (s) and minimum look-ahead L_fc (m); tuned by benchmarks/control.py."""
 
-    k: float = 0.3
-    l_fc: float = 2.0
+    k: float = 0.15
+    l_fc: float = 1.5
 
 
 def pure_pursuit_steer(ref: Reference, rear: tuple[float, float], yaw: float, v: float,

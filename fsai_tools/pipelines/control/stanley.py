@@ -13,8 +13,8 @@ from fsai_tools.pipelines.control.reference import Reference
 class StanleyGains:
     """Cross-track gain k (1/s) and softening speed k_s (m/s); tuned by benchmarks/control.py."""
 
-    k: float = 2.0
-    k_soft: float = 1.0
+    k: float = 1.0
+    k_soft: float = 2.0
 
 
 def stanley_steer(ref: Reference, front: tuple[float, float], yaw: float, v: float,

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fsai_tools.pipelines.planning import PlanningError
-from fsai_tools.pipelines.planning.path import PlannedPath
+from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polyline_path
 from fsai_tools.pipelines.planning.planner import PlanParams, plan_path
 
 # Relative range sigma and bearing sigma (deg) per depth tier: the average errors without
@@ -53,6 +53,7 @@ class LocalPlanner:
     sensor: SensorModel = field(default_factory=SensorModel)
     params: PlanParams = field(default_factory=PlanParams)
     seed: int = 0
+    max_curvature: float = 0.4       # rad/m; the ADS-DV turns at most tan(21 deg) / 1.53 = 0.25
     calls: int = 0
     failures: int = 0
 
@@ -61,6 +62,7 @@ class LocalPlanner:
         self.cls = np.asarray(self.cls, dtype=object)
         self._tree = cKDTree(self.xy)
         self._rng = np.random.default_rng(self.seed)
+        self._last: PlannedPath | None = None
 
     def observe(self, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Cones seen from the pose, in the map frame, with range and bearing noise."""
@@ -83,22 +85,38 @@ class LocalPlanner:
     def plan(self, pose: tuple[float, float, float]) -> PlannedPath:
         """An open path from the pose through the midpoints of the cones seen, ending at
         standstill (the car must be able to stop within what it sees). Cones whose colour
-        contradicts their side of a first path are recoloured and the path planned again."""
+        contradicts their side of the previous path, then of a first path, are recoloured
+        and the path is planned again; it is cut where it bends tighter than the car can."""
         self.calls += 1
         pts, cls = self.observe(pose)
+        if self._last is not None:
+            cls = recolour_by_side(pts, cls, self._last)
         try:
-            first = plan_path(pts, cls, pose, self.params, closed=False, v_end=0.0).path
-            fixed = recolour_by_side(pts, cls, first)
+            path = plan_path(pts, cls, pose, self.params, closed=False, v_end=0.0).path
+            fixed = recolour_by_side(pts, cls, path)
             if (fixed != cls).any():
                 try:
-                    return plan_path(pts, fixed, pose, self.params, closed=False,
+                    path = plan_path(pts, fixed, pose, self.params, closed=False,
                                      v_end=0.0).path
                 except PlanningError:
-                    return first
-            return first
+                    pass
         except PlanningError:
             self.failures += 1
             raise
+        path = cut_at_curvature(path, self.max_curvature, self.params.limits)
+        self._last = path
+        return path
+
+
+def cut_at_curvature(path: PlannedPath, max_curvature: float, limits: SpeedLimits,
+                     keep: float = 3.0) -> PlannedPath:
+    """The path up to its first point bending tighter than max_curvature (at least keep m),
+    with its speed profile ending at standstill there."""
+    bad = np.flatnonzero((np.abs(path.curvature) > max_curvature) & (path.s > keep))
+    if not len(bad):
+        return path
+    n = int(bad[0])
+    return polyline_path(path.xy[:n], False, limits, v_end=0.0) if n >= 3 else path
 
 
 def recolour_by_side(xy: np.ndarray, cls: np.ndarray, path: PlannedPath,
