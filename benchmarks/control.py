@@ -38,8 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 REPORTS = ROOT / 'reports'
 LOOPS = ['small_track', 'FSDS_Training', 'peanut']
 RANDOM = [f'random:{s}' for s in range(200, 210)]
-TUNE = ['small_track', 'random:300']
-HELD_OUT = ['FSDS_Training', 'peanut', 'random:301']
+TUNE = ['small_track', 'peanut', 'random:300']
+HELD_OUT = ['FSDS_Training', 'random:301', 'random:302']
 STANLEY_GRID = {'k': [0.5, 1.0, 2.0, 4.0], 'k_soft': [0.5, 1.0, 2.0, 4.0]}
 PP_GRID = {'k': [0.1, 0.15, 0.3, 0.5], 'l_fc': [1.0, 1.5, 2.0, 3.0]}
 

@@ -388,10 +388,12 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
     MAP is a dataset folder (its true map), an EUFS/FSDS track CSV, a SLAM run's map CSV
     (eval-slam's VARIANT_map.csv), a bundled track name or random:SEED. Blue cones are the
     left boundary, yellow the right; cones without a colour are given their side's colour.
+
     \b
     Writes path.csv (s_m, x_m, y_m, heading_rad, curvature_radpm, speed_mps), plan.json
     (n_midpoints, length, max curvature, lap time, deviation from the centre line) and
     plan.png (cones, triangulation, path coloured by speed).
+
     \b
     Examples:
       fsai plan data/sim0 --out runs/plan0
@@ -452,9 +454,11 @@ def eval_control(map_spec: str, out: Path, controllers: str, event: str | None, 
     planned on --plan-from; trackdrive plans lap 1 online from the cones in view, then
     drives laps 2 to N on that path. Skidpad runs the trigger state machine (two laps
     right, two left; the second on each circle is timed); acceleration plans online only.
+
     \b
     Writes control.json ({"rows": [...]}, one per controller), control.md, settings.json,
     driven.csv, driven.png (driven line coloured by cross-track error) and cte.png.
+
     \b
     Examples:
       fsai eval-control small_track --out runs/ctl0 --laps 3

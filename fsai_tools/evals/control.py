@@ -22,7 +22,7 @@ from fsai_tools.pipelines.control.closed_loop import (ControlParams, DriveLog,
                                                       drive_skidpad)
 from fsai_tools.pipelines.control.vehicle import OVERHANG, TRACK, WIDTH
 from fsai_tools.pipelines.planning import PlanningError
-from fsai_tools.pipelines.planning.local import LocalPlanner, SensorModel
+from fsai_tools.pipelines.planning.local import LocalPlanner, SensorModel, local_plan_params
 from fsai_tools.pipelines.planning.planner import PlanParams
 from fsai_tools.pipelines.planning.skidpad import skidpad_layout
 
@@ -138,7 +138,7 @@ def run_eval_control(map_spec: str, opts: ControlOptions) -> ControlRun:
         raise ControlError(msg)
     laps = opts.laps or (10 if event == 'trackdrive' else 1)
     prm_plan = PlanParams(method=opts.method, limits=opts.params.limits)
-    local_prm = PlanParams(method='delaunay', limits=opts.params.limits)
+    local_prm = local_plan_params(opts.params.limits)
     settings = {'map': str(map_spec), 'event': event, 'laps': laps,
                 'plan_from': opts.plan_from, 'method': opts.method, 'local': opts.local,
                 'sensor': vars(opts.sensor), 'remove_share': opts.remove_share,

@@ -177,7 +177,7 @@ def run_plan(cmap: ConeMap, params: PlanParams | None = None,
                      'max_curvature_radpm': round(float(np.abs(path.curvature).max()), 4),
                      'lap_time_s': round(path.lap_time(), 3),
                      'start': [round(v, 4) for v in cmap.start],
-                     'limits': vars(prm.limits) | {}}
+                     'limits': dict(vars(prm.limits))}
     bnd = boundaries_of(truth or cmap) if cmap.kind != 'skidpad' else None
     if bnd is not None:
         summary['scored_against'] = (truth or cmap).source

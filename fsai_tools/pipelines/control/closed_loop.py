@@ -61,18 +61,18 @@ class DriveLog:
     plan_poses: list[tuple[float, float, float]] = field(default_factory=list)
     plan_wall_s: list[float] = field(default_factory=list)
     plan_ok: list[bool] = field(default_factory=list)       # per local-plan call
+    followed: list[PlannedPath] = field(default_factory=list)  # path followed after each call
     plan_failures: int = 0
 
     def plan_step_inside(self, on_track: object) -> np.ndarray:
-        """Per local-plan call: whether the path then followed lies on the track (a failed
-        call keeps the previous path, so it inherits that path's verdict; none yet: False)."""
-        ok = [bool(on_track(p.xy).all()) for p in self.plans]  # type: ignore[operator]
-        out, k, last = [], 0, False
-        for good in self.plan_ok:
-            if good:
-                last = ok[k]
-                k += 1
-            out.append(last)
+        """Per local-plan call: whether the path followed after it (the new plan, the
+        previous one kept, or the slow fallback) lies on the track."""
+        seen: dict[int, bool] = {}
+        out = []
+        for p in self.followed:
+            if id(p) not in seen:
+                seen[id(p)] = bool(on_track(p.xy).all())  # type: ignore[operator]
+            out.append(seen[id(p)])
         return np.array(out, dtype=bool)
 
 
@@ -118,7 +118,8 @@ class _Stepper:
 
 def _local_step(planner: LocalPlanner, car: Vehicle, state: dict, prm: ControlParams,
                 t: float, extra: dict) -> Reference | None:
-    """Replan every replan_dt; keep the last good plan when a call fails."""
+    """Replan every replan_dt; keep the last good plan when a call fails (it ends at
+    standstill, so the car stops at its end if no new plan comes)."""
     if state.get('ref') is None or t - state['t'] >= prm.replan_dt - 1e-9:
         pose = (car.x, car.y, car.yaw)
         t0 = time.perf_counter()
@@ -128,30 +129,16 @@ def _local_step(planner: LocalPlanner, car: Vehicle, state: dict, prm: ControlPa
         except PlanningError:
             extra['plan_failures'] += 1
             path = None
-            old = state.get('ref')
-            if old is None or _left_ahead(old) < 5.0:   # nothing (much) to follow: creep on
-                state['ref'] = Reference(_creep(pose, prm.limits))
+            if state.get('ref') is None:      # nothing planned yet: creep straight on
+                state['ref'] = Reference(planner.fallback(pose))
         extra['plan_wall_s'].append(time.perf_counter() - t0)
         extra['plan_ok'].append(path is not None)
+        extra['followed'].append(state['ref'].path)
         if path is not None:
             extra['plans'].append(path)
             extra['plan_poses'].append(pose)
         state['t'] = t
     return state.get('ref')
-
-
-def _left_ahead(ref: Reference) -> float:
-    """Metres of an open path left ahead of the last located point."""
-    return float(ref.s[-1] - ref.s[ref.idx]) if not ref.closed else float('inf')
-
-
-def _creep(pose: tuple[float, float, float], limits: SpeedLimits) -> PlannedPath:
-    """A straight 10 m ahead at 2 m/s, for when no cones can be planned on yet."""
-    s = np.arange(0.0, 10.0, 0.25)
-    pts = np.asarray(pose[:2]) + s[:, None] * [math.cos(pose[2]), math.sin(pose[2])]
-    path = polyline_path(pts, False, limits, v_end=None)
-    path.speed[:] = np.minimum(path.speed, 2.0)
-    return path
 
 
 def _crossed(prev: tuple[float, float], now: tuple[float, float],
@@ -180,7 +167,7 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
     lap_len = path.length if path is not None else 300.0
     limit = t_max or laps * (3 * lap_len / 3.0 + 20.0)
     extra = {'plans': [], 'plan_poses': [], 'plan_wall_s': [], 'plan_ok': [],
-             'plan_failures': 0}
+             'followed': [], 'plan_failures': 0}
     state: dict = {}
     lap_times: list[float] = []
     last_cross, travelled = 0.0, 0.0
@@ -211,8 +198,10 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
                 completed, reason = True, 'finished'
                 break
         prev = now
-        if st.t > 5.0 and car.v < 0.05:
-            reason = 'stopped'
+        if car.v >= 0.05:
+            state['moving'] = st.t
+        elif st.t - state.get('moving', 0.0) > LOST_S:
+            reason = f'stood still for {LOST_S:.0f} s'
             break
     return st.log(lap_times, completed, reason, time.perf_counter() - wall, **extra)
 
@@ -225,7 +214,7 @@ def drive_acceleration(local: LocalPlanner, start: tuple[float, float, float],
     st = _Stepper(prm, start)
     car = st.car
     extra = {'plans': [], 'plan_poses': [], 'plan_wall_s': [], 'plan_ok': [],
-             'plan_failures': 0}
+             'followed': [], 'plan_failures': 0}
     state: dict = {}
     fx, fy = math.cos(start[2]), math.sin(start[2])
     finish: float | None = None

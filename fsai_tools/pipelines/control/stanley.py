@@ -14,7 +14,7 @@ class StanleyGains:
     """Cross-track gain k (1/s) and softening speed k_s (m/s); tuned by benchmarks/control.py."""
 
     k: float = 1.0
-    k_soft: float = 2.0
+    k_soft: float = 0.5
 
 
 def stanley_steer(ref: Reference, front: tuple[float, float], yaw: float, v: float,

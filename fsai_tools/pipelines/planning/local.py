@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fsai_tools.pipelines.planning import PlanningError
+from fsai_tools.pipelines.planning.midpoints import OrderParams
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polyline_path
 from fsai_tools.pipelines.planning.planner import PlanParams, plan_path
 
@@ -44,6 +45,13 @@ class SensorModel:
         return cls(range_rel_sigma=rel, bearing_sigma_deg=bear, **kw)
 
 
+def local_plan_params(limits: SpeedLimits | None = None) -> PlanParams:
+    """Delaunay with a longer first step (16 m: a stopped car may see its nearest cones
+    missing) for online planning."""
+    return PlanParams(method='delaunay', limits=limits or SpeedLimits(),
+                      order=OrderParams(first_step=16.0))
+
+
 @dataclass
 class LocalPlanner:
     """Plans from the cones the car sees at each call; counts calls and failures."""
@@ -51,7 +59,7 @@ class LocalPlanner:
     xy: np.ndarray
     cls: np.ndarray
     sensor: SensorModel = field(default_factory=SensorModel)
-    params: PlanParams = field(default_factory=PlanParams)
+    params: PlanParams = field(default_factory=local_plan_params)
     seed: int = 0
     max_curvature: float = 0.4       # rad/m; the ADS-DV turns at most tan(21 deg) / 1.53 = 0.25
     calls: int = 0
@@ -105,6 +113,15 @@ class LocalPlanner:
             raise
         path = cut_at_curvature(path, self.max_curvature, self.params.limits)
         self._last = path
+        return path
+
+
+    def fallback(self, pose: tuple[float, float, float], v_cap: float = 2.0) -> PlannedPath:
+        """Before any path could be planned: straight on for 10 m at most v_cap m/s."""
+        s = np.arange(0.0, 10.0, 0.25)
+        line = np.asarray(pose[:2]) + s[:, None] * [math.cos(pose[2]), math.sin(pose[2])]
+        path = polyline_path(line, False, self.params.limits, v_end=0.0)
+        path.speed[:] = np.minimum(path.speed, v_cap)
         return path
 
 

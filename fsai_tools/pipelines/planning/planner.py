@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,8 +17,6 @@ from fsai_tools.pipelines.planning.pairs import pair_midpoints
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, spline_path
 
 BOUNDARY = ('blue', 'yellow', 'unknown')
-HALF_WIDTH = 1.75     # m, half the track width for one-sided paths (random tracks: 3.5 m)
-ONE_SIDE_MAX = 0      # an open path uses one side when the other has at most this many cones
 
 
 @dataclass
@@ -84,8 +81,6 @@ def plan_path(xy: np.ndarray, cls: np.ndarray, start: tuple[float, float, float]
     notes: list[str] = []
     xy, cls = boundary_cones(xy, cls, start, notes)
     n_b, n_y = int((cls == 'blue').sum()), int((cls == 'yellow').sum())
-    if closed is False and min(n_b, n_y) <= ONE_SIDE_MAX and max(n_b, n_y) >= 3:
-        return _one_side(xy, cls, start, prm, v_start, v_end, notes)
     need = 1 if closed is False else 2
     if n_b < need or n_y < need:
         msg = (f'{n_b} blue and {n_y} yellow cones: planning needs both sides of the track '
@@ -114,32 +109,6 @@ def plan_path(xy: np.ndarray, cls: np.ndarray, start: tuple[float, float, float]
             raise PlanningError(msg)
         path = _min_curvature(path, xy, cls, prm)
     return Plan(prm.method, path, mids, order, edges, xy, cls, notes)
-
-
-def _one_side(xy: np.ndarray, cls: np.ndarray, start: tuple[float, float, float],
-              prm: PlanParams, v_start: float | None, v_end: float | None,
-              notes: list[str]) -> Plan:
-    """Open path from one boundary: its cones ahead, in order of distance along the heading,
-    offset by half the track width to the inside (blue to the right, yellow to the left)."""
-    c, s_ = math.cos(start[2]), math.sin(start[2])
-    n_b, n_y = int((cls == 'blue').sum()), int((cls == 'yellow').sum())
-    side = 'blue' if n_b >= n_y else 'yellow'
-    pts = xy[cls == side]
-    fwd = (pts[:, 0] - start[0]) * c + (pts[:, 1] - start[1]) * s_
-    pts = pts[fwd > 0.5][np.argsort(fwd[fwd > 0.5])]
-    if len(pts) < 2:
-        msg = f'fewer than 2 {side} cones ahead and no midpoints: no path'
-        raise PlanningError(msg)
-    d = np.gradient(pts, axis=0)
-    d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-    inward = np.stack([d[:, 1], -d[:, 0]], axis=1) * (1.0 if side == 'blue' else -1.0)
-    line = np.vstack([np.asarray(start[:2], dtype=float), pts + HALF_WIDTH * inward])
-    notes.append(f'one side only: the {side} boundary offset by {HALF_WIDTH} m')
-    path = spline_path(line, False, prm.step, prm.smooth, prm.limits, v_start=v_start,
-                       v_end=v_end)
-    empty = Midpoints(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
-    return Plan(prm.method, path, empty, np.zeros(0, int), np.zeros((0, 2), int), xy, cls,
-                notes)
 
 
 def average_neighbours(pts: np.ndarray, closed: bool) -> np.ndarray:
