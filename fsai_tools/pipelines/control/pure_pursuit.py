@@ -1,6 +1,6 @@
 """Pure Pursuit (Coulter 1992): delta = atan(2 L sin(alpha) / L_d), the look-ahead
 L_d = k v + L_fc proportional to speed, alpha the angle from the rear axle to the
-look-ahead point on the path."""
+look-ahead point on the path (beyond an open path's end, on along its last heading)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,11 @@ def pure_pursuit_steer(ref: Reference, rear: tuple[float, float], yaw: float, v:
     ld = gains.k * v + gains.l_fc
     j = ref.ahead(i, ld)
     tx, ty = ref.xy[j]
+    if not ref.closed and j == ref.n - 1:       # past the end: on along its last heading
+        extra = ld - float(ref.s[j] - ref.s[i])
+        if extra > 0:
+            tx += extra * math.cos(ref.heading[j])
+            ty += extra * math.sin(ref.heading[j])
     alpha = math.atan2(ty - rear[1], tx - rear[0]) - yaw
     dist = max(math.hypot(tx - rear[0], ty - rear[1]), 0.5)
     return math.atan2(2.0 * wheelbase * math.sin(alpha), dist), i
