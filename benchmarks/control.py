@@ -45,11 +45,13 @@ PP_GRID = {'k': [0.1, 0.15, 0.3, 0.5], 'l_fc': [1.0, 1.5, 2.0, 3.0]}
 
 
 def _median_ms(fn: object, n: int = 5) -> float:
+    """Median CPU time of this process per call (ms): what one core spends, however
+    loaded the shared machine is."""
     ts = []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()  # type: ignore[operator]
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return round(1000 * float(np.median(ts)), 2)
 
 
@@ -124,7 +126,8 @@ def planning_markdown(res: dict) -> str:
               f'{100 * gain.min():.1f}-{100 * gain.max():.1f} %), inside the track with the '
               'car\'s width and a 0.25 m margin.',
               f'- Online planning (FSDS_Training, cones in view): {lp["median"]:.1f} ms a call '
-              f'(95th percentile {lp["p95"]:.1f} ms, {lp["calls"]} calls).', '',
+              f'of wall clock (95th percentile {lp["p95"]:.1f} ms, {lp["calls"]} calls); the '
+              'global planners\' times in the table are CPU time per call (median of 5).', '',
               '![Delaunay](planning_delaunay.png) ![pairs](planning_pairs.png) '
               '![min-curvature](planning_min-curvature.png)']
     return '\n'.join(lines) + '\n'
@@ -165,6 +168,42 @@ def gain_search() -> dict:
     return out
 
 
+def speed() -> dict:
+    """Simulated seconds per second of wall clock and of this process's CPU time (what one
+    core gives when the machine is shared), each controller on the map's path and with
+    online planning; the simulator's own 200 Hz vehicle loop (sim/vehicle.py drive) in the
+    same run as the baseline."""
+    from fsai_tools.datasets.sim.track import load_track
+    from fsai_tools.datasets.sim.vehicle import drive
+
+    rows = []
+    for spec in ('FSDS_Training', 'small_track'):
+        cm = load_cone_map(spec)
+        path = run_plan(cm).path
+        w0, c0 = time.perf_counter(), time.process_time()
+        traj = drive(load_track(spec), None, 3, 0)
+        base_wall, base_cpu = time.perf_counter() - w0, time.process_time() - c0
+        sim_base = (traj.t_ns[-1] - traj.t_ns[0]) / 1e9
+        for name in ('stanley', 'pure-pursuit'):
+            c0 = time.process_time()
+            log = drive_loop(path, cm.start, 3, ControlParams(controller=name))
+            cpu = time.process_time() - c0
+            lp = LocalPlanner(cm.xy, cm.cls, seed=0)
+            c0 = time.process_time()
+            loc = drive_loop(None, cm.start, 1, ControlParams(controller=name), local=lp)
+            cpu_loc = time.process_time() - c0
+            sim = float(log.t[-1])
+            rows.append({'map': spec, 'controller': name, 'sim_s': round(sim, 1),
+                         'wall_s': round(log.wall_s, 3), 'cpu_s': round(cpu, 3),
+                         'x_real_time_wall': round(sim / log.wall_s, 1),
+                         'x_real_time_cpu': round(sim / cpu, 1),
+                         'x_real_time_online_cpu': round(float(loc.t[-1]) / cpu_loc, 1),
+                         'sim_vehicle_x_real_time_wall': round(sim_base / base_wall, 1),
+                         'sim_vehicle_x_real_time_cpu': round(sim_base / base_cpu, 1)})
+            print(rows[-1], flush=True)
+    return rows
+
+
 def control() -> dict:
     """Gain search, the events side by side, speed, robustness (at the package defaults,
     which the search is to confirm: it reports whether its best equals them)."""
@@ -186,20 +225,7 @@ def control() -> dict:
             events.append({'map': spec, 'model': run.settings['vehicle']['model'], **r})
             print(events[-1], flush=True)
     res['events'] = events
-    speed = []
-    for spec in ('FSDS_Training', 'small_track'):
-        cm = load_cone_map(spec)
-        path = run_plan(cm).path
-        for name in ('stanley', 'pure-pursuit'):
-            log = drive_loop(path, cm.start, 3, ControlParams(controller=name))
-            lp = LocalPlanner(cm.xy, cm.cls, seed=0)
-            loc = drive_loop(None, cm.start, 1, ControlParams(controller=name), local=lp)
-            speed.append({'map': spec, 'controller': name, 'sim_s': round(float(log.t[-1]), 1),
-                          'wall_s': round(log.wall_s, 3),
-                          'x_real_time': round(float(log.t[-1]) / log.wall_s, 1),
-                          'x_real_time_online': round(float(loc.t[-1]) / loc.wall_s, 1)})
-            print(speed[-1], flush=True)
-    res['speed'] = speed
+    res['speed'] = speed()
     robust = []
     for seed in range(400, 412):
         cm = load_cone_map(f'random:{seed}')
@@ -258,11 +284,19 @@ def control_markdown(res: dict) -> str:
                      f'{r["rms_heading_err_deg"]:.2f} | {r["cones_hit"]} | {r["off_course"]} |')
     lines += ['', 'The paper: mean |CTE| 0.33 m (Stanley) and 0.27 m (Pure Pursuit) on FSDS.',
               '', '## Speed (one core)', '',
-              '| map | controller | simulated s | wall s | x real time | x real time, online '
-              'planning |', '|---|---|---|---|---|---|']
+              'Simulated seconds per second of this process\'s CPU time (one core, whatever '
+              'else the shared machine runs) and of wall clock; baseline in the same run: the '
+              'simulator\'s own 200 Hz vehicle loop (`fsai_tools/datasets/sim/vehicle.py` '
+              '`drive`, pure pursuit on its path, no delay or rate limit).', '',
+              '| map | controller | simulated s | x real time (CPU) | x real time (wall) | '
+              'online planning, x real time (CPU) | simulator loop, x real time (CPU / wall) |',
+              '|---|---|---|---|---|---|---|']
     for r in res['speed']:
-        lines.append(f'| {r["map"]} | {r["controller"]} | {r["sim_s"]} | {r["wall_s"]} | '
-                     f'{r["x_real_time"]:.0f} | {r["x_real_time_online"]:.0f} |')
+        lines.append(f'| {r["map"]} | {r["controller"]} | {r["sim_s"]} | '
+                     f'{r["x_real_time_cpu"]:.0f} | {r["x_real_time_wall"]:.0f} | '
+                     f'{r["x_real_time_online_cpu"]:.0f} | '
+                     f'{r["sim_vehicle_x_real_time_cpu"]:.0f} / '
+                     f'{r["sim_vehicle_x_real_time_wall"]:.0f} |')
     rb = res['robustness']
     share = np.array([r['inside_share'] for r in rb])
     lines += ['', 'Goal: at least 50x real time per controller on the map path.', '',
@@ -283,7 +317,8 @@ def control_markdown(res: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument('--part', choices=['planning', 'control', 'all'], default='all')
+    ap.add_argument('--part', choices=['planning', 'control', 'speed', 'all'], default='all',
+                    help='speed: rerun only the speed section of reports/control.*')
     args = ap.parse_args()
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     REPORTS.mkdir(exist_ok=True)
@@ -291,6 +326,11 @@ def main() -> None:
         res = planning()
         (REPORTS / 'planning.json').write_text(json.dumps(res, indent=2, default=float))
         (REPORTS / 'planning.md').write_text(planning_markdown(res))
+    if args.part == 'speed':
+        res = json.loads((REPORTS / 'control.json').read_text())
+        res['speed'] = speed()
+        (REPORTS / 'control.json').write_text(json.dumps(res, indent=2, default=float))
+        (REPORTS / 'control.md').write_text(control_markdown(res))
     if args.part in ('control', 'all'):
         res = control()
         (REPORTS / 'control.json').write_text(json.dumps(res, indent=2, default=float))

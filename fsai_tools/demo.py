@@ -155,8 +155,7 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
         yield f'  {c["status"].upper():12s} {c["name"]:13s} {c["value"]}'
     yield f'  overall: {cal["overall"]}'
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
-               'evaluations': evaluations + ['eval-slam', 'plan', 'eval-control',
-                                             'calib-check']}
+               'evaluations': evaluations + ['eval-slam', 'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
     (tmp / 'labels.md').write_text('\n'.join(['# Labelled cones by range', '', *table]) + '\n')
     if out.exists():
