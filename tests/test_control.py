@@ -127,3 +127,29 @@ def test_eval_control_command(tmp_path: Path) -> None:
     wrong = _run(['eval-control', 'skidpad', '--out', str(tmp_path / 'z'), '--event',
                   'trackdrive'])
     assert wrong.returncode == 1 and '--event skidpad' in wrong.stderr
+
+
+def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Path) -> None:
+    """The demo's block: plan and drive on the dataset's true map and on the best of the SLAM
+    maps (a noisy copy of the truth here), judged on the true cones."""
+    from fsai_tools.datasets.mapcsv import read_map, write_map
+    from fsai_tools.evals.control import demo_drive
+
+    truth = read_map(sim_dataset / 'map.csv')
+    rng = np.random.default_rng(5)
+    slam = tmp_path / 'slam'
+    slam.mkdir()
+    noisy = truth.assign(x=truth['x'] + rng.normal(0, 0.1, len(truth)),
+                         y=truth['y'] + rng.normal(0, 0.1, len(truth)))
+    write_map(slam / 'ekf-test_map.csv', noisy)
+    write_map(slam / 'worse_map.csv', noisy.iloc[::2])
+    rows = [{'variant': 'worse', 'map_rmse_m': 0.5}, {'variant': 'ekf-test', 'map_rmse_m': 0.1},
+            {'variant': 'recorded', 'map_rmse_m': float('nan')}]
+    lines = demo_drive(sim_dataset, slam, rows, tmp_path / 'drive')
+    body = [ln for ln in lines[2:] if ln.startswith('|')]
+    assert [ln.split('|')[1].strip() for ln in body] == ['truth'] * 2 + ['ekf-test'] * 2
+    for ln in body:
+        cells = [c.strip() for c in ln.split('|')]
+        assert cells[6] == 'yes' and cells[-2] == '0', ln
+    assert (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.json').is_file()
+    assert (tmp_path / 'drive' / 'drive.md').is_file()
