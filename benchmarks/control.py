@@ -73,7 +73,7 @@ def planning() -> dict:
             'centre_lap_s': d['lap_time_s'], 'mincurv_lap_s': mc['lap_time_s'],
             'mincurv_inside': mc['inside_track_share'],
             **{f'ms_{m.replace("-", "_")}': _median_ms(
-                lambda m=m: plan_path(cm.xy, cm.cls, cm.start, PlanParams(method=m)))
+                lambda m=m, cm=cm: plan_path(cm.xy, cm.cls, cm.start, PlanParams(method=m)))
                for m in ('delaunay', 'pairs', 'min-curvature')},
         })
         print(rows[-1], flush=True)
@@ -335,9 +335,10 @@ def main() -> None:
         res = control()
         (REPORTS / 'control.json').write_text(json.dumps(res, indent=2, default=float))
         (REPORTS / 'control.md').write_text(control_markdown(res))
-        from fsai_tools.evals.control import plot_control
         import shutil
         import tempfile
+
+        from fsai_tools.evals.control import plot_control
         run = run_eval_control('FSDS_Training', ControlOptions(laps=2))
         with tempfile.TemporaryDirectory() as tmp:
             plot_control(run, Path(tmp))

@@ -17,9 +17,13 @@ from fsai_tools.cones import LARGE_SIZE, SMALL_SIZE
 from fsai_tools.evals.plan import ConeMap, boundaries_of, load_cone_map, run_plan
 from fsai_tools.outputs import write_atomic
 from fsai_tools.pipelines.control import ControlError
-from fsai_tools.pipelines.control.closed_loop import (ControlParams, DriveLog,
-                                                      drive_acceleration, drive_loop,
-                                                      drive_skidpad)
+from fsai_tools.pipelines.control.closed_loop import (
+    ControlParams,
+    DriveLog,
+    drive_acceleration,
+    drive_loop,
+    drive_skidpad,
+)
 from fsai_tools.pipelines.control.vehicle import OVERHANG, TRACK, WIDTH
 from fsai_tools.pipelines.planning import PlanningError
 from fsai_tools.pipelines.planning.local import LocalPlanner, SensorModel, local_plan_params

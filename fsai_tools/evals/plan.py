@@ -252,9 +252,9 @@ def plan_lines(run: PlanRun) -> list[str]:
              f'{s["max_curvature_radpm"]:.3f} rad/m, lap {s["lap_time_s"]:.2f} s at '
              f'a_lat {s["limits"]["a_lat"]} m/s2']
     if 'mean_centre_dev_m' in s:
-        lines.append(f'  deviation from the centre line of {s["scored_against"]}: mean {s["mean_centre_dev_m"]:.3f} m, '
-                     f'max {s["max_centre_dev_m"]:.3f} m; inside the track '
-                     f'{100 * s["inside_track_share"]:.1f} % of points')
+        lines.append(f'  deviation from the centre line of {s["scored_against"]}: mean '
+                     f'{s["mean_centre_dev_m"]:.3f} m, max {s["max_centre_dev_m"]:.3f} m; '
+                     f'inside the track {100 * s["inside_track_share"]:.1f} % of points')
     lines += [f'  note: {n}' for n in s['notes']]
     return lines
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,6 @@ from fsai_tools.pipelines.planning import PlanningError
 from fsai_tools.pipelines.planning.local import LocalPlanner
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polyline_path
 from fsai_tools.pipelines.planning.skidpad import SkidpadLayout
-
 
 LOST_S = 3.0     # s without a local plan before the run is given up
 
@@ -166,8 +166,8 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
         glob.locate(car.x, car.y, search_all=True)
     lap_len = path.length if path is not None else 300.0
     limit = t_max or laps * (3 * lap_len / 3.0 + 20.0)
-    extra = {'plans': [], 'plan_poses': [], 'plan_wall_s': [], 'plan_ok': [],
-             'followed': [], 'plan_failures': 0}
+    extra: dict[str, Any] = {'plans': [], 'plan_poses': [], 'plan_wall_s': [],
+                             'plan_ok': [], 'followed': [], 'plan_failures': 0}
     state: dict = {}
     lap_times: list[float] = []
     last_cross, travelled = 0.0, 0.0
@@ -176,7 +176,9 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
     completed = False
     while st.t < limit:
         on_local = local is not None and (len(lap_times) < local_laps or glob is None)
+        ref: Reference | None
         if on_local:
+            assert local is not None
             ref = _local_step(local, car, state, prm, st.t, extra)
             if extra['plan_ok'][-1]:
                 state['last_ok'] = st.t
@@ -188,6 +190,7 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
                 glob.locate(car.x, car.y, search_all=True)
                 state['switched'] = True
             ref = glob
+        assert ref is not None
         st.step(ref, local=on_local)
         now = (car.x, car.y)
         travelled += math.hypot(now[0] - prev[0], now[1] - prev[1])
@@ -213,8 +216,8 @@ def drive_acceleration(local: LocalPlanner, start: tuple[float, float, float],
     wall = time.perf_counter()
     st = _Stepper(prm, start)
     car = st.car
-    extra = {'plans': [], 'plan_poses': [], 'plan_wall_s': [], 'plan_ok': [],
-             'followed': [], 'plan_failures': 0}
+    extra: dict[str, Any] = {'plans': [], 'plan_poses': [], 'plan_wall_s': [],
+                             'plan_ok': [], 'followed': [], 'plan_failures': 0}
     state: dict = {}
     fx, fy = math.cos(start[2]), math.sin(start[2])
     finish: float | None = None
@@ -229,6 +232,7 @@ def drive_acceleration(local: LocalPlanner, start: tuple[float, float, float],
         f = (car.x - start[0]) * fx + (car.y - start[1]) * fy
         if finish is None and f >= length:
             finish = st.t
+        assert ref is not None
         st.step(ref, v_override=0.0 if finish is not None else prm.limits.v_max, local=True)
         if finish is not None and car.v < 0.05:
             completed, reason = True, 'finished'

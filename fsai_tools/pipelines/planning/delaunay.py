@@ -35,7 +35,8 @@ def delaunay_midpoints(xy: np.ndarray, cls: np.ndarray, min_edge: float = 2.0,
     edges = triangulation_edges(xy)
     a, b = edges[:, 0], edges[:, 1]
     length = np.hypot(*(xy[a] - xy[b]).T)
-    cross = ((cls[a] == 'blue') & (cls[b] == 'yellow')) | ((cls[a] == 'yellow') & (cls[b] == 'blue'))
+    blue_a, blue_b = cls[a] == 'blue', cls[b] == 'blue'
+    cross = (blue_a & (cls[b] == 'yellow')) | ((cls[a] == 'yellow') & blue_b)
     keep = cross & (length >= min_edge) & (length <= max_edge)
     a, b = a[keep], b[keep]
     blue_first = cls[a] == 'blue'

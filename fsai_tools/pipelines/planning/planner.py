@@ -10,8 +10,12 @@ import numpy as np
 from fsai_tools.pipelines.planning import METHODS, PlanningError
 from fsai_tools.pipelines.planning.boundaries import Boundaries
 from fsai_tools.pipelines.planning.delaunay import delaunay_midpoints
-from fsai_tools.pipelines.planning.midpoints import (Midpoints, OrderParams, infer_sides,
-                                                     order_midpoints)
+from fsai_tools.pipelines.planning.midpoints import (
+    Midpoints,
+    OrderParams,
+    infer_sides,
+    order_midpoints,
+)
 from fsai_tools.pipelines.planning.min_curvature import MinCurvParams, min_curvature_alpha
 from fsai_tools.pipelines.planning.pairs import pair_midpoints
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, spline_path
