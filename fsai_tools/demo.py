@@ -144,9 +144,9 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
            f'true cones; {time.perf_counter() - t_drive:.1f} s):')
     yield from drive
-    from fsai_tools.evals.calib import run_calib_check
+    from fsai_tools.evals.calib import CalibOptions, run_calib_check
 
-    cal = run_calib_check(data, curve_path=tmp / 'curve.json')
+    cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()
     cal.pop('corrected_rig')
     (tmp / 'calib.json').write_text(json.dumps(cal, indent=2, default=float))
     yield ''

@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pandas as pd
 
 from fsai_tools import __version__
-from fsai_tools.datasets.decode import CLOUD_DTYPE, to_bgr
+from fsai_tools.datasets.decode import (CLOUD_DTYPE, ImageSizeError, check_size, decode_bounded,
+                                        npy_shape, to_bgr)
+from fsai_tools.datasets.paths import contained
 from fsai_tools.errors import FsaiError
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
@@ -37,7 +38,7 @@ LABEL_COLUMNS = {
 }
 FRAME_COLUMNS = ['frame', 't_ns', 'left', 'left_encoding', 'right', 'right_encoding', 'cloud',
                  'dt_right_ms', 'dt_cloud_ms', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
-                 'true_yaw']
+                 'true_yaw', 'cloud_in_tolerance', 'nearest_cloud', 'dt_nearest_cloud_ms']
 ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz',
                 'var_x', 'var_y', 'var_yaw']
 
@@ -132,8 +133,8 @@ class DatasetWriter:
                                                           index=False)
         if rig is not None:
             save_rig(rig, self.tmp / 'rig.yaml')
-        meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}',
-                'created_unix': round(time.time(), 3), **meta}
+        # No clock time: the same input and options give the same bytes.
+        meta = {'schema_version': SCHEMA_VERSION, 'tool': f'fsai-tools {__version__}', **meta}
         (self.tmp / 'dataset.json').write_text(json.dumps(meta, indent=2, default=str))
         if self.out.exists():
             trash = self.out.parent / f'.{self.out.name}.old-{os.getpid()}'
@@ -198,6 +199,11 @@ class Dataset:
                 raise DatasetError(str(err)) from None
         return self._rig  # type: ignore[return-value]
 
+    def recorded_cones(self) -> pd.DataFrame | None:
+        """The car's own published cones (recorded_cones.parquet) or None."""
+        path = self.root / 'recorded_cones.parquet'
+        return pd.read_parquet(path) if path.is_file() else None
+
     def map(self) -> pd.DataFrame | None:
         """The ground-truth cone map (EUFS CSV columns) or None."""
         from fsai_tools.datasets.mapcsv import read_map
@@ -205,12 +211,21 @@ class Dataset:
         path = self.root / 'map.csv'
         return read_map(path) if path.is_file() else None
 
+    def file(self, rel: str) -> Path:
+        """A path named in frames.parquet, refused when it leaves the dataset folder."""
+        return contained(self.root, rel, self.root / 'frames.parquet')
+
+    def expected_size(self, side: str) -> tuple[int, int] | None:
+        """(width, height) every image of a side must have: the rig's camera, if any."""
+        cam = getattr(self.rig, side, None) if self.rig is not None else None
+        return None if cam is None else (int(cam.width), int(cam.height))
+
     def image_path(self, frame: int, side: str = 'left') -> Path | None:
         """Path of a frame's image, or None when it has none."""
         rel = self.frames.loc[self.frames['frame'] == frame, side]
         if rel.empty or not isinstance(rel.iloc[0], str) or not rel.iloc[0]:
             return None
-        return self.root / rel.iloc[0]
+        return self.file(rel.iloc[0])
 
     def load_image(self, frame: int, side: str = 'left') -> np.ndarray | None:
         """A frame's image as BGR uint8 (mono stays 2-D), or None."""
@@ -221,15 +236,25 @@ class Dataset:
         rel, enc = row.iloc[0][side], row.iloc[0][f'{side}_encoding']
         if not isinstance(rel, str) or not rel:
             return None
-        return read_image(self.root / rel, enc)
+        return read_image(self.file(rel), enc, self.expected_size(side))
 
-    def load_cloud(self, frame: int) -> np.ndarray | None:
-        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None."""
+    def load_cloud(self, frame: int, nearest: bool = False) -> np.ndarray | None:
+        """A frame's point cloud (structured x, y, z, intensity, ring, time) or None.
+
+        ``nearest`` gives the nearest sweep even beyond ingest's tolerance (column
+        ``nearest_cloud``, offset ``dt_nearest_cloud_ms``; older datasets lack them).
+        """
         row = self.frames.loc[self.frames['frame'] == frame]
-        rel = row.iloc[0]['cloud'] if not row.empty else ''
+        col = 'nearest_cloud' if nearest and 'nearest_cloud' in self.frames else 'cloud'
+        rel = row.iloc[0][col] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
-        arr = np.load(self.root / rel)
+        path = self.file(rel)
+        try:
+            npy_shape(path)
+        except ImageSizeError as err:
+            raise DatasetError(f'{err}; the dataset is damaged, ingest it again') from None
+        arr = np.load(path)
         return arr.astype(CLOUD_DTYPE, copy=False)
 
     def summary(self) -> dict[str, Any]:
@@ -244,12 +269,28 @@ def _write_buffer(path: Path, data: object) -> None:
         fh.write(memoryview(np.ascontiguousarray(data, dtype=np.uint8)))
 
 
-def read_image(path: Path, encoding: str) -> np.ndarray:
-    """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding)."""
-    if path.suffix == '.npy':
-        return np.ascontiguousarray(to_bgr(np.load(path), encoding))
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        msg = f'{path}: cannot be decoded as an image'
-        raise DatasetError(msg)
-    return img
+def read_image(path: Path, encoding: str, expect: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an image file of the dataset (jpg/png as encoded, npy raw with its encoding).
+
+    The size comes from the header first: over the pixel limit, or another size than
+    ``expect`` (the rig's camera), the image is refused before it is decoded.
+    """
+    try:
+        if path.suffix == '.npy':
+            shape, _ = npy_shape(path)
+            if len(shape) not in (2, 3):
+                msg = f'{path}: a {len(shape)}-D array is not an image'
+                raise ImageSizeError(msg)
+            check_size(shape[1], shape[0], str(path))
+            if expect is not None and (shape[1], shape[0]) != tuple(expect):
+                msg = f'{path}: {shape[1]}x{shape[0]} pixels, but {expect[0]}x{expect[1]} expected'
+                raise ImageSizeError(msg)
+            return np.ascontiguousarray(to_bgr(np.load(path), encoding))
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            msg = f'{path}: cannot be read ({err.strerror})'
+            raise DatasetError(msg) from None
+        return decode_bounded(data, str(path), expect)
+    except ImageSizeError as err:
+        raise DatasetError(f'{err}; the dataset is damaged, ingest it again') from None
