@@ -27,6 +27,7 @@ class DepthRow(Mapping[str, Any]):
     ms_per_frame: float
     false_detections_estimated: int | None = None    # with detections: false boxes placed
     bad_cone_judgement: dict[str, Any] | None = None  # a fusion's run-time good/bad judgement
+    range_origin: str = 'left camera'    # where ranges are measured from ('lidar': LiDAR-only)
     _json: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -38,7 +39,8 @@ class DepthRow(Mapping[str, Any]):
                               'bearing_error_deg_mean_abs': self.bearing_error_deg_mean_abs,
                               'z_error_m_mean': self.z_error_m_mean,
                               'z_error_m_std': self.z_error_m_std,
-                              'ms_per_frame': self.ms_per_frame}
+                              'ms_per_frame': self.ms_per_frame,
+                              'range_origin': self.range_origin}
         if self.false_detections_estimated is not None:
             js['false_detections_estimated'] = self.false_detections_estimated
         if self.bad_cone_judgement is not None:
