@@ -35,4 +35,5 @@ STEPS: dict[str, Step] = {
     'calib-check': Step(('calib-check',), out_option='--json', kind='file', atomic=False,
                         result_codes=(1, 3)),
     'train yolo': Step(('train', 'yolo'), atomic=False, gpu=True),
+    'eval-control': Step(('eval-control',)),
 }
