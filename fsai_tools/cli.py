@@ -391,22 +391,33 @@ def train() -> None:
 @click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')
 @click.option('--crop', default=0, show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
-@click.option('--val-max', default=0, show_default=True, help='Validate on at most this many held-out frames (0: all).')
+@click.option('--val-max', default=0, show_default=True, help='Validate on at most this many held-out frames, evenly spaced (of each --val dataset when given; 0: all).')
 @click.option('--precision', type=click.Choice(['fp32', 'bf16']), default='fp32', show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
 @click.option('--balance', is_flag=True, help='Sample frames (and crop centres) by inverse class frequency, so rare classes (large orange) are seen often enough.')
+@click.option('--val', 'val_sets', multiple=True, type=click.Path(path_type=Path), help='Validate on this dataset, whole (repeatable); the DATASETS are then trained on whole, so no recording or video is split.')
+@click.option('--sample-weights', help='One weight per DATASET, comma-separated (e.g. 3,1,1): each dataset\'s share of the frames drawn per epoch.')
+@click.option('--epoch-frames', default=0, show_default=True, type=click.IntRange(min=0), help='Frames drawn per epoch (0: as many as there are to train on).')
+@click.option('--keep-scale', is_flag=True, help='Frames smaller than IMGSZ keep their own scale (a 640x640 frame stays 640x640 while HD720 goes to 1280x736), in training and, stored with the weights, at inference.')
 @click.option('--seed', default=0, show_default=True)
 @click.option('--force', is_flag=True, help='Write into an existing run folder.')
 def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, imgsz: int, batch: int,
                lr0: float, optimizer: str, schedule: str, weights: Path | None, device: str,
                resume: bool, no_augment: bool, crop: int, val_max: int, precision: str,
-               balance: bool, seed: int, force: bool) -> None:
+               balance: bool, val_sets: tuple[Path, ...], sample_weights: str | None,
+               epoch_frames: int, keep_scale: bool, seed: int, force: bool) -> None:
     """Train YOLOv5 on the boxes of one or more datasets (held out: the last of 6 time blocks
-    of each).
+    of each, or the --val datasets).
+
+    --weights may be any YOLOv5 n/s checkpoint, of any class count (an original 80-class
+    yolov5n.pt, a team's 2- or 4-class model): every matching tensor is loaded and the Detect
+    head is rebuilt for the toolkit's classes (one line says what was loaded and reset).
 
     \b
     Examples:
       fsai train yolo data/sim0 --out runs/yolo --model n --epochs 100 --imgsz 640
       fsai train yolo data/day1 data/day2 --out runs/yolo --imgsz 1280 --crop 640 --precision bf16
+      fsai train yolo data/real-a data/sim0 --val data/real-b --sample-weights 3,1 \\
+          --imgsz 1280 --crop 640 --keep-scale --weights yolov5n-sim --out runs/fs
     """
     from fsai_tools.datasets.concat import DatasetSet
     from fsai_tools.pipelines.detection.train import TrainConfig
@@ -416,14 +427,23 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
         raise UsageError(f'{out}: exists already; pass --force, or --resume to continue')
     if imgsz % 32 or crop % 64:
         raise UsageError(f'--imgsz {imgsz} / --crop {crop}: must be multiples of 32 / 64')
+    try:
+        mix = tuple(float(w) for w in sample_weights.split(',')) if sample_weights else ()
+    except ValueError:
+        raise UsageError(f'--sample-weights {sample_weights}: give numbers, e.g. 3,1,1') from None
+    if mix and (len(mix) != len(datasets) or min(mix) < 0 or sum(mix) <= 0):
+        raise UsageError(f'--sample-weights {sample_weights}: give one weight >= 0 per DATASET '
+                         f'({len(datasets)}), not all 0')
     cfg = TrainConfig(size=size, epochs=epochs, imgsz=imgsz, batch=batch, lr0=lr0,
                       optimizer=optimizer, schedule=schedule, device=device, seed=seed,
                       augment=not no_augment, crop=crop, val_max=val_max, precision=precision,
-                      balance=balance)
+                      balance=balance, keep_scale=keep_scale, sample_weights=mix,
+                      epoch_frames=epoch_frames,
+                      val_parts=tuple(range(len(datasets), len(datasets) + len(val_sets))))
     from fsai_tools.weights import resolve
 
-    res = run_train(DatasetSet(list(datasets)), out, cfg,
-                    resolve(weights) if weights is not None else None, resume)
+    res = run_train(DatasetSet(list(datasets) + list(val_sets)), out, cfg,
+                    resolve(weights) if weights is not None else None, resume, say=click.echo)
     last = res['log'][-1] if res['log'] else {}
     click.echo(f'trained {epochs} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
                f'{last.get("map50", float("nan")):.3f}; weights in {out / "best.pt"}')
@@ -484,30 +504,37 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or yolov5n-sim for the shipped ones.')
-@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet and labels/<frame>.txt.')
-@click.option('--imgsz', type=int, help='Inference size, long side (default: what the weights were trained at, else 640).')
-@click.option('--conf', default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
-@click.option('--iou', default=0.6, show_default=True, help='NMS IoU threshold.')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet, labels/<frame>.txt and detect.json.')
+@click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
+@click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold (0.001 for mAP, 0.25 for use).')
+@click.option('--iou', default=0.6, show_default=True, type=click.FloatRange(0, 1), help='NMS IoU threshold.')
+@click.option('--max-det', default=300, show_default=True, type=click.IntRange(1, 30000), help='Detections kept per frame after NMS.')
+@click.option('--backend', type=click.Choice(['torch', 'onnx']), default='torch', show_default=True, help='onnx: onnxruntime on the exported model (cached in the user cache folder, keyed by the weights\' hash).')
 @click.option('--force', is_flag=True)
+@click.option('--quiet', is_flag=True, help='No progress bar.')
 def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: float, iou: float,
-           force: bool) -> None:
+           max_det: int, backend: str, force: bool, quiet: bool) -> None:
     """Detect cones in every frame: detections.parquet (for eval-depth --boxes) and YOLO files.
+
+    Each frame is letterboxed to a rectangle (HD720 at 1280 gives 1280x736); NMS is class-aware
+    after a score pre-filter and a cap of 30 000 candidates, keeping --max-det a frame.
 
     \b
     Example:
       fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
+      fsai detect data/day1 --weights yolov5n-sim --out runs/det --conf 0.25 --backend onnx
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import write_atomic
-    from fsai_tools.pipelines.detection.train import detect as run_detect
+    from fsai_tools.pipelines.detection.infer import Detector, InferConfig, detect_dataset
     from fsai_tools.weights import resolve
 
     ds = Dataset(dataset)
-    weights = resolve(weights)
+    det = Detector(resolve(weights), InferConfig(imgsz, conf, iou, max_det), backend)
     box = {}
 
     def build(tmp: Path) -> None:
-        box['det'] = run_detect(ds, weights, tmp, imgsz, conf, iou)
+        box['det'] = detect_dataset(ds, det, tmp, progress=not quiet and sys.stderr.isatty())
 
     write_atomic(out, force, build)
     click.echo(f'{len(box["det"])} detections in {len(ds.frames)} frames written to {out}')
@@ -516,50 +543,49 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run first.')
-@click.option('--imgsz', type=int, help='Inference size with --weights (default: what they were trained at, else 640).')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or yolov5n-sim.')
+@click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
+@click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold with --weights (0.001, as COCO scoring wants).')
+@click.option('--iou', default=0.6, show_default=True, type=click.FloatRange(0, 1), help='NMS IoU threshold with --weights.')
+@click.option('--max-det', default=300, show_default=True, type=click.IntRange(1, 30000), help='Detections kept per frame with --weights.')
+@click.option('--backend', type=click.Choice(['torch', 'onnx']), default='torch', show_default=True, help='Runtime with --weights.')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json and pr_curve.png.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
+@click.option('--force', is_flag=True, help='Replace an existing --out folder.')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
 def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: int | None,
-                out: Path | None, json_path: Path | None) -> None:
+                conf: float, iou: float, max_det: int, backend: str, out: Path | None,
+                json_path: Path | None, force: bool, quiet: bool) -> None:
     """Detection mAP@0.5 and mAP@0.5:0.95 by COCO's definition (as pycocotools) and by
     YOLOv5's, per class, per distance bin and for good against bad cones.
 
     \b
     Example:
       fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
+      fsai eval-detect data/real --weights yolov5n-sim --out runs/deteval
     """
     from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.evals.detect import read_yolo_predictions, run_eval_detect, write_report
+    from fsai_tools.evals.detect import (detections_of, read_yolo_predictions, run_eval_detect,
+                                         summary_lines, write_report)
 
     if (weights is None) == (pred is None):
         raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
     ds = Dataset(dataset)
     if weights is not None:
+        from fsai_tools.pipelines.detection.infer import Detector, InferConfig
         from fsai_tools.weights import resolve
-        weights = resolve(weights)
-        import tempfile
 
-        from fsai_tools.pipelines.detection.train import detect as run_detect
-        with tempfile.TemporaryDirectory() as tmp:
-            det = run_detect(ds, weights, Path(tmp), imgsz=imgsz).drop(columns=['det_id'])
+        detector = Detector(resolve(weights), InferConfig(imgsz, conf, iou, max_det), backend)
+        det = detections_of(ds, detector, progress=not quiet and sys.stderr.isatty())
     else:
-        img = ds.load_image(int(ds.frames['frame'].iloc[0]))
-        det = read_yolo_predictions(pred, ds, img.shape[1], img.shape[0])
+        det = read_yolo_predictions(pred, ds)
     res = run_eval_detect(dataset, det)
-    c, y = res['coco'], res['yolov5']
-    click.echo(f'{res["n_labels"]} labels, {res["n_detections"]} detections')
-    click.echo(f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}')
-    click.echo(f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}')
-    for k, v in c['per_class'].items():
-        yv = y['per_class'].get(k, {})
-        click.echo(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
-                   f'P {yv.get("precision", float("nan")):.3f}  R {yv.get("recall", float("nan")):.3f}'
-                   ' (at the best F1)')
-    for k, v in res.get('subsets', {}).items():
-        click.echo(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
+    for line in summary_lines(res):
+        click.echo(line)
     if out is not None:
-        write_report(out, res)
+        from fsai_tools.evals.common import write_atomic
+
+        write_atomic(out, force, lambda tmp: write_report(tmp, res))
         click.echo(f'report written to {out}')
     _write_json(json_path, {k: v for k, v in res.items() if k != 'pr_curve'})
 

@@ -55,7 +55,7 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
 
     from fsai_tools.evals.depth import DepthOptions, run_eval_depth
     from fsai_tools.evals.detect import run_eval_detect
-    from fsai_tools.pipelines.detection.train import detect
+    from fsai_tools.pipelines.detection.infer import detect
     from fsai_tools.report import side_by_side_markdown
     from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
 

@@ -1,14 +1,66 @@
 #!/usr/bin/env bash
-# Reproduce the shipped weights (fsai_tools/data/weights): simulate five training runs and a
-# held-out one (another track and seed), train YOLOv5n and RekTNet with the toolkit's own
-# commands, evaluate on the held-out run, and write the weights (fp16) and their card.
-# On a 2-core CPU with AMX (bf16) this takes about 75 minutes (the two trainings in parallel).
+# Reproduce the shipped weights (fsai_tools/data/weights).
+#
+#   bash scripts/train_weights.sh [WORK] [sim|fs]
+#
+# sim (default): simulate five training runs and a held-out one (another track and seed), train
+#   yolov5n-sim and rektnet-sim with the toolkit's own commands, evaluate on the held-out run,
+#   and write the weights (fp16) and their card. About 75 minutes on a 2-core CPU with AMX.
+# fs: yolov5n-fs, fine-tuned from the shipped yolov5n-sim on the real frames of
+#   ../shared/data/real-cones (CC BY 4.0, BGRacing; one dataset per video, the autox3 video held
+#   out) mixed with simulated runs, validated on other videos and another run than it trains on.
+# FSAI overrides the command (default .venv/bin/fsai); REAL the real-cones folder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-F=.venv/bin/fsai
+F=${FSAI:-.venv/bin/fsai}
 W=${1:-work/train}
+WHAT=${2:-sim}
 mkdir -p "$W"
 sim() { $F simulate --track "$1" --seed "$2" ${3:+--duration $3} --out "$W/bags/$4" --quiet --force ${5:-}; }
+
+if [ "$WHAT" = fs ] && [ "${FROM:-data}" = data ]; then
+  # one dataset per video of the real set (links to the shared frames)
+  R=$(cd "${REAL:-../shared/data/real-cones}" && pwd)
+  for v in autox autox2 autox3 autox4 accel single; do
+    d="$W/real/$v"
+    rm -rf "$d"
+    mkdir -p "$d/images" "$d/labels"
+    cp "$R/data.yaml" "$d/"
+    for img in "$R"/images/*.jpg; do
+      n=$(basename "$img")
+      if [ "$v" = single ]; then [[ $n == autox_[0-9]_jpg* ]] || continue
+      else [[ $n == "${v}"_mp4-* ]] || continue; fi
+      ln -s "$img" "$d/images/$n"
+      ln -s "$R/labels/${n%.jpg}.txt" "$d/labels/${n%.jpg}.txt"
+    done
+    $F ingest "$d" --out "$W/data/real-$v" --force --quiet
+  done
+  sim FSDS_Training 1 40 fsds1 &
+  sim random:3 3 30 r3 --motion-blur &
+  wait
+  sim random:4 4 30 r4 &
+  sim random:21 21 15 simval &
+  wait
+  sim small_track 11 "" heldout
+  for b in fsds1 r3 r4 simval heldout; do
+    $F ingest "$W/bags/$b" --out "$W/data/$b" --force --quiet
+  done
+  [ "${STOP_AFTER_DATA:-0}" = 1 ] && exit 0
+fi
+if [ "$WHAT" = fs ]; then
+  D=$W/data
+  # train on whole videos and runs, validate on other videos and another run; the autox3 video
+  # and small_track seed 11 are never seen. Weights: real frames 60 %, simulated 40 %, each
+  # dataset by its frame count (autox 219, autox4 45, single 3; fsds1 399, r3 299, r4 299).
+  OMP_NUM_THREADS=1 nice -n 5 $F train yolo "$D/real-autox" "$D/real-autox4" "$D/real-single" \
+    "$D/fsds1" "$D/r3" "$D/r4" --val "$D/real-autox2" --val "$D/real-accel" --val "$D/simval" \
+    --sample-weights 49,10,1,16,12,12 --epoch-frames 240 --val-max 20 --keep-scale \
+    --weights yolov5n-sim --model n --epochs 40 --imgsz 1280 --crop 640 --batch 16 \
+    --optimizer adam --lr0 0.0015 --precision bf16 --balance --seed 0 \
+    --out "$W/yolo-fs" --force > "$W/yolo-fs.log" 2>&1
+  ${PYTHON:-.venv/bin/python} scripts/ship_weights.py "$W" fs
+  exit 0
+fi
 sim FSDS_Training 1 60 fsds1 &
 sim peanut 2 50 peanut2 &
 wait

@@ -32,7 +32,7 @@ def test_shipped_detector_and_keypoints_on_an_unseen_run(sim_dataset: Path, tmp_
     ds = Dataset(sim_dataset)
     frames = sorted(ds.labels['frame'].unique())[::8]
     from fsai_tools.evals.detect import run_eval_detect
-    from fsai_tools.pipelines.detection.train import detect
+    from fsai_tools.pipelines.detection.infer import detect
 
     det = detect(ds, shipped('yolov5n-sim'), tmp_path / 'det', frames=frames, progress=False)
     res = run_eval_detect(sim_dataset, det.drop(columns=['det_id']), frames=frames)

@@ -13,6 +13,7 @@ import torch
 from fsai_tools.pipelines.detection import yolo
 from fsai_tools.pipelines.detection.checkpoint import (CheckpointError, load_weights,
                                                        save_weights)
+from fsai_tools.pipelines.detection.nms import greedy_nms
 
 
 def test_parameter_counts_match_the_original() -> None:
@@ -98,7 +99,7 @@ def test_a_pickle_naming_anything_else_is_refused(tmp_path: Path) -> None:
 def test_nms_keeps_the_best_of_overlapping_boxes() -> None:
     b = torch.tensor([[0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30]], dtype=torch.float32)
     s = torch.tensor([0.6, 0.9, 0.5])
-    assert yolo.nms(b, s, 0.5).tolist() == [1, 2]
+    assert greedy_nms(b, s, 0.5).tolist() == [1, 2]      # NMS moved to its own module
 
 
 def test_onnx_export_matches_torch(tmp_path: Path) -> None:

@@ -44,6 +44,34 @@ def _image_file(ds: Dataset, frame: int, dest_dir: Path) -> tuple[str, int, int]
     return name, int(img.shape[1]), int(img.shape[0])
 
 
+def yolo_text(boxes: pd.DataFrame, w: int, h: int) -> str:
+    """YOLO lines ``class cx cy w h`` (normalized; ``conf`` appended where boxes have a score
+    column, the prediction format) for boxes (cls, x1, y1, x2, y2 in pixels of a w x h image);
+    boxes are clipped to the image and empty ones skipped."""
+    lines = []
+    scores = boxes['score'].to_numpy(float) if 'score' in boxes else None
+    for i, r in enumerate(boxes.itertuples()):
+        x1, y1, x2, y2 = np.clip([r.x1, r.y1, r.x2, r.y2], 0, [w, h, w, h])
+        if x2 <= x1 or y2 <= y1:
+            continue
+        ln = (f'{CLASS_ID[r.cls]} {(x1 + x2) / 2 / w:.6f} {(y1 + y2) / 2 / h:.6f} '
+              f'{(x2 - x1) / w:.6f} {(y2 - y1) / h:.6f}')
+        lines.append(ln if scores is None else f'{ln} {scores[i]:.5f}')
+    return ''.join(f'{ln}\n' for ln in lines)
+
+
+def write_yolo_labels(folder: Path, boxes: pd.DataFrame, frames: list[int],
+                      size: dict[int, tuple[int, int]] | tuple[int, int]) -> None:
+    """``<frame>.txt`` (6-digit frame number) in folder for every frame, from boxes with a
+    frame column; ``size`` is (w, h) of every image, or per frame."""
+    folder.mkdir(parents=True, exist_ok=True)
+    by_f = {f: g for f, g in boxes.groupby('frame')}
+    empty = boxes.iloc[:0]
+    for f in frames:
+        w, h = size[f] if isinstance(size, dict) else size
+        (folder / f'{int(f):06d}.txt').write_text(yolo_text(by_f.get(f, empty), w, h))
+
+
 def export_yolo(ds: Dataset, out: Path) -> None:
     """ultralytics layout: images/, labels/ (one txt per image stem), data.yaml."""
     (out / 'images').mkdir()
@@ -51,15 +79,8 @@ def export_yolo(ds: Dataset, out: Path) -> None:
     labels = _boxed(ds.labels)
     for frame in ds.frames['frame']:
         name, w, h = _image_file(ds, int(frame), out / 'images')
-        lab = labels[labels['frame'] == frame]
-        lines = []
-        for r in lab.itertuples():
-            x1, y1, x2, y2 = np.clip([r.x1, r.y1, r.x2, r.y2], 0, [w, h, w, h])
-            if x2 <= x1 or y2 <= y1:
-                continue
-            lines.append(f'{CLASS_ID[r.cls]} {(x1 + x2) / 2 / w:.6f} {(y1 + y2) / 2 / h:.6f} '
-                         f'{(x2 - x1) / w:.6f} {(y2 - y1) / h:.6f}')
-        (out / 'labels' / f'{Path(name).stem}.txt').write_text(''.join(f'{ln}\n' for ln in lines))
+        lab = labels[labels['frame'] == frame][['cls', 'x1', 'y1', 'x2', 'y2']]
+        (out / 'labels' / f'{Path(name).stem}.txt').write_text(yolo_text(lab, w, h))
     data = {'path': '.', 'train': 'images', 'val': 'images', 'nc': len(CLASSES),
             'names': {i: n for i, n in enumerate(CLASSES)}}
     (out / 'data.yaml').write_text(yaml.safe_dump(data, sort_keys=False))

@@ -17,8 +17,10 @@ from fsai_tools.metrics.depth import BINS
 from fsai_tools.metrics.detection import coco_map, yolo_map
 
 
-def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) -> pd.DataFrame:
-    """``<frame>.txt`` files of ``class cx cy w h conf`` (normalized, fsai export yolo ids)."""
+def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int | None = None,
+                          height: int | None = None) -> pd.DataFrame:
+    """``<frame>.txt`` files of ``class cx cy w h conf`` (normalized, fsai export yolo ids),
+    scaled by width x height, or by each frame's own image size when not given."""
     pred_dir = Path(pred_dir)
     if not pred_dir.is_dir():
         raise EvalError(f'{pred_dir}: no such prediction folder')
@@ -31,19 +33,56 @@ def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) 
         if not txt.stem.isdigit() or int(txt.stem) not in frames:
             raise EvalError(f'{txt}: the dataset has no frame {txt.stem!r} (files are named by '
                             'frame number, as fsai export yolo names the images)')
-        for n, line in enumerate(txt.read_text().splitlines(), 1):
+        lines = [ln for ln in txt.read_text().splitlines() if ln.split()]
+        if not lines:
+            continue
+        if width is not None and height is not None:
+            w, h = width, height
+        else:
+            img = ds.load_image(int(txt.stem))
+            h, w = img.shape[:2]
+        for n, line in enumerate(lines, 1):
             p = line.split()
-            if not p:
-                continue
             if len(p) != 6:
                 raise EvalError(f'{txt}:{n}: expected "class cx cy w h conf", got {line!r}')
-            c, cx, cy, w, h, s = int(p[0]), *map(float, p[1:])
+            try:
+                c, cx, cy, bw, bh, sc = int(p[0]), *map(float, p[1:])
+            except ValueError:
+                raise EvalError(f'{txt}:{n}: not numbers: {line!r}') from None
             if not 0 <= c < len(CLASSES):
                 raise EvalError(f'{txt}:{n}: class id {c} outside 0..{len(CLASSES) - 1}')
-            rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': s,
-                         'x1': (cx - w / 2) * width, 'y1': (cy - h / 2) * height,
-                         'x2': (cx + w / 2) * width, 'y2': (cy + h / 2) * height})
+            rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': sc,
+                         'x1': (cx - bw / 2) * w, 'y1': (cy - bh / 2) * h,
+                         'x2': (cx + bw / 2) * w, 'y2': (cy + bh / 2) * h})
     return pd.DataFrame(rows, columns=['frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'])
+
+
+def detections_of(ds: Dataset, detector, frames: list[int] | None = None,
+                  progress: bool = False) -> pd.DataFrame:
+    """A detector's detections on a dataset's frames (every frame by default), in memory:
+    eval-detect --weights runs the network once and scores these in the same pass."""
+    from fsai_tools.pipelines.detection.data import as_bgr
+
+    frames = [int(f) for f in (ds.frames['frame'] if frames is None else frames)]
+    return detector.frames(lambda f: as_bgr(ds.load_image(f, 'left')), frames, progress)
+
+
+def summary_lines(res: dict[str, Any]) -> list[str]:
+    """What eval-detect prints."""
+    c, y = res['coco'], res['yolov5']
+    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections',
+           f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}',
+           f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}']
+    for k, v in c['per_class'].items():
+        yv = y['per_class'].get(k, {})
+        out.append(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
+                   f'P {yv.get("precision", float("nan")):.3f}  '
+                   f'R {yv.get("recall", float("nan")):.3f} (at the best F1)')
+    for k, v in res.get('subsets', {}).items():
+        out.append(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
+    for k, why in res.get('subsets_missing', {}).items():
+        out.append(f'  no {k} breakdown: {why}')
+    return out
 
 
 def _per_image(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int], gt_in, dt_in
@@ -104,18 +143,38 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
             pts = usable[~usable['knocked_over'] & ~usable['truncated']]
             curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], rig.left)
             det['range'] = [curve.depth(hh, c) for hh, c in zip(det['y2'] - det['y1'], det['cls'])]
-            for lo, hi, name in BINS:
-                subsets[f'{name} m'] = (
-                    lambda g, lo=lo, hi=hi: (g['range'] >= lo).to_numpy() & (g['range'] < hi).to_numpy(),
-                    lambda d, lo=lo, hi=hi: (d['range'] >= lo).to_numpy() & (d['range'] < hi).to_numpy())
+        else:       # no cone positions (an image set): the pinhole range of the box height
+            fy = float(rig.left.K[1, 1])
+            lab['range'] = pinhole_range(lab, fy)
+            det['range'] = pinhole_range(det, fy)
+            out['notes'] = [f'no cone positions in {dataset}: distance bins use the range '
+                            f'fy * cone height / box height (fy {fy:g} px from the rig), '
+                            'not a measured range']
+        for lo, hi, name in BINS:
+            subsets[f'{name} m'] = (
+                lambda g, lo=lo, hi=hi: (g['range'] >= lo).to_numpy() & (g['range'] < hi).to_numpy(),
+                lambda d, lo=lo, hi=hi: (d['range'] >= lo).to_numpy() & (d['range'] < hi).to_numpy())
         out['subsets'] = {}
         for name, (gi, di) in subsets.items():
             g2, d2 = _per_image(lab, det, frames, gi, di)
             r = coco_map(g2, d2, classes)
             out['subsets'][name] = {'map50': r['map50'], 'map50_95': r['map50_95'],
                                     'n_labels': int(sum((~x['ignore']).sum() for x in g2))}
+    else:
+        why = (f'{dataset} has no rig (an image set ingested without --rig): ingest it again '
+               'with --rig RIG.yaml, the camera\'s intrinsics and image size, to add it')
+        out['subsets_missing'] = {'good/bad': why, 'distance-bin': why}
     out['pr_curve'] = _pr(lab, det, frames)
     return out
+
+
+def pinhole_range(boxes: pd.DataFrame, fy: float) -> np.ndarray:
+    """Range (m) of upright cones from their box height: fy * cone height / box height."""
+    from fsai_tools.cones import model_for
+
+    h = (boxes['y2'] - boxes['y1']).to_numpy(float)
+    tall = np.array([model_for(c).height for c in boxes['cls']], float)
+    return fy * tall / np.maximum(h, 1.0)
 
 
 def _pr(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int]) -> dict[str, list]:

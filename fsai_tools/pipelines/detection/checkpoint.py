@@ -101,8 +101,8 @@ def read_original(path: Path) -> dict[str, torch.Tensor]:
     try:
         ckpt = torch.load(path, map_location='cpu', pickle_module=_PickleModule,
                           weights_only=False)
-    except CheckpointError:
-        raise
+    except CheckpointError as err:
+        raise CheckpointError(f'{path}: {err}') from None
     except Exception as err:  # noqa: BLE001 - a corrupt file
         raise CheckpointError(f'{path}: not a readable checkpoint ({type(err).__name__}: {err})') from None
     if not isinstance(ckpt, dict) or not (ckpt.get('ema') or ckpt.get('model')):
@@ -113,8 +113,9 @@ def read_original(path: Path) -> dict[str, torch.Tensor]:
     return sd
 
 
-def load_weights(path: Path) -> tuple[YOLOv5, dict[str, Any]]:
-    """A YOLOv5 with the weights of a toolkit or original checkpoint."""
+def read_state_dict(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any], int, str]:
+    """The state_dict, metadata, class count and size (n or s) of a toolkit or original
+    YOLOv5 checkpoint."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f'{path}: no such weights file')
@@ -137,6 +138,13 @@ def load_weights(path: Path) -> tuple[YOLOv5, dict[str, Any]]:
     size = {16: 'n', 32: 's'}.get(first.shape[0])
     if size is None:
         raise CheckpointError(f'{path}: YOLOv5 width {first.shape[0]} is not n or s')
+    return sd, meta, nc, size
+
+
+def load_weights(path: Path) -> tuple[YOLOv5, dict[str, Any]]:
+    """A YOLOv5 with the weights of a toolkit or original checkpoint."""
+    path = Path(path)
+    sd, meta, nc, size = read_state_dict(path)
     model = YOLOv5(nc, size)
     missing, unexpected = model.load_state_dict(sd, strict=False)
     if missing or unexpected:
@@ -144,6 +152,27 @@ def load_weights(path: Path) -> tuple[YOLOv5, dict[str, Any]]:
                               f'(missing {missing[:3]}, unexpected {unexpected[:3]})')
     meta.update(nc=nc, size=size)
     return model.eval(), meta
+
+
+def transfer_weights(path: Path, nc: int) -> tuple[YOLOv5, dict[str, Any], str]:
+    """A YOLOv5 of ``nc`` classes starting from any YOLOv5 checkpoint of the same size: every
+    tensor whose name and shape match is loaded (backbone and neck, and the head too when the
+    class counts agree); the rest keep their fresh initialisation. Returns the model, the
+    checkpoint's metadata and a one-line account of what was loaded and reset."""
+    path = Path(path)
+    sd, meta, nc_ck, size = read_state_dict(path)
+    model = YOLOv5(nc, size)
+    own = model.state_dict()
+    loaded = {k: v for k, v in sd.items() if k in own and own[k].shape == v.shape}
+    reset = sorted(k for k in own if k not in loaded)
+    own.update({k: v.to(own[k].dtype) for k, v in loaded.items()})
+    model.load_state_dict(own)
+    meta.update(nc=nc_ck, size=size)
+    heads = sorted({k.rsplit('.', 1)[0] for k in reset})
+    msg = (f'{path}: YOLOv5{size} with {nc_ck} classes; loaded {len(loaded)} of {len(own)} '
+           f'tensors' + (f', reset {len(reset)} ({", ".join(heads)}: the Detect head rebuilt '
+                         f'for {nc} classes)' if reset else ''))
+    return model, meta, msg
 
 
 def save_weights(model: YOLOv5, path: Path, **meta: Any) -> None:

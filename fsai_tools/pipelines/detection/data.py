@@ -25,14 +25,18 @@ class Augment:
     blur: float = 0.2
     occlude: float = 0.3
     mosaic: float = 0.5
+    scale: float = 0.25        # image scale varied by up to this share (upstream: 0.5)
 
 
-def letterbox(img: np.ndarray, size: int, rect: bool = False
+def letterbox(img: np.ndarray, size: int, rect: bool = False, upscale: bool = True
               ) -> tuple[np.ndarray, float, tuple[int, int]]:
     """Resize the long side to size keeping the aspect ratio and pad (grey 114) to size x size,
-    or with ``rect`` only up to the next multiple of 32 (YOLOv5's rectangular inference)."""
+    or with ``rect`` only up to the next multiple of 32 (YOLOv5's rectangular inference);
+    without ``upscale`` a smaller image keeps its scale and is only padded."""
     h, w = img.shape[:2]
     r = size / max(h, w)
+    if not upscale:
+        r = min(r, 1.0)
     nw, nh = round(w * r), round(h * r)
     ow, oh = (-(-nw // 32) * 32, -(-nh // 32) * 32) if rect else (size, size)
     out = np.full((oh, ow, 3), 114, np.uint8)
@@ -42,12 +46,24 @@ def letterbox(img: np.ndarray, size: int, rect: bool = False
     return out, r, (left, top)
 
 
-class Samples:
-    """Frames and their boxes (class id, x1, y1, x2, y2 in image pixels)."""
+def as_bgr(img: np.ndarray) -> np.ndarray:
+    """A 3-channel BGR image (grey images repeated)."""
+    return img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
 
-    def __init__(self, ds, frames: list[int]) -> None:
+
+class Samples:
+    """Frames and their boxes (class id, x1, y1, x2, y2 in image pixels).
+
+    Decoded images are cached up to ``cache_mb`` (then decoded on demand). With ``keep_scale``
+    an image smaller than the inference size keeps its own scale (never upscaled).
+    """
+
+    def __init__(self, ds, frames: list[int], cache_mb: float = 1024.0,
+                 keep_scale: bool = False) -> None:
         self.ds = ds
         self.frames = list(frames)
+        self.cache_bytes = int(cache_mb * 1e6)
+        self.keep_scale = keep_scale
         lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)]
         by_frame = {f: g for f, g in lab.groupby('frame')}
         empty = np.zeros((0, 5))
@@ -62,6 +78,7 @@ class Samples:
         # inverse class frequency (YOLOv5's --image-weights idea): rare classes picked more
         self.class_weight = np.where(counts > 0, counts.sum() / np.maximum(counts, 1), 0.0)
         self.balance = False
+        self.draw_p: np.ndarray | None = None    # how mosaic partners are drawn (None: uniform)
 
     def frame_weights(self, frames: list[int]) -> np.ndarray:
         """Sampling probabilities: 3/4 uniform, 1/4 by the rarest class in the frame."""
@@ -71,24 +88,35 @@ class Samples:
         return 0.75 * u + 0.25 * (w / w.sum() if w.sum() > 0 else u)
 
     def image(self, f: int) -> np.ndarray:
-        if f not in self._cache:
-            img = self.ds.load_image(f, 'left')
-            self._cache[f] = img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-        return self._cache[f]
+        """The frame's left image, BGR."""
+        img = self._cache.get(f)
+        if img is None:
+            img = as_bgr(self.ds.load_image(f, 'left'))
+            if sum(v.nbytes for v in self._cache.values()) + img.nbytes <= self.cache_bytes:
+                self._cache[f] = img
+        return img
+
+    def scale(self, img: np.ndarray, imgsz: int) -> float:
+        """The factor that brings an image to inference size imgsz (long side)."""
+        long = max(img.shape[:2])
+        return min(imgsz, long) / long if self.keep_scale else imgsz / long
 
     def letterboxed(self, f: int, size: int) -> tuple[np.ndarray, np.ndarray]:
-        img, r, (dx, dy) = letterbox(self.image(f), size)
+        img, r, (dx, dy) = letterbox(self.image(f), size, upscale=not self.keep_scale)
         b = self.boxes[f].copy()
         b[:, 1:] = b[:, 1:] * r + [dx, dy, dx, dy]
         return img, b
 
-    def crop(self, f: int, imgsz: int, size: int, rng: np.random.Generator
+    def crop(self, f: int, imgsz: int, size: int, rng: np.random.Generator, jitter: float = 0.0
              ) -> tuple[np.ndarray, np.ndarray]:
-        """A size x size window of the frame scaled to inference size imgsz (long side), placed
-        around a random labelled cone; boxes clipped to it, those mostly outside dropped."""
+        """A size x size window of the frame scaled to inference size imgsz (long side; the
+        scale varied by up to ``jitter``), placed around a random labelled cone; boxes clipped
+        to it, those mostly outside dropped."""
         img = self.image(f)
         h, w = img.shape[:2]
-        r = imgsz / max(h, w)
+        r = self.scale(img, imgsz)
+        if jitter:
+            r *= float(rng.uniform(1 - jitter, 1 + jitter))
         if r != 1:
             img = cv2.resize(img, (round(w * r), round(h * r)), interpolation=cv2.INTER_AREA)
         h, w = img.shape[:2]
@@ -159,14 +187,15 @@ def make_batch(samples: Samples, frames: list[int], size: int, aug: Augment | No
     """
     imgs, targets = [], []
     s_out = crop or size
+    jit = aug.scale if aug is not None else 0.0
     for i, f in enumerate(frames):
         if aug is not None and aug.mosaic and rng.random() < aug.mosaic and len(samples.frames) >= 4:
-            picks = [f] + list(rng.choice(samples.frames, 3))
+            picks = [f] + list(rng.choice(samples.frames, 3, p=samples.draw_p))
             img = np.full((s_out, s_out, 3), 114, np.uint8)
             parts = []
             half = s_out // 2
             for q, g in enumerate(picks):
-                im, b = (samples.crop(int(g), size, half, rng) if crop
+                im, b = (samples.crop(int(g), size, half, rng, jit) if crop
                          else samples.letterboxed(int(g), half))
                 ox, oy = (q % 2) * half, (q // 2) * half
                 img[oy:oy + half, ox:ox + half] = im
@@ -175,7 +204,7 @@ def make_batch(samples: Samples, frames: list[int], size: int, aug: Augment | No
                 parts.append(b)
             boxes = np.vstack(parts)
         elif crop:
-            img, boxes = samples.crop(f, size, crop, rng)
+            img, boxes = samples.crop(f, size, crop, rng, jit)
         else:
             img, boxes = samples.letterboxed(f, size)
         if aug is not None:

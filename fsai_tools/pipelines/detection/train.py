@@ -13,6 +13,7 @@ import csv
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -23,10 +24,11 @@ import torch
 from tqdm import tqdm
 
 from fsai_tools.cones import CLASSES
-from fsai_tools.pipelines.detection.checkpoint import CheckpointError, load_weights, save_weights
-from fsai_tools.pipelines.detection.data import Augment, Samples, letterbox, make_batch
+from fsai_tools.pipelines.detection.checkpoint import CheckpointError, save_weights, transfer_weights
+from fsai_tools.pipelines.detection.data import Augment, Samples, make_batch
+from fsai_tools.pipelines.detection.infer import predict_frames
 from fsai_tools.pipelines.detection.loss import YoloLoss
-from fsai_tools.pipelines.detection.yolo import YOLOv5, postprocess
+from fsai_tools.pipelines.detection.yolo import YOLOv5
 
 
 @dataclass
@@ -52,6 +54,10 @@ class TrainConfig:
     val_max: int = 0             # >0: validate on at most this many held-out frames (evenly)
     precision: str = 'fp32'      # fp32, or bf16 autocast (channels-last; ~2x on AMX CPUs)
     balance: bool = False        # sample frames and crop centres by inverse class frequency
+    keep_scale: bool = False     # frames smaller than imgsz keep their scale (never upscaled)
+    val_parts: tuple[int, ...] = ()       # datasets (by position) only validated on, whole
+    sample_weights: tuple[float, ...] = ()  # per training dataset; () draws frames uniformly
+    epoch_frames: int = 0        # frames drawn per epoch (0: as many as there are to train on)
 
 
 class ModelEMA:
@@ -83,13 +89,20 @@ def init_biases(model: YOLOv5, imgsz: int = 640) -> None:
         conv.bias = torch.nn.Parameter(b.view(-1))
 
 
-def split_frames(ds, val_blocks: int) -> tuple[list[int], list[int]]:
+def split_frames(ds, val_blocks: int, val_parts: tuple[int, ...] = ()
+                 ) -> tuple[list[int], list[int]]:
     """Train and held-out frames: the last of ``val_blocks`` contiguous time blocks of each
-    recording (``frames.part``, when several datasets are trained on together) is held out."""
+    recording (``frames.part``, when several datasets are trained on together) is held out;
+    with ``val_parts`` those datasets are the held-out frames, whole, and every other one is
+    trained on whole (no recording is split)."""
     from fsai_tools.evals.common import time_blocks
 
     lab = ds.labels[ds.labels['x1'].notna()]
     f = ds.frames[ds.frames['frame'].isin(lab['frame'])].sort_values('t_ns')
+    if val_parts:
+        part = f['part'] if 'part' in f else pd.Series(0, index=f.index)
+        held = part.isin(val_parts)
+        return f['frame'][~held].astype(int).tolist(), f['frame'][held].astype(int).tolist()
     if val_blocks <= 1:
         every = f['frame'].astype(int).tolist()
         return every, every
@@ -102,71 +115,104 @@ def split_frames(ds, val_blocks: int) -> tuple[list[int], list[int]]:
     return (train, val) if train and val else (f['frame'].astype(int).tolist(),) * 2
 
 
-@torch.no_grad()
-def predict_frames(model: YOLOv5, samples: Samples, frames: list[int], imgsz: int,
-                   conf: float = 0.001, iou: float = 0.6, batch: int = 16) -> pd.DataFrame:
-    """Detections in original image pixels for the given frames."""
-    model.eval()
-    rows = []
-    for i in range(0, len(frames), batch):
-        chunk = frames[i:i + batch]
-        ims, meta = [], []
-        for f in chunk:
-            im, r, pad = letterbox(samples.image(f), imgsz, rect=True)
-            ims.append(im[..., ::-1].transpose(2, 0, 1))
-            meta.append((r, pad))
-        x = torch.from_numpy(np.ascontiguousarray(np.stack(ims))).float() / 255.0
-        x = x.contiguous(memory_format=torch.channels_last)
-        for f, det, (r, (dx, dy)) in zip(chunk, postprocess(model.predict(x), conf, iou), meta):
-            for x1, y1, x2, y2, s, c in det.tolist():
-                rows.append({'frame': f, 'cls': CLASSES[int(c)], 'score': s,
-                             'x1': (x1 - dx) / r, 'y1': (y1 - dy) / r,
-                             'x2': (x2 - dx) / r, 'y2': (y2 - dy) / r})
-    return pd.DataFrame(rows, columns=['frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'])
-
-
 def evaluate(model: YOLOv5, samples: Samples, frames: list[int], imgsz: int) -> dict[str, float]:
-    """COCO mAP on frames."""
+    """COCO mAP on frames (conf 0.001, IoU 0.6, 300 detections a frame, as COCO scoring)."""
     from fsai_tools.metrics.detection import coco_map
 
-    det = predict_frames(model, samples, frames, imgsz)
+    det = predict_frames(model, samples.image, frames, imgsz, samples.keep_scale)
+    by_f = {f: g for f, g in det.groupby('frame')}
     gt, dt = [], []
+    empty = det.iloc[:0]
     for f in frames:
         b = samples.boxes[f]
         gt.append({'boxes': b[:, 1:], 'cls': np.array([CLASSES[int(c)] for c in b[:, 0]], object),
                    'ignore': np.zeros(len(b), bool)})
-        d = det[det['frame'] == f]
+        d = by_f.get(f, empty)
         dt.append({'boxes': d[['x1', 'y1', 'x2', 'y2']].to_numpy(float), 'cls': d['cls'].to_numpy(),
                    'score': d['score'].to_numpy(float), 'ignore_unmatched': np.zeros(len(d), bool)})
     r = coco_map(gt, dt, list(CLASSES))
     return {'map50': r['map50'], 'map50_95': r['map50_95']}
 
 
+def _spread(val_f: list[int], n: int, ds, per_part: bool) -> list[int]:
+    """At most n validation frames, evenly spaced (n of each dataset with ``per_part``)."""
+    def pick(fs: list[int]) -> list[int]:
+        return fs if len(fs) <= n else [fs[int(i)] for i in np.linspace(0, len(fs) - 1, n)]
+
+    if not per_part or 'part' not in ds.frames:
+        return pick(val_f)
+    part = dict(zip(ds.frames['frame'].astype(int), ds.frames['part'].astype(int)))
+    groups: dict[int, list[int]] = {}
+    for f in val_f:
+        groups.setdefault(part[f], []).append(f)
+    return [f for k in sorted(groups) for f in pick(groups[k])]
+
+
+def draw_probs(train_f: list[int], part_of: dict[int, int], cfg: TrainConfig,
+               frame_p: np.ndarray | None) -> np.ndarray | None:
+    """Probability of drawing each training frame: with ``sample_weights`` each training
+    dataset gets its weight's share (frames within it uniform, or by ``frame_p``); else
+    ``frame_p`` (None: uniform)."""
+    if not cfg.sample_weights:
+        return frame_p
+    p = np.full(len(train_f), 1.0 / len(train_f)) if frame_p is None else frame_p
+    parts = np.array([part_of[f] for f in train_f])
+    w = np.zeros(len(train_f))
+    for k, name in enumerate(sorted(set(parts.tolist()))):
+        m = parts == name
+        w[m] = cfg.sample_weights[k] * p[m] / p[m].sum()
+    return w / w.sum()
+
+
+def epoch_order(rng: np.random.Generator, train_f: list[int], n: int,
+                probs: np.ndarray | None) -> np.ndarray:
+    """The frames of one epoch: a permutation, or n draws by ``probs``."""
+    if probs is not None or n != len(train_f):
+        return rng.choice(train_f, n, p=probs, replace=n > len(train_f) or probs is not None)
+    return rng.permutation(train_f)
+
+
 def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: bool = False,
-          progress: bool = True, frames: list[int] | None = None) -> dict[str, Any]:
+          progress: bool = True, frames: list[int] | None = None,
+          say: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
     """Train; writes last.pt, best.pt, results.csv, curves.png and split.json into out.
 
-    ``frames`` restricts training to those frames (validated on themselves).
+    ``weights`` may have another class count (its Detect head is rebuilt; ``say`` gets one
+    line on what was loaded). ``frames`` restricts training to those frames (validated on
+    themselves).
     """
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
-    train_f, val_f = (list(frames), list(frames)) if frames else split_frames(ds, cfg.val_blocks)
+    train_f, val_f = (list(frames), list(frames)) if frames else \
+        split_frames(ds, cfg.val_blocks, cfg.val_parts)
     if not train_f:
         raise CheckpointError(f'{ds.root}: no frame has labelled boxes to train on')
-    (out / 'split.json').write_text(json.dumps({'train': train_f, 'val': val_f,
-                                                'rule': f'last of {cfg.val_blocks} time blocks'}))
-    if cfg.val_max and len(val_f) > cfg.val_max:
-        val_f = [val_f[int(i)] for i in np.linspace(0, len(val_f) - 1, cfg.val_max)]
+    if not val_f:
+        raise CheckpointError(f'{ds.root}: the validation datasets have no labelled boxes')
+    rule = (f'validation datasets {list(cfg.val_parts)} whole, the others trained on whole'
+            if cfg.val_parts else f'last of {cfg.val_blocks} time blocks')
+    (out / 'split.json').write_text(json.dumps({'train': train_f, 'val': val_f, 'rule': rule}))
+    if cfg.val_max:
+        val_f = _spread(val_f, cfg.val_max, ds, cfg.val_parts)
     train_size = cfg.crop or cfg.imgsz
-    samples = Samples(ds, sorted(set(train_f) | set(val_f)))
-    train_s = Samples(ds, train_f)
+    samples = Samples(ds, val_f, cache_mb=256, keep_scale=cfg.keep_scale)
+    train_s = Samples(ds, train_f, keep_scale=cfg.keep_scale)
     train_s.balance = cfg.balance
+    part_of = dict(zip(ds.frames['frame'].astype(int), ds.frames['part'].astype(int))) \
+        if 'part' in ds.frames else {f: 0 for f in train_f}
+    n_train_parts = len({part_of[f] for f in train_f})
+    if cfg.sample_weights and len(cfg.sample_weights) != n_train_parts:
+        raise CheckpointError(f'{len(cfg.sample_weights)} sample weights for {n_train_parts} '
+                              'training datasets: give one weight per training dataset')
+    probs = draw_probs(train_f, part_of, cfg,
+                       train_s.frame_weights(train_f) if cfg.balance else None)
+    train_s.draw_p = probs      # mosaic partners are drawn the same way
     if weights is not None:
-        model, _ = load_weights(weights)
-        if model.nc != len(CLASSES):
-            raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit trains '
-                                  f'{len(CLASSES)} ({", ".join(CLASSES)})')
+        model, meta, msg = transfer_weights(weights, len(CLASSES))
+        if meta['nc'] != len(CLASSES):
+            init_biases(model, train_size)      # the rebuilt head starts as upstream's
+        say(msg)
     else:
         model = YOLOv5(len(CLASSES), cfg.size)
         init_biases(model, train_size)
@@ -197,15 +243,15 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         opt.load_state_dict(ck['optimizer'])
         start_epoch, best = int(ck['epoch']) + 1, float(ck.get('best', -1))
     loss_fn = YoloLoss(model, train_size)
-    nb = max(1, math.ceil(len(train_f) / cfg.batch))
+    nb = max(1, math.ceil((cfg.epoch_frames or len(train_f)) / cfg.batch))
     warm = max(round(cfg.warmup_epochs * nb), 1 if cfg.warmup_epochs == 0 else 20)
     aug = Augment() if cfg.augment else None
-    log = []
+    log: list[dict] = []
+    pending: list[dict] = []
     t0 = time.perf_counter()
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
-        order = rng.permutation(train_f) if not cfg.balance else \
-            rng.choice(train_f, len(train_f), p=train_s.frame_weights(train_f))
+        order = epoch_order(rng, train_f, cfg.epoch_frames or len(train_f), probs)
         bar = tqdm(range(nb), desc=f'epoch {epoch + 1}/{cfg.epochs}', disable=not progress,
                    leave=False)
         tot, parts = 0.0, torch.zeros(3)
@@ -240,7 +286,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
             bar.set_postfix(loss=f'{tot / (bi + 1):.3f}')
         every = max(1, cfg.epochs // 20)   # about 20 validations a run
         if epoch % every and epoch != cfg.epochs - 1:
-            log.append({'epoch': epoch, 'loss': tot / nb, 'box': float(parts[0] / nb),
+            pending.append({'epoch': epoch, 'loss': tot / nb, 'box': float(parts[0] / nb),
                         'obj': float(parts[1] / nb), 'cls': float(parts[2] / nb),
                         'map50': float('nan'), 'map50_95': float('nan'),
                         'lr': opt.param_groups[0]['lr'],
@@ -250,7 +296,10 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         row = {'epoch': epoch, 'loss': tot / nb, 'box': float(parts[0] / nb),
                'obj': float(parts[1] / nb), 'cls': float(parts[2] / nb), **m,
                'lr': opt.param_groups[0]['lr'], 'wall_s': round(time.perf_counter() - t0, 1)}
-        log.append(row)
+        pending.append(row)
+        _write_log(out, pending)        # results.csv and curves.png as the run goes
+        log += pending
+        pending = []
         fitness = 0.1 * m['map50'] + 0.9 * m['map50_95']
         ck = {'state_dict': ema.ema.state_dict(), 'ema': ema.ema.state_dict(),
               'optimizer': opt.state_dict(), 'epoch': epoch, 'best': max(best, fitness)}
@@ -258,8 +307,10 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         if fitness > best:
             best = fitness
             save_weights(ema.ema, out / 'best.pt', epoch=epoch, map50=m['map50'],
-                         map50_95=m['map50_95'], imgsz=cfg.imgsz, config=asdict(cfg))
-    _write_log(out, log)
+                         map50_95=m['map50_95'], imgsz=cfg.imgsz, keep_scale=cfg.keep_scale,
+                         config=asdict(cfg))
+    _write_log(out, pending)
+    log += pending
     return {'epochs': cfg.epochs, 'log': log, 'best_fitness': best,
             'wall_s': round(time.perf_counter() - t0, 1)}
 
@@ -294,39 +345,3 @@ def _write_log(out: Path, log: list[dict]) -> None:
     fig.tight_layout()
     fig.savefig(out / 'curves.png', dpi=110)
     plt.close(fig)
-
-
-def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float = 0.001,
-           iou: float = 0.6, progress: bool = True, frames: list[int] | None = None) -> pd.DataFrame:
-    """Detections of every frame (or of ``frames``): detections.parquet and YOLO prediction
-    files in out/labels.
-
-    ``imgsz`` defaults to the size the weights were trained for (640 for original weights).
-    """
-    model, meta = load_weights(weights)
-    imgsz = int(imgsz or meta.get('imgsz') or 640)
-    model = model.fused()
-    if model.nc != len(CLASSES):
-        raise CheckpointError(f'{weights}: {model.nc} classes, the toolkit\'s datasets have '
-                              f'{len(CLASSES)} ({", ".join(CLASSES)})')
-    frames = [int(f) for f in ds.frames['frame']] if frames is None else [int(f) for f in frames]
-    samples = Samples(ds, frames)
-    parts = []
-    for i in tqdm(range(0, len(frames), 64), desc='detect', disable=not progress, leave=False):
-        parts.append(predict_frames(model, samples, frames[i:i + 64], imgsz, conf, iou))
-        samples._cache.clear()
-    det = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
-    det.insert(1, 'det_id', np.arange(len(det)))
-    (out / 'labels').mkdir(parents=True, exist_ok=True)
-    h, w = ds.load_image(frames[0]).shape[:2]
-    from fsai_tools.cones import CLASS_ID
-    for f in frames:
-        d = det[det['frame'] == f]
-        lines = [f'{CLASS_ID[r.cls]} {(r.x1 + r.x2) / 2 / w:.6f} {(r.y1 + r.y2) / 2 / h:.6f} '
-                 f'{(r.x2 - r.x1) / w:.6f} {(r.y2 - r.y1) / h:.6f} {r.score:.5f}' for r in d.itertuples()]
-        (out / 'labels' / f'{f:06d}.txt').write_text(''.join(f'{ln}\n' for ln in lines))
-    det.to_parquet(out / 'detections.parquet', index=False)
-    (out / 'detect.json').write_text(json.dumps({'weights': str(weights), 'imgsz': imgsz,
-                                                'conf': conf, 'iou': iou, **{k: v for k, v in meta.items()
-                                                                             if isinstance(v, (int, float, str))}}))
-    return det

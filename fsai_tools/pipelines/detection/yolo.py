@@ -216,39 +216,3 @@ class YOLOv5(nn.Module):
                     setattr(mod, name, _FusedConv(fuse_conv_bn(child.conv, child.bn), child.act))
         # channels-last convolutions are about 20 % faster on CPU; inputs may stay as they are
         return m.to(memory_format=torch.channels_last)
-
-
-def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float) -> torch.Tensor:
-    """Indices kept by greedy non-maximum suppression (boxes x1 y1 x2 y2), best first."""
-    order = scores.argsort(descending=True)
-    boxes = boxes[order]
-    area = (boxes[:, 2] - boxes[:, 0]).clamp(min=0) * (boxes[:, 3] - boxes[:, 1]).clamp(min=0)
-    lt = torch.max(boxes[:, None, :2], boxes[None, :, :2])
-    rb = torch.min(boxes[:, None, 2:], boxes[None, :, 2:])
-    inter = (rb - lt).clamp(min=0).prod(2)
-    ious = inter / (area[:, None] + area[None, :] - inter + 1e-9)
-    keep = torch.ones(len(boxes), dtype=torch.bool)
-    for i in range(len(boxes)):
-        if keep[i]:
-            keep[i + 1:] &= ious[i, i + 1:] <= iou
-    return order[keep]
-
-
-def postprocess(pred: torch.Tensor, conf: float = 0.25, iou: float = 0.45, max_det: int = 300
-                ) -> list[torch.Tensor]:
-    """Per image (n, 6): x1 y1 x2 y2 score class, after class-aware NMS."""
-    out = []
-    max_wh = 7680.0
-    for p in pred:
-        p = p[p[:, 4] > conf]
-        if not len(p):
-            out.append(torch.zeros((0, 6)))
-            continue
-        scores = p[:, 5:] * p[:, 4:5]
-        s, c = scores.max(1)
-        keep = s > conf
-        p, s, c = p[keep], s[keep], c[keep]
-        b = torch.cat((p[:, :2] - p[:, 2:4] / 2, p[:, :2] + p[:, 2:4] / 2), 1)
-        k = nms(b + c[:, None].float() * max_wh, s, iou)[:max_det]
-        out.append(torch.cat((b[k], s[k, None], c[k, None].float()), 1))
-    return out
