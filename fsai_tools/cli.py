@@ -285,11 +285,12 @@ def eval_depth(dataset: Path, out: Path, tiers: str | None, curve: Path | None, 
 @click.option('--weights', required=True, type=click.Path(path_type=Path), help='RekTNet weights (fsai train rektnet, or MIT\'s checkpoint), or rektnet-sim for the shipped ones.')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json, keypoints.md, errors.parquet, crops.png, error_by_height.png.')
 @click.option('--min-height', default=10.0, show_default=True, help='Evaluate boxes at least this many pixels high (MIT skips crops under 10 px).')
+@click.option('--backend', type=click.Choice(['torch', 'onnx']), default='torch', show_default=True, help='onnx: onnxruntime on the exported model (cached in the user cache folder, keyed by the weights\' hash).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
 @click.option('--force', is_flag=True, help='Replace an existing --out folder.')
 @click.option('--quiet', is_flag=True)
 def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: float,
-                   json_path: Path | None, force: bool, quiet: bool) -> None:
+                   backend: str, json_path: Path | None, force: bool, quiet: bool) -> None:
     """RekTNet keypoint error on the dataset's labelled cones (their boxes, their projected
     keypoints): per keypoint mean and std in 80x80 input pixels (MIT's unit) and image pixels,
     by distance bin and for good against bad cones.
@@ -308,7 +309,7 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
     if out is not None and out.exists() and not force:
         raise UsageError(f'{out}: exists already; pass --force to replace it')
     res, rows, extra = run_eval_keypoints(dataset, resolve(weights), min_height,
-                                          progress=not quiet)
+                                          progress=not quiet, backend=backend)
     click.echo(keypoints_markdown(res).rstrip())
     if out is not None:
         write_eval_keypoints(out, force, res, rows, extra)
@@ -503,7 +504,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--weights', required=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or yolov5n-sim for the shipped ones.')
+@click.option('--weights', default='yolov5n-fs', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or a shipped name: yolov5n-fs (real frames and simulated runs), yolov5n-sim.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet, labels/<frame>.txt and detect.json.')
 @click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold (0.001 for mAP, 0.25 for use).')
@@ -522,7 +523,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
     \b
     Example:
       fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
-      fsai detect data/day1 --weights yolov5n-sim --out runs/det --conf 0.25 --backend onnx
+      fsai detect data/day1 --out runs/det --conf 0.25 --backend onnx   # yolov5n-fs
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import write_atomic
@@ -543,7 +544,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or yolov5n-sim.')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or a shipped name (yolov5n-fs, yolov5n-sim); the default without --pred: yolov5n-fs.')
 @click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold with --weights (0.001, as COCO scoring wants).')
 @click.option('--iou', default=0.6, show_default=True, type=click.FloatRange(0, 1), help='NMS IoU threshold with --weights.')
@@ -562,20 +563,22 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     \b
     Example:
       fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
-      fsai eval-detect data/real --weights yolov5n-sim --out runs/deteval
+      fsai eval-detect data/real --out runs/deteval      # the shipped yolov5n-fs
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.detect import (detections_of, read_yolo_predictions, run_eval_detect,
                                          summary_lines, write_report)
 
-    if (weights is None) == (pred is None):
+    if weights is not None and pred is not None:
         raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
     ds = Dataset(dataset)
-    if weights is not None:
+    if pred is None:
         from fsai_tools.pipelines.detection.infer import Detector, InferConfig
+        from fsai_tools.weights import DEFAULT_DETECTOR
         from fsai_tools.weights import resolve
 
-        detector = Detector(resolve(weights), InferConfig(imgsz, conf, iou, max_det), backend)
+        detector = Detector(resolve(weights or DEFAULT_DETECTOR),
+                            InferConfig(imgsz, conf, iou, max_det), backend)
         det = detections_of(ds, detector, progress=not quiet and sys.stderr.isatty())
     else:
         det = read_yolo_predictions(pred, ds)

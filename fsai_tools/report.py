@@ -301,3 +301,120 @@ def side_by_side_markdown(gt: dict[str, Any], learned: dict[str, Any]) -> str:
                      f'{_f(100 * r["coverage"], 1)} % | {_f(q["avg_error_pct"])} | '
                      f'{_f(q["pct_lt10_all"], 1)} | {_f(100 * q["coverage"], 1)} % |')
     return '\n'.join(lines) + '\n'
+
+
+# ------------------------------------------------- detection and keypoint figures
+
+def _plt():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def yolo_training_figure(df: pd.DataFrame, path: Path) -> None:
+    """YOLOv5 training: loss terms and held-out COCO mAP per epoch (results.csv rows)."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for k in ('loss', 'box', 'obj', 'cls'):
+        a1.plot(df['epoch'], df[k], label=k)
+    a1.set_xlabel('epoch')
+    a1.set_yscale('log')
+    a1.legend()
+    a1.set_title('training loss')
+    ok = df['map50'].notna()
+    a2.plot(df['epoch'][ok], df['map50'][ok], 'o-', label='mAP@0.5')
+    a2.plot(df['epoch'][ok], df['map50_95'][ok], 'o-', label='mAP@0.5:0.95')
+    a2.set_xlabel('epoch')
+    a2.legend()
+    a2.set_title('held-out mAP (COCO)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def rektnet_training_figure(df: pd.DataFrame, path: Path) -> None:
+    """RekTNet training: loss and held-out error against the mean layout, per epoch."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(df['epoch'], df['loss'])
+    a1.set_yscale('log')
+    a1.set_xlabel('epoch')
+    a1.set_title('training loss (L1 soft-argmax)')
+    a2.plot(df['epoch'], df['val_err_80px'], label='RekTNet')
+    a2.plot(df['epoch'], df['mean_layout_err_80px'], '--', label='mean layout')
+    a2.set_xlabel('epoch')
+    a2.set_ylabel('px (80x80)')
+    a2.legend()
+    a2.set_title('held-out keypoint error')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def pr_figure(path: Path, curves: dict[str, dict[str, list]], title: str) -> None:
+    """Precision against recall per class (eval-detect's pr_curve.png)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for c, pr in curves.items():
+        ax.plot(pr['recall'], pr['precision'], label=c)
+    ax.set_xlabel('recall')
+    ax.set_ylabel('precision')
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    if curves:
+        ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def keypoint_crops_figure(path: Path, crops, pred: np.ndarray, true: np.ndarray,
+                          rows: pd.DataFrame, n: int = 24) -> None:
+    """A grid of crops, true keypoints green, predicted red, picked across sizes."""
+    from fsai_tools.metrics.keypoints import KPT_NAMES
+    from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
+
+    plt = _plt()
+    order = np.argsort(rows['height'].to_numpy(), kind='stable')
+    pick = order[np.linspace(0, len(order) - 1, min(n, len(order))).astype(int)]
+    cols = 8
+    nr = int(np.ceil(len(pick) / cols))
+    fig, axes = plt.subplots(nr, cols, figsize=(cols * 1.6, nr * 1.8), squeeze=False)
+    ims, _ = crops.batch(pick)
+    for ax in axes.ravel():
+        ax.axis('off')
+    for ax, im, i in zip(axes.ravel(), ims, pick):
+        ax.imshow(im[..., ::-1], extent=(0, 1, 1, 0))
+        c = 0.5 / INPUT_SIZE
+        ax.plot(true[i, :, 0] + c, true[i, :, 1] + c, 'o', ms=3, color='lime')
+        ax.plot(pred[i, :, 0] + c, pred[i, :, 1] + c, 'x', ms=4, color='red')
+        e = rows[[f'err80_{k}' for k in KPT_NAMES]].iloc[i].mean()
+        ax.set_title(f'{rows["height"].iloc[i]:.0f} px, {e:.1f}', fontsize=7)
+    fig.suptitle('RekTNet: true (green) and predicted (red) keypoints; box height, mean error '
+                 '(80x80 px)', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def keypoint_error_by_height_figure(path: Path, rows: pd.DataFrame) -> None:
+    """Mean error per cone against its box height, in both units."""
+    from fsai_tools.metrics.keypoints import KPT_NAMES
+
+    plt = _plt()
+    e80 = rows[[f'err80_{k}' for k in KPT_NAMES]].mean(axis=1)
+    epx = rows[[f'errpx_{k}' for k in KPT_NAMES]].mean(axis=1)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    good = ~rows['bad'].to_numpy()
+    for ax, e, unit in ((a1, e80, '80x80 input px'), (a2, epx, 'image px')):
+        ax.scatter(rows['height'][good], e[good], s=4, alpha=0.4, label='good cones')
+        ax.scatter(rows['height'][~good], e[~good], s=4, alpha=0.6, c='r', label='bad cones')
+        ax.set_xscale('log')
+        ax.set_xlabel('box height (px)')
+        ax.set_ylabel(f'mean keypoint error ({unit})')
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

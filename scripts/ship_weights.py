@@ -1,12 +1,15 @@
-"""Evaluate trained weights on the held-out run and ship them (fp16) with their card.
+"""Evaluate trained weights on the held-out data and ship them (fp16) with their card.
 
-    .venv/bin/python scripts/ship_weights.py work/train
+    .venv/bin/python scripts/ship_weights.py work/train          # yolov5n-sim, rektnet-sim
+    .venv/bin/python scripts/ship_weights.py work/train-fs fs    # yolov5n-fs
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -17,7 +20,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 DEST = ROOT / 'fsai_tools' / 'data' / 'weights'
 REPORTS = ROOT / 'reports' / 'weights'
-FSAI = str(ROOT / '.venv' / 'bin' / 'fsai')
+FSAI = os.environ.get('FSAI', str(ROOT / '.venv' / 'bin' / 'fsai'))
 
 
 def half(src: Path, dst: Path) -> int:
@@ -33,7 +36,7 @@ def half(src: Path, dst: Path) -> int:
 
 def run(*args: str) -> None:
     print('$ fsai', ' '.join(args), flush=True)
-    subprocess.run([FSAI, *args], check=True)
+    subprocess.run([*shlex.split(FSAI), *args], check=True)
 
 
 def last_row(path: Path) -> dict:
@@ -61,7 +64,7 @@ def card_markdown(card: dict) -> str:
     train = [n for n in d if n != 'heldout']
     n_frames = sum(d[n]['frames'] for n in train)
     n_labels = sum(d[n]['labels'] for n in train)
-    return f"""# Shipped weights (trained on simulated runs)
+    return f"""# Shipped weights
 
 | file | what | size | epochs | training wall time | held-out result |
 |---|---|---|---|---|---|
@@ -96,6 +99,64 @@ more than more epochs (the validation mAP@0.5 was flat from epoch 10, mAP@0.5:0.
 slowly; `reports/weights/yolo_curves.png`).
 RekTNet's error is smallest at 5-10 m and grows with distance (small crops) and for the closest
 cones (few crops over 100 px); it was still improving slowly at the last epoch.
+""" + (fs_markdown(card['yolov5n-fs.pt']) if 'yolov5n-fs.pt' in card else '')
+
+
+def _class_table(res: dict) -> str:
+    rows = ['| class | AP@0.5 | AP@0.5:0.95 |', '|---|---|---|']
+    rows += [f'| {c} | {v["ap50"]:.3f} | {v["ap50_95"]:.3f} |' for c, v in res['per_class'].items()]
+    rows.append(f'| **all (mAP)** | **{res["map50"]:.3f}** | **{res["map50_95"]:.3f}** |')
+    return '\n'.join(rows)
+
+
+def fs_markdown(c: dict) -> str:
+    """The yolov5n-fs section of the card."""
+    a, s, base = c['autox3'], c['sim_heldout'], c['baseline_sim_on_autox3']
+    gate = (f'{"met" if a["map50"] >= 0.6 else "not met"} on autox3 (>= 0.6), '
+            f'{"met" if s["map50"] >= 0.8 else "not met"} on the simulated run (>= 0.8)')
+    return f"""
+## yolov5n-fs: real Formula Student frames and simulated runs
+
+| file | what | size | epochs | training wall time |
+|---|---|---|---|---|
+| `yolov5n-fs.pt` | YOLOv5n, 5 classes, fine-tuned from `yolov5n-sim`; inference at up to 1280 (long side), smaller frames at their own scale (640x640 stays 640x640, HD720 goes to 1280x736) | {c['bytes'] / 1e6:.1f} MB (fp16) | {c['epochs']} x {c['epoch_frames']} frames | {c['train_wall_s'] / 60:.0f} min |
+
+**Data.** Real frames: the BGRacing team's dataset (Roboflow export in the public repository
+lior4715/BGRacing, workspace "ourdataset1", project "testing-copy-paste", version 4), published
+under **CC BY 4.0**; these weights are trained on it, so credit the BGRacing team when you use
+or redistribute them. 554 on-board frames (640x640, stretched by the export) from videos of a
+real car; ingested one dataset per video. Trained on whole videos: autox (219 frames), autox4
+(45), the 3 single frames; validated (checkpoint choice) on the autox2 (16) and accel (10)
+videos and a simulated run (random:21 seed 21, 15 s); **held out, never seen**: the whole
+autox3 video ({a['n_labels']} labelled cones in 261 frames) and the simulated run small_track
+seed 11 ({s['n_labels']} labels). Simulated training runs: FSDS_Training seed 1 (40 s), random:3
+seed 3 (30 s, motion blur), random:4 seed 4 (30 s). Per epoch {c['epoch_frames']} frames drawn, 60 % real
+and 40 % simulated (`--sample-weights 49,10,1,16,12,12`: each dataset by its frame count).
+
+**Held-out results** (COCO mAP, pycocotools-equal; gate {gate}):
+
+autox3 (real, held out):
+
+{_class_table(a)}
+
+small_track seed 11 (simulated, held out):
+
+{_class_table(s)}
+
+For comparison `yolov5n-sim` scores mAP@0.5 {base['map50']:.3f} (mAP@0.5:0.95
+{base['map50_95']:.3f}) on autox3 and {c['sim_baseline_map50']:.3f} on the simulated held-out run.
+Figures and metrics: `reports/weights/fs/` (`autox3/`, `sim-heldout/`, `autox3-yolov5n-sim/`,
+`yolo_fs_curves.png`, `yolo_fs_results.csv`).
+
+**How.** `bash scripts/train_weights.sh work/train-fs fs` (links the real frames into one folder
+per video, ingests them, simulates and ingests the runs, then `fsai train yolo ... --val ...
+--sample-weights 49,10,1,16,12,12 --epoch-frames {c['epoch_frames']} --val-max 20 --keep-scale --weights
+yolov5n-sim --epochs {c['epochs']} --imgsz 1280 --crop 640 --batch 16 --optimizer adam --lr0 0.0015
+--precision bf16 --balance --seed 0`, then `scripts/ship_weights.py work/train-fs fs`). Trained
+on the 2-core development machine's CPU, one thread, under bfloat16 autocast, shared with other
+work (no GPU was lent); {c['train_wall_s'] / 60:.0f} min wall.
+
+**Limits.** {c['limits']}
 """
 
 
@@ -145,8 +206,54 @@ def main(work: Path) -> None:
     print(json.dumps(card, indent=2))
 
 
+def main_fs(work: Path) -> None:
+    """yolov5n-fs: fp16 copy, held-out evaluation on autox3 and the simulated run, card."""
+    DEST.mkdir(parents=True, exist_ok=True)
+    size = half(work / 'yolo-fs' / 'best.pt', DEST / 'yolov5n-fs.pt')
+    rep = REPORTS / 'fs'
+    shutil.rmtree(rep, ignore_errors=True)
+    rep.mkdir(parents=True)
+    data = work / 'data'
+    jobs = [('autox3', data / 'real-autox3', 'yolov5n-fs'),
+            ('sim-heldout', data / 'heldout', 'yolov5n-fs'),
+            ('autox3-yolov5n-sim', data / 'real-autox3', 'yolov5n-sim')]
+    procs = []
+    for name, ds, w in jobs:        # two cores: run them side by side
+        cmd = [*shlex.split(FSAI), 'eval-detect', str(ds), '--weights', w, '--out',
+               str(rep / name), '--quiet', '--force']
+        print('$ fsai', ' '.join(cmd[len(shlex.split(FSAI)):]), flush=True)
+        procs.append(subprocess.Popen(cmd, stdout=(rep / f'{name}.txt').open('w')))
+    for p in procs:
+        if p.wait():
+            raise SystemExit(f'eval-detect failed ({p.args})')
+    for name in ('curves.png', 'results.csv'):
+        shutil.copy(work / 'yolo-fs' / name, rep / f'yolo_fs_{name}')
+    m = {n: json.loads((rep / n / 'metrics.json').read_text())['coco'] for n, _, _ in jobs}
+    ck = torch.load(work / 'yolo-fs' / 'best.pt', map_location='cpu', weights_only=True)
+    rows = list(csv.DictReader((work / 'yolo-fs' / 'results.csv').open()))
+    card = json.loads((DEST / 'card.json').read_text())
+    keep = ('map50', 'map50_95', 'per_class')
+    card['yolov5n-fs.pt'] = {
+        'bytes': size, 'epochs': int(ck['config']['epochs']), 'best_epoch': int(ck['epoch']),
+        'epoch_frames': int(ck['config']['epoch_frames']),
+        'train_wall_s': float(rows[-1]['wall_s']),
+        'autox3': {**{k: m['autox3'][k] for k in keep},
+                   'n_labels': json.loads((rep / 'autox3' / 'metrics.json').read_text())['n_labels']},
+        'sim_heldout': {**{k: m['sim-heldout'][k] for k in keep},
+                        'n_labels': json.loads((rep / 'sim-heldout' / 'metrics.json').read_text())['n_labels']},
+        'baseline_sim_on_autox3': {k: m['autox3-yolov5n-sim'][k] for k in keep},
+        'sim_baseline_map50': card['yolov5n-sim.pt']['heldout_map50'],
+        'limits': os.environ.get('FS_LIMITS', card.get('yolov5n-fs.pt', {}).get('limits', '')),
+    }
+    (DEST / 'card.json').write_text(json.dumps(card, indent=2))
+    (DEST / 'README.md').write_text(card_markdown(card))
+    print(json.dumps(card['yolov5n-fs.pt'], indent=2))
+
+
 if __name__ == '__main__':
-    if sys.argv[1:2] == ['--card-only']:      # re-render the card from card.json
+    if sys.argv[2:3] == ['fs']:
+        main_fs(Path(sys.argv[1]))
+    elif sys.argv[1:2] == ['--card-only']:      # re-render the card from card.json
         c = json.loads((DEST / 'card.json').read_text())
         det = json.loads((REPORTS / 'detect' / 'metrics.json').read_text())
         c['yolov5n-sim.pt']['heldout_ap50'] = {k: v['ap50'] for k, v in

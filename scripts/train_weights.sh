@@ -55,7 +55,7 @@ if [ "$WHAT" = fs ]; then
   OMP_NUM_THREADS=1 nice -n 5 $F train yolo "$D/real-autox" "$D/real-autox4" "$D/real-single" \
     "$D/fsds1" "$D/r3" "$D/r4" --val "$D/real-autox2" --val "$D/real-accel" --val "$D/simval" \
     --sample-weights 49,10,1,16,12,12 --epoch-frames 240 --val-max 20 --keep-scale \
-    --weights yolov5n-sim --model n --epochs 40 --imgsz 1280 --crop 640 --batch 16 \
+    --weights yolov5n-sim --model n --epochs 22 --imgsz 1280 --crop 640 --batch 16 \
     --optimizer adam --lr0 0.0015 --precision bf16 --balance --seed 0 \
     --out "$W/yolo-fs" --force > "$W/yolo-fs.log" 2>&1
   ${PYTHON:-.venv/bin/python} scripts/ship_weights.py "$W" fs

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from fsai_tools.pipelines.detection.nms import (MAX_WH, batched_nms, box_iou, greedy_nms,
-                                                postprocess)
+from fsai_tools.pipelines.detection.nms import MAX_WH, batched_nms, box_iou, greedy_nms, postprocess
 
 
 def plain_greedy(boxes: np.ndarray, scores: np.ndarray, iou: float) -> list[int]:

@@ -12,11 +12,14 @@ import torch
 from fsai_tools.cli import main
 from fsai_tools.cones import CLASSES
 from fsai_tools.pipelines.detection import yolo
-from fsai_tools.pipelines.detection.checkpoint import (CheckpointError, load_weights,
-                                                       transfer_weights)
+from fsai_tools.pipelines.detection.checkpoint import (
+    CheckpointError,
+    load_weights,
+    transfer_weights,
+)
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_yolo import _original_layout  # noqa: E402
+from test_yolo import _original_layout
 
 REAL = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'real-cones'
 

@@ -322,7 +322,7 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
 def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
                       progress: bool = True) -> pd.DataFrame:
     """The boxes with RekTNet's keypoints (image pixels) in place of any they had."""
-    from fsai_tools.pipelines.keypoints.train import KeypointModel
+    from fsai_tools.pipelines.keypoints.infer import KeypointModel
 
     model = KeypointModel(weights)
     out = boxes.copy()

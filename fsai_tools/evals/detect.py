@@ -120,10 +120,10 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     if lab.empty:
         raise EvalError(f'{dataset}: no labelled boxes to evaluate against')
     classes = [c for c in CLASSES if c in set(lab['cls']) | set(det['cls'])]
-    everything = lambda x: np.ones(len(x), bool)  # noqa: E731
+    everything = lambda x: np.ones(len(x), bool)
     gt, dt = _per_image(lab, det, frames, everything, everything)
-    out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': int(len(lab)),
-                           'n_detections': int(len(det)), 'coco': coco_map(gt, dt, classes),
+    out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': len(lab),
+                           'n_detections': len(det), 'coco': coco_map(gt, dt, classes),
                            'yolov5': yolo_map(gt, dt, classes)}
     rig = ds.rig
     # subsets, COCO-style: labels outside ignored, unmatched detections judged on their own
@@ -205,22 +205,10 @@ def _pr(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int]) -> dict[str, li
 
 def write_report(out: Path, res: dict[str, Any]) -> None:
     """metrics.json and pr_curve.png."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from fsai_tools.report import pr_figure
 
     out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps({k: v for k, v in res.items() if k != 'pr_curve'},
                                                  indent=2, default=float))
-    fig, ax = plt.subplots(figsize=(6, 5))
-    for c, pr in res['pr_curve'].items():
-        ax.plot(pr['recall'], pr['precision'], label=c)
-    ax.set_xlabel('recall')
-    ax.set_ylabel('precision')
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.legend()
-    ax.set_title(f'PR at IoU 0.5 (COCO mAP@0.5 {res["coco"]["map50"]:.3f})')
-    fig.tight_layout()
-    fig.savefig(out / 'pr_curve.png', dpi=110)
-    plt.close(fig)
+    pr_figure(out / 'pr_curve.png', res['pr_curve'],
+              f'PR at IoU 0.5 (COCO mAP@0.5 {res["coco"]["map50"]:.3f})')

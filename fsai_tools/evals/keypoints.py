@@ -19,21 +19,22 @@ from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
 
 
 def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
-                       progress: bool = True) -> tuple[dict[str, Any], pd.DataFrame, Any]:
+                       progress: bool = True, backend: str = 'torch'
+                       ) -> tuple[dict[str, Any], pd.DataFrame, Any]:
     """Errors of every evaluable label; returns (metrics, per-label rows, crops)."""
     from fsai_tools.evals.depth import true_bad
     from fsai_tools.geometry import camera_range
     from fsai_tools.pipelines.keypoints.data import crops_from_dataset, with_keypoints
-    from fsai_tools.pipelines.keypoints.train import KeypointModel, crop_predictions
+    from fsai_tools.pipelines.keypoints.infer import KeypointModel, crop_predictions
 
     ds = Dataset(dataset)
-    model = KeypointModel(weights)
+    model = KeypointModel(weights, backend)
     lab = with_keypoints(ds.labels, min_height)
     if lab.empty:
         raise EvalError(f'{dataset}: no label has a box >= {min_height:g} px and all 7 keypoints '
                         '(kp0_u..kp6_v); keypoints come from the simulator or from --labels')
     crops = crops_from_dataset(ds, lab, progress=progress, margin=model.margin)
-    p, t, err80, errpx = crop_predictions(model.model, crops)
+    p, t, err80, errpx = crop_predictions(model, crops)
     info = crops.info
     rows = info[['frame', 'label', 'cls', 'height']].copy()
     rows['bad'] = true_bad(info)
@@ -91,57 +92,6 @@ def keypoints_markdown(res: dict[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def plot_crops(path: Path, crops, pred: np.ndarray, true: np.ndarray, rows: pd.DataFrame,
-               n: int = 24, seed: int = 0) -> None:
-    """A grid of crops, true keypoints green, predicted red, picked across sizes."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    order = np.argsort(rows['height'].to_numpy(), kind='stable')
-    pick = order[np.linspace(0, len(order) - 1, min(n, len(order))).astype(int)]
-    cols = 8
-    nr = int(np.ceil(len(pick) / cols))
-    fig, axes = plt.subplots(nr, cols, figsize=(cols * 1.6, nr * 1.8), squeeze=False)
-    ims, _ = crops.batch(pick)
-    for ax in axes.ravel():
-        ax.axis('off')
-    for ax, im, i in zip(axes.ravel(), ims, pick):
-        ax.imshow(im[..., ::-1], extent=(0, 1, 1, 0))
-        c = 0.5 / INPUT_SIZE
-        ax.plot(true[i, :, 0] + c, true[i, :, 1] + c, 'o', ms=3, color='lime')
-        ax.plot(pred[i, :, 0] + c, pred[i, :, 1] + c, 'x', ms=4, color='red')
-        e = rows[[f'err80_{k}' for k in KPT_NAMES]].iloc[i].mean()
-        ax.set_title(f'{rows["height"].iloc[i]:.0f} px, {e:.1f}', fontsize=7)
-    fig.suptitle('RekTNet: true (green) and predicted (red) keypoints; box height, mean error '
-                 '(80x80 px)', fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_by_height(path: Path, rows: pd.DataFrame) -> None:
-    """Mean error per cone against its box height, in both units."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    e80 = rows[[f'err80_{k}' for k in KPT_NAMES]].mean(axis=1)
-    epx = rows[[f'errpx_{k}' for k in KPT_NAMES]].mean(axis=1)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    good = ~rows['bad'].to_numpy()
-    for ax, e, unit in ((a1, e80, '80x80 input px'), (a2, epx, 'image px')):
-        ax.scatter(rows['height'][good], e[good], s=4, alpha=0.4, label='good cones')
-        ax.scatter(rows['height'][~good], e[~good], s=4, alpha=0.6, c='r', label='bad cones')
-        ax.set_xscale('log')
-        ax.set_xlabel('box height (px)')
-        ax.set_ylabel(f'mean keypoint error ({unit})')
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def write_eval_keypoints(out: Path, force: bool, res: dict[str, Any], rows: pd.DataFrame,
                          extra) -> None:
     """metrics.json, keypoints.md, errors.parquet, crops.png and error_by_height.png."""
@@ -151,7 +101,9 @@ def write_eval_keypoints(out: Path, force: bool, res: dict[str, Any], rows: pd.D
         (tmp / 'metrics.json').write_text(json.dumps(res, indent=2))
         (tmp / 'keypoints.md').write_text(keypoints_markdown(res))
         rows.to_parquet(tmp / 'errors.parquet', index=False)
-        plot_crops(tmp / 'crops.png', crops, pred, true, rows)
-        plot_by_height(tmp / 'error_by_height.png', rows)
+        from fsai_tools.report import keypoint_crops_figure, keypoint_error_by_height_figure
+
+        keypoint_crops_figure(tmp / 'crops.png', crops, pred, true, rows)
+        keypoint_error_by_height_figure(tmp / 'error_by_height.png', rows)
 
     write_atomic(out, force, build)

@@ -24,7 +24,11 @@ import torch
 from tqdm import tqdm
 
 from fsai_tools.cones import CLASSES
-from fsai_tools.pipelines.detection.checkpoint import CheckpointError, save_weights, transfer_weights
+from fsai_tools.pipelines.detection.checkpoint import (
+    CheckpointError,
+    save_weights,
+    transfer_weights,
+)
 from fsai_tools.pipelines.detection.data import Augment, Samples, make_batch
 from fsai_tools.pipelines.detection.infer import predict_frames
 from fsai_tools.pipelines.detection.loss import YoloLoss
@@ -316,10 +320,7 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
 
 
 def _write_log(out: Path, log: list[dict]) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    """Append rows to results.csv and redraw curves.png."""
     if not log:
         return
     path = out / 'results.csv'
@@ -329,19 +330,6 @@ def _write_log(out: Path, log: list[dict]) -> None:
         if new:
             w.writeheader()
         w.writerows(log)
-    df = pd.read_csv(path)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    for k in ('loss', 'box', 'obj', 'cls'):
-        a1.plot(df['epoch'], df[k], label=k)
-    a1.set_xlabel('epoch')
-    a1.set_yscale('log')
-    a1.legend()
-    a1.set_title('training loss')
-    a2.plot(df['epoch'], df['map50'], label='mAP@0.5')
-    a2.plot(df['epoch'], df['map50_95'], label='mAP@0.5:0.95')
-    a2.set_xlabel('epoch')
-    a2.legend()
-    a2.set_title('held-out mAP (COCO)')
-    fig.tight_layout()
-    fig.savefig(out / 'curves.png', dpi=110)
-    plt.close(fig)
+    from fsai_tools.report import yolo_training_figure
+
+    yolo_training_figure(pd.read_csv(path), out / 'curves.png')

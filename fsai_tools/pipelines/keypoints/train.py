@@ -1,4 +1,4 @@
-"""``fsai train rektnet``: RekTNet on cone crops, and batched keypoint inference on boxes.
+"""``fsai train rektnet``: RekTNet on cone crops (inference is in :mod:`infer`).
 
 Adam with a cosine schedule (MIT's lr 0.1 with ExponentialLR does not train this network
 reliably; 1e-3 does), crop jitter, flips (left and right keypoints swapped) and exposure
@@ -20,10 +20,11 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from fsai_tools.metrics.keypoints import l2_errors, layout_errors
+from fsai_tools.metrics.keypoints import layout_errors
 from fsai_tools.pipelines.keypoints.checkpoint import load_weights, save_weights
-from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, to_image
+from fsai_tools.pipelines.keypoints.crops import MARGIN
 from fsai_tools.pipelines.keypoints.data import CropSet
+from fsai_tools.pipelines.keypoints.infer import crop_errors, to_tensor
 from fsai_tools.pipelines.keypoints.loss import rektnet_loss
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet, soft_argmax
 
@@ -44,40 +45,6 @@ class KeypointTrainConfig:
     precision: str = 'fp32'        # or bf16 autocast with channels-last tensors
     val_max: int = 600
     seed: int = 0
-
-
-def to_tensor(ims: np.ndarray, channels_last: bool = False) -> torch.Tensor:
-    """(b, h, w, 3) BGR uint8 -> (b, 3, h, w) float in [0, 1], BGR as MIT feeds it."""
-    x = torch.from_numpy(ims).permute(0, 3, 1, 2).float().div_(255.0)
-    return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
-
-
-@torch.no_grad()
-def predict_crops(model: RekTNet, ims: np.ndarray, batch: int = 128) -> np.ndarray:
-    """(n, 7, 2) network coordinates for (n, 80, 80, 3) crops."""
-    model.eval()
-    out = []
-    for i in range(0, len(ims), batch):
-        out.append(model(to_tensor(ims[i:i + batch], True))[1].numpy())
-    return np.concatenate(out) if out else np.zeros((0, 7, 2))
-
-
-def crop_predictions(model: RekTNet, crops: CropSet, idx=None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Predicted and true points (network units) at the base (unjittered) crops, and the
-    (n, 7) errors in 80x80 input pixels and in image pixels."""
-    idx = np.arange(len(crops)) if idx is None else np.asarray(idx, int)
-    ims, t = crops.batch(idx)
-    p = predict_crops(model, ims)
-    err80 = l2_errors(p, t) * INPUT_SIZE
-    b = crops.bounds[idx]
-    errpx = l2_errors(to_image(p, b), to_image(t, b))
-    return p, t, err80, errpx
-
-
-def crop_errors(model: RekTNet, crops: CropSet, idx=None) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 7) errors in 80x80 input pixels and in image pixels, at the base (unjittered) crop."""
-    return crop_predictions(model, crops, idx)[2:]
 
 
 def mean_layout_error(train: CropSet, val: CropSet) -> float:
@@ -148,47 +115,11 @@ def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainCon
 
 
 def _write_log(out: Path, log: list[dict]) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
     with (out / 'results.csv').open('w', newline='') as fh:
         w = csv.DictWriter(fh, fieldnames=list(log[0]))
         w.writeheader()
         w.writerows(log)
-    df = pd.DataFrame(log)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    a1.plot(df['epoch'], df['loss'])
-    a1.set_yscale('log')
-    a1.set_xlabel('epoch')
-    a1.set_title('training loss (L1 soft-argmax)')
-    a2.plot(df['epoch'], df['val_err_80px'], label='RekTNet')
-    a2.plot(df['epoch'], df['mean_layout_err_80px'], '--', label='mean layout')
-    a2.set_xlabel('epoch')
-    a2.set_ylabel('px (80x80)')
-    a2.legend()
-    a2.set_title('held-out keypoint error')
-    fig.tight_layout()
-    fig.savefig(out / 'curves.png', dpi=110)
-    plt.close(fig)
+    from fsai_tools.report import rektnet_training_figure
+
+    rektnet_training_figure(pd.DataFrame(log), out / 'curves.png')
     (out / 'summary.json').write_text(json.dumps(log[-1], indent=2))
-
-
-class KeypointModel:
-    """RekTNet weights ready for inference on boxes: crops cut as in training, one batch."""
-
-    def __init__(self, weights: Path) -> None:
-        model, meta = load_weights(weights)
-        self.model = model.fused()
-        self.meta = meta
-        # MIT's crops are the detector's boxes as they are; the toolkit's add MARGIN
-        self.margin = float(meta.get('margin', MARGIN if meta.get('arch') == 'rektnet' else 0.0))
-
-    def predict(self, img: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-        """(n, 7, 2) keypoints in image pixels for (n, 4) x1, y1, x2, y2 boxes of one image."""
-        if not len(boxes):
-            return np.zeros((0, 7, 2))
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        b = crop_bounds(boxes, self.margin)
-        return to_image(predict_crops(self.model, cut(img, b)), b)
