@@ -211,14 +211,15 @@ def main_fs(work: Path) -> None:
     DEST.mkdir(parents=True, exist_ok=True)
     size = half(work / 'yolo-fs' / 'best.pt', DEST / 'yolov5n-fs.pt')
     rep = REPORTS / 'fs'
-    shutil.rmtree(rep, ignore_errors=True)
-    rep.mkdir(parents=True)
+    rep.mkdir(parents=True, exist_ok=True)
     data = work / 'data'
     jobs = [('autox3', data / 'real-autox3', 'yolov5n-fs'),
             ('sim-heldout', data / 'heldout', 'yolov5n-fs'),
             ('autox3-yolov5n-sim', data / 'real-autox3', 'yolov5n-sim')]
     procs = []
     for name, ds, w in jobs:        # two cores: run them side by side
+        if w == 'yolov5n-sim' and (rep / name / 'metrics.json').is_file():
+            continue                # the baseline does not change with the new weights
         cmd = [*shlex.split(FSAI), 'eval-detect', str(ds), '--weights', w, '--out',
                str(rep / name), '--quiet', '--force']
         print('$ fsai', ' '.join(cmd[len(shlex.split(FSAI)):]), flush=True)

@@ -80,8 +80,9 @@ def summary_lines(res: dict[str, Any]) -> list[str]:
                    f'R {yv.get("recall", float("nan")):.3f} (at the best F1)')
     for k, v in res.get('subsets', {}).items():
         out.append(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
-    for k, why in res.get('subsets_missing', {}).items():
-        out.append(f'  no {k} breakdown: {why}')
+    missing = res.get('subsets_missing', {})
+    for why in dict.fromkeys(missing.values()):
+        out.append(f'  no {" or ".join(k for k in missing if missing[k] == why)} breakdown: {why}')
     return out
 
 

@@ -46,8 +46,8 @@ def to_tensor(ims: Sequence[np.ndarray], channels_last: bool = True) -> torch.Te
     """Letterboxed BGR uint8 images to a (b, 3, h, w) RGB float tensor in [0, 1] (channels-last
     memory for torch's convolutions, or contiguous)."""
     if channels_last:       # (b, h, w, 3) memory seen as (b, 3, h, w): no transposing copy
-        x = torch.from_numpy(np.ascontiguousarray(np.stack(ims)[..., ::-1])).permute(0, 3, 1, 2)
-        return x.float().div_(255.0).contiguous(memory_format=torch.channels_last)
+        t = torch.from_numpy(np.ascontiguousarray(np.stack(ims)[..., ::-1])).permute(0, 3, 1, 2)
+        return t.float().div_(255.0).contiguous(memory_format=torch.channels_last)
     x = np.ascontiguousarray(np.stack([im[..., ::-1].transpose(2, 0, 1) for im in ims]))
     return torch.from_numpy(x).float().div_(255.0)
 
@@ -73,10 +73,11 @@ def detect_images(forward: Callable[[torch.Tensor], torch.Tensor], images: Seque
         for s in range(0, len(idx), batch):
             chunk = idx[s:s + batch]
             x = to_tensor([boxed[i][0][0] for i in chunk], channels_last)
-            dets = postprocess(forward(x), conf, iou, max_det, shape=tuple(x.shape[2:]))
-            for i, d in zip(chunk, dets):
+            dets = postprocess(forward(x), conf, iou, max_det,
+                               shape=(int(x.shape[2]), int(x.shape[3])))
+            for i, dt in zip(chunk, dets):
                 (_, r, (dx, dy)), (h, w) = boxed[i]
-                d = d.numpy().astype(float)
+                d = dt.numpy().astype(float)
                 d[:, [0, 2]] = ((d[:, [0, 2]] - dx) / r).clip(0, w)
                 d[:, [1, 3]] = ((d[:, [1, 3]] - dy) / r).clip(0, h)
                 out[i] = d
