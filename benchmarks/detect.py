@@ -10,7 +10,7 @@
 
 Writes reports/detect.{json,md}.
 
-    .venv/bin/python benchmarks/detect.py [--quick]
+    .venv/bin/python benchmarks/detect.py [--quick] [--parts=pipelines,eval,nms,rektnet,training]
 """
 
 from __future__ import annotations
@@ -74,7 +74,9 @@ def pipelines(images: list[np.ndarray], imgsz: int) -> dict:
     cfg = InferConfig(imgsz=imgsz, conf=0.001, iou=0.6, max_det=300, batch=1)
     det_t = Detector(weights(), cfg, 'torch')
     det_o = Detector(weights(), cfg, 'onnx')
-    sess = ort.InferenceSession(str(det_o.forward.path), providers=['CPUExecutionProvider'])
+    opts = ort.SessionOptions()             # the same threads as the backend's session
+    opts.intra_op_num_threads = torch.get_num_threads()
+    sess = ort.InferenceSession(str(det_o.forward.path), opts, providers=['CPUExecutionProvider'])
 
     def bare(im: np.ndarray) -> np.ndarray:
         lb, r, (dx, dy) = letterbox(im, imgsz, rect=True)
@@ -87,15 +89,19 @@ def pipelines(images: list[np.ndarray], imgsz: int) -> dict:
 
     out = {'input': f'{images[0].shape[1]}x{images[0].shape[0]}', 'imgsz': imgsz,
            'weights': weights().name, 'frames': len(images)}
-    it = iter(range(10 ** 9))
-
-    def each(fn):
-        return lambda: fn(images[next(it) % len(images)])
-
+    runs = {'torch_ms': lambda im: det_t([im]), 'onnx_ms': lambda im: det_o([im]),
+            'bare_onnxruntime_ms': bare}
+    ts: dict[str, list[float]] = {k: [] for k in runs}
+    n = 6 if QUICK else 24
     with torch.inference_mode():
-        out['torch_ms'] = round(1000 * timed(each(lambda im: det_t([im]))), 1)
-    out['onnx_ms'] = round(1000 * timed(each(lambda im: det_o([im]))), 1)
-    out['bare_onnxruntime_ms'] = round(1000 * timed(each(bare)), 1)
+        for i in range(n + 2):          # interleaved, so a busy moment hits all three alike
+            for k, fn in runs.items():
+                t0 = time.perf_counter()
+                fn(images[i % len(images)])
+                if i >= 2:
+                    ts[k].append(time.perf_counter() - t0)
+    for k, v in ts.items():
+        out[k] = round(1000 * statistics.median(v), 1)
     out['onnx_ratio'] = round(out['onnx_ms'] / out['bare_onnxruntime_ms'], 3)
     out['torch_ratio'] = round(out['torch_ms'] / out['bare_onnxruntime_ms'], 3)
     same = [np.allclose(a, b, atol=0.05) for a, b in zip(det_o(images[:4]),
@@ -186,16 +192,29 @@ def eval_detect_300() -> dict:
 
 
 def main() -> None:
-    res = {'threads': torch.get_num_threads(), 'quick': QUICK}
-    if (REAL / 'images').is_dir():
+    """Every part, or those named by ``--parts a,b`` (merged into the existing report)."""
+    parts = next((a.split('=', 1)[1] for a in sys.argv if a.startswith('--parts=')),
+                 'pipelines,eval,nms,rektnet,training').split(',')
+    path = ROOT / 'reports' / 'detect.json'
+    known = ('pipeline_640', 'pipeline_1280x736', 'eval_detect_300', 'nms', 'rektnet',
+             'training_step')
+    old = json.loads(path.read_text()) if '--parts=' in ' '.join(sys.argv) and path.is_file() \
+        else {}
+    res = {k: v for k, v in old.items() if k in known}
+    res.update({'threads': torch.get_num_threads(), 'quick': QUICK})
+    real_ok = (REAL / 'images').is_dir()
+    if 'pipelines' in parts and real_ok:
         real = real_frames(24)
         res['pipeline_640'] = pipelines(real, 640)
         hd = [cv2.resize(im, (1280, 720), interpolation=cv2.INTER_LINEAR) for im in real]
         res['pipeline_1280x736'] = pipelines(hd, 1280)
+    if 'eval' in parts and real_ok:
         res['eval_detect_300'] = eval_detect_300()
-    res['nms'] = nms_vs_network()
-    res['rektnet'] = rektnet()
-    if '--no-training' not in sys.argv:
+    if 'nms' in parts:
+        res['nms'] = nms_vs_network()
+    if 'rektnet' in parts:
+        res['rektnet'] = rektnet()
+    if 'training' in parts:
         res['training_step'] = training_steps()
     print(json.dumps(res, indent=2))
     (ROOT / 'reports').mkdir(exist_ok=True)

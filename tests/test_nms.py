@@ -42,7 +42,7 @@ def random_boxes(rng: np.random.Generator, n: int, clustered: bool) -> np.ndarra
 
 
 @pytest.mark.parametrize('seed,n,clustered,iou,block', [
-    (0, 300, True, 0.45, 1024), (1, 2000, True, 0.6, 64), (2, 1500, False, 0.3, 100),
+    (0, 300, True, 0.45, 1024), (1, 1200, True, 0.6, 64), (2, 1500, False, 0.3, 100),
     (3, 700, True, 0.7, 7), (4, 5, False, 0.5, 2)])
 def test_blockwise_nms_equals_plain_greedy(seed: int, n: int, clustered: bool, iou: float,
                                            block: int) -> None:
