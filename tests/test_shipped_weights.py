@@ -1,5 +1,6 @@
-"""The shipped sim-trained weights load weights-only, are small, and still work on a simulated run
-they were not trained on (the test fixture: small_track, seed 0)."""
+"""The shipped weights load weights-only, are small, their card holds the held-out results, and
+they still work on a simulated run they were not trained on (the test fixture: small_track,
+seed 0)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,10 @@ def test_card_and_sizes() -> None:
         assert card[file]['bytes'] == shipped(name).stat().st_size
         assert resolve(name) == shipped(name)
     assert card['yolov5n-sim.pt']['heldout_map50'] >= 0.8
+    fs = card['yolov5n-fs.pt']          # held out: the autox3 video and a simulated run
+    assert set(fs['autox3']['per_class']) >= {'blue', 'yellow'}
+    assert fs['autox3']['map50'] > 10 * fs['baseline_sim_on_autox3']['map50']
+    assert fs['sim_heldout']['map50'] > 0.5 and fs['bytes'] < 5e6
     assert card['rektnet-sim.pt']['heldout_err_80px_good'] <= 3.0
     assert (WEIGHTS_DIR / 'README.md').is_file()
 
