@@ -504,7 +504,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--weights', default='yolov5n-fs', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or a shipped name: yolov5n-fs (real frames and simulated runs), yolov5n-sim.')
+@click.option('--weights', default='yolov5n-sim', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or the shipped yolov5n-sim.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet, labels/<frame>.txt and detect.json.')
 @click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold (0.001 for mAP, 0.25 for use).')
@@ -523,7 +523,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
     \b
     Example:
       fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
-      fsai detect data/day1 --out runs/det --conf 0.25 --backend onnx   # yolov5n-fs
+      fsai detect data/day1 --out runs/det --conf 0.25 --backend onnx   # yolov5n-sim
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import write_atomic
@@ -544,7 +544,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or a shipped name (yolov5n-fs, yolov5n-sim); the default without --pred: yolov5n-fs.')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or the shipped yolov5n-sim (the default without --pred).')
 @click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold with --weights (0.001, as COCO scoring wants).')
 @click.option('--iou', default=0.6, show_default=True, type=click.FloatRange(0, 1), help='NMS IoU threshold with --weights.')
@@ -563,7 +563,7 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     \b
     Example:
       fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
-      fsai eval-detect data/real --out runs/deteval      # the shipped yolov5n-fs
+      fsai eval-detect data/real --weights runs/fs/best.pt --out runs/deteval
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.detect import (detections_of, read_yolo_predictions, run_eval_detect,

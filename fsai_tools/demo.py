@@ -59,7 +59,7 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
     from fsai_tools.report import side_by_side_markdown
     from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
 
-    yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in ('yolov5n-fs', 'rektnet-sim'))
+    yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in ('yolov5n-sim', 'rektnet-sim'))
     if not (yolo.is_file() and kp.is_file()):
         yield ''
         yield f'no shipped weights in {WEIGHTS_DIR}: the learned pipeline is skipped'

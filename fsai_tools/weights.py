@@ -1,6 +1,4 @@
-"""The weights shipped with the toolkit (see data/weights/README.md, the card): ``yolov5n-fs``
-(real frames and simulated runs; the default detector), ``yolov5n-sim`` and ``rektnet-sim``
-(simulated runs)."""
+"""The weights shipped with the toolkit (trained on simulated runs; see data/weights/README.md)."""
 
 from __future__ import annotations
 
@@ -9,13 +7,12 @@ from pathlib import Path
 from fsai_tools.errors import FsaiError
 
 WEIGHTS_DIR = Path(__file__).parent / 'data' / 'weights'
-SHIPPED = {'yolov5n-fs': 'yolov5n-fs.pt', 'yolov5n-sim': 'yolov5n-sim.pt',
-           'rektnet-sim': 'rektnet-sim.pt'}
-DEFAULT_DETECTOR = 'yolov5n-fs'
+SHIPPED = {'yolov5n-sim': 'yolov5n-sim.pt', 'rektnet-sim': 'rektnet-sim.pt'}
+DEFAULT_DETECTOR = 'yolov5n-sim'      # yolov5n-fs did not pass its gate (see the card)
 
 
 def shipped(name: str) -> Path:
-    """The path of a shipped weights file by name (yolov5n-fs, yolov5n-sim, rektnet-sim)."""
+    """The path of a shipped weights file by name (yolov5n-sim, rektnet-sim)."""
     if name not in SHIPPED:
         raise FsaiError(f'{name}: no such shipped weights (there are {", ".join(SHIPPED)})')
     path = WEIGHTS_DIR / SHIPPED[name]

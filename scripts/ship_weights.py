@@ -99,7 +99,8 @@ more than more epochs (the validation mAP@0.5 was flat from epoch 10, mAP@0.5:0.
 slowly; `reports/weights/yolo_curves.png`).
 RekTNet's error is smallest at 5-10 m and grows with distance (small crops) and for the closest
 cones (few crops over 100 px); it was still improving slowly at the last epoch.
-""" + (fs_markdown(card['yolov5n-fs.pt']) if 'yolov5n-fs.pt' in card else '')
+""" + (fs_markdown(card['candidates']['yolov5n-fs']) if 'yolov5n-fs' in card.get('candidates', {})
+       else '')
 
 
 def _class_table(res: dict) -> str:
@@ -114,8 +115,12 @@ def fs_markdown(c: dict) -> str:
     a, s, base = c['autox3'], c['sim_heldout'], c['baseline_sim_on_autox3']
     gate = (f'{"met" if a["map50"] >= 0.6 else "not met"} on autox3 (>= 0.6), '
             f'{"met" if s["map50"] >= 0.8 else "not met"} on the simulated run (>= 0.8)')
+    status = ('shipped' if c['shipped'] else
+              'trained but **not shipped**: it misses the simulated gate and does not beat '
+              '`yolov5n-sim` on the simulated run, the rule for shipping without the gate; the '
+              'fp16 file is left in the work folder (`WORK/yolov5n-fs.pt`)')
     return f"""
-## yolov5n-fs: real Formula Student frames and simulated runs
+## yolov5n-fs: real Formula Student frames and simulated runs ({status})
 
 | file | what | size | epochs | training wall time |
 |---|---|---|---|---|
@@ -143,8 +148,8 @@ small_track seed 11 (simulated, held out):
 
 {_class_table(s)}
 
-For comparison `yolov5n-sim` scores mAP@0.5 {base['map50']:.3f} (mAP@0.5:0.95
-{base['map50_95']:.3f}) on autox3 and {c['sim_baseline_map50']:.3f} on the simulated held-out run.
+For comparison `yolov5n-sim` scores mAP@0.5 {base['map50']:.4f} (mAP@0.5:0.95
+{base['map50_95']:.4f}) on autox3 and {c['sim_baseline_map50']:.3f} on the simulated held-out run.
 Figures and metrics: `reports/weights/fs/` (`autox3/`, `sim-heldout/`, `autox3-yolov5n-sim/`,
 `yolo_fs_curves.png`, `yolo_fs_results.csv`).
 
@@ -209,13 +214,16 @@ def main(work: Path) -> None:
 def main_fs(work: Path) -> None:
     """yolov5n-fs: fp16 copy, held-out evaluation on autox3 and the simulated run, card."""
     DEST.mkdir(parents=True, exist_ok=True)
-    size = half(work / 'yolo-fs' / 'best.pt', DEST / 'yolov5n-fs.pt')
+    size = half(work / 'yolo-fs' / 'best.pt', work / 'yolov5n-fs.pt')
+    # evaluated through the shipped name's path while it is scored, moved out if it fails
+    shutil.copy(work / 'yolov5n-fs.pt', DEST / 'yolov5n-fs.pt')
     rep = REPORTS / 'fs'
     rep.mkdir(parents=True, exist_ok=True)
     data = work / 'data'
-    jobs = [('autox3', data / 'real-autox3', 'yolov5n-fs'),
-            ('sim-heldout', data / 'heldout', 'yolov5n-fs'),
-            ('autox3-yolov5n-sim', data / 'real-autox3', 'yolov5n-sim')]
+    fs_w = str(DEST / 'yolov5n-fs.pt')
+    jobs = [('autox3', data / 'real-autox3', fs_w), ('sim-heldout', data / 'heldout', fs_w),
+            ('autox3-yolov5n-sim', data / 'real-autox3', 'yolov5n-sim'),
+            ('sim-heldout-yolov5n-sim', data / 'heldout', 'yolov5n-sim')]
     procs = []
     for name, ds, w in jobs:        # two cores: run them side by side
         if w == 'yolov5n-sim' and (rep / name / 'metrics.json').is_file():
@@ -234,7 +242,7 @@ def main_fs(work: Path) -> None:
     rows = list(csv.DictReader((work / 'yolo-fs' / 'results.csv').open()))
     card = json.loads((DEST / 'card.json').read_text())
     keep = ('map50', 'map50_95', 'per_class')
-    card['yolov5n-fs.pt'] = {
+    fs = {
         'bytes': size, 'epochs': int(ck['config']['epochs']), 'best_epoch': int(ck['epoch']),
         'epoch_frames': int(ck['config']['epoch_frames']),
         'train_wall_s': float(rows[-1]['wall_s']),
@@ -243,12 +251,20 @@ def main_fs(work: Path) -> None:
         'sim_heldout': {**{k: m['sim-heldout'][k] for k in keep},
                         'n_labels': json.loads((rep / 'sim-heldout' / 'metrics.json').read_text())['n_labels']},
         'baseline_sim_on_autox3': {k: m['autox3-yolov5n-sim'][k] for k in keep},
-        'sim_baseline_map50': card['yolov5n-sim.pt']['heldout_map50'],
-        'limits': os.environ.get('FS_LIMITS', card.get('yolov5n-fs.pt', {}).get('limits', '')),
+        'sim_baseline_map50': m['sim-heldout-yolov5n-sim']['map50'],
+        'limits': os.environ.get('FS_LIMITS', ''),
     }
+    # the gate, or else better than yolov5n-sim on both held-out sets
+    gate = fs['autox3']['map50'] >= 0.6 and fs['sim_heldout']['map50'] >= 0.8
+    beats = (fs['autox3']['map50'] > fs['baseline_sim_on_autox3']['map50']
+             and fs['sim_heldout']['map50'] > fs['sim_baseline_map50'])
+    fs['shipped'] = bool(gate or beats)
+    if not fs['shipped']:
+        (DEST / 'yolov5n-fs.pt').unlink()
+    card.setdefault('candidates', {})['yolov5n-fs'] = fs
     (DEST / 'card.json').write_text(json.dumps(card, indent=2))
     (DEST / 'README.md').write_text(card_markdown(card))
-    print(json.dumps(card['yolov5n-fs.pt'], indent=2))
+    print(json.dumps(fs, indent=2))
 
 
 if __name__ == '__main__':

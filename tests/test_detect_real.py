@@ -62,7 +62,7 @@ def test_eval_detect_runs_once_with_thresholds_and_says_why_breakdowns_are_missi
     assert 0 < m['n_detections'] <= 5 * 4 and 'subsets' not in m
     assert set(m['subsets_missing']) == {'good/bad', 'distance-bin'}
     assert '--rig' in m['subsets_missing']['good/bad']
-    assert 'no good/bad breakdown' in capsys.readouterr().out
+    assert 'no good/bad or distance-bin breakdown' in capsys.readouterr().out
     # the same detections as detect writes (one network pass either way)
     assert main(['detect', str(ds), '--weights', 'yolov5n-sim', '--imgsz', '640', '--conf',
                  '0.01', '--max-det', '5', '--out', str(tmp_path / 'det'), '--quiet']) == 0
@@ -138,31 +138,3 @@ def test_onnx_backend_equals_torch_and_caches_outside_the_package(
     mtime = cached.stat().st_mtime_ns
     assert Detector(SIM_W, cfg, 'onnx').forward.path.stat().st_mtime_ns == mtime
 
-
-FS_W = WEIGHTS_DIR / SHIPPED['yolov5n-fs']
-
-
-@pytest.mark.skipif(not (FS_W.is_file() and SIM_W.is_file()), reason='no shipped weights')
-def test_shipped_fs_detector_finds_real_cones_of_the_held_out_video(tmp_path: Path) -> None:
-    if not (REAL / 'images').is_dir():
-        pytest.skip(f'{REAL} is absent')
-    from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.evals.detect import detections_of, run_eval_detect
-    from fsai_tools.pipelines.detection.infer import Detector, InferConfig
-
-    files = sorted((REAL / 'images').glob('autox3_mp4-*.jpg'))[::33]      # 8 frames, spread
-    src = tmp_path / 'src'
-    (src / 'images').mkdir(parents=True)
-    (src / 'labels').mkdir()
-    (src / 'data.yaml').write_bytes((REAL / 'data.yaml').read_bytes())
-    for img in files:
-        (src / 'images' / img.name).symlink_to(img)
-        (src / 'labels' / f'{img.stem}.txt').symlink_to(REAL / 'labels' / f'{img.stem}.txt')
-    assert main(['ingest', str(src), '--out', str(tmp_path / 'ds'), '--quiet']) == 0
-    ds = Dataset(tmp_path / 'ds')
-    fs = Detector(FS_W)
-    assert fs.keep_scale and fs.imgsz == 1280          # 640x640 frames stay at 640
-    m_fs = run_eval_detect(tmp_path / 'ds', detections_of(ds, fs))['coco']['map50']
-    sim = Detector(SIM_W, InferConfig(imgsz=640))
-    m_sim = run_eval_detect(tmp_path / 'ds', detections_of(ds, sim))['coco']['map50']
-    assert m_fs >= 0.4 and m_sim < 0.1, (m_fs, m_sim)

@@ -25,10 +25,13 @@ def test_card_and_sizes() -> None:
         assert card[file]['bytes'] == shipped(name).stat().st_size
         assert resolve(name) == shipped(name)
     assert card['yolov5n-sim.pt']['heldout_map50'] >= 0.8
-    fs = card['yolov5n-fs.pt']          # held out: the autox3 video and a simulated run
+    # yolov5n-fs, trained on real frames: its held-out results, and shipped only by the rule
+    fs = card['candidates']['yolov5n-fs']
     assert set(fs['autox3']['per_class']) >= {'blue', 'yellow'}
     assert fs['autox3']['map50'] > 10 * fs['baseline_sim_on_autox3']['map50']
-    assert fs['sim_heldout']['map50'] > 0.5 and fs['bytes'] < 5e6
+    gate = fs['autox3']['map50'] >= 0.6 and fs['sim_heldout']['map50'] >= 0.8
+    beats = fs['sim_heldout']['map50'] > fs['sim_baseline_map50']
+    assert fs['shipped'] == (gate or beats) == ('yolov5n-fs' in SHIPPED)
     assert card['rektnet-sim.pt']['heldout_err_80px_good'] <= 3.0
     assert (WEIGHTS_DIR / 'README.md').is_file()
 
