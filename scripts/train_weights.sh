@@ -45,7 +45,7 @@ if [ "$WHAT" = fs ] && [ "${FROM:-data}" = data ]; then
   for b in fsds1 r3 r4 simval heldout; do
     $F ingest "$W/bags/$b" --out "$W/data/$b" --force --quiet
   done
-  [ "${STOP_AFTER_DATA:-0}" = 1 ] && exit 0
+  if [ "${STOP_AFTER_DATA:-0}" = 1 ]; then exit 0; fi
 fi
 if [ "$WHAT" = fs ]; then
   D=$W/data
