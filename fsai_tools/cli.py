@@ -544,7 +544,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or the shipped yolov5n-sim (the default without --pred).')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or the shipped yolov5n-sim.')
 @click.option('--imgsz', type=click.IntRange(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--conf', default=0.001, show_default=True, type=click.FloatRange(0, 1), help='Score threshold with --weights (0.001, as COCO scoring wants).')
 @click.option('--iou', default=0.6, show_default=True, type=click.FloatRange(0, 1), help='NMS IoU threshold with --weights.')
@@ -569,16 +569,15 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     from fsai_tools.evals.detect import (detections_of, read_yolo_predictions, run_eval_detect,
                                          summary_lines, write_report)
 
-    if weights is not None and pred is not None:
-        raise UsageError('give one of --weights W (YOLOv5) or --pred DIR (YOLO prediction files)')
+    if (weights is None) == (pred is None):
+        raise UsageError('give one of --weights W (YOLOv5, e.g. yolov5n-sim) or --pred DIR (YOLO '
+                         'prediction files)')
     ds = Dataset(dataset)
-    if pred is None:
+    if weights is not None:
         from fsai_tools.pipelines.detection.infer import Detector, InferConfig
-        from fsai_tools.weights import DEFAULT_DETECTOR
         from fsai_tools.weights import resolve
 
-        detector = Detector(resolve(weights or DEFAULT_DETECTOR),
-                            InferConfig(imgsz, conf, iou, max_det), backend)
+        detector = Detector(resolve(weights), InferConfig(imgsz, conf, iou, max_det), backend)
         det = detections_of(ds, detector, progress=not quiet and sys.stderr.isatty())
     else:
         det = read_yolo_predictions(pred, ds)

@@ -8,7 +8,6 @@ from fsai_tools.errors import FsaiError
 
 WEIGHTS_DIR = Path(__file__).parent / 'data' / 'weights'
 SHIPPED = {'yolov5n-sim': 'yolov5n-sim.pt', 'rektnet-sim': 'rektnet-sim.pt'}
-DEFAULT_DETECTOR = 'yolov5n-sim'      # yolov5n-fs did not pass its gate (see the card)
 
 
 def shipped(name: str) -> Path:
