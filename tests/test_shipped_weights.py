@@ -1,5 +1,6 @@
-"""The shipped sim-trained weights load weights-only, are small, and still work on a simulated run
-they were not trained on (the test fixture: small_track, seed 0)."""
+"""The shipped weights load weights-only, are small, their card holds the held-out results, and
+they still work on a simulated run they were not trained on (the test fixture: small_track,
+seed 0)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,13 @@ def test_card_and_sizes() -> None:
         assert card[file]['bytes'] == shipped(name).stat().st_size
         assert resolve(name) == shipped(name)
     assert card['yolov5n-sim.pt']['heldout_map50'] >= 0.8
+    # yolov5n-fs, trained on real frames: its held-out results, and shipped only by the rule
+    fs = card['candidates']['yolov5n-fs']
+    assert set(fs['autox3']['per_class']) >= {'blue', 'yellow'}
+    assert fs['autox3']['map50'] > 10 * fs['baseline_sim_on_autox3']['map50']
+    gate = fs['autox3']['map50'] >= 0.6 and fs['sim_heldout']['map50'] >= 0.8
+    beats = fs['sim_heldout']['map50'] > fs['sim_baseline_map50']
+    assert fs['shipped'] == (gate or beats) == ('yolov5n-fs' in SHIPPED)
     assert card['rektnet-sim.pt']['heldout_err_80px_good'] <= 3.0
     assert (WEIGHTS_DIR / 'README.md').is_file()
 
@@ -32,7 +40,7 @@ def test_shipped_detector_and_keypoints_on_an_unseen_run(sim_dataset: Path, tmp_
     ds = Dataset(sim_dataset)
     frames = sorted(ds.labels['frame'].unique())[::8]
     from fsai_tools.evals.detect import run_eval_detect
-    from fsai_tools.pipelines.detection.train import detect
+    from fsai_tools.pipelines.detection.infer import detect
 
     det = detect(ds, shipped('yolov5n-sim'), tmp_path / 'det', frames=frames, progress=False)
     res = run_eval_detect(sim_dataset, det.drop(columns=['det_id']), frames=frames)

@@ -18,8 +18,10 @@ from fsai_tools.metrics.detection import coco_map, yolo_map
 from fsai_tools.outputs import atomic_output
 
 
-def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) -> pd.DataFrame:
-    """``<frame>.txt`` files of ``class cx cy w h conf`` (normalized, fsai export yolo ids)."""
+def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int | None = None,
+                          height: int | None = None) -> pd.DataFrame:
+    """``<frame>.txt`` files of ``class cx cy w h conf`` (normalized, fsai export yolo ids),
+    scaled by width x height, or by each frame's own image size when not given."""
     pred_dir = Path(pred_dir)
     if not pred_dir.is_dir():
         raise EvalError(f'{pred_dir}: no such prediction folder')
@@ -37,25 +39,60 @@ def read_yolo_predictions(pred_dir: Path, ds: Dataset, width: int, height: int) 
         except UnicodeDecodeError:
             raise EvalError(f'{txt}: not a text file; prediction files are YOLO text '
                             '(class cx cy w h conf per line)') from None
-        for n, line in enumerate(text.splitlines(), 1):
+        lines = [ln for ln in text.splitlines() if ln.split()]
+        if not lines:
+            continue
+        if width is not None and height is not None:
+            w, h = width, height
+        else:
+            img = ds.load_image(int(txt.stem))
+            h, w = img.shape[:2]
+        for n, line in enumerate(lines, 1):
             p = line.split()
-            if not p:
-                continue
             try:
                 if len(p) != 6:
                     raise ValueError
-                c, cx, cy, w, h, s = int(p[0]), *map(float, p[1:])
+                c, cx, cy, bw, bh, sc = int(p[0]), *map(float, p[1:])
             except ValueError:
                 raise EvalError(f'{txt}:{n}: expected "class cx cy w h conf" (numbers), got '
                                 f'{line[:80]!r}') from None
-            if not np.isfinite([cx, cy, w, h, s]).all() or w < 0 or h < 0:
+            if not np.isfinite([cx, cy, bw, bh, sc]).all() or bw < 0 or bh < 0:
                 raise EvalError(f'{txt}:{n}: box or score not finite or negative in {line[:80]!r}')
             if not 0 <= c < len(CLASSES):
                 raise EvalError(f'{txt}:{n}: class id {c} outside 0..{len(CLASSES) - 1}')
-            rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': s,
-                         'x1': (cx - w / 2) * width, 'y1': (cy - h / 2) * height,
-                         'x2': (cx + w / 2) * width, 'y2': (cy + h / 2) * height})
+            rows.append({'frame': int(txt.stem), 'cls': CLASSES[c], 'score': sc,
+                         'x1': (cx - bw / 2) * w, 'y1': (cy - bh / 2) * h,
+                         'x2': (cx + bw / 2) * w, 'y2': (cy + bh / 2) * h})
     return pd.DataFrame(rows, columns=['frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'])
+
+
+def detections_of(ds: Dataset, detector, frames: list[int] | None = None,
+                  progress: bool = False) -> pd.DataFrame:
+    """A detector's detections on a dataset's frames (every frame by default), in memory:
+    eval-detect --weights runs the network once and scores these in the same pass."""
+    from fsai_tools.pipelines.detection.data import as_bgr
+
+    frames = [int(f) for f in (ds.frames['frame'] if frames is None else frames)]
+    return detector.frames(lambda f: as_bgr(ds.load_image(f, 'left')), frames, progress)
+
+
+def summary_lines(res: dict[str, Any]) -> list[str]:
+    """What eval-detect prints."""
+    c, y = res['coco'], res['yolov5']
+    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections',
+           f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}',
+           f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}']
+    for k, v in c['per_class'].items():
+        yv = y['per_class'].get(k, {})
+        out.append(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
+                   f'P {yv.get("precision", float("nan")):.3f}  '
+                   f'R {yv.get("recall", float("nan")):.3f} (at the best F1)')
+    for k, v in res.get('subsets', {}).items():
+        out.append(f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}')
+    missing = res.get('subsets_missing', {})
+    for why in dict.fromkeys(missing.values()):
+        out.append(f'  no {" or ".join(k for k in missing if missing[k] == why)} breakdown: {why}')
+    return out
 
 
 def _per_image(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int], gt_in, dt_in
@@ -94,10 +131,10 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     if lab.empty:
         raise EvalError(f'{dataset}: no labelled boxes to evaluate against')
     classes = [c for c in CLASSES if c in set(lab['cls']) | set(det['cls'])]
-    everything = lambda x: np.ones(len(x), bool)  # noqa: E731
+    everything = lambda x: np.ones(len(x), bool)
     gt, dt = _per_image(lab, det, frames, everything, everything)
-    out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': int(len(lab)),
-                           'n_detections': int(len(det)), 'coco': coco_map(gt, dt, classes),
+    out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': len(lab),
+                           'n_detections': len(det), 'coco': coco_map(gt, dt, classes),
                            'yolov5': yolo_map(gt, dt, classes)}
     rig = ds.rig
     # subsets, COCO-style: labels outside ignored, unmatched detections judged on their own
@@ -117,18 +154,38 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
             pts = usable[~usable['knocked_over'] & ~usable['truncated']]
             curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], rig.left)
             det['range'] = [curve.depth(hh, c) for hh, c in zip(det['y2'] - det['y1'], det['cls'])]
-            for lo, hi, name in BINS:
-                subsets[f'{name} m'] = (
-                    lambda g, lo=lo, hi=hi: (g['range'] >= lo).to_numpy() & (g['range'] < hi).to_numpy(),
-                    lambda d, lo=lo, hi=hi: (d['range'] >= lo).to_numpy() & (d['range'] < hi).to_numpy())
+        else:       # no cone positions (an image set): the pinhole range of the box height
+            fy = float(rig.left.K[1, 1])
+            lab['range'] = pinhole_range(lab, fy)
+            det['range'] = pinhole_range(det, fy)
+            out['notes'] = [f'no cone positions in {dataset}: distance bins use the range '
+                            f'fy * cone height / box height (fy {fy:g} px from the rig), '
+                            'not a measured range']
+        for lo, hi, name in BINS:
+            subsets[f'{name} m'] = (
+                lambda g, lo=lo, hi=hi: (g['range'] >= lo).to_numpy() & (g['range'] < hi).to_numpy(),
+                lambda d, lo=lo, hi=hi: (d['range'] >= lo).to_numpy() & (d['range'] < hi).to_numpy())
         out['subsets'] = {}
         for name, (gi, di) in subsets.items():
             g2, d2 = _per_image(lab, det, frames, gi, di)
             r = coco_map(g2, d2, classes)
             out['subsets'][name] = {'map50': r['map50'], 'map50_95': r['map50_95'],
                                     'n_labels': int(sum((~x['ignore']).sum() for x in g2))}
+    else:
+        why = (f'{dataset} has no rig (an image set ingested without --rig): ingest it again '
+               'with --rig RIG.yaml, the camera\'s intrinsics and image size, to add it')
+        out['subsets_missing'] = {'good/bad': why, 'distance-bin': why}
     out['pr_curve'] = _pr(lab, det, frames)
     return out
+
+
+def pinhole_range(boxes: pd.DataFrame, fy: float) -> np.ndarray:
+    """Range (m) of upright cones from their box height: fy * cone height / box height."""
+    from fsai_tools.cones import model_for
+
+    h = (boxes['y2'] - boxes['y1']).to_numpy(float)
+    tall = np.array([model_for(c).height for c in boxes['cls']], float)
+    return fy * tall / np.maximum(h, 1.0)
 
 
 def _pr(lab: pd.DataFrame, det: pd.DataFrame, frames: list[int]) -> dict[str, list]:
@@ -165,37 +222,9 @@ def write_report(out: Path, res: dict[str, Any], force: bool = False,
 
 
 def _write_report(out: Path, res: dict[str, Any]) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from fsai_tools.report import pr_figure
 
     (out / 'metrics.json').write_text(json.dumps({k: v for k, v in res.items() if k != 'pr_curve'},
                                                  indent=2, default=float))
-    fig, ax = plt.subplots(figsize=(6, 5))
-    for c, pr in res['pr_curve'].items():
-        ax.plot(pr['recall'], pr['precision'], label=c)
-    ax.set_xlabel('recall')
-    ax.set_ylabel('precision')
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.legend()
-    ax.set_title(f'PR at IoU 0.5 (COCO mAP@0.5 {res["coco"]["map50"]:.3f})')
-    fig.tight_layout()
-    fig.savefig(out / 'pr_curve.png', dpi=110)
-    plt.close(fig)
-
-
-def summary_lines(res: dict[str, Any]) -> list[str]:
-    """The human summary eval-detect prints (COCO and YOLOv5 mAP, per class, subsets)."""
-    c, y = res['coco'], res['yolov5']
-    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections',
-           f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}',
-           f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}']
-    for k, v in c['per_class'].items():
-        yv = y['per_class'].get(k, {})
-        out.append(f'  {k:13s} AP@0.5 {v["ap50"]:.4f}  AP@0.5:0.95 {v["ap50_95"]:.4f}  '
-                   f'P {yv.get("precision", float("nan")):.3f}  '
-                   f'R {yv.get("recall", float("nan")):.3f} (at the best F1)')
-    out += [f'  subset {k:8s} {v["n_labels"]:6d} labels  mAP@0.5 {v["map50"]:.4f}'
-            for k, v in res.get('subsets', {}).items()]
-    return out
+    pr_figure(out / 'pr_curve.png', res['pr_curve'],
+              f'PR at IoU 0.5 (COCO mAP@0.5 {res["coco"]["map50"]:.3f})')
