@@ -328,8 +328,9 @@ def _recorded(ds: Dataset) -> RecordedOutput | None:
 
 def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
     """Run the variants; write slam.json, slam.md, TUM files, maps and figures."""
-    inputs = (opts.dataset, opts.cones if Path(opts.cones).exists() else None)
-    check_run_folder(opts.out, opts.force, inputs)
+    read = (opts.dataset, opts.cones if Path(opts.cones).exists() else None,
+            opts.noise if opts.noise != 'auto' else None, opts.noise_from)
+    check_run_folder(opts.out, opts.force, read)
     ds = Dataset(opts.dataset)
     if not (ds.root / 'map.csv').is_file():
         raise EvalError(f'{opts.dataset}: no true cone map (map.csv); eval-slam scores maps '
@@ -399,7 +400,7 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
                          'x': r.landmarks[keep, 0], 'y': r.landmarks[keep, 1]}))
         slam_figures(tmp, results, truth_t, truth, cone_map)
 
-    write_atomic(opts.out, opts.force, build, inputs)
+    write_atomic(opts.out, opts.force, build, inputs=read)
     return result
 
 
