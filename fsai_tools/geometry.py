@@ -16,6 +16,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
+
+#: Array types of the toolkit's numeric code (any shape): float64, integer indices, masks.
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
 
 # Rotation from a camera's body frame (x forward, y left, z up) to its optical frame.
 R_OPTICAL_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -25,7 +31,7 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 
 
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+def quat_to_matrix(q: FloatArray) -> FloatArray:
     """Rotation matrix of a unit quaternion given as (x, y, z, w)."""
     x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
     return np.array([
@@ -35,28 +41,28 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     ])
 
 
-def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+def matrix_to_quat(r: FloatArray) -> FloatArray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0."""
     m = np.asarray(r, dtype=float)
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        v = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        v = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
     elif m[1, 1] > m[2, 2]:
         s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        v = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
     else:
         s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.array(q)
+        v = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.array(v)
     q /= np.linalg.norm(q)
     return -q if q[3] < 0 else q
 
 
-def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> FloatArray:
     """Rotation R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
@@ -68,19 +74,19 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
-def matrix_to_rpy(r: np.ndarray) -> tuple[float, float, float]:
+def matrix_to_rpy(r: FloatArray) -> tuple[float, float, float]:
     """Roll, pitch, yaw (radians) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
     return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
 
 
-def yaw_of_quat(q: np.ndarray) -> float:
+def yaw_of_quat(q: FloatArray) -> float:
     """Heading (rotation about z) of a quaternion (x, y, z, w)."""
     x, y, z, w = q
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def make_T(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def make_T(rotation: FloatArray, translation: FloatArray) -> FloatArray:
     """4x4 transform from a 3x3 rotation and a translation."""
     t = np.eye(4)
     t[:3, :3] = rotation
@@ -88,7 +94,7 @@ def make_T(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return t
 
 
-def invert_T(t: np.ndarray) -> np.ndarray:
+def invert_T(t: FloatArray) -> FloatArray:
     """Inverse of a rigid 4x4 transform."""
     inv = np.eye(4)
     inv[:3, :3] = t[:3, :3].T
@@ -96,13 +102,13 @@ def invert_T(t: np.ndarray) -> np.ndarray:
     return inv
 
 
-def transform_points(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def transform_points(t: FloatArray, pts: FloatArray) -> FloatArray:
     """Apply a 4x4 transform to an (N, 3) array of points."""
     pts = np.asarray(pts, dtype=float)
     return pts @ t[:3, :3].T + t[:3, 3]
 
 
-def project(k: np.ndarray, pts_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project(k: FloatArray, pts_cam: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Pinhole projection of optical-frame points; returns (N, 2) pixels and z (depth).
 
     The one projection of the toolkit (rectified cameras only: see the module's policy).
@@ -116,21 +122,21 @@ def project(k: np.ndarray, pts_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.stack([u, v], axis=1), z
 
 
-def se2(x: float, y: float, yaw: float) -> np.ndarray:
+def se2(x: float, y: float, yaw: float) -> FloatArray:
     """3x3 homogeneous SE(2) matrix."""
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
 
 
-def _cos_sin(yaw: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+def _cos_sin(yaw: FloatArray) -> tuple[FloatArray | float, FloatArray | float]:
     """cos and sin of one heading (as Python floats) or of an array of them."""
     if yaw.ndim == 0:
         return math.cos(float(yaw)), math.sin(float(yaw))
     return np.cos(yaw), np.sin(yaw)
 
 
-def world_to_vehicle(pose: np.ndarray | tuple[float, float, float], pts_xy: np.ndarray
-                     ) -> np.ndarray:
+def world_to_vehicle(pose: FloatArray | tuple[float, float, float], pts_xy: FloatArray
+                     ) -> FloatArray:
     """Express (N, 2) parent-frame points in the frame of a pose (x, y, yaw) — the inverse
     of :func:`se2_apply`. ``pose`` is one pose or (N, 3), one per point."""
     p = np.asarray(pose, dtype=float)
@@ -139,12 +145,12 @@ def world_to_vehicle(pose: np.ndarray | tuple[float, float, float], pts_xy: np.n
     return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
 
 
-def wrap_angle(a: np.ndarray | float, half_turn: float = np.pi) -> np.ndarray | float:
+def wrap_angle(a: FloatArray | float, half_turn: float = np.pi) -> FloatArray | float:
     """Wrap angles to [-pi, pi) (``half_turn=180`` for degrees, [-180, 180))."""
     return (np.asarray(a) + half_turn) % (2 * half_turn) - half_turn
 
 
-def se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def se2_compose(a: FloatArray, b: FloatArray) -> FloatArray:
     """a ⊕ b for (..., 3) poses (x, y, yaw): b expressed in a's frame, returned in a's parent."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
@@ -154,7 +160,7 @@ def se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([x, y, wrap_angle(a[..., 2] + b[..., 2])], axis=-1)
 
 
-def se2_inverse(p: np.ndarray) -> np.ndarray:
+def se2_inverse(p: FloatArray) -> FloatArray:
     """⊖p for (..., 3) poses: se2_compose(p, se2_inverse(p)) is the identity."""
     p = np.asarray(p, dtype=float)
     c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
@@ -163,12 +169,12 @@ def se2_inverse(p: np.ndarray) -> np.ndarray:
     return np.stack([x, y, wrap_angle(-p[..., 2])], axis=-1)
 
 
-def se2_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def se2_between(a: FloatArray, b: FloatArray) -> FloatArray:
     """⊖a ⊕ b: pose b expressed in the frame of pose a (the odometry increment from a to b)."""
     return se2_compose(se2_inverse(a), b)
 
 
-def se2_apply(pose: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
+def se2_apply(pose: FloatArray, pts_xy: FloatArray) -> FloatArray:
     """Map (N, 2) points from the frame of a pose (x, y, yaw) into its parent frame;
     ``pose`` is one pose or (N, 3), one per point (a rolling sweep's firing poses)."""
     q = np.asarray(pose, dtype=float)
@@ -178,8 +184,8 @@ def se2_apply(pose: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
                      q[..., 1] + s * p[:, 0] + c * p[:, 1]], axis=1)
 
 
-def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,
-                      yaw: np.ndarray, max_gap_ns: int = 200_000_000) -> np.ndarray:
+def interpolate_poses(t_query: FloatArray, t: FloatArray, x: FloatArray, y: FloatArray,
+                      yaw: FloatArray, max_gap_ns: int = 200_000_000) -> FloatArray:
     """Linear pose interpolation (yaw unwrapped) at query times.
 
     Returns (N, 3) with NaN rows for queries outside the samples or across a gap
@@ -207,11 +213,11 @@ def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.n
     return out
 
 
-def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt: np.ndarray,
-                    origin: tuple[float, float, float]) -> np.ndarray:
+def geodetic_to_enu(lat_deg: FloatArray, lon_deg: FloatArray, alt: FloatArray,
+                    origin: tuple[float, float, float]) -> FloatArray:
     """WGS-84 latitude/longitude/altitude to local ENU metres about ``origin``."""
 
-    def ecef(la: np.ndarray, lo: np.ndarray, h: np.ndarray) -> np.ndarray:
+    def ecef(la: FloatArray, lo: FloatArray, h: FloatArray) -> FloatArray:
         la, lo = np.radians(la), np.radians(lo)
         n = WGS84_A / np.sqrt(1 - WGS84_E2 * np.sin(la) ** 2)
         return np.stack([(n + h) * np.cos(la) * np.cos(lo), (n + h) * np.cos(la) * np.sin(lo),
@@ -224,11 +230,12 @@ def geodetic_to_enu(lat_deg: np.ndarray, lon_deg: np.ndarray, alt: np.ndarray,
     r = np.array([[-math.sin(lo), math.cos(lo), 0.0],
                   [-math.sin(la) * math.cos(lo), -math.sin(la) * math.sin(lo), math.cos(la)],
                   [math.cos(la) * math.cos(lo), math.cos(la) * math.sin(lo), math.sin(la)]])
-    return d @ r.T
+    enu: FloatArray = d @ r.T
+    return enu
 
 
-def ground_point_from_depth(k: np.ndarray, t_base_cam: np.ndarray, u: float, z: float
-                            ) -> np.ndarray:
+def ground_point_from_depth(k: FloatArray, t_base_cam: FloatArray, u: float, z: float
+                            ) -> FloatArray:
     """base_link point on the ground (z = 0) whose image column is u and optical depth z.
 
     The optical point is (x, y, z) with x = (u - cx) z / fx and y chosen so that the
@@ -240,22 +247,24 @@ def ground_point_from_depth(k: np.ndarray, t_base_cam: np.ndarray, u: float, z: 
     if abs(r[2, 1]) < 1e-9:
         return np.array([np.nan, np.nan])
     y_c = -(r[2, 0] * x_c + r[2, 2] * z + t[2]) / r[2, 1]
-    p = r @ np.array([x_c, y_c, z]) + t
+    p: FloatArray = r @ np.array([x_c, y_c, z]) + t
     return p[:2]
 
 
-def camera_range(t_base_cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def camera_range(t_base_cam: FloatArray, xy: FloatArray) -> FloatArray:
     """Horizontal distance from the camera's optical centre, dropped to the ground, to points."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-    return np.hypot(xy[:, 0] - t_base_cam[0, 3], xy[:, 1] - t_base_cam[1, 3])
+    dist: FloatArray = np.hypot(xy[:, 0] - t_base_cam[0, 3], xy[:, 1] - t_base_cam[1, 3])
+    return dist
 
 
-def optical_depth(t_base_cam: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+def optical_depth(t_base_cam: FloatArray, xyz: FloatArray) -> FloatArray:
     """Optical-axis depth (camera z) of base_link points (N, 3)."""
-    return transform_points(invert_T(t_base_cam), xyz)[:, 2]
+    depth: FloatArray = transform_points(invert_T(t_base_cam), xyz)[:, 2]
+    return depth
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def box_iou(a: FloatArray, b: FloatArray) -> FloatArray:
     """IoU matrix between (N, 4) and (M, 4) boxes x1 y1 x2 y2."""
     a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
     lt = np.maximum(a[:, None, :2], b[None, :, :2])

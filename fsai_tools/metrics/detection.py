@@ -10,16 +10,20 @@ unmatched detections outside it are ignored.
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
-from fsai_tools.geometry import box_iou
+import numpy as np
+import numpy.typing as npt
+
+from fsai_tools.geometry import BoolArray, FloatArray, box_iou
 
 IOU_THRS = np.linspace(0.5, 0.95, 10)
 REC_THRS = np.linspace(0.0, 1.0, 101)
 MAX_DETS = 100
 
 
-def _coco_image(gt_b, gt_ig, dt_b, dt_s, dt_ig_un):
+def _coco_image(gt_b: FloatArray, gt_ig: BoolArray, dt_b: FloatArray, dt_s: FloatArray,
+                dt_ig_un: BoolArray) -> tuple[FloatArray, BoolArray, BoolArray, int]:
     """pycocotools' evaluateImg for one image and category (no crowd)."""
     gorder = np.argsort(gt_ig, kind='stable')          # non-ignored labels first
     gt_b, gt_ig = gt_b[gorder], gt_ig[gorder]
@@ -52,22 +56,26 @@ def _coco_image(gt_b, gt_ig, dt_b, dt_s, dt_ig_un):
     return dt_s, dtm, dt_ig, int((~gt_ig).sum())
 
 
-def coco_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
+def coco_map(gt: list[dict[str, Any]], dt: list[dict[str, Any]], classes: list[Any]
+             ) -> dict[str, Any]:
     """COCO AP per class and mAP@0.5:0.95, mAP@0.5 (101 recall points, mean of samples)."""
     T, R = len(IOU_THRS), len(REC_THRS)
     precision = -np.ones((T, R, len(classes)))
     recall = -np.ones((T, len(classes)))
     for k, c in enumerate(classes):
-        scores, dtms, dtigs, npig = [], [], [], 0
+        scores: list[FloatArray] = []
+        dtms: list[BoolArray] = []
+        dtigs: list[BoolArray] = []
+        npig = 0
         for g, d in zip(gt, dt):
             gs, ds = g['cls'] == c, d['cls'] == c
             if not gs.any() and not ds.any():
                 continue
-            s, m, ig, n = _coco_image(g['boxes'][gs], g['ignore'][gs], d['boxes'][ds],
+            s_i, m_i, ig_i, n = _coco_image(g['boxes'][gs], g['ignore'][gs], d['boxes'][ds],
                                       d['score'][ds], d['ignore_unmatched'][ds])
-            scores.append(s)
-            dtms.append(m)
-            dtigs.append(ig)
+            scores.append(s_i)
+            dtms.append(m_i)
+            dtigs.append(ig_i)
             npig += n
         if npig == 0:
             continue
@@ -89,7 +97,7 @@ def coco_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
             ok = idx < nd
             q[ok] = pr[idx[ok]]
             precision[t, :, k] = q
-    def mean(x: np.ndarray) -> float:
+    def mean(x: FloatArray) -> float:
         v = x[x > -1]
         return float(v.mean()) if v.size else float('nan')
     per_class = {}
@@ -100,7 +108,8 @@ def coco_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
     return {'map50_95': mean(precision), 'map50': mean(precision[0]), 'per_class': per_class}
 
 
-def _yolo_tp(gt_b, gt_c, dt_b, dt_c) -> np.ndarray:
+def _yolo_tp(gt_b: FloatArray, gt_c: npt.NDArray[Any], dt_b: FloatArray,
+             dt_c: npt.NDArray[Any]) -> BoolArray:
     """YOLOv5's process_batch: greedy by IoU (not score), same class, per threshold."""
     tp = np.zeros((len(dt_b), len(IOU_THRS)), bool)
     if not len(gt_b) or not len(dt_b):
@@ -119,7 +128,7 @@ def _yolo_tp(gt_b, gt_c, dt_b, dt_c) -> np.ndarray:
     return tp
 
 
-def compute_ap_yolo(recall: np.ndarray, precision: np.ndarray) -> float:
+def compute_ap_yolo(recall: FloatArray, precision: FloatArray) -> float:
     """YOLOv5's compute_ap: precision envelope, 101-point interpolation, trapezoid rule."""
     mrec = np.concatenate([[0.0], recall, [1.0]])
     mpre = np.concatenate([[1.0], precision, [0.0]])
@@ -128,9 +137,13 @@ def compute_ap_yolo(recall: np.ndarray, precision: np.ndarray) -> float:
     return float(np.trapezoid(np.interp(x, mrec, mpre), x))
 
 
-def yolo_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
+def yolo_map(gt: list[dict[str, Any]], dt: list[dict[str, Any]], classes: list[Any]
+             ) -> dict[str, Any]:
     """YOLOv5's mAP@0.5 and mAP@0.5:0.95 (classes present in the labels)."""
-    tps, conf, pcls, tcls = [], [], [], []
+    tps: list[BoolArray] = []
+    conf: list[FloatArray] = []
+    pcls: list[npt.NDArray[Any]] = []
+    tcls: list[npt.NDArray[Any]] = []
     for g, d in zip(gt, dt):
         keep = ~g['ignore']
         tps.append(_yolo_tp(g['boxes'][keep], g['cls'][keep], d['boxes'], d['cls']))
@@ -138,16 +151,16 @@ def yolo_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
         pcls.append(d['cls'])
         tcls.append(g['cls'][keep])
     tp = np.concatenate(tps) if tps else np.zeros((0, 10), bool)
-    conf, pcls, tcls = (np.concatenate(x) if x else np.zeros(0) for x in (conf, pcls, tcls))
-    order = np.argsort(-conf, kind='stable')
-    tp, pcls = tp[order], pcls[order]
-    per = {}
-    aps = []
+    conf_a, pcls_a, tcls_a = (np.concatenate(x) if x else np.zeros(0) for x in (conf, pcls, tcls))
+    order = np.argsort(-conf_a, kind='stable')
+    tp, pcls_a = tp[order], pcls_a[order]
+    per: dict[Any, dict[str, float]] = {}
+    aps: list[FloatArray] = []
     for c in classes:
-        n_l = int((tcls == c).sum())
+        n_l = int((tcls_a == c).sum())
         if n_l == 0:
             continue
-        sel = pcls == c
+        sel = pcls_a == c
         ap = np.zeros(len(IOU_THRS))
         p_best = r_best = 0.0
         if sel.any():
@@ -163,6 +176,6 @@ def yolo_map(gt: list[dict], dt: list[dict], classes: list) -> dict:
         aps.append(ap)
         per[c] = {'ap50': float(ap[0]), 'ap50_95': float(ap.mean()), 'precision': p_best,
                   'recall': r_best}
-    aps = np.array(aps)
-    return {'map50': float(aps[:, 0].mean()) if len(aps) else float('nan'),
-            'map50_95': float(aps.mean()) if len(aps) else float('nan'), 'per_class': per}
+    ap_all = np.array(aps)
+    return {'map50': float(ap_all[:, 0].mean()) if len(ap_all) else float('nan'),
+            'map50_95': float(ap_all.mean()) if len(ap_all) else float('nan'), 'per_class': per}

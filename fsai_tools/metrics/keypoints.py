@@ -8,19 +8,22 @@ from typing import Any
 
 import numpy as np
 
+from fsai_tools.geometry import FloatArray
 
-def l2_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+
+def l2_errors(pred: FloatArray, true: FloatArray) -> FloatArray:
     """(n, k, 2) predicted and true points -> (n, k) Euclidean distances."""
-    return np.linalg.norm(np.asarray(pred, float) - np.asarray(true, float), axis=-1)
+    dist: FloatArray = np.linalg.norm(np.asarray(pred, float) - np.asarray(true, float), axis=-1)
+    return dist
 
 
-def layout_errors(reference: np.ndarray, true: np.ndarray) -> np.ndarray:
+def layout_errors(reference: FloatArray, true: FloatArray) -> FloatArray:
     """(n, k) errors of always predicting the mean layout of the reference points."""
     true = np.asarray(true, float)
     return l2_errors(np.broadcast_to(np.asarray(reference, float).mean(0), true.shape), true)
 
 
-def summarize_errors(err: np.ndarray, names: Sequence[str]) -> dict[str, Any]:
+def summarize_errors(err: FloatArray, names: Sequence[str]) -> dict[str, Any]:
     """Per-keypoint mean and std (keyed by ``names``, one per column), the mean over all
     points and MIT's total (sum of the means)."""
     err = np.asarray(err, float).reshape(-1, len(names))

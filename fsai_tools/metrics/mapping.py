@@ -11,10 +11,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from fsai_tools.geometry import BoolArray, FloatArray, IntArray
+
 GATE_M = 1.0
 
 
-def assign(est: np.ndarray, true: np.ndarray, gate: float = GATE_M) -> dict[int, int]:
+def assign(est: FloatArray, true: FloatArray, gate: float = GATE_M) -> dict[int, int]:
     """landmark index -> true cone index, one to one, pairs farther than the gate dropped."""
     if not len(est) or not len(true):
         return {}
@@ -24,7 +26,7 @@ def assign(est: np.ndarray, true: np.ndarray, gate: float = GATE_M) -> dict[int,
     return {int(i): int(j) for i, j in zip(r, c) if d[i, j] <= gate}
 
 
-def map_scores(est: np.ndarray, est_cls: list[str], true: np.ndarray, true_cls: list[str],
+def map_scores(est: FloatArray, est_cls: list[str], true: FloatArray, true_cls: list[str],
                gate: float = GATE_M) -> dict[str, float]:
     """RMSE, missed, duplicates and colour accuracy of an estimated map."""
     est = np.asarray(est, float).reshape(-1, 2)
@@ -46,7 +48,7 @@ def map_scores(est: np.ndarray, est_cls: list[str], true: np.ndarray, true_cls: 
             'n_spurious': int(len(unassigned) - dup), 'colour_accuracy': colour}
 
 
-def association_scores(landmark: np.ndarray, created: np.ndarray, true_id: np.ndarray,
+def association_scores(landmark: IntArray, created: BoolArray, true_id: IntArray,
                        lm_to_true: dict[int, int], true_index: dict[int, int]
                        ) -> dict[str, float]:
     """Per-observation association precision and recall.
@@ -55,7 +57,7 @@ def association_scores(landmark: np.ndarray, created: np.ndarray, true_id: np.nd
     landmark is assigned to the observation's true cone; recall is over observations of
     true cones that the map holds (a landmark assigned to that cone existed to match).
     """
-    landmark, created, true_id = (np.asarray(x) for x in (landmark, created, true_id))
+    landmark, created, true_id = np.asarray(landmark), np.asarray(created), np.asarray(true_id)
     assoc = (landmark >= 0) & ~created
     tp = fp = fn = 0
     for lm, is_assoc, tid in zip(landmark, assoc, true_id):

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from fsai_tools.geometry import box_iou
+from fsai_tools.geometry import FloatArray, IntArray, box_iou
 
 MATCH_IOU = 0.5
 
 
-def greedy_match(det_boxes: np.ndarray, det_scores: np.ndarray, gt_boxes: np.ndarray,
-                 iou_thr: float = MATCH_IOU) -> np.ndarray:
+def greedy_match(det_boxes: FloatArray, det_scores: FloatArray, gt_boxes: FloatArray,
+                 iou_thr: float = MATCH_IOU) -> IntArray:
     """For each detection (highest score first) the best free label with IoU >= thr, or -1."""
-    out = np.full(len(det_boxes), -1)
+    out: IntArray = np.full(len(det_boxes), -1)
     if not len(det_boxes) or not len(gt_boxes):
         return out
     iou = box_iou(det_boxes, gt_boxes)
@@ -27,7 +27,7 @@ def greedy_match(det_boxes: np.ndarray, det_scores: np.ndarray, gt_boxes: np.nda
     return out
 
 
-def match_detections(det: pd.DataFrame, lab: pd.DataFrame) -> tuple[pd.DataFrame, dict]:
+def match_detections(det: pd.DataFrame, lab: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, int]]:
     """Detections with ``label_match`` (label id or -1) and the counts of the matching."""
     parts = []
     for f, d in det.groupby('frame'):

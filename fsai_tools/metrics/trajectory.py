@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsai_tools.geometry import FloatArray, IntArray
 
-def associate(t_ref: np.ndarray, t_est: np.ndarray, max_diff: float = 0.01
-              ) -> tuple[np.ndarray, np.ndarray]:
+
+def associate(t_ref: FloatArray, t_est: FloatArray, max_diff: float = 0.01
+              ) -> tuple[IntArray, IntArray]:
     """Indices (ref, est) of matched stamps, in seconds, as evo associates them."""
     t_ref, t_est = np.asarray(t_ref, float), np.asarray(t_est, float)
     est_shorter = len(t_est) <= len(t_ref)
@@ -33,7 +35,7 @@ def associate(t_ref: np.ndarray, t_est: np.ndarray, max_diff: float = 0.01
     return (i_long, i_short) if est_shorter else (i_short, i_long)
 
 
-def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def umeyama_2d(src: FloatArray, dst: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Rotation (2, 2) and translation (2,) minimising ||dst - (R src + t)||^2."""
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
     cov = (dst - mu_d).T @ (src - mu_s) / len(src)
@@ -45,7 +47,7 @@ def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return r, mu_d - r @ mu_s
 
 
-def stats(err: np.ndarray) -> dict[str, float]:
+def stats(err: FloatArray) -> dict[str, float]:
     """evo's statistics of an error array."""
     e = np.asarray(err, float)
     if not len(e):
@@ -55,22 +57,23 @@ def stats(err: np.ndarray) -> dict[str, float]:
             'max': float(e.max()), 'sse': float(np.sum(e ** 2))}
 
 
-def ape(ref_xy: np.ndarray, est_xy: np.ndarray, align: bool = False) -> np.ndarray:
+def ape(ref_xy: FloatArray, est_xy: FloatArray, align: bool = False) -> FloatArray:
     """Translation APE per associated pose (arrays already associated)."""
     est = np.asarray(est_xy, float)
     ref = np.asarray(ref_xy, float)
     if align and len(est) >= 2:
         r, t = umeyama_2d(est, ref)
         est = est @ r.T + t
-    return np.linalg.norm(est - ref, axis=1)
+    dist: FloatArray = np.linalg.norm(est - ref, axis=1)
+    return dist
 
 
-def _se2(p: np.ndarray) -> np.ndarray:
+def _se2(p: FloatArray) -> FloatArray:
     c, s = np.cos(p[2]), np.sin(p[2])
     return np.array([[c, -s, p[0]], [s, c, p[1]], [0, 0, 1.0]])
 
 
-def path_pairs(xy: np.ndarray, delta: float) -> list[tuple[int, int]]:
+def path_pairs(xy: FloatArray, delta: float) -> list[tuple[int, int]]:
     """evo's filter_pairs_by_path (consecutive pairs, every delta metres of travel)."""
     ids = [0]
     path = 0.0
@@ -82,7 +85,7 @@ def path_pairs(xy: np.ndarray, delta: float) -> list[tuple[int, int]]:
     return list(zip(ids, ids[1:]))
 
 
-def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
+def rpe(ref: FloatArray, est: FloatArray, delta: float = 1.0) -> FloatArray:
     """Translation RPE over ``delta`` metres of the reference path (associated (N, 3) poses)."""
     out = []
     for i, j in path_pairs(ref[:, :2], delta):
@@ -93,6 +96,7 @@ def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
     return np.array(out)
 
 
-def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+def nees(err: FloatArray, cov: FloatArray) -> FloatArray:
     """Normalized estimation error squared per step (err (N, d), cov (N, d, d))."""
-    return np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
+    out: FloatArray = np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
+    return out

@@ -6,10 +6,10 @@ per box, the cone's ground position in base_link or no estimate with the reason.
 
 from __future__ import annotations
 
-from collections import namedtuple
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import cv2
 import numpy as np
@@ -17,11 +17,39 @@ import pandas as pd
 
 from fsai_tools.geometry import ground_point_from_depth
 from fsai_tools.pipelines.depth.errors import DepthError
-from fsai_tools.rig import Rig
+from fsai_tools.rig import Camera, Lidar, Rig
 
-KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
-ROW_COLUMNS = ['box_id', 'cls', 'x1', 'y1', 'x2', 'y2', *KP_COLS, 'pos_x', 'pos_y', 'score']
-BoxRow = namedtuple('BoxRow', ROW_COLUMNS)
+
+class BoxRow(NamedTuple):
+    """One box with the columns tiers read (NaN where the boxes lack one)."""
+
+    box_id: Any           # a numpy integer
+    cls: str
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    kp0_u: float
+    kp0_v: float
+    kp1_u: float
+    kp1_v: float
+    kp2_u: float
+    kp2_v: float
+    kp3_u: float
+    kp3_v: float
+    kp4_u: float
+    kp4_v: float
+    kp5_u: float
+    kp5_v: float
+    kp6_u: float
+    kp6_v: float
+    pos_x: float
+    pos_y: float
+    score: float
+
+
+ROW_COLUMNS = list(BoxRow._fields)
+KP_COLS = [c for c in ROW_COLUMNS if c.startswith('kp')]   # kp0_u kp0_v ... kp6_v
 
 
 @dataclass
@@ -52,10 +80,10 @@ class FrameInput:
     loader: Any = None                # object with load_image(frame, side), load_cloud(frame)
     cloud_dt_ns: int | None = None    # cloud stamp minus left stamp
     odometry: Any = None              # callable t_ns -> (x, y, yaw) for deskewing
-    cache: dict[str, Any] = field(default_factory=dict)
+    cache: dict[Hashable, Any] = field(default_factory=dict)
 
     @cached_property
-    def rows(self) -> list[Any]:
+    def rows(self) -> list[BoxRow]:
         """The boxes as light row objects with the columns tiers read, built once."""
         n = len(self.boxes)
         arrays = [self.boxes[c].to_numpy() if c in self.boxes.columns else np.full(n, np.nan)
@@ -65,14 +93,18 @@ class FrameInput:
     @cached_property
     def left(self) -> np.ndarray | None:
         """Left image (BGR)."""
-        return None if self.loader is None else self.loader.load_image(self.frame, 'left')
+        if self.loader is None:
+            return None
+        img: np.ndarray = self.loader.load_image(self.frame, 'left')
+        return img
 
     @cached_property
     def right(self) -> np.ndarray | None:
         """Right image (BGR) or None."""
         if self.loader is None or self.rig.right is None:
             return None
-        return self.loader.load_image(self.frame, 'right')
+        img: np.ndarray = self.loader.load_image(self.frame, 'right')
+        return img
 
     @cached_property
     def left_gray(self) -> np.ndarray | None:
@@ -87,13 +119,19 @@ class FrameInput:
     @cached_property
     def cloud(self) -> np.ndarray | None:
         """The frame's point cloud, or None."""
-        return None if self.loader is None else self.loader.load_cloud(self.frame)
+        if self.loader is None:
+            return None
+        cloud: np.ndarray | None = self.loader.load_cloud(self.frame)
+        return cloud
 
 
 def _gray(img: np.ndarray | None) -> np.ndarray | None:
     if img is None:
         return None
-    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 2:
+        return img
+    gray: np.ndarray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return gray
 
 
 class Tier(Protocol):
@@ -110,7 +148,30 @@ def cached_estimates(frame: FrameInput, tier: Tier) -> list[Estimate]:
     key = ('tier', tier.name)
     if key not in frame.cache:
         frame.cache[key] = tier.estimate(frame)
-    return frame.cache[key]
+    estimates: list[Estimate] = frame.cache[key]
+    return estimates
+
+
+def left_camera(rig: Rig) -> Camera:
+    """The rig's left camera, which every image tier needs (LiDAR-only datasets never
+    reach them: their evaluation runs the LiDAR-only path)."""
+    if rig.left is None:
+        raise DepthError('the rig has no left camera: the image depth tiers need one')
+    return rig.left
+
+
+def right_camera(rig: Rig) -> Camera:
+    """The rig's right camera (the stereo tiers check for it before asking)."""
+    if rig.right is None:
+        raise DepthError('the rig has no right camera: the stereo tiers need one')
+    return rig.right
+
+
+def rig_lidar(rig: Rig) -> Lidar:
+    """The rig's LiDAR (the LiDAR tiers check for it before asking)."""
+    if rig.lidar is None:
+        raise DepthError('the rig has no LiDAR: the LiDAR depth tiers need one')
+    return rig.lidar
 
 
 def require_rectified(rig: Rig, source: str) -> None:
@@ -148,7 +209,8 @@ def from_depth(rig: Rig, box_id: int, u: float, z: float, **extra: Any) -> Estim
     """An estimate from an image column and an optical depth, on the ground plane."""
     if not np.isfinite(z) or z <= 0:
         return Estimate(box_id, reason='no valid depth')
-    xy = ground_point_from_depth(rig.left.K, rig.left.T_base_cam, u, z)
+    cam = left_camera(rig)
+    xy = ground_point_from_depth(cam.K, cam.T_base_cam, u, z)
     if not np.isfinite(xy).all():
         return Estimate(box_id, reason='depth does not meet the ground')
     return Estimate(box_id, float(xy[0]), float(xy[1]), float(z), extra=extra)

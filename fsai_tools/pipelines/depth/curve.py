@@ -37,7 +37,8 @@ class CurveFit:
         """z for box heights h."""
         h = np.asarray(h, float)
         with np.errstate(divide='ignore', invalid='ignore'):
-            return np.where(h > 0, self.a * np.power(h, self.b), np.nan)
+            z: np.ndarray = np.where(h > 0, self.a * np.power(h, self.b), np.nan)
+        return z
 
 
 @dataclass
@@ -97,7 +98,8 @@ def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
     lh, lz = np.log(h), np.log(z)
 
     def res(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
-        return (p[0] + p[1] * lh[keep]) - lz[keep]
+        r: np.ndarray = (p[0] + p[1] * lh[keep]) - lz[keep]
+        return r
 
     keep = np.ones(len(h), bool)
     p0 = np.polyfit(lh, lz, 1)[::-1]
@@ -114,7 +116,8 @@ def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
 
 
 def fit_curve(h: np.ndarray, z: np.ndarray, cls: np.ndarray, camera: Camera,
-              by_class: bool = False, min_points: int = MIN_POINTS) -> tuple[Curve, dict]:
+              by_class: bool = False, min_points: int = MIN_POINTS
+              ) -> tuple[Curve, dict[str, np.ndarray]]:
     """Fit the curves; returns the curve and the inlier mask per point (for reports)."""
     h, z, cls = np.asarray(h, float), np.asarray(z, float), np.asarray(cls)
     bad = ~(np.isfinite(h) & np.isfinite(z))
@@ -135,7 +138,7 @@ def fit_curve(h: np.ndarray, z: np.ndarray, cls: np.ndarray, camera: Camera,
     if large_sel.sum() >= min_points:
         f_large, keep = _fit(h[large_sel], z[large_sel])
         inlier[np.nonzero(large_sel)[0][keep]] = True
-    per = {}
+    per: dict[str, CurveFit] = {}
     if by_class:
         for c in sorted(set(cls[ok])):
             sel = ok & (cls == c)
@@ -151,13 +154,12 @@ def load_curve(path: Path) -> Curve:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
-        def one(d: dict | None) -> CurveFit | None:
-            if d is None:
-                return None
+        def one(d: dict[str, Any]) -> CurveFit:
             return CurveFit(float(d['a']), float(d['b']), int(d.get('n', 0)),
                             int(d.get('n_rejected', 0)), float(d.get('residual_std_log', 0)),
                             float(d.get('residual_mad_log', 0)))
-        curve = Curve(one(data['small']), one(data.get('large')), data['camera'],
+        large = data.get('large')
+        curve = Curve(one(data['small']), None if large is None else one(large), data['camera'],
                       {k: one(v) for k, v in (data.get('per_class') or {}).items()},
                       data.get('info', {}))
     except FileNotFoundError:

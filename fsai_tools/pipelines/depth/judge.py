@@ -8,9 +8,13 @@ pair, left points left of right points, widths tapering).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import pandas as pd
 
 from fsai_tools.cones import model_for
+from fsai_tools.geometry import BoolArray
 from fsai_tools.pipelines.depth.base import keypoints_of
 
 EDGE_PX = 2.0
@@ -22,8 +26,10 @@ MIN_ASPECT_H = 0.0       # below this height pixel noise hides the shape
 OVERLAP = 0.1            # share of a box covered by a box whose bottom is lower (nearer)
 
 
-def judge_bad(row, width: int, height: int, boxes=None) -> tuple[bool, str]:
-    """(is_bad, why) for one box row; ``boxes`` (the frame's boxes) finds overlaps."""
+def judge_bad(row: Any, width: int, height: int, boxes: pd.DataFrame | None = None
+              ) -> tuple[bool, str]:
+    """(is_bad, why) for one box row (a :class:`BoxRow` or a row of ``itertuples()`` with
+    x1 y1 x2 y2, cls and the keypoint columns); ``boxes`` (the frame's boxes) finds overlaps."""
     x1, y1, x2, y2 = row.x1, row.y1, row.x2, row.y2
     if x1 <= EDGE_PX or y1 <= EDGE_PX or x2 >= width - EDGE_PX or y2 >= height - EDGE_PX:
         return True, 'at the image edge'
@@ -55,6 +61,6 @@ def judge_bad(row, width: int, height: int, boxes=None) -> tuple[bool, str]:
     return False, ''
 
 
-def judge_all(boxes, width: int, height: int) -> np.ndarray:
+def judge_all(boxes: pd.DataFrame, width: int, height: int) -> BoolArray:
     """Bad flags for every row."""
     return np.array([judge_bad(r, width, height, boxes)[0] for r in boxes.itertuples()], bool)

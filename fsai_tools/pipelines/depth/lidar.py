@@ -24,7 +24,13 @@ from fsai_tools.geometry import (
     transform_points,
     world_to_vehicle,
 )
-from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box
+from fsai_tools.pipelines.depth.base import (
+    Estimate,
+    FrameInput,
+    check_box,
+    left_camera,
+    rig_lidar,
+)
 
 
 @dataclass(frozen=True)
@@ -65,7 +71,8 @@ class Clusters:
 
 
 def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: int,
-           pose_at, base: np.ndarray | None = None) -> np.ndarray:
+           pose_at: Callable[[np.ndarray], np.ndarray] | None, base: np.ndarray | None = None
+           ) -> np.ndarray:
     """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time.
 
     ``base`` may give the points already in base_link (at their firing poses).
@@ -176,7 +183,8 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
     """The frame's clusters (cached on the frame), or the reason there are none."""
     key = 'lidar_clusters'
     if key in frame.cache:
-        return frame.cache[key]
+        cached: Clusters | str = frame.cache[key]
+        return cached
     rig = frame.rig
     if rig.lidar is None:
         out: Clusters | str = 'rig has no LiDAR'
@@ -187,17 +195,19 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
     else:
         stamp = frame.t_ns + (frame.cloud_dt_ns or 0)
         c = frame.cloud
-        raw = transform_points(rig.lidar.T_base_lidar,
+        t_base_lidar = rig.lidar.T_base_lidar
+        raw = transform_points(t_base_lidar,
                                np.stack([c['x'], c['y'], c['z']], axis=1).astype(float))
 
         def motion(idx: np.ndarray) -> np.ndarray:
-            return deskew(c[idx], rig.lidar.T_base_lidar, stamp, frame.t_ns, frame.odometry,
+            return deskew(c[idx], t_base_lidar, stamp, frame.t_ns, frame.odometry,
                           base=raw[idx])
 
         seg = segment(raw, cfg, motion if cfg.deskew and frame.odometry else None)
         pts, lab = seg.points, seg.labels
-        cam = transform_points(invert_T(rig.left.T_base_cam), pts)
-        uv, _ = project(rig.left.K, cam)
+        left = left_camera(rig)
+        cam = transform_points(invert_T(left.T_base_cam), pts)
+        uv, _ = project(left.K, cam)
         front = cam[:, 2] > 0.5
         out = Clusters(pts[front], lab[front], uv[front], cam[front, 2])
     frame.cache[key] = out
@@ -206,7 +216,8 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
 
 def surface_radius(model: ConeModel, z: np.ndarray) -> np.ndarray:
     """The cone body's radius at the heights of its surface points (plate and tip clipped)."""
-    return model.body_radius(np.clip(z, model.plate_thickness + 1e-3, model.height))
+    radius: np.ndarray = model.body_radius(np.clip(z, model.plate_thickness + 1e-3, model.height))
+    return radius
 
 
 def axis_behind_mean(mean_xy: np.ndarray, sensor_xy: np.ndarray, mean_radius: np.ndarray
@@ -215,7 +226,9 @@ def axis_behind_mean(mean_xy: np.ndarray, sensor_xy: np.ndarray, mean_radius: np
     points (the mean of a visible half circle), away from the sensor; vectorized."""
     away = np.atleast_2d(mean_xy) - sensor_xy
     dist = np.maximum(np.sqrt(np.sum(away * away, axis=1)), 1e-9)
-    return mean_xy + away / dist[:, None] * (math.pi / 4) * np.asarray(mean_radius)[:, None]
+    shift = away / dist[:, None] * (math.pi / 4) * np.asarray(mean_radius)[:, None]
+    axes: np.ndarray = mean_xy + shift
+    return axes
 
 
 def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
@@ -228,7 +241,7 @@ def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
     xy = points[:, :2]
     mean = xy.mean(axis=0)
     away = mean - sensor_xy
-    start = axis_behind_mean(mean[None], sensor_xy, np.array([float(np.mean(r))]))[0]
+    start: np.ndarray = axis_behind_mean(mean[None], sensor_xy, np.array([float(np.mean(r))]))[0]
     c = start
     if len(points) < 3:
         return c
@@ -262,7 +275,8 @@ class LidarTier:
         out = []
         if isinstance(cl, str):
             return [Estimate(row.box_id, reason=cl) for row in frame.rows]
-        boxes = [check_box(row, rig.left.width, rig.left.height) for row in frame.rows]
+        left = left_camera(rig)
+        boxes = [check_box(row, left.width, left.height) for row in frame.rows]
         ok = np.array([b is not None for b, _ in boxes], bool)
         bx = np.array([b if b is not None else np.zeros(4) for b, _ in boxes]).reshape(-1, 4)
         u, v = cl.uv[:, 0], cl.uv[:, 1]
@@ -290,8 +304,8 @@ class LidarTier:
                 z = float(cl.z_cam[sel].mean())
             else:
                 whole = cl.xyz[cl.label == best]
-                xy = fit_axis(whole, row.cls, rig.lidar.T_base_lidar[:2, 3])
-                z = float(optical_depth(rig.left.T_base_cam, np.array([[xy[0], xy[1], 0.0]]))[0])
+                xy = fit_axis(whole, row.cls, rig_lidar(rig).T_base_lidar[:2, 3])
+                z = float(optical_depth(left.T_base_cam, np.array([[xy[0], xy[1], 0.0]]))[0])
             out.append(Estimate(row.box_id, float(xy[0]), float(xy[1]), z,
                                 extra={'lidar_points': int(sel.sum())}))
         return out

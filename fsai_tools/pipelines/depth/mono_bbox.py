@@ -3,7 +3,13 @@ centre column; the position where that ray meets the ground at depth z."""
 
 from __future__ import annotations
 
-from fsai_tools.pipelines.depth.base import Estimate, FrameInput, check_box, from_depth
+from fsai_tools.pipelines.depth.base import (
+    Estimate,
+    FrameInput,
+    check_box,
+    from_depth,
+    left_camera,
+)
 from fsai_tools.pipelines.depth.curve import Curve
 
 
@@ -17,7 +23,7 @@ class MonoBBoxTier:
 
     def estimate(self, frame: FrameInput) -> list[Estimate]:
         """Per box: z from its height."""
-        cam = frame.rig.left
+        cam = left_camera(frame.rig)
         out = []
         for row in frame.rows:
             box, why = check_box(row, cam.width, cam.height)

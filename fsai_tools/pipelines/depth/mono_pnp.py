@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from fsai_tools.cones import model_for
-from fsai_tools.pipelines.depth.base import Estimate, FrameInput, keypoints_of
+from fsai_tools.pipelines.depth.base import Estimate, FrameInput, keypoints_of, left_camera
 from fsai_tools.rig import Camera
 
 
@@ -38,7 +38,7 @@ class PnPTier:
 
     def estimate(self, frame: FrameInput) -> list[Estimate]:
         """Per box: the cone's ground point from its pose."""
-        cam = frame.rig.left
+        cam = left_camera(frame.rig)
         out = []
         for row in frame.rows:
             kp = keypoints_of(row)

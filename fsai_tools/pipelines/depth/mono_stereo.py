@@ -6,14 +6,20 @@ cone, the curve's estimate is kept: the fusion never loses a cone one of its par
 
 from __future__ import annotations
 
-from fsai_tools.pipelines.depth.base import Estimate, FrameInput, Tier, cached_estimates
+from fsai_tools.pipelines.depth.base import (
+    Estimate,
+    FrameInput,
+    Tier,
+    cached_estimates,
+    left_camera,
+)
 from fsai_tools.pipelines.depth.judge import judge_bad
 
 
 def pick_mono_or_stereo(row: object, frame: FrameInput, mono: Estimate, stereo: Estimate
                         ) -> tuple[Estimate, str, bool]:
     """(estimate, which part, judged bad): stereo for a bad cone it can place, else mono."""
-    cam = frame.rig.left
+    cam = left_camera(frame.rig)
     bad, _ = judge_bad(row, cam.width, cam.height, frame.boxes)
     if bad and stereo.ok:
         return stereo, 'stereo', bad

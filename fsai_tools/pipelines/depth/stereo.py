@@ -17,11 +17,14 @@ import numpy as np
 from fsai_tools.cones import model_for
 from fsai_tools.geometry import invert_T, project, transform_points
 from fsai_tools.pipelines.depth.base import (
+    BoxRow,
     Estimate,
     FrameInput,
     check_box,
     from_depth,
     keypoints_of,
+    left_camera,
+    right_camera,
 )
 from fsai_tools.pipelines.depth.mono_pnp import solve_cone_pnp
 
@@ -44,19 +47,20 @@ class StereoConfig:
 
 STEREO = StereoConfig()
 
-_SIFT = None
+_SIFT: cv2.SIFT | None = None
 
 
 def _sift() -> cv2.SIFT:
     global _SIFT
     if _SIFT is None:
-        _SIFT = cv2.SIFT_create()
+        _SIFT = cv2.SIFT.create()       # the same factory as cv2.SIFT_create
     return _SIFT
 
 
-def _cone_depth_guess(row, box: np.ndarray, frame: FrameInput) -> tuple[float, np.ndarray | None]:
+def _cone_depth_guess(row: BoxRow, box: np.ndarray, frame: FrameInput
+                      ) -> tuple[float, tuple[np.ndarray, np.ndarray] | None]:
     """Optical depth of the cone and its PnP pose (rvec, tvec) when keypoints exist."""
-    cam = frame.rig.left
+    cam = left_camera(frame.rig)
     kp = keypoints_of(row)
     if kp is not None:
         sol = solve_cone_pnp(kp, row.cls, cam)
@@ -66,26 +70,29 @@ def _cone_depth_guess(row, box: np.ndarray, frame: FrameInput) -> tuple[float, n
     return cam.fx * model_for(row.cls).height / max(h, 1.0), None
 
 
-def right_box(row, box: np.ndarray, frame: FrameInput) -> tuple[np.ndarray, float] | None:
+def right_box(row: BoxRow, box: np.ndarray, frame: FrameInput
+              ) -> tuple[np.ndarray, float] | None:
     """The cone's box in the right image and the expected disparity."""
     rig = frame.rig
+    right = right_camera(rig)
     z, pose = _cone_depth_guess(row, box, frame)
-    d0 = rig.left.fx * rig.baseline / max(z, 0.5)
+    d0 = left_camera(rig).fx * rig.baseline / max(z, 0.5)
     t_r_l = invert_T(rig.T_left_right)
     if pose is not None:
         m = model_for(row.cls)
         hw = m.base_width / 2
         # the cone's extent in its PnP frame (x right, y down, z toward the camera)
-        pts = np.array([[x, -y, zz] for x in (-hw, hw) for y in (0.0, m.height) for zz in (-hw, hw)])
+        pts = np.array([[x, -y, zz] for x in (-hw, hw) for y in (0.0, m.height)
+                        for zz in (-hw, hw)])
         r, _ = cv2.Rodrigues(pose[0])
         in_left = pts @ r.T + pose[1].ravel()
         in_right = transform_points(t_r_l, in_left)
-        uv, _ = project(rig.right.K, in_right)
+        uv, _ = project(right.K, in_right)
         rb = np.array([*uv.min(axis=0), *uv.max(axis=0)])
     else:
         rb = box - np.array([d0, 0, d0, 0])
-    rb = search_window(rb, d0, rig.right.width, rig.right.height, STEREO)
-    return None if rb is None else (rb, d0)
+    window = search_window(rb, d0, right.width, right.height, STEREO)
+    return None if window is None else (window, d0)
 
 
 def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: StereoConfig
@@ -103,13 +110,19 @@ def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: Stere
 
 PAD = 8                  # reflected border around each crop in the mosaic
 
+# A crop placed in the mosaic: canvas x, y, the padded crop, its image origin, its scale.
+Tile = tuple[int, int, np.ndarray, tuple[int, int], float]
+# A box's matching input: left box, expected disparity, left points and descriptors,
+# right points and descriptors.
+BoxFeatures = tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 
 class _Mosaic:
     """Crops packed into one image so SIFT's fixed cost is paid once per frame and side."""
 
     def __init__(self) -> None:
         self.crops: list[tuple[np.ndarray, tuple[int, int], float]] = []
-        self.tiles: list[tuple[int, int, np.ndarray, tuple[float, float], float]] = []
+        self.tiles: list[Tile] = []
 
     def add(self, gray: np.ndarray, box: np.ndarray, scale: float) -> int | None:
         x1, y1 = int(np.floor(box[0])), int(np.floor(box[1]))
@@ -128,7 +141,7 @@ class _Mosaic:
         area = sum(t.shape[0] * t.shape[1] for t, _, _ in self.crops)
         width = max(int(1.15 * np.sqrt(area)), max(t.shape[1] for t, _, _ in self.crops))
         order = sorted(range(len(self.crops)), key=lambda i: -self.crops[i][0].shape[0])
-        placed: dict[int, tuple] = {}
+        placed: dict[int, Tile] = {}
         x = y = row_h = 0
         for i in order:
             tile, origin, scale = self.crops[i]
@@ -211,21 +224,25 @@ def gated_matches(pl: np.ndarray, dl: np.ndarray, pr: np.ndarray, dr: np.ndarray
     return np.array([g[1] for g in good]), np.array([g[2] for g in good])
 
 
-def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
+def _frame_features(frame: FrameInput) -> dict[int, BoxFeatures | str]:
     """SIFT on every box's full left crop and right search crop, in two mosaics (cached)."""
     key = 'stereo_features'
     if key in frame.cache:
-        return frame.cache[key]
+        cached: dict[int, BoxFeatures | str] = frame.cache[key]
+        return cached
     rig = frame.rig
-    result: dict[int, tuple | str] = {}
-    if rig.right is None or frame.right_gray is None:
-        why = 'rig has no right camera' if rig.right is None else 'frame has no right image'
+    result: dict[int, BoxFeatures | str] = {}
+    left_gray, right_gray = frame.left_gray, frame.right_gray
+    if rig.right is None or right_gray is None or left_gray is None:
+        why = ('rig has no right camera' if rig.right is None
+               else 'frame has no right image' if right_gray is None else 'frame has no left image')
         result = {int(r.box_id): why for r in frame.rows}
         frame.cache[key] = result
         return result
-    pending = {}
+    left = left_camera(rig)
+    pending: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
     for row in frame.rows:
-        box, why = check_box(row, rig.left.width, rig.left.height)
+        box, why = check_box(row, left.width, left.height)
         rb = right_box(row, box, frame) if box is not None else None
         if box is None:
             result[int(row.box_id)] = why
@@ -234,7 +251,7 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
             result[int(row.box_id)] = 'right box outside the right image'
             continue
         pending[int(row.box_id)] = (box, *rb)
-    feats = pair_features(frame.left_gray, frame.right_gray,
+    feats = pair_features(left_gray, right_gray,
                           [(box, rbox) for box, rbox, _ in pending.values()])
     for (box_id, (box, _, d0)), f in zip(pending.items(), feats):
         result[box_id] = f if isinstance(f, str) else (box, d0, *f)
@@ -242,7 +259,7 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
     return result
 
 
-def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
+def disparities(frame: FrameInput, row: BoxRow, variant: str) -> tuple[np.ndarray, str]:
     """Gated match disparities of one box, best first (cached per frame), or a reason.
 
     ``slender`` keeps the left features inside a central strip of the box (SIFT is run
@@ -250,10 +267,11 @@ def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
     """
     key = ('stereo', int(row.box_id), variant)
     if key in frame.cache:
-        return frame.cache[key]
+        cached: tuple[np.ndarray, str] = frame.cache[key]
+        return cached
     feats = _frame_features(frame).get(int(row.box_id), 'box not seen')
     if isinstance(feats, str):
-        result = (np.zeros(0), feats)
+        result: tuple[np.ndarray, str] = (np.zeros(0), feats)
     else:
         box, d0, pl, dl, pr, dr = feats
         if variant == 'slender':
@@ -289,7 +307,7 @@ class StereoTier:
                 out.append(Estimate(row.box_id, reason=why))
                 continue
             disp = float(np.mean(d[:self.top]))
-            z_feat = rig.left.fx * rig.baseline / disp
+            z_feat = left_camera(rig).fx * rig.baseline / disp
             # matches lie on the cone's front surface; its axis is about a radius behind
             z = z_feat + 0.6 * model_for(row.cls).body_base_radius
             out.append(from_depth(rig, row.box_id, (row.x1 + row.x2) / 2, z,
