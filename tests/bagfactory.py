@@ -99,7 +99,8 @@ class Msgs:
 
     def odom(self, t_ns: int, x: float, y: float, yaw: float, frame: str = 'odom') -> object:
         G = self.T
-        q = G['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        q = G['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                              w=math.cos(yaw / 2))
         pose = G['geometry_msgs/msg/PoseWithCovariance'](
             pose=G['geometry_msgs/msg/Pose'](position=G['geometry_msgs/msg/Point'](x=x, y=y, z=0.0),
                                              orientation=q), covariance=np.zeros(36))
@@ -108,8 +109,8 @@ class Msgs:
             twist=G['geometry_msgs/msg/Twist'](linear=v3(x=5.0, y=0.0, z=0.0),
                                                angular=v3(x=0.0, y=0.0, z=0.0)),
             covariance=np.zeros(36))
-        return G['nav_msgs/msg/Odometry'](header=self.header(t_ns, frame), child_frame_id='base_link',
-                                          pose=pose, twist=twist)
+        return G['nav_msgs/msg/Odometry'](header=self.header(t_ns, frame),
+                                          child_frame_id='base_link', pose=pose, twist=twist)
 
     def tf_static(self, t_ns: int, rig: Rig) -> object:
         G = self.T
@@ -177,7 +178,8 @@ def messages(ros1: bool, n_frames: int = 10, raw: str | None = None, layout: str
             left = m.compressed(t, rig.left.frame_id, _jpeg(i))
             right = m.compressed(t, rig.right.frame_id, _jpeg(i + 1))
             itype = 'sensor_msgs/msg/CompressedImage'
-            ltopic, rtopic = '/zed/left/image_rect_color/compressed', '/zed/right/image_rect_color/compressed'
+            ltopic = '/zed/left/image_rect_color/compressed'
+            rtopic = '/zed/right/image_rect_color/compressed'
         else:
             arr = cv2.imdecode(_jpeg(i), cv2.IMREAD_COLOR)
             conv = {'bgr8': arr, 'rgb8': arr[..., ::-1].copy(),

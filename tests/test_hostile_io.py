@@ -74,8 +74,8 @@ def temp_leftovers(parent: Path) -> list[str]:
 def jpeg(w: int = 64, h: int = 48, seed: int = 0) -> bytes:
     rng = np.random.default_rng(seed)
     img = np.full((h, w, 3), 90, np.uint8)
-    cv2.circle(img, (w // 2, h // 2), min(w, h) // 4, tuple(int(v) for v in rng.integers(0, 255, 3)),
-               -1)
+    colour = tuple(int(v) for v in rng.integers(0, 255, 3))
+    cv2.circle(img, (w // 2, h // 2), min(w, h) // 4, colour, -1)
     return cv2.imencode('.jpg', img)[1].tobytes()
 
 

@@ -95,8 +95,8 @@ def test_coco_export_reads_in_pycocotools_and_round_trips(tmp_path: Path) -> Non
     assert [c['name'] for c in coco.loadCats(coco.getCatIds())][:2] == ['blue', 'yellow']
     assert main(['ingest', str(tmp_path / 'c' / 'annotations.json'), '--out',
                  str(tmp_path / 'ds2'), '--quiet']) == 0
-    pd.testing.assert_frame_equal(_boxes(Dataset(tmp_path / 'ds')), _boxes(Dataset(tmp_path / 'ds2')),
-                                  check_exact=False, atol=1e-3)
+    pd.testing.assert_frame_equal(_boxes(Dataset(tmp_path / 'ds')),
+                                  _boxes(Dataset(tmp_path / 'ds2')), check_exact=False, atol=1e-3)
 
 
 def test_tum_export_reads_in_evo(bag_dir: Path, tmp_path: Path) -> None:
@@ -130,7 +130,8 @@ def test_bag_labels_by_frame_number_get_matched_to_map_cones(bag_dir: Path, tmp_
     for (x1, y1, x2, y2), cls in zip(boxes, lab['cls']):
         x1, y1, x2, y2 = max(x1, 0), max(y1, 0), min(x2, w), min(y2, h)
         cid = ['blue', 'yellow', 'orange', 'large_orange', 'unknown'].index(cls)
-        lines.append(f'{cid} {(x1 + x2) / 2 / w} {(y1 + y2) / 2 / h} {(x2 - x1) / w} {(y2 - y1) / h}')
+        lines.append(f'{cid} {(x1 + x2) / 2 / w} {(y1 + y2) / 2 / h} '
+                     f'{(x2 - x1) / w} {(y2 - y1) / h}')
     (d / 'labels' / '000000.txt').write_text('\n'.join(lines))
     cv2.imwrite(str(d / 'images' / '000000.jpg'), np.zeros((h, w, 3), np.uint8))
     assert main(['ingest', str(bag_dir / 'drive_mcap'), '--out', str(tmp_path / 'ds2'),
@@ -144,7 +145,8 @@ def test_bag_labels_by_frame_number_get_matched_to_map_cones(bag_dir: Path, tmp_
 
 def test_show_draws_boxes_and_lidar(bag_dir: Path, tmp_path: Path) -> None:
     main(['ingest', str(bag_dir / 'drive_mcap'), '--out', str(tmp_path / 'ds'), '--quiet'])
-    assert main(['show', str(tmp_path / 'ds'), '--frames', '0,3-4', '--out', str(tmp_path / 's')]) == 0
+    assert main(['show', str(tmp_path / 'ds'), '--frames', '0,3-4',
+                 '--out', str(tmp_path / 's')]) == 0
     files = sorted(p.name for p in (tmp_path / 's').iterdir())
     assert files == ['frame_000000.jpg', 'frame_000003.jpg', 'frame_000004.jpg']
     drawn = cv2.imread(str(tmp_path / 's' / 'frame_000000.jpg'))

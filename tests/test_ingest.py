@@ -204,7 +204,8 @@ def test_gnss_ins_truth_and_a_latitude_longitude_map(tmp_path: Path) -> None:
     # a surveyed cone 6 m east and 2 m north of the first fix
     d_lat = 2.0 / 111320.0
     d_lon = 6.0 / (111320.0 * m.cos(m.radians(lat0)))
-    (tmp_path / 'survey.csv').write_text(f'tag,latitude,longitude\nblue,{lat0 + d_lat},{lon0 + d_lon}\n')
+    (tmp_path / 'survey.csv').write_text(
+        f'tag,latitude,longitude\nblue,{lat0 + d_lat},{lon0 + d_lon}\n')
     out = tmp_path / 'ds'
     assert main(['ingest', str(bag), '--out', str(out), '--map', str(tmp_path / 'survey.csv'),
                  '--quiet']) == 0

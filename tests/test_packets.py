@@ -1,4 +1,5 @@
-"""LiDAR packets at ingest: the real VLP16 and Pandar40P recordings, the Pandar40P writer, bad input."""
+"""LiDAR packets at ingest: the real VLP16 and Pandar40P recordings, the Pandar40P writer,
+bad input."""
 
 from __future__ import annotations
 
@@ -187,7 +188,8 @@ def _pandar_scan(packets: list[bytes], t0_ns: int, sizes: list[int] | None = Non
 
 
 def _synthetic_csv(path: Path) -> Path:
-    """An angle-correction CSV of 40 lasers (not the real sensor's: the writer test stands alone)."""
+    """An angle-correction CSV of 40 lasers (not the real sensor's: the writer test stands
+    alone)."""
     el = np.linspace(15.0, -25.0, 40)
     az = np.tile([-1.042, 3.125, -5.208], 14)[:40]
     path.write_text('Laser id,Elevation,Azimuth\n' + ''.join(
@@ -284,7 +286,8 @@ def test_velodyne_bad_packets_cli(tmp_path: Path, capsys: pytest.CaptureFixture)
     _write_scan_bag(tmp_path / 'cut', VELODYNE_SCAN, broken)
     res = _run(['ingest', str(tmp_path / 'cut'), '--out', str(tmp_path / 'ds'), '--quiet'])
     assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1
-    assert 'packet 10 of 151' in res.stderr and 'block 7' in res.stderr and '--skip-bad' in res.stderr
+    assert 'packet 10 of 151' in res.stderr and 'block 7' in res.stderr
+    assert '--skip-bad' in res.stderr
     assert not (tmp_path / 'ds').exists()
     res = _cli(capsys, ['ingest', str(tmp_path / 'cut'), '--out', str(tmp_path / 'ds'), '--quiet',
                 '--skip-bad'])
@@ -315,7 +318,8 @@ def test_velodyne_bad_packets_cli(tmp_path: Path, capsys: pytest.CaptureFixture)
     # calibrations of other sensors
     import velodyne_decoder as vd
     vlp32 = Path(vd.__file__).parent / 'calibrations' / 'VLP-32C.yml'
-    for cal, words in ((vlp32, 'calibration of 32 lasers'), (PANDAR_CSV, 'not a Velodyne calibration')):
+    for cal, words in ((vlp32, 'calibration of 32 lasers'),
+                       (PANDAR_CSV, 'not a Velodyne calibration')):
         res = _cli(capsys, ['ingest', str(VLP16_BAG), '--out', str(tmp_path / 'ds4'), '--quiet',
                     '--lidar-calibration', str(cal)])
         assert res.returncode == 1 and words in res.stderr, res.stderr

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 import yaml
 
-from fsai_tools.geometry import (geodetic_to_enu, interpolate_poses, matrix_to_quat,
-                                 quat_to_matrix, rpy_to_matrix)
+from fsai_tools.geometry import (
+    geodetic_to_enu,
+    interpolate_poses,
+    matrix_to_quat,
+    quat_to_matrix,
+    rpy_to_matrix,
+)
 from fsai_tools.rig import Rig, RigError, default_rig, load_rig, rig_to_dict, save_rig
 
 

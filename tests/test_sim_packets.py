@@ -95,7 +95,8 @@ def test_writer_and_decoder_round_trip() -> None:
 
 
 def test_simulated_packets_end_to_end_hit_the_geometry(packet_run: tuple[Path, Path]) -> None:
-    """simulate --lidar-packets, ingest: each decoded ray ends on the ground or a cone within 1 cm."""
+    """simulate --lidar-packets, ingest: each decoded ray ends on the ground or a cone within
+    1 cm."""
     bag, ds_path = packet_run
     with BagSource([bag]) as src:
         assert src.topics['/velodyne_packets'].msgtype == VELODYNE_SCAN

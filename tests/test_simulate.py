@@ -52,7 +52,8 @@ def test_bundled_and_random_tracks() -> None:
 
 def test_user_csv_without_header(tmp_path: Path) -> None:
     rows = [f'{c},{x},{y},0,0,0,0' for c, x, y in
-            [('blue', x, 2.0) for x in range(0, 60, 4)] + [('yellow', x, -2.0) for x in range(0, 60, 4)]]
+            [('blue', x, 2.0) for x in range(0, 60, 4)]
+            + [('yellow', x, -2.0) for x in range(0, 60, 4)]]
     (tmp_path / 'straight.csv').write_text('\n'.join(rows))
     t = load_track(str(tmp_path / 'straight.csv'))
     assert len(t.cones) == 30 and t.cones['cone_id'].tolist() == list(range(30))

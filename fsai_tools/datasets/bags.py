@@ -127,7 +127,8 @@ class _Group:
             elif f.suffix == '.mcap':
                 scan = recovery.scan_mcap
             else:
-                msg = f'{f}: cannot be read ({err}); only .mcap and ROS1 .bag files can be recovered'
+                msg = (f'{f}: cannot be read ({err}); only .mcap and ROS1 .bag files can be '
+                       'recovered')
                 raise BagError(msg) from None
             # Connections are defined before their messages: one pass to list the topics.
             count: dict[int, int] = {}

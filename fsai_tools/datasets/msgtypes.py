@@ -8,7 +8,7 @@ carry no embedded definitions still be read.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -85,7 +85,7 @@ def register_custom(ts: Typestore) -> Typestore:
     return ts
 
 
-@lru_cache(maxsize=None)
+@cache
 def typestore(ros1: bool = False) -> Typestore:
     """The toolkit's typestore: Humble (or Noetic for ROS1) plus the custom messages."""
     return register_custom(get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE))

@@ -89,7 +89,8 @@ def plan_topics(topics: dict[str, TopicInfo], overrides: dict[str, str | None]) 
     p.right = _named(topics, overrides.get('right'), 'right', IMAGE_TYPES)
     if p.right is None:
         right = [i for i in images if 'right' in i.lower() and i != p.left]
-        same_kind = [r for r in right if topics[r].msgtype == topics[p.left].msgtype] if p.left else []
+        same_kind = ([r for r in right if topics[r].msgtype == topics[p.left].msgtype]
+                     if p.left else [])
         p.right = _pick(same_kind or right, ('rect', 'color', 'compressed', ''))
     infos = _of(topics, mt.CAMERA_INFO)
     for side in ('left', 'right'):

@@ -29,11 +29,11 @@ from tqdm import tqdm
 from fsai_tools.cones import SMALL_SIZE
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.evals.common import EvalError, odometry_interpolator, write_atomic
+from fsai_tools.evals.depth_rows import DepthRow
 from fsai_tools.geometry import transform_points
 from fsai_tools.metrics.depth import BINS, by_distance, relative_errors, summarize
-from fsai_tools.evals.depth_rows import DepthRow
-from fsai_tools.pipelines.depth.registry import spec
 from fsai_tools.pipelines.depth.lidar import LidarConfig, deskew, fit_axis, segment
+from fsai_tools.pipelines.depth.registry import spec
 
 LIDAR_TIERS = ('lidar', 'lidar-centroid')
 MATCH_M = 0.75            # a cluster this close to a true cone detects it
@@ -251,7 +251,8 @@ def detection_table(est: pd.DataFrame, lab: pd.DataFrame, false: pd.DataFrame,
                     'detection_rate': float(hit.sum() / sel.sum()) if sel.sum() else math.nan,
                     'false_clusters': int(fsel.sum()),
                     'mean_range_error_m': float(rng_err[hit].mean()) if hit.any() else math.nan,
-                    'mean_bearing_error_deg': float(brg_err[hit].mean()) if hit.any() else math.nan})
+                    'mean_bearing_error_deg': (float(brg_err[hit].mean()) if hit.any()
+                                               else math.nan)})
     return pd.DataFrame(out)
 
 

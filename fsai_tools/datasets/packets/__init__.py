@@ -86,5 +86,6 @@ def make_decoder(msgtype: str, topic: str, calibration: Path | None = None,
                    '--lidar-calibration FILE (columns Laser id, Elevation, Azimuth)')
             raise PacketError(msg)
         return PandarDecoder(topic, calibration, skip_bad)
-    msg = f'{topic}: {msgtype} is not a LiDAR packet type this fsai decodes ({", ".join(PACKET_TYPES)})'
+    msg = (f'{topic}: {msgtype} is not a LiDAR packet type this fsai decodes '
+           f'({", ".join(PACKET_TYPES)})')
     raise PacketError(msg)

@@ -44,7 +44,8 @@ BUNDLED = {'VLP16': 'VLP-16.yml', 'PuckHiRes': 'Puck Hi-Res.yml', 'VLP32A': 'VLP
 BLOCK_FLAGS = (0xEE, 0xDD, 0xCC, 0xBB)
 # VLP-16 timing and geometry (VLP-16 manual)
 SEQUENCE_US, LASER_US = 55.296, 2.304
-VLP16_ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], float)
+VLP16_ELEVATION_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15],
+                               float)
 DISTANCE_UNIT_M = 0.002
 PRODUCT_VLP16 = 0x22
 
@@ -81,7 +82,8 @@ class VelodyneDecoder:
         self.stats = PacketStats()
         self.model = None
         if model is not None:
-            name = {k.lower(): k for k in LASERS}.get(model.lower().replace('-', '').replace(' ', ''))
+            key = model.lower().replace('-', '').replace(' ', '')
+            name = {k.lower(): k for k in LASERS}.get(key)
             if name is None:
                 msg = f'--lidar-model {model}: unknown Velodyne model; use one of {model_names()}'
                 raise PacketError(msg)

@@ -116,7 +116,8 @@ def cone_mesh(cls: str) -> tuple[np.ndarray, list[tuple[tuple[int, ...], tuple[i
 
 
 def ray_hits(model: ConeModel, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Distance along unit rays (cone frame, (N, 3) origins and directions) to the cone, inf if none."""
+    """Distance along unit rays (cone frame, (N, 3) origins and directions) to the cone, inf
+    if none."""
     n = len(o)
     best = np.full(n, np.inf)
     z, r, _ = _levels(model)

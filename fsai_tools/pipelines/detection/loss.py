@@ -90,9 +90,9 @@ class YoloLoss:
                 t = t[j]
                 gxy = t[:, 2:4]
                 gxi = gain[[2, 3]] - gxy
-                j, k = ((gxy % 1 < g) & (gxy > 1)).T
-                l, m = ((gxi % 1 < g) & (gxi > 1)).T
-                j = torch.stack((torch.ones_like(j), j, k, l, m))
+                j, k = ((gxy % 1 < g) & (gxy > 1)).T       # left, top neighbour cells
+                lft, m = ((gxi % 1 < g) & (gxi > 1)).T      # right, bottom neighbour cells
+                j = torch.stack((torch.ones_like(j), j, k, lft, m))
                 t = t.repeat((5, 1, 1))[j]
                 offsets = (torch.zeros_like(gxy)[None] + off[:, None])[j]
             else:

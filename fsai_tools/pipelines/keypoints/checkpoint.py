@@ -43,6 +43,7 @@ def load_weights(path: Path) -> tuple[RekTNet, dict[str, Any]]:
     try:
         model.load_state_dict(sd)
     except RuntimeError as err:
-        raise KeypointError(f'{path}: RekTNet weights do not fit: {str(err).splitlines()[0]}') from None
+        msg = f'{path}: RekTNet weights do not fit: {str(err).splitlines()[0]}'
+        raise KeypointError(msg) from None
     meta = {k: v for k, v in ck.items() if k not in ('state_dict', 'model', 'optimizer')}
     return model.eval(), meta

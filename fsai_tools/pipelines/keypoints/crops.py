@@ -18,7 +18,8 @@ MIN_MARGIN_PX = 2
 
 
 def crop_bounds(boxes: np.ndarray, margin: float = MARGIN) -> np.ndarray:
-    """(n, 4) x1, y1, x2, y2 boxes -> (n, 4) integer crop bounds x0, y0, x1, y1 (x1, y1 exclusive)."""
+    """(n, 4) x1, y1, x2, y2 boxes -> (n, 4) integer crop bounds x0, y0, x1, y1 (x1, y1
+    exclusive)."""
     b = np.asarray(boxes, float).reshape(-1, 4)
     w, h = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
     floor = MIN_MARGIN_PX if margin > 0 else 0

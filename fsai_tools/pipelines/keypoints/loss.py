@@ -24,7 +24,8 @@ def _unit(pts: torch.Tensor, a: int, b: int) -> torch.Tensor:
 def geo_terms(pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-sample (b,) vertical collinearity and horizontal parallelism losses, each in [0, 2]."""
     def term(pairs):
-        return torch.stack([1 - (_unit(pts, *p) * _unit(pts, *q)).sum(-1) for p, q in pairs]).mean(0)
+        cos = [(_unit(pts, *p) * _unit(pts, *q)).sum(-1) for p, q in pairs]
+        return torch.stack([1 - c for c in cos]).mean(0)
     return term(VERTICAL), term(HORIZONTAL)
 
 
