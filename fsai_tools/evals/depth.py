@@ -3,25 +3,23 @@
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from fsai_tools.datasets.cone_truth import true_bad, usable_labels  # noqa: F401 - evals' API
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.splits import N_BLOCKS, held_out
-from fsai_tools.evals.common import EvalError, odometry_interpolator, write_atomic
+from fsai_tools.evals.common import EvalError, check_run_folder, odometry_interpolator, write_atomic
 from fsai_tools.evals.depth_rows import DepthRow
 from fsai_tools.geometry import camera_range, wrap_angle
 from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relative_errors, summarize
+from fsai_tools.progress import progress_bar
 from fsai_tools.metrics.matching import match_detections
 from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput, cached_estimates, require_rectified
 from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
@@ -47,6 +45,31 @@ class CurveReport:
     heldout: dict[str, Any]
     points: pd.DataFrame = field(repr=False)
 
+    def to_json(self) -> dict[str, Any]:
+        """The fit and the held-out table (what ``fit-curve --json`` writes)."""
+        return {'curve': self.curve.to_json(), 'heldout': self.heldout}
+
+    def lines(self) -> list[str]:
+        """The human summary fit-curve prints."""
+        from fsai_tools.report import _f
+
+        c, js = self.curve, self.curve.to_json()
+        out = [f'z = {c.small.a:.4f} * h^{c.small.b:.4f}   (h normalized by image height: '
+               f'z = {js["small"]["a_normalized_height"]:.4f} * h^{c.small.b:.4f})',
+               f'  fitted on {c.small.n} cones, {c.small.n_rejected} rejected as outliers; '
+               f'log residual std {c.small.residual_std_log:.4f}']
+        if c.large is not None:
+            out.append(f'  large orange: z = {c.large.a:.4f} * h^{c.large.b:.4f} '
+                       f'({c.large.n} cones)')
+        out += [f'  {k}: z = {v.a:.4f} * h^{v.b:.4f} ({v.n} cones)' for k, v in c.per_class.items()]
+        h = self.heldout
+        out.append(f'held out ({self.n_heldout} cones): avg error {_f(h["avg_error_pct"])} %, '
+                   f'median {_f(h["median_error_pct"])} %, <5 % {_f(h["pct_lt5"], 1)}, <10 % '
+                   f'{_f(h["pct_lt10"], 1)}, <20 % {_f(h["pct_lt20"], 1)}')
+        out += [f'  {name:>6} m: {b["n"]:5d} cones, avg error {_f(b["avg_error_pct"])} %'
+                for name, b in h['by_distance'].items() if b['n']]
+        return out
+
 
 def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
     """Upright, fully visible cones: box height and optical depth."""
@@ -55,6 +78,15 @@ def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
               & (lab['occluded'].fillna(0.0) <= 0.01)].copy()
     sel['h'] = sel['y2'] - sel['y1']
     return sel
+
+
+def _left_camera(ds: Dataset) -> Any:
+    """The dataset's left camera; a one-line error for a dataset without a rig."""
+    rig = ds.rig
+    if rig is None or rig.left is None:
+        raise EvalError(f'{ds.root}: no rig with a left camera (rig.yaml); the depth curve needs '
+                        'the camera: ingest with --rig RIG.yaml')
+    return rig.left
 
 
 def run_fit_curve(dataset: Path | Dataset, by_class: bool = False, n_blocks: int = N_BLOCKS
@@ -74,7 +106,7 @@ def run_fit_curve(dataset: Path | Dataset, by_class: bool = False, n_blocks: int
     if len(test) < 5:
         train, test = pts, pts.iloc[0:0]
     try:
-        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], ds.rig.left,
+        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], _left_camera(ds),
                                  by_class=by_class)
     except DepthError as err:  # name the dataset
         raise EvalError(f'{dataset}: {err}') from None
@@ -143,6 +175,8 @@ class DepthOptions:
     max_frames: int | None = None
     workers: int | None = None        # processes (default: the cores, at most 4)
     min_score: float = 0.25           # detections scored lower are dropped
+    executor: str = 'local'           # frames on a local process pool, or 'ray' (runmany.executors)
+    address: str | None = None        # the Ray cluster for executor 'ray'
 
 
 def _gt_boxes(lab: pd.DataFrame, box_noise_px: float, keypoint_noise_px: float, seed: int
@@ -164,7 +198,7 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     if opts.curve is not None:
         curve = load_curve(opts.curve)
         try:
-            curve.check_camera(ds.rig.left, str(opts.curve))
+            curve.check_camera(_left_camera(ds), str(opts.curve))
         except DepthError as err:
             raise EvalError(str(err)) from None
         return curve, f'curve from {opts.curve}', lab
@@ -173,7 +207,7 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     held = held_out(lab['t_ns'].to_numpy())
     fit_set = curve_points(lab[~held])
     try:
-        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], ds.rig.left)
+        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], _left_camera(ds))
     except DepthError as err:
         raise EvalError(f'{opts.dataset}: {err}') from None
     note = (f'no --curve given: fitted z = {curve.small.a:.4g} h^{curve.small.b:.4g} on '
@@ -181,11 +215,29 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     return curve, note, lab[held]
 
 
+def eval_depth_lines(res: dict[str, Any], min_score: float) -> list[str]:
+    """The human summary eval-depth prints: Table 1, detection counts and the checks."""
+    from fsai_tools.report import table1_markdown
+
+    out = table1_markdown(res).split('\n## Average error')[0].rstrip().splitlines()
+    if res['detections']:
+        d = res['detections']
+        out.append(f'detections (score >= {min_score:g}): {d["detections"]}, matched '
+                   f'{d["matched"]}, false {d["false_detections"]}, cones missed '
+                   f'{d["missed_cones"]}')
+    bad = [c for c in res['checks'] if not c['ok']]
+    out.append(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold')
+    out += [f'  NOT: {c["check"]} in {c["bin"]} m' for c in bad]
+    return out
+
+
 def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     """Run every tier on every labelled cone; write the run folder; return table1 rows."""
     t_start = time.perf_counter()
     for name in opts.tiers:
         spec(name)                # an unknown tier is refused before any work
+    inputs = (opts.dataset, opts.curve, opts.boxes, opts.keypoints)
+    check_run_folder(opts.out, opts.force, inputs)
     ds = Dataset(opts.dataset)
     if ds.lidar_only:  # no camera: the LiDAR's own detections, ranged from the LiDAR
         from fsai_tools.evals.lidar_detection import run_lidar_eval
@@ -214,7 +266,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     if opts.keypoints != 'gt':
         boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress)
     est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
-                                       opts.progress)
+                                       opts.progress, opts.executor, opts.address)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
     result['wall_s'] = round(time.perf_counter() - t_start, 2)
 
@@ -226,7 +278,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
         if curve is not None:
             curve.save(tmp / 'curve.json')
 
-    write_atomic(opts.out, opts.force, build)
+    write_atomic(opts.out, opts.force, build, inputs)
     return result
 
 
@@ -267,9 +319,10 @@ def tier_estimates(ds: Dataset, tier: str, curve: Curve | None = None, *,
 
 def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
                recorded: pd.DataFrame | None, boxes: pd.DataFrame, workers: int | None,
-               progress: bool) -> tuple[pd.DataFrame, dict[str, float], int]:
-    """Every tier on every box, frames in chunks over worker processes: (estimate rows,
-    seconds per tier, frames)."""
+               progress: bool, executor: str = 'local', address: str | None = None
+               ) -> tuple[pd.DataFrame, dict[str, float], int]:
+    """Every tier on every box, frames in chunks over worker processes (or Ray tasks):
+    (estimate rows, seconds per tier, frames)."""
     frame_ids = sorted(boxes['frame'].unique())
     job = _Job(str(ds.root), list(names), curve, recorded)
     chunks = [frame_ids[i:i + 6] for i in range(0, len(frame_ids), 6)]
@@ -277,17 +330,15 @@ def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
     rows: list[dict[str, Any]] = []
     timing = dict.fromkeys(names, 0.0)
     workers = workers or min(os.cpu_count() or 1, 4)
-    bar = tqdm(total=len(frame_ids), desc='eval-depth', unit='frame', disable=not progress,
-               leave=False)
-    if workers > 1 and len(chunks) > 1:
-        ctx = mp.get_context('spawn')
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(job,)) as pool:
-            for r, tm, n in pool.map(_run_chunk, tasks):
-                rows += r
-                for k, v in tm.items():
-                    timing[k] += v
-                bar.update(n)
+    bar = progress_bar(total=len(frame_ids), desc='eval-depth', unit='frame', enabled=progress)
+    if executor == 'ray' or (workers > 1 and len(chunks) > 1):
+        from fsai_tools.runmany.executors import frame_map
+        for r, tm, n in frame_map(_run_chunk, tasks, _init_worker, job, workers, executor,
+                                  address):
+            rows += r
+            for k, v in tm.items():
+                timing[k] += v
+            bar.update(n)
     else:
         _init_worker(job)
         for task in tasks:
@@ -355,7 +406,7 @@ def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
     out = boxes.copy()
     kp = np.full((len(out), len(KP_COLS)), np.nan)
     pos = {ix: i for i, ix in enumerate(out.index)}
-    for f, g in tqdm(out.groupby('frame'), desc='keypoints', disable=not progress, leave=False):
+    for f, g in progress_bar(out.groupby('frame'), desc='keypoints', enabled=progress):
         pred = model.predict(ds.load_image(int(f), 'left'),
                              g[['x1', 'y1', 'x2', 'y2']].to_numpy(float))
         kp[[pos[ix] for ix in g.index]] = pred.reshape(len(g), -1)
@@ -368,10 +419,14 @@ def _read_detections(path: Path, ds: Dataset) -> pd.DataFrame:
         path = path / 'detections.parquet'
     if not path.is_file():
         raise EvalError(f'{path}: no detections file (write one with fsai detect)')
-    det = pd.read_parquet(path)
-    need = {'frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2'}
-    if not need <= set(det.columns):
-        raise EvalError(f'{path}: needs columns {", ".join(sorted(need))}')
+    kinds = {'frame': 'i', 'cls': 'O', 'score': 'f', 'x1': 'f', 'y1': 'f', 'x2': 'f', 'y2': 'f'}
+    try:
+        det = read_table(path, kinds, 'write it again with fsai detect')
+    except DatasetError as err:
+        raise EvalError(str(err)) from None
+    if not np.isfinite(det[['score', 'x1', 'y1', 'x2', 'y2']].to_numpy(float)).all():
+        raise EvalError(f'{path}: a detection box or score is not finite; write it again with '
+                        'fsai detect')
     missing = set(det['frame']) - set(ds.frames['frame'])
     if missing:
         raise EvalError(f'{path}: detections for frames the dataset lacks (e.g. {min(missing)})')

@@ -15,15 +15,13 @@ Topics (what the car records, plus truth):
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
+from fsai_tools.progress import progress_bar
 from fsai_tools.cones import CLASS_ID, EUFS_ARRAYS
 from fsai_tools.datasets.msgtypes import typestore
 from fsai_tools.datasets.packets.velodyne import SEQUENCE_US, encode_vlp16_packets
@@ -35,6 +33,7 @@ from fsai_tools.datasets.sim.track import load_track
 from fsai_tools.datasets.sim.vehicle import DriveConfig, Trajectory, drive
 from fsai_tools.errors import FsaiError
 from fsai_tools.geometry import make_T, matrix_to_quat, rpy_to_matrix, world_to_vehicle
+from fsai_tools.outputs import atomic_output, check_output
 from fsai_tools.rig import Rig, default_rig
 
 LEFT_TOPIC = '/zed/zed_node/left/image_rect_color/compressed'
@@ -68,6 +67,8 @@ class SimOptions:
     drive: DriveConfig = field(default_factory=DriveConfig)
     lidar_packets: bool = False       # VLP-16 packets on /velodyne_packets instead of clouds
     lidar: LidarConfig = field(default_factory=LidarConfig)
+    start_ns: int | None = None      # the recording's start (ns since the epoch; default 2023-11-14)
+    inputs: tuple[Path, ...] = ()     # files read (rig YAMLs): the output may not touch them
 
 
 class _Msgs:
@@ -187,12 +188,13 @@ def simulate(opts: SimOptions) -> dict[str, object]:
     rig.require('left')
     advertised = opts.advertise_rig or rig
     out = Path(opts.out)
-    if out.exists() and not opts.force:
-        msg = f'{out}: exists already; pass --force to replace it'
-        raise SimError(msg)
+    track_file = Path(opts.track) if Path(opts.track).suffix else None
+    inputs = (*opts.inputs, track_file)
+    check_output(out, opts.force, inputs, 'dir', SimError)
     track = load_track(opts.track)
     cones = build_scene(track, opts.seed, opts.scene)
-    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive)
+    traj: Trajectory = drive(track, opts.duration, opts.laps, opts.seed, opts.drive,
+                             **({} if opts.start_ns is None else {'t0_ns': opts.start_ns}))
     if len(traj.t_ns) < 2:
         msg = f'track {opts.track}: the car did not move; check the track file'
         raise SimError(msg)
@@ -210,15 +212,13 @@ def simulate(opts: SimOptions) -> dict[str, object]:
                             dtype=np.int64)
     offset_ns = int(round(opts.time_offset_ms * 1e6))
     world = np.array([c.position for c in cones])
-    # rosbag2 records the storage file's name inside the MCAP: write in a folder named as the
-    # output, inside a per-run temporary folder, so the bytes do not depend on the PID.
-    tmp_root = out.parent / f'.{out.name}.tmp-{os.getpid()}'
-    shutil.rmtree(tmp_root, ignore_errors=True)
-    tmp_root.mkdir(parents=True)
-    tmp = tmp_root / out.name
     counts = {'frames': 0, 'labels': 0, 'clouds': 0, 'odometry': 0}
-    try:
-        with Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    with atomic_output(out, force=opts.force, inputs=inputs, error=SimError) as tmp:
+        # rosbag2 records the storage file's name inside the MCAP: the bag is written in a
+        # folder named as the output inside this run's temporary folder, so that its bytes do
+        # not depend on the run, and then moved up
+        bag = tmp / out.name
+        with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
             conns: dict[str, object] = {}
 
             def put(topic: str, typ: str, t_ns: int, msg: object) -> None:
@@ -235,8 +235,8 @@ def simulate(opts: SimOptions) -> dict[str, object]:
             events: list[tuple[int, int, int]] = [(int(t), 0, k) for k, t in enumerate(odo_times)]
             events += [(int(t), 1, k) for k, t in enumerate(frame_times)]
             events.sort()
-            bar = tqdm(total=len(frame_times), desc='simulate', unit='frame',
-                       disable=not opts.progress, leave=False)
+            bar = progress_bar(total=len(frame_times), desc='simulate', unit='frame',
+                               enabled=opts.progress)
             for t, kind, k in events:
                 if kind == 0:
                     i = min(int(odo_idx[k]), len(traj.t_ns) - 1)
@@ -256,17 +256,14 @@ def simulate(opts: SimOptions) -> dict[str, object]:
                        rng_stack, advertised, offset_ns, counts)
                 bar.update()
             bar.close()
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-        tmp_root.rmdir()
-    except BaseException:
-        shutil.rmtree(tmp_root, ignore_errors=True)
-        raise
+        for part in bag.iterdir():
+            part.rename(tmp / part.name)
+        bag.rmdir()
     seconds = (t_end - t0) / 1e9
     return {'bag': str(out), 'track': track.name, 'seconds': round(seconds, 2),
             'cones': len(cones), 'knocked_over': sum(c.knocked_over for c in cones),
-            'displaced': sum(c.displaced for c in cones), **counts}
+            'displaced': sum(c.displaced for c in cones), 'lidar_packets': opts.lidar_packets,
+            **counts}
 
 
 def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: Renderer,
@@ -330,3 +327,12 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
                          py + rng_stack.normal(0, sigma)))
         put('/perception/cones', 'eufs_msgs/msg/ConeArrayWithCovariance', stamp,
             m.cone_array(stamp, 'base_link', seen, 0.01))
+
+
+def summary_lines(summary: dict[str, object]) -> list[str]:
+    """The one-line human summary of :func:`simulate`'s result."""
+    s = summary
+    return [f'wrote {s["bag"]}: {s["seconds"]} s on {s["track"]}, {s["frames"]} stereo frames, '
+            f'{s["clouds"]} {"LiDAR packet sweeps" if s.get("lidar_packets") else "clouds"}, '
+            f'{s["labels"]} cone labels ({s["cones"]} cones, '
+            f'{s["knocked_over"]} knocked over, {s["displaced"]} displaced)']

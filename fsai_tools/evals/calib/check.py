@@ -24,6 +24,7 @@ from fsai_tools.evals.calib.stereo import stereo_check
 from fsai_tools.evals.common import EvalError, odometry_interpolator
 from fsai_tools.geometry import matrix_to_rpy
 from fsai_tools.pipelines.depth.base import require_rectified
+from fsai_tools.pipelines.depth.curve import load_curve
 from fsai_tools.pipelines.depth.lidar import LidarConfig
 from fsai_tools.rig import Rig, load_rig, with_mounts
 
@@ -126,6 +127,8 @@ def run_calib_check(opts: CalibOptions) -> CalibReport:
     tol = opts.tolerances
     ds = Dataset(opts.dataset)
     rig = load_rig(opts.rig) if opts.rig else ds.rig
+    if opts.curve is not None:
+        load_curve(opts.curve)  # a bad curve file is refused before the work
     if rig is None or not rig.has('left', 'lidar'):
         raise EvalError(f'{opts.dataset}: calib-check needs a rig with a left camera and a LiDAR')
     require_rectified(rig, str(opts.rig or ds.root / 'rig.yaml'))
