@@ -73,7 +73,8 @@ def _run_cli(args: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str, 
 
 BAD = [
     ('steps: {eval-slam: {}}\n', 'inputs: missing'),
-    ('inputs: [bags/day*]\nsteps: {ingest: {}, eval-slamm: {}}\n', "steps.eval-slamm: unknown step"),
+    ('inputs: [bags/day*]\nsteps: {ingest: {}, eval-slamm: {}}\n',
+     "steps.eval-slamm: unknown step"),
     ('inputs: [bags/day*]\nsteps: {ingest: {}, eval-slam: {options: {rang-noise: 1}}}\n',
      'steps.eval-slam.options.rang-noise: fsai eval-slam has no option --rang-noise'),
     ('inputs: [bags/day*]\nsteps: {ingest: {}, eval-slam: {grid: {latency: [0, 60]}}}\n',
@@ -116,7 +117,8 @@ def test_ray_missing_says_how_to_install(season: Path, tmp_path: Path,
     spec.write_text('inputs: [bags/day1]\nsteps: {ingest: {}}\n')
     code, _, err = _run_cli(['run-many', str(spec), '--out', str(tmp_path / 'o'),
                              '--executor', 'ray'], capsys)
-    assert code == 2 and "pip install 'fsai-tools[ray]'" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "pip install 'fsai-tools[ray]'" in err
+    assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / 'o').exists()
 
 
@@ -184,8 +186,8 @@ def test_job_writes_what_its_command_writes_alone(local_run: tuple, tmp_path: Pa
     assert folder_digest(alone) == folder_digest(out / 'day1' / 'eval-slam' / 'range-noise=0.3')
 
 
-def test_rerun_skips_up_to_date_and_runs_only_new_grid_points(local_run: tuple, season: Path,
-                                                              capsys: pytest.CaptureFixture) -> None:
+def test_rerun_skips_up_to_date_and_runs_only_new_grid_points(
+        local_run: tuple, season: Path, capsys: pytest.CaptureFixture) -> None:
     out = local_run[0]
     before = folder_digest(out / 'day1')
     rep = run_many(season / 'season.yaml', out, 'local', max_parallel=1, progress=False)

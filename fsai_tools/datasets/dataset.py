@@ -7,7 +7,6 @@ complete, so a failed ingest leaves nothing behind. It is never changed afterwar
 from __future__ import annotations
 
 import json
-import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field

@@ -448,8 +448,10 @@ class _BagIngest:
             bar = progress_bar(total=total, unit='msg', desc='ingest', enabled=opts.progress)
             with self.source:
                 n = 0
+                start_ns = 0                # the recording's first message (set below)
                 for m in self.source.messages(self.plan.topics()):
-                    start_ns = m.t_ns if n == 0 else start_ns  # the recording's first message
+                    if n == 0:
+                        start_ns = m.t_ns
                     self._on_message(m, sync)
                     if sync.pending and sync.pending[0].t_ns < m.t_ns - sync.tol_ns - sync.slack_ns:
                         for f in sync.release(m.t_ns):

@@ -13,13 +13,12 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools.datasets.cone_truth import true_bad, usable_labels  # noqa: F401 - evals' API
-from fsai_tools.datasets.dataset import Dataset
+from fsai_tools.datasets.dataset import Dataset, DatasetError, read_table
 from fsai_tools.datasets.splits import N_BLOCKS, held_out
 from fsai_tools.evals.common import EvalError, check_run_folder, odometry_interpolator, write_atomic
 from fsai_tools.evals.depth_rows import DepthRow
 from fsai_tools.geometry import camera_range, wrap_angle
 from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relative_errors, summarize
-from fsai_tools.progress import progress_bar
 from fsai_tools.metrics.matching import match_detections
 from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput, cached_estimates, require_rectified
 from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
@@ -32,6 +31,7 @@ from fsai_tools.pipelines.depth.registry import (
     needs_curve,
     spec,
 )
+from fsai_tools.progress import progress_bar
 
 # ---------------------------------------------------------------------------- fit-curve
 

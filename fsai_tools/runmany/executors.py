@@ -124,7 +124,8 @@ class RayExecutor:
             return self.ray.get(handle)
         except self.ray.exceptions.RayError as err:
             line = str(err).strip().splitlines()[0] if str(err).strip() else ''
-            raise RuntimeError(f'its Ray worker died ({type(err).__name__}: {line[:160]})') from None
+            msg = f'its Ray worker died ({type(err).__name__}: {line[:160]})'
+            raise RuntimeError(msg) from None
 
     def close(self) -> None:
         """Disconnect if this run connected."""

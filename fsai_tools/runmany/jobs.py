@@ -133,9 +133,11 @@ def expand(spec: Spec, out_dir: Path, entry: str = 'fsai_tools.cli') -> list[Job
                 label = point_label(point)
                 rel = f'{it.name}/{s.name}' + (f'/{label}' if label else '')
                 out = out_dir / (rel + ('.json' if s.spec.kind == 'file' else ''))
-                opts = {k: _resolve_value(v, base, outputs) for k, v in {**s.options, **point}.items()}
+                opts = {k: _resolve_value(v, base, outputs)
+                        for k, v in {**s.options, **point}.items()}
                 src = str(it.path) if s.step == 'ingest' else dataset
-                argv = [*s.spec.command, src, *to_args(cmd, opts)] + (['--quiet'] if has_quiet else [])
+                argv = ([*s.spec.command, src, *to_args(cmd, opts)]
+                        + (['--quiet'] if has_quiet else []))
                 deps = {r: out_keys[r] for r in s.refs}
                 if s.step != 'ingest' and ds_job is not None:
                     deps['dataset'] = ds_job
@@ -171,7 +173,8 @@ def plan(jobs: list[Job], out_dir: Path, force: bool) -> list[Job]:
         elif force:
             job.state = 'replace'
         else:
-            why = 'other options or inputs' if stored is not None else 'no key (an interrupted run?)'
+            why = ('other options or inputs' if stored is not None
+                   else 'no key (an interrupted run?)')
             job.state = 'blocked'
             job.note = f'{out}: exists with {why}; pass --force to replace it'
     return jobs
