@@ -9,13 +9,14 @@ from __future__ import annotations
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, cast
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
-from fsai_tools.geometry import ground_point_from_depth
+from fsai_tools.geometry import FloatArray, ground_point_from_depth
 from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.rig import Camera, Lidar, Rig
 
@@ -50,6 +51,9 @@ class BoxRow(NamedTuple):
 
 ROW_COLUMNS = list(BoxRow._fields)
 KP_COLS = [c for c in ROW_COLUMNS if c.startswith('kp')]   # kp0_u kp0_v ... kp6_v
+
+#: An 8-bit image, BGR (h, w, 3) or grey (h, w), as the dataset decodes it.
+Image = npt.NDArray[np.uint8]
 
 
 @dataclass
@@ -91,28 +95,28 @@ class FrameInput:
         return [BoxRow(*vals) for vals in zip(*arrays)]
 
     @cached_property
-    def left(self) -> np.ndarray | None:
+    def left(self) -> Image | None:
         """Left image (BGR)."""
         if self.loader is None:
             return None
-        img: np.ndarray = self.loader.load_image(self.frame, 'left')
+        img: Image = self.loader.load_image(self.frame, 'left')
         return img
 
     @cached_property
-    def right(self) -> np.ndarray | None:
+    def right(self) -> Image | None:
         """Right image (BGR) or None."""
         if self.loader is None or self.rig.right is None:
             return None
-        img: np.ndarray = self.loader.load_image(self.frame, 'right')
+        img: Image = self.loader.load_image(self.frame, 'right')
         return img
 
     @cached_property
-    def left_gray(self) -> np.ndarray | None:
+    def left_gray(self) -> Image | None:
         """Left image, grey."""
         return _gray(self.left)
 
     @cached_property
-    def right_gray(self) -> np.ndarray | None:
+    def right_gray(self) -> Image | None:
         """Right image, grey."""
         return _gray(self.right)
 
@@ -125,13 +129,13 @@ class FrameInput:
         return cloud
 
 
-def _gray(img: np.ndarray | None) -> np.ndarray | None:
+def _gray(img: Image | None) -> Image | None:
     if img is None:
         return None
     if img.ndim == 2:
         return img
-    gray: np.ndarray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    return gray
+    # cv2's stubs type every result as MatLike; cvtColor keeps the input's uint8
+    return cast(Image, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
 
 
 class Tier(Protocol):
@@ -185,7 +189,7 @@ def require_rectified(rig: Rig, source: str) -> None:
                              'has D all zero, or rectify the images first)')
 
 
-def check_box(row: Any, width: int, height: int) -> tuple[np.ndarray | None, str]:
+def check_box(row: Any, width: int, height: int) -> tuple[FloatArray | None, str]:
     """The box clipped to the image, or None and why it is unusable."""
     box = np.array([row.x1, row.y1, row.x2, row.y2], float)
     if not np.isfinite(box).all():
@@ -198,7 +202,7 @@ def check_box(row: Any, width: int, height: int) -> tuple[np.ndarray | None, str
     return clipped, ''
 
 
-def keypoints_of(row: Any) -> np.ndarray | None:
+def keypoints_of(row: Any) -> FloatArray | None:
     """(7, 2) keypoints of a box row, or None when any is unknown."""
     vals = [getattr(row, c, np.nan) for c in KP_COLS]
     kp = np.asarray(vals, float).reshape(7, 2)

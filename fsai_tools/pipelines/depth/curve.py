@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import least_squares
 
 from fsai_tools.cones import LARGE_SIZE, SMALL_SIZE
+from fsai_tools.geometry import BoolArray, FloatArray
 from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.rig import Camera
 
@@ -34,11 +36,11 @@ class CurveFit:
     residual_std_log: float
     residual_mad_log: float
 
-    def depth(self, h: np.ndarray) -> np.ndarray:
+    def depth(self, h: FloatArray) -> FloatArray:
         """z for box heights h."""
         h = np.asarray(h, float)
         with np.errstate(divide='ignore', invalid='ignore'):
-            z: np.ndarray = np.where(h > 0, self.a * np.power(h, self.b), np.nan)
+            z: FloatArray = np.where(h > 0, self.a * np.power(h, self.b), np.nan)
         return z
 
 
@@ -95,11 +97,11 @@ class Curve:
         Path(path).write_text(json.dumps(self.to_json(), indent=2))
 
 
-def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
+def _fit(h: FloatArray, z: FloatArray) -> tuple[CurveFit, BoolArray]:
     lh, lz = np.log(h), np.log(z)
 
-    def res(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
-        r: np.ndarray = (p[0] + p[1] * lh[keep]) - lz[keep]
+    def res(p: FloatArray, keep: BoolArray) -> FloatArray:
+        r: FloatArray = (p[0] + p[1] * lh[keep]) - lz[keep]
         return r
 
     keep = np.ones(len(h), bool)
@@ -116,9 +118,9 @@ def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
     return fit, keep
 
 
-def fit_curve(h: np.ndarray, z: np.ndarray, cls: np.ndarray, camera: Camera,
+def fit_curve(h: FloatArray, z: FloatArray, cls: npt.NDArray[Any], camera: Camera,
               by_class: bool = False, min_points: int = MIN_POINTS
-              ) -> tuple[Curve, dict[str, np.ndarray]]:
+              ) -> tuple[Curve, dict[str, BoolArray]]:
     """Fit the curves; returns the curve and the inlier mask per point (for reports)."""
     h, z, cls = np.asarray(h, float), np.asarray(z, float), np.asarray(cls)
     bad = ~(np.isfinite(h) & np.isfinite(z))

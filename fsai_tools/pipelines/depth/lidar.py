@@ -17,6 +17,8 @@ import open3d as o3d
 
 from fsai_tools.cones import ConeModel, model_for
 from fsai_tools.geometry import (
+    FloatArray,
+    IntArray,
     invert_T,
     optical_depth,
     project,
@@ -54,25 +56,25 @@ class LidarConfig:
 class Segmentation:
     """The cone clusters of one sweep."""
 
-    points: np.ndarray     # (N, 3) cluster points (deskewed when a motion was given)
-    labels: np.ndarray     # (N,) cluster index
-    index: np.ndarray      # (N,) each point's row in the cloud given to :func:`segment`
-    ground: tuple[np.ndarray, float] | None   # upward unit normal and offset, or None
+    points: FloatArray     # (N, 3) cluster points (deskewed when a motion was given)
+    labels: IntArray       # (N,) cluster index
+    index: IntArray        # (N,) each point's row in the cloud given to :func:`segment`
+    ground: tuple[FloatArray, float] | None   # upward unit normal and offset, or None
 
 
 @dataclass
 class Clusters:
     """A frame's cone clusters in base_link at the image time, and their image projection."""
 
-    xyz: np.ndarray        # (N, 3) cluster points
-    label: np.ndarray      # (N,) cluster index
-    uv: np.ndarray         # (N, 2) pixels in the left image
-    z_cam: np.ndarray      # (N,) optical depth
+    xyz: FloatArray        # (N, 3) cluster points
+    label: IntArray        # (N,) cluster index
+    uv: FloatArray         # (N, 2) pixels in the left image
+    z_cam: FloatArray      # (N,) optical depth
 
 
-def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: int,
-           pose_at: Callable[[np.ndarray], np.ndarray] | None, base: np.ndarray | None = None
-           ) -> np.ndarray:
+def deskew(cloud: np.ndarray, t_base_lidar: FloatArray, stamp_ns: int, ref_ns: int,
+           pose_at: Callable[[FloatArray], FloatArray] | None, base: FloatArray | None = None
+           ) -> FloatArray:
     """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time.
 
     ``base`` may give the points already in base_link (at their firing poses).
@@ -89,15 +91,15 @@ def deskew(cloud: np.ndarray, t_base_lidar: np.ndarray, stamp_ns: int, ref_ns: i
     return deskew_points(base, poses[:-1], poses[-1])
 
 
-def deskew_points(base: np.ndarray, fire: np.ndarray, ref: np.ndarray) -> np.ndarray:
+def deskew_points(base: FloatArray, fire: FloatArray, ref: FloatArray) -> FloatArray:
     """base_link points seen at their firing poses ``fire`` (N, 3), moved to the pose
     ``ref`` ((3,) or one per point): T_ref^-1 T_i applied to each point (SE(2), z kept)."""
     odom_xy = se2_apply(fire, base[:, :2])
     return np.column_stack([world_to_vehicle(ref, odom_xy), base[:, 2]])
 
 
-def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
-                 ) -> tuple[np.ndarray, float]:
+def refine_plane(xyz: FloatArray, plane: FloatArray, threshold: float
+                 ) -> tuple[FloatArray, float]:
     """Least-squares refit of a RANSAC plane on its inliers until they settle.
 
     Open3D's parallel RANSAC can return slightly different planes run to run; the refit
@@ -124,12 +126,12 @@ def refine_plane(xyz: np.ndarray, plane: np.ndarray, threshold: float
     return n, float(d)
 
 
-def _no_clusters(ground: tuple[np.ndarray, float] | None) -> Segmentation:
+def _no_clusters(ground: tuple[FloatArray, float] | None) -> Segmentation:
     return Segmentation(np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), ground)
 
 
-def segment(xyz: np.ndarray, cfg: LidarConfig,
-            motion: Callable[[np.ndarray], np.ndarray] | None = None) -> Segmentation:
+def segment(xyz: FloatArray, cfg: LidarConfig,
+            motion: Callable[[IntArray], FloatArray] | None = None) -> Segmentation:
     """Ground removal (RANSAC plane, refitted) and DBSCAN; the cone-sized clusters.
 
     ``xyz`` is the sweep in base_link. ``motion(index)`` deskews the points left after
@@ -199,7 +201,7 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
         raw = transform_points(t_base_lidar,
                                np.stack([c['x'], c['y'], c['z']], axis=1).astype(float))
 
-        def motion(idx: np.ndarray) -> np.ndarray:
+        def motion(idx: IntArray) -> FloatArray:
             return deskew(c[idx], t_base_lidar, stamp, frame.t_ns, frame.odometry,
                           base=raw[idx])
 
@@ -214,24 +216,24 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
     return out
 
 
-def surface_radius(model: ConeModel, z: np.ndarray) -> np.ndarray:
+def surface_radius(model: ConeModel, z: FloatArray) -> FloatArray:
     """The cone body's radius at the heights of its surface points (plate and tip clipped)."""
-    radius: np.ndarray = model.body_radius(np.clip(z, model.plate_thickness + 1e-3, model.height))
+    radius: FloatArray = model.body_radius(np.clip(z, model.plate_thickness + 1e-3, model.height))
     return radius
 
 
-def axis_behind_mean(mean_xy: np.ndarray, sensor_xy: np.ndarray, mean_radius: np.ndarray
-                     ) -> np.ndarray:
+def axis_behind_mean(mean_xy: FloatArray, sensor_xy: FloatArray, mean_radius: FloatArray
+                     ) -> FloatArray:
     """(N, 2) cone axes pi/4 of the mean radius behind the mean of the visible surface
     points (the mean of a visible half circle), away from the sensor; vectorized."""
     away = np.atleast_2d(mean_xy) - sensor_xy
     dist = np.maximum(np.sqrt(np.sum(away * away, axis=1)), 1e-9)
     shift = away / dist[:, None] * (math.pi / 4) * np.asarray(mean_radius)[:, None]
-    axes: np.ndarray = mean_xy + shift
+    axes: FloatArray = mean_xy + shift
     return axes
 
 
-def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
+def fit_axis(points: FloatArray, cls: str, sensor_xy: FloatArray) -> FloatArray:
     """Cone axis (x, y) from surface points and the model's radius at each point's height.
 
     Gauss-Newton on sum (|p - c| - r(z))^2, started at :func:`axis_behind_mean`.
@@ -241,7 +243,7 @@ def fit_axis(points: np.ndarray, cls: str, sensor_xy: np.ndarray) -> np.ndarray:
     xy = points[:, :2]
     mean = xy.mean(axis=0)
     away = mean - sensor_xy
-    start: np.ndarray = axis_behind_mean(mean[None], sensor_xy, np.array([float(np.mean(r))]))[0]
+    start: FloatArray = axis_behind_mean(mean[None], sensor_xy, np.array([float(np.mean(r))]))[0]
     c = start
     if len(points) < 3:
         return c

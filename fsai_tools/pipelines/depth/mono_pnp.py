@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import cv2
 import numpy as np
 
 from fsai_tools.cones import model_for
+from fsai_tools.geometry import FloatArray
 from fsai_tools.pipelines.depth.base import Estimate, FrameInput, keypoints_of, left_camera
 from fsai_tools.rig import Camera
 
 
-def solve_cone_pnp(kp: np.ndarray, cls: str, cam: Camera) -> tuple[np.ndarray, np.ndarray] | None:
+def solve_cone_pnp(kp: FloatArray, cls: str, cam: Camera) -> tuple[FloatArray, FloatArray] | None:
     """(rvec, tvec) of the cone's planar keypoint model in the camera; tvec is its ground point.
 
     Pinhole, as every projection of the toolkit: a distorted camera is refused before any
@@ -28,7 +31,8 @@ def solve_cone_pnp(kp: np.ndarray, cls: str, cam: Camera) -> tuple[np.ndarray, n
                                   flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok or not np.isfinite(tvec).all() or tvec[2, 0] <= 0:
         return None
-    return rvec, tvec
+    # cv2's stubs type the results as MatLike; solvePnP returns float64 (3, 1) vectors
+    return cast(FloatArray, rvec), cast(FloatArray, tvec)
 
 
 class PnPTier:

@@ -10,16 +10,19 @@ the disparity d and depth = f * B / d.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from fsai_tools.cones import model_for
-from fsai_tools.geometry import invert_T, project, transform_points
+from fsai_tools.geometry import FloatArray, invert_T, project, transform_points
 from fsai_tools.pipelines.depth.base import (
     BoxRow,
     Estimate,
     FrameInput,
+    Image,
     check_box,
     from_depth,
     keypoints_of,
@@ -57,8 +60,8 @@ def _sift() -> cv2.SIFT:
     return _SIFT
 
 
-def _cone_depth_guess(row: BoxRow, box: np.ndarray, frame: FrameInput
-                      ) -> tuple[float, tuple[np.ndarray, np.ndarray] | None]:
+def _cone_depth_guess(row: BoxRow, box: FloatArray, frame: FrameInput
+                      ) -> tuple[float, tuple[FloatArray, FloatArray] | None]:
     """Optical depth of the cone and its PnP pose (rvec, tvec) when keypoints exist."""
     cam = left_camera(frame.rig)
     kp = keypoints_of(row)
@@ -70,8 +73,8 @@ def _cone_depth_guess(row: BoxRow, box: np.ndarray, frame: FrameInput
     return cam.fx * model_for(row.cls).height / max(h, 1.0), None
 
 
-def right_box(row: BoxRow, box: np.ndarray, frame: FrameInput
-              ) -> tuple[np.ndarray, float] | None:
+def right_box(row: BoxRow, box: FloatArray, frame: FrameInput
+              ) -> tuple[FloatArray, float] | None:
     """The cone's box in the right image and the expected disparity."""
     rig = frame.rig
     right = right_camera(rig)
@@ -95,8 +98,8 @@ def right_box(row: BoxRow, box: np.ndarray, frame: FrameInput
     return None if window is None else (window, d0)
 
 
-def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: StereoConfig
-                  ) -> np.ndarray | None:
+def search_window(rb: FloatArray, d0: float, width: int, height: int, cfg: StereoConfig
+                  ) -> FloatArray | None:
     """The right image's search box: the expected right box widened by the disparity's
     uncertainty and ``cfg.window_rows_px`` rows, clipped to the image (None when empty)."""
     margin = 0.35 * d0 + 4
@@ -108,31 +111,36 @@ def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: Stere
     return rb
 
 
+#: SIFT descriptors, one float32 row of 128 per keypoint.
+Descriptors = npt.NDArray[np.float32]
+
 PAD = 8                  # reflected border around each crop in the mosaic
 
 # A crop placed in the mosaic: canvas x, y, the padded crop, its image origin, its scale.
-Tile = tuple[int, int, np.ndarray, tuple[int, int], float]
+Tile = tuple[int, int, Image, tuple[int, int], float]
 # A box's matching input: left box, expected disparity, left points and descriptors,
 # right points and descriptors.
-BoxFeatures = tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+BoxFeatures = tuple[FloatArray, float, FloatArray, Descriptors, FloatArray, Descriptors]
 
 
 class _Mosaic:
     """Crops packed into one image so SIFT's fixed cost is paid once per frame and side."""
 
     def __init__(self) -> None:
-        self.crops: list[tuple[np.ndarray, tuple[int, int], float]] = []
+        self.crops: list[tuple[Image, tuple[int, int], float]] = []
         self.tiles: list[Tile] = []
 
-    def add(self, gray: np.ndarray, box: np.ndarray, scale: float) -> int | None:
+    def add(self, gray: Image, box: FloatArray, scale: float) -> int | None:
         x1, y1 = int(np.floor(box[0])), int(np.floor(box[1]))
         x2, y2 = int(np.ceil(box[2])), int(np.ceil(box[3]))
         crop = gray[y1:y2, x1:x2]
         if crop.size == 0:
             return None
         if scale != 1.0:
-            crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
-        tile = cv2.copyMakeBorder(crop, PAD, PAD, PAD, PAD, cv2.BORDER_REFLECT_101)
+            # cv2's stubs type results as MatLike; resize and copyMakeBorder keep uint8
+            crop = cast(Image, cv2.resize(crop, None, fx=scale, fy=scale,
+                                          interpolation=cv2.INTER_LINEAR))
+        tile = cast(Image, cv2.copyMakeBorder(crop, PAD, PAD, PAD, PAD, cv2.BORDER_REFLECT_101))
         self.crops.append((tile, (x1, y1), scale))
         return len(self.crops) - 1
 
@@ -153,7 +161,7 @@ class _Mosaic:
             row_h = max(row_h, h)
         self.tiles = [placed[i] for i in range(len(self.crops))]
 
-    def features(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    def features(self) -> list[tuple[FloatArray, Descriptors | None]]:
         """Per crop: keypoint positions in image pixels and their descriptors."""
         if not self.crops:
             return []
@@ -175,14 +183,14 @@ class _Mosaic:
         return out
 
 
-def crop_scale(box: np.ndarray) -> float:
+def crop_scale(box: FloatArray) -> float:
     """The scale a box's crop is given before SIFT (to about TARGET_CROP_H px high)."""
     return float(np.clip(TARGET_CROP_H / max(box[3] - box[1], 1), 0.5, MAX_UPSCALE))
 
 
-def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
-                  pairs: list[tuple[np.ndarray, np.ndarray]]
-                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str]:
+def pair_features(left_gray: Image, right_gray: Image,
+                  pairs: list[tuple[FloatArray, FloatArray]]
+                  ) -> list[tuple[FloatArray, Descriptors, FloatArray, Descriptors] | str]:
     """SIFT on each (left box, right search box) pair, in one mosaic per side: per pair
     (left points, left descriptors, right points, right descriptors) or why there are none."""
     left, right = _Mosaic(), _Mosaic()
@@ -192,7 +200,7 @@ def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
         li, ri = left.add(left_gray, box, scale), right.add(right_gray, rbox, scale)
         slots.append(None if li is None or ri is None else (li, ri))
     fl, fr = left.features(), right.features()
-    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str] = []
+    out: list[tuple[FloatArray, Descriptors, FloatArray, Descriptors] | str] = []
     for slot in slots:
         if slot is None:
             out.append('empty crop')
@@ -205,8 +213,8 @@ def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
     return out
 
 
-def gated_matches(pl: np.ndarray, dl: np.ndarray, pr: np.ndarray, dr: np.ndarray, d0: float,
-                  cfg: StereoConfig = STEREO) -> tuple[np.ndarray, np.ndarray]:
+def gated_matches(pl: FloatArray, dl: Descriptors, pr: FloatArray, dr: Descriptors, d0: float,
+                  cfg: StereoConfig = STEREO) -> tuple[FloatArray, FloatArray]:
     """Ratio-tested matches inside the row and disparity gates, best descriptor first:
     (disparities, left minus right rows)."""
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
@@ -240,7 +248,7 @@ def _frame_features(frame: FrameInput) -> dict[int, BoxFeatures | str]:
         frame.cache[key] = result
         return result
     left = left_camera(rig)
-    pending: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+    pending: dict[int, tuple[FloatArray, FloatArray, float]] = {}
     for row in frame.rows:
         box, why = check_box(row, left.width, left.height)
         rb = right_box(row, box, frame) if box is not None else None
@@ -259,7 +267,7 @@ def _frame_features(frame: FrameInput) -> dict[int, BoxFeatures | str]:
     return result
 
 
-def disparities(frame: FrameInput, row: BoxRow, variant: str) -> tuple[np.ndarray, str]:
+def disparities(frame: FrameInput, row: BoxRow, variant: str) -> tuple[FloatArray, str]:
     """Gated match disparities of one box, best first (cached per frame), or a reason.
 
     ``slender`` keeps the left features inside a central strip of the box (SIFT is run
@@ -267,11 +275,11 @@ def disparities(frame: FrameInput, row: BoxRow, variant: str) -> tuple[np.ndarra
     """
     key = ('stereo', int(row.box_id), variant)
     if key in frame.cache:
-        cached: tuple[np.ndarray, str] = frame.cache[key]
+        cached: tuple[FloatArray, str] = frame.cache[key]
         return cached
     feats = _frame_features(frame).get(int(row.box_id), 'box not seen')
     if isinstance(feats, str):
-        result: tuple[np.ndarray, str] = (np.zeros(0), feats)
+        result: tuple[FloatArray, str] = (np.zeros(0), feats)
     else:
         box, d0, pl, dl, pr, dr = feats
         if variant == 'slender':
