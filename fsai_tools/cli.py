@@ -188,14 +188,16 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
 @click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
 @click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
+@click.option('--no-cameras', is_flag=True, help='SLAM-only recording: odometry, truth and cone labels from projection (no occlusion), one grey placeholder left image per frame; no rendering, right image or LiDAR.')
+@click.option('--odom-bias-scale', default=default_of(*_SIM, 'odom_bias_scale'), show_default=True, type=FiniteFloat(0, 100), help='Multiply the odometry\'s speed-scale error and gyro bias (the same seeded draws): 2 doubles them.')
 @click.option('--force', is_flag=True, help='Replace an existing bag (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             lidar_packets: bool, start_time: str | None, force: bool, json_path: Path | None,
-             quiet: bool) -> None:
+             lidar_packets: bool, start_time: str | None, no_cameras: bool,
+             odom_bias_scale: float, force: bool, json_path: Path | None, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
     \b
@@ -203,6 +205,7 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
       fsai simulate --track small_track --out runs/sim0 --seed 0
       fsai simulate --track random:7 --out runs/r7 --duration 60 --stack-output
       fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
+      fsai simulate --track random:3 --out runs/r3 --duration 60 --no-cameras --odom-bias-scale 2
     """
     from fsai_tools.datasets.sim.scene import SceneConfig
     from fsai_tools.datasets.sim.simulate import SimError, SimOptions, summary_lines
@@ -226,7 +229,8 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
                       lidar_packets=lidar_packets, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share),
-                      inputs=tuple(inputs))
+                      inputs=tuple(inputs), no_cameras=no_cameras,
+                      odom_bias_scale=odom_bias_scale)
     summary = run_sim(opts)
     _echo(summary_lines(summary))
     _write_json(json_path, summary, force, inputs)
@@ -377,12 +381,16 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
 @click.option('--schedule', type=click.Choice(['serial', 'parallel']), default=default_of(*_SLAM, 'schedule'), show_default=True, help='How motion and measurement updates share time (see README).')
 @click.option('--seed', type=SEED, default=default_of(*_SLAM, 'seed'), show_default=True)
 @click.option('--mrpt-timeout', type=FiniteFloat(0, 86400, min_open=True), default=default_of(*_SLAM, 'mrpt_timeout_s'), show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
+@click.option('--noise', default='auto', show_default=True, help='Noise model of every variant: auto (fitted on the true poses of the first 20 % of the run, which is then not scored) or a noise.yaml (every run folder holds the one it used).')
+@click.option('--noise-from', type=click.Path(path_type=Path, exists=True, file_okay=False), help='With --noise auto: fit on this dataset\'s whole run instead (all of this run is scored).')
+@click.option('--no-bias-states', is_flag=True, help='The 3-state EKF (no odometry-scale and gyro-bias states), for comparison.')
 @click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (one row per variant) as JSON.')
 def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones: str,
               cones_tier: str, range_noise: float, bearing_noise: float, miss_rate: float,
               false_per_frame: float, max_range: float, latency_ms: float, schedule: str,
-              seed: int, mrpt_timeout: float, force: bool, json_path: Path | None) -> None:
+              seed: int, mrpt_timeout: float, noise: str, noise_from: Path | None,
+              no_bias_states: bool, force: bool, json_path: Path | None) -> None:
     """Run every SLAM variant on the same observations and score it against the truth.
 
     \b
@@ -393,6 +401,8 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
       fsai eval-slam data/sim0 --out runs/slam0
       fsai eval-slam data/sim0 --out runs/slam1 --range-noise 0.3 --bearing-noise 2
       fsai eval-slam data/sim0 --out runs/slam2 --cones 3-tier --latency-ms 60 --schedule serial
+      fsai eval-slam data/sim1 --out runs/slam3 --noise runs/slam0/noise.yaml
+      fsai eval-slam data/sim1 --out runs/slam4 --noise-from data/sim0 --no-bias-states
     """
     from fsai_tools.evals.common import check_run_folder
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
@@ -400,7 +410,11 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
 
     if variants == ():
         raise UsageError('--variants: give at least one variant name')
-    inputs = [dataset, cones if Path(cones).exists() else None]  # gt or a tier: no file
+    if noise_from is not None and noise != 'auto':
+        raise UsageError('--noise-from fits a noise model: use it with --noise auto, not '
+                         f'with --noise {noise}')
+    inputs = [dataset, cones if Path(cones).exists() else None,  # gt or a tier: no file
+              noise if noise != 'auto' else None, noise_from]
     check_run_folder(out, force, inputs)
     _check_files(force, inputs, [out], json=json_path)
     res = run_eval_slam(SlamOptions(dataset=dataset, out=out, variants=variants, cones=cones,
@@ -408,10 +422,157 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
                                     bearing_noise_deg=bearing_noise, miss_rate=miss_rate,
                                     false_per_frame=false_per_frame, max_range=max_range,
                                     latency_ms=latency_ms, schedule=schedule, seed=seed,
-                                    force=force, mrpt_timeout_s=mrpt_timeout))
+                                    force=force, mrpt_timeout_s=mrpt_timeout, noise=noise,
+                                    noise_from=noise_from, bias_states=not no_bias_states))
     click.echo(slam_markdown(res).rstrip())
     click.echo(f'run written to {out}')
     _write_json(json_path, res, force, inputs)
+
+
+@cli.command('plan')
+@click.argument('map_spec', metavar='MAP')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create (path.csv, plan.json, plan.png).')
+@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Delaunay midpoints (the paper), cone-pair midpoints (the older baseline), or the minimum-curvature line inside the track.')
+@click.option('--a-lat', default=6.0, show_default=True, help='Lateral acceleration limit of the speed profile (m/s^2).')
+@click.option('--a-acc', default=3.0, show_default=True, help='Acceleration limit (m/s^2).')
+@click.option('--a-brake', default=5.0, show_default=True, help='Braking limit (m/s^2).')
+@click.option('--v-max', default=12.0, show_default=True, help='Top speed (m/s).')
+@click.option('--truth', 'truth_spec', help='Score the path against this map\'s boundaries (e.g. the dataset when MAP is a SLAM map); default MAP itself.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, a_brake: float,
+             v_max: float, truth_spec: str | None, force: bool) -> None:
+    """Plan a path on a cone map and write it with its speed profile.
+
+    MAP is a dataset folder (its true map), an EUFS/FSDS track CSV, a SLAM run's map CSV
+    (eval-slam's VARIANT_map.csv), a bundled track name or random:SEED. Blue cones are the
+    left boundary, yellow the right; cones without a colour are given their side's colour.
+
+    \b
+    Writes path.csv (s_m, x_m, y_m, heading_rad, curvature_radpm, speed_mps), plan.json
+    (n_midpoints, length, max curvature, lap time, deviation from the centre line) and
+    plan.png (cones, triangulation, path coloured by speed).
+
+    \b
+    Examples:
+      fsai plan data/sim0 --out runs/plan0
+      fsai plan small_track --out runs/plan1 --method min-curvature
+      fsai plan runs/slam0/ekf-jcbb_map.csv --out runs/plan2 --method pairs
+    """
+    from fsai_tools.evals.plan import load_cone_map, plan_lines, run_plan, write_plan
+    from fsai_tools.pipelines.planning.planner import PlanParams
+
+    limits = _speed_limits(a_lat, a_acc, a_brake, v_max)
+    truth = load_cone_map(truth_spec) if truth_spec else None
+    cmap = load_cone_map(map_spec, start=truth.start if truth else None)
+    res = run_plan(cmap, PlanParams(method=method, limits=limits), truth)
+    write_plan(res, out, force)
+    click.echo('\n'.join(plan_lines(res)))
+    click.echo(f'written to {out}')
+
+
+@cli.command('eval-control')
+@click.argument('map_spec', metavar='MAP')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
+@click.option('--controllers', default='stanley,pure-pursuit', show_default=True, help='Comma-separated: stanley, pure-pursuit.')
+@click.option('--event', type=click.Choice(['trackdrive', 'autocross', 'skidpad', 'acceleration']), default=None, help='Default: skidpad or acceleration for those maps, else trackdrive.')
+@click.option('--laps', type=int, default=None, help='Laps (trackdrive 10, others 1).')
+@click.option('--plan-from', 'plan_from', default='truth', show_default=True, help='truth, or a map CSV (e.g. runs/slam0/ekf-jcbb_map.csv) to plan on; cones hit and off-course are always judged on MAP.')
+@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Planner of the global path (laps 2 to N of trackdrive).')
+@click.option('--local', is_flag=True, help='Plan every lap online from the cones in view (trackdrive plans lap 1 so anyway; autocross and acceleration always do).')
+@click.option('--tier', default='3-tier', show_default=True, help='Depth tier whose range and bearing noise the cones in view get: gt, lidar, mono-bbox, stereo, 3-tier.')
+@click.option('--sensor-range', default=20.0, show_default=True, help='Cones seen up to this range (m).')
+@click.option('--fov', default=120.0, show_default=True, help='Field of view (deg) centred on the heading.')
+@click.option('--remove-cones', default=0.0, show_default=True, help='Share of cones the car never sees (seeded).')
+@click.option('--wrong-colours', default=0.0, show_default=True, help='Share of blue/yellow cones seen with the other colour (seeded).')
+@click.option('--model', type=click.Choice(['kinematic', 'dynamic']), default='kinematic', show_default=True, help='Vehicle model: the simulator\'s kinematic bicycle, or a dynamic bicycle with linear tyres.')
+@click.option('--steer-rate', default=60.0, show_default=True, help='Steering-rate limit (deg/s).')
+@click.option('--delay-ms', default=50.0, show_default=True, help='Actuator delay (ms).')
+@click.option('--a-lat', default=6.0, show_default=True, help='Speed profile: lateral acceleration (m/s^2).')
+@click.option('--a-acc', default=3.0, show_default=True, help='Speed profile: acceleration (m/s^2).')
+@click.option('--a-brake', default=5.0, show_default=True, help='Speed profile: braking (m/s^2).')
+@click.option('--v-max', default=12.0, show_default=True, help='Speed profile: top speed (m/s).')
+@click.option('--stanley-k', default=None, type=float, help='Stanley cross-track gain (default: the tuned value).')
+@click.option('--stanley-soft', default=None, type=float, help='Stanley softening speed k_s (m/s).')
+@click.option('--pp-k', default=None, type=float, help='Pure Pursuit look-ahead per speed (s).')
+@click.option('--pp-lfc', default=None, type=float, help='Pure Pursuit minimum look-ahead (m).')
+@click.option('--cone-penalty', default=2.0, show_default=True, help='Seconds per cone hit.')
+@click.option('--off-course-penalty', default=10.0, show_default=True, help='Seconds per off-course.')
+@click.option('--seed', default=0, show_default=True, help='Seed of the observation noise and the removed/recoloured cones.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+def eval_control(map_spec: str, out: Path, controllers: str, event: str | None, laps: int | None,
+                 plan_from: str, method: str, local: bool, tier: str, sensor_range: float,
+                 fov: float, remove_cones: float, wrong_colours: float, model: str,
+                 steer_rate: float, delay_ms: float, a_lat: float, a_acc: float, a_brake: float,
+                 v_max: float, stanley_k: float | None, stanley_soft: float | None,
+                 pp_k: float | None, pp_lfc: float | None, cone_penalty: float,
+                 off_course_penalty: float, seed: int, force: bool) -> None:
+    """Drive an event closed-loop with each controller and score it on the true cones.
+
+    MAP is the truth (a dataset, a track CSV, a bundled track or random:SEED). The path is
+    planned on --plan-from; trackdrive plans lap 1 online from the cones in view, then
+    drives laps 2 to N on that path. Skidpad runs the trigger state machine (two laps
+    right, two left; the second on each circle is timed); acceleration plans online only.
+
+    \b
+    Writes control.json ({"rows": [...]}, one per controller), control.md, settings.json,
+    driven.csv, driven.png (driven line coloured by cross-track error) and cte.png.
+
+    \b
+    Examples:
+      fsai eval-control small_track --out runs/ctl0 --laps 3
+      fsai eval-control data/sim0 --out runs/ctl1 --plan-from runs/slam0/ekf-jcbb_map.csv
+      fsai eval-control skidpad --out runs/ctl2
+      fsai eval-control random:4 --out runs/ctl3 --event autocross --remove-cones 0.1 --wrong-colours 0.05
+    """
+    import dataclasses
+    import math
+
+    from fsai_tools.evals.control import ControlOptions, control_markdown, run_eval_control, write_control
+    from fsai_tools.pipelines.control import CONTROLLERS
+    from fsai_tools.pipelines.control.closed_loop import ControlParams
+    from fsai_tools.pipelines.planning.local import TIER_NOISE, SensorModel
+
+    names = tuple(c.strip() for c in controllers.split(',') if c.strip())
+    bad = [c for c in names if c not in CONTROLLERS]
+    if bad or not names:
+        raise UsageError(f'--controllers: unknown {bad[0] if bad else controllers!r}; choose from {", ".join(CONTROLLERS)}')
+    if tier not in TIER_NOISE:
+        raise UsageError(f'--tier {tier}: choose from {", ".join(TIER_NOISE)}')
+    for name, v in (('--remove-cones', remove_cones), ('--wrong-colours', wrong_colours)):
+        if not 0 <= v < 1:
+            raise UsageError(f'{name} {v}: a share in [0, 1)')
+    for name, v in (('--sensor-range', sensor_range), ('--fov', fov), ('--steer-rate', steer_rate)):
+        if not v > 0:
+            raise UsageError(f'{name} {v}: must be more than 0')
+    if delay_ms < 0 or (laps is not None and laps < 1):
+        raise UsageError('--delay-ms must be 0 or more and --laps at least 1')
+    base = ControlParams()
+    prm = dataclasses.replace(
+        base, limits=_speed_limits(a_lat, a_acc, a_brake, v_max),
+        vehicle=dataclasses.replace(base.vehicle, model=model, steer_rate=math.radians(steer_rate),
+                                    delay=delay_ms / 1000),
+        stanley=dataclasses.replace(base.stanley, **{k: v for k, v in (('k', stanley_k), ('k_soft', stanley_soft)) if v is not None}),
+        pure_pursuit=dataclasses.replace(base.pure_pursuit, **{k: v for k, v in (('k', pp_k), ('l_fc', pp_lfc)) if v is not None}))
+    opts = ControlOptions(controllers=names, event=event, laps=laps, plan_from=plan_from,
+                          method=method, local=local,
+                          sensor=SensorModel.for_tier(tier, max_range=sensor_range, fov_deg=fov),
+                          remove_share=remove_cones, wrong_colour_share=wrong_colours,
+                          cone_penalty_s=cone_penalty, off_course_penalty_s=off_course_penalty,
+                          seed=seed, params=prm)
+    res = run_eval_control(map_spec, opts)
+    write_control(res, out, force)
+    click.echo(control_markdown(res).rstrip())
+    click.echo(f'run written to {out}')
+
+
+def _speed_limits(a_lat: float, a_acc: float, a_brake: float, v_max: float) -> object:
+    from fsai_tools.pipelines.planning.path import SpeedLimits
+
+    for name, v in (('--a-lat', a_lat), ('--a-acc', a_acc), ('--a-brake', a_brake),
+                    ('--v-max', v_max)):
+        if not v > 0:
+            raise UsageError(f'{name} {v}: must be more than 0')
+    return SpeedLimits(a_lat=a_lat, a_acc=a_acc, a_brake=a_brake, v_max=v_max)
 
 
 @cli.group()

@@ -144,6 +144,14 @@ def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
     slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
     yield ''
     yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
+    from fsai_tools.evals.control import demo_drive
+
+    t_drive = time.perf_counter()
+    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
+    yield ''
+    yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
+           f'true cones; {time.perf_counter() - t_drive:.1f} s):')
+    yield from drive
     from fsai_tools.evals.calib import CalibOptions, run_calib_check
 
     cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()

@@ -181,8 +181,9 @@ SLAM_COLUMNS = [('variant', 'variant'), ('ate_rmse_m', 'ATE (m)'), ('ate_rmse_al
                 ('rpe_rmse_m', 'RPE 1 m'), ('map_rmse_m', 'map RMSE'), ('n_landmarks', 'landmarks'),
                 ('n_true_cones', 'true'), ('n_missed', 'missed'), ('n_duplicates', 'dup.'),
                 ('colour_accuracy', 'colour'), ('assoc_precision', 'assoc. P'),
-                ('assoc_recall', 'assoc. R'), ('runtime_s', 'runtime (s)'),
-                ('realtime_factor', 'x real time')]
+                ('assoc_recall', 'assoc. R'), ('landmarks_confirmed', 'confirmed'),
+                ('duplicates_confirmed', 'dup. confirmed'), ('nees_in_bounds_share', 'NEES in 95 %'),
+                ('runtime_s', 'runtime (s)'), ('realtime_factor', 'x real time')]
 
 
 def slam_markdown(result: dict[str, Any]) -> str:
@@ -210,15 +211,48 @@ def slam_markdown(result: dict[str, Any]) -> str:
         lines.append(f'\n{v} skipped: {why}')
     lines += ['', 'ATE: translation APE RMSE in the map frame, the filter started at the true first '
               'pose; aligned: after Umeyama SE(2) alignment; RPE over 1 m of the true path; map '
-              'RMSE after one-to-one assignment within 1 m. TUM files are in this folder: '
-              '`evo_ape tum truth.tum ekf-jcbb.tum` checks them.']
+              'RMSE after one-to-one assignment within 1 m (the final map, raw; "confirmed": '
+              'landmarks seen at least twice); NEES in 95 %: share of steps whose pose NEES lies '
+              'in its two-sided 95 % chi-square(3) bounds.']
+    lines += _slam_notes(result)
     return '\n'.join(lines) + '\n'
 
 
-def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: np.ndarray,
+def _slam_notes(result: dict[str, Any]) -> list[str]:
+    """Noise model, scoring window, evo commands and kf-slam's limitation."""
+    out = ['', '## Notes', '']
+    m = result.get('noise_model')
+    if m:
+        o, src = m['odometry'], m.get('source', {})
+        where = src.get('loaded_from') or src.get('fitted_from', '?')
+        out.append(f'- Noise model (noise.yaml) from {where}: odometry σ {o["xy_std_min_m"]:.2g} m '
+                   f'+ {o["xy_std_per_m"]:.2g}/m, yaw {o["yaw_std_min_rad"]:.2g} rad per step at '
+                   f'{o["rate_hz"]:g} Hz; bias allowance: scale {o["scale_error_std"]:.3g}, gyro '
+                   f'{o["gyro_bias_std_rad_s"]:.3g} rad/s; EKF '
+                   f'{"with" if result.get("bias_states", True) else "without"} bias states.')
+    if result.get('scored_from_s'):
+        out.append(f'- The first {result["scored_from_s"]} s (20 %) fitted the noise model and '
+                   'are not scored (trajectory, association, NEES); the map is the final one.')
+    v = next((r['variant'] for r in result['rows'] if r['variant'].startswith('ekf-jcbb')),
+             result['rows'][0]['variant'] if result['rows'] else 'ekf-jcbb')
+    out.append(f'- evo reproduces ATE and RPE from this folder\'s TUM files (they hold the scored '
+               f'poses): `evo_ape tum truth.tum {v}.tum` (ATE), `evo_ape tum truth.tum {v}.tum -a` '
+               f'(aligned), `evo_rpe tum truth.tum {v}.tum --delta 1 --delta_unit m '
+               '--pairs_from_reference` (RPE).')
+    if any(r['variant'].startswith('mrpt-') for r in result['rows']):
+        out.append('- kf-slam (MRPT 2.5.8) limitation: its association candidates come from a '
+                   'kd-tree over plain (range m, bearing rad) that stops at the first candidate '
+                   'past 6·chi2inv in that space, so with a low chi-square threshold the true '
+                   'match can go untested and a duplicate landmark appears; eval-slam sets '
+                   'data_assoc_IC_chi2_thres 0.999999. kf-slam confirms nothing: every '
+                   'unassociated observation becomes a landmark, hence the confirmed map.')
+    return out
+
+
+def slam_figures(out: Path, runs: dict[str, Any], truth_t: np.ndarray, truth: np.ndarray,
                  cone_map: pd.DataFrame) -> None:
     """Trajectories over the true map with landmark ellipses, error over time, map error
-    against cones observed."""
+    against cones observed (``runs``: variant name -> its SlamResult)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -235,15 +269,15 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
                    zorder=2)
     ax.plot(truth[:, 0], truth[:, 1], 'k-', lw=1.2, label='truth')
     for name, r in runs.items():
-        ax.plot(r['pose'][:, 0], r['pose'][:, 1], lw=0.9, label=name)
-        if r.get('cov') is not None and name == 'ekf-jcbb':
-            for (x, y), cov in zip(r['lms'], r['cov']):
+        ax.plot(r.poses[:, 0], r.poses[:, 1], lw=0.9, label=name)
+        if r.landmark_cov is not None and name == 'ekf-jcbb':
+            for (x, y), cov in zip(r.landmarks, r.landmark_cov):
                 w, v = np.linalg.eigh(cov)
                 ang = np.degrees(np.arctan2(v[1, 1], v[0, 1]))
                 ax.add_patch(Ellipse((x, y), 2 * 2.45 * np.sqrt(max(w[1], 0)),
                                      2 * 2.45 * np.sqrt(max(w[0], 0)), angle=ang, fill=False,
                                      color='tab:purple', lw=0.6))
-            ax.scatter(r['lms'][:, 0], r['lms'][:, 1], marker='+', c='tab:purple', s=18,
+            ax.scatter(r.landmarks[:, 0], r.landmarks[:, 1], marker='+', c='tab:purple', s=18,
                        label='ekf-jcbb map (95 % ellipses)')
     ax.set_aspect('equal')
     ax.legend(fontsize=7)
@@ -253,9 +287,9 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, r in runs.items():
-        ref = interpolate_poses(r['t'], truth_t, *truth.T)
-        err = np.hypot(*(r['pose'][:, :2] - ref[:, :2]).T)
-        ax.plot((r['t'] - truth_t[0]) / 1e9, err, lw=0.8, label=name)
+        ref = interpolate_poses(r.t_ns, truth_t, *truth.T)
+        err = np.hypot(*(r.poses[:, :2] - ref[:, :2]).T)
+        ax.plot((r.t_ns - truth_t[0]) / 1e9, err, lw=0.8, label=name)
     ax.set_xlabel('time (s)')
     ax.set_ylabel('position error (m)')
     ax.legend(fontsize=7)
@@ -266,7 +300,7 @@ def slam_figures(out: Path, runs: dict[str, dict], truth_t: np.ndarray, truth: n
     fig, ax = plt.subplots(figsize=(7, 4))
     true_xy = cone_map[['x', 'y']].to_numpy(float)
     for name, r in runs.items():
-        run = r.get('run')
+        run = r.run
         if run is None or not run.map_over_time:
             continue
         n_obs = [len(m) for _, m in run.map_over_time]

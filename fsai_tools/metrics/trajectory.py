@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsai_tools.geometry import FloatArray, IntArray
+from fsai_tools.geometry import FloatArray, IntArray, se2
 
 
 def associate(t_ref: FloatArray, t_est: FloatArray, max_diff: float = 0.01
@@ -68,11 +68,6 @@ def ape(ref_xy: FloatArray, est_xy: FloatArray, align: bool = False) -> FloatArr
     return dist
 
 
-def _se2(p: FloatArray) -> FloatArray:
-    c, s = np.cos(p[2]), np.sin(p[2])
-    return np.array([[c, -s, p[0]], [s, c, p[1]], [0, 0, 1.0]])
-
-
 def path_pairs(xy: FloatArray, delta: float) -> list[tuple[int, int]]:
     """evo's filter_pairs_by_path (consecutive pairs, every delta metres of travel)."""
     ids = [0]
@@ -89,9 +84,9 @@ def rpe(ref: FloatArray, est: FloatArray, delta: float = 1.0) -> FloatArray:
     """Translation RPE over ``delta`` metres of the reference path (associated (N, 3) poses)."""
     out = []
     for i, j in path_pairs(ref[:, :2], delta):
-        q = np.linalg.inv(_se2(ref[i])) @ _se2(ref[j])
-        p = np.linalg.inv(_se2(est[i])) @ _se2(est[j])
-        e = np.linalg.inv(q) @ p
+        q = np.linalg.inv(se2(*ref[i])) @ se2(*ref[j])
+        p = np.linalg.inv(se2(*est[i])) @ se2(*est[j])
+        e = np.linalg.inv(q) @ p          # as evo: homogeneous matrices, not the SE(2) shortcut
         out.append(np.hypot(e[0, 2], e[1, 2]))
     return np.array(out)
 
@@ -100,3 +95,16 @@ def nees(err: FloatArray, cov: FloatArray) -> FloatArray:
     """Normalized estimation error squared per step (err (N, d), cov (N, d, d))."""
     out: FloatArray = np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
     return out
+
+
+def nees_in_bounds_share(err: FloatArray, cov: FloatArray, p: float = 0.95) -> float:
+    """Share of steps whose NEES lies inside the two-sided ``p`` chi-square bounds (dof = d)."""
+    from scipy.stats import chi2
+
+    e = np.asarray(err, float)
+    if not len(e):
+        return float('nan')
+    n = nees(e, np.asarray(cov, float))
+    dof = e.shape[1]
+    lo, hi = chi2.ppf((1 - p) / 2, dof), chi2.ppf((1 + p) / 2, dof)
+    return float(np.mean((n >= lo) & (n <= hi)))
