@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsai_tools.geometry import se2
+from fsai_tools.geometry import FloatArray, IntArray, se2
 
 
-def associate(t_ref: np.ndarray, t_est: np.ndarray, max_diff: float = 0.01
-              ) -> tuple[np.ndarray, np.ndarray]:
+def associate(t_ref: FloatArray, t_est: FloatArray, max_diff: float = 0.01
+              ) -> tuple[IntArray, IntArray]:
     """Indices (ref, est) of matched stamps, in seconds, as evo associates them."""
     t_ref, t_est = np.asarray(t_ref, float), np.asarray(t_est, float)
     est_shorter = len(t_est) <= len(t_ref)
@@ -35,7 +35,7 @@ def associate(t_ref: np.ndarray, t_est: np.ndarray, max_diff: float = 0.01
     return (i_long, i_short) if est_shorter else (i_short, i_long)
 
 
-def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def umeyama_2d(src: FloatArray, dst: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Rotation (2, 2) and translation (2,) minimising ||dst - (R src + t)||^2."""
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
     cov = (dst - mu_d).T @ (src - mu_s) / len(src)
@@ -47,7 +47,7 @@ def umeyama_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return r, mu_d - r @ mu_s
 
 
-def stats(err: np.ndarray) -> dict[str, float]:
+def stats(err: FloatArray) -> dict[str, float]:
     """evo's statistics of an error array."""
     e = np.asarray(err, float)
     if not len(e):
@@ -57,17 +57,18 @@ def stats(err: np.ndarray) -> dict[str, float]:
             'max': float(e.max()), 'sse': float(np.sum(e ** 2))}
 
 
-def ape(ref_xy: np.ndarray, est_xy: np.ndarray, align: bool = False) -> np.ndarray:
+def ape(ref_xy: FloatArray, est_xy: FloatArray, align: bool = False) -> FloatArray:
     """Translation APE per associated pose (arrays already associated)."""
     est = np.asarray(est_xy, float)
     ref = np.asarray(ref_xy, float)
     if align and len(est) >= 2:
         r, t = umeyama_2d(est, ref)
         est = est @ r.T + t
-    return np.linalg.norm(est - ref, axis=1)
+    dist: FloatArray = np.linalg.norm(est - ref, axis=1)
+    return dist
 
 
-def path_pairs(xy: np.ndarray, delta: float) -> list[tuple[int, int]]:
+def path_pairs(xy: FloatArray, delta: float) -> list[tuple[int, int]]:
     """evo's filter_pairs_by_path (consecutive pairs, every delta metres of travel)."""
     ids = [0]
     path = 0.0
@@ -79,7 +80,7 @@ def path_pairs(xy: np.ndarray, delta: float) -> list[tuple[int, int]]:
     return list(zip(ids, ids[1:]))
 
 
-def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
+def rpe(ref: FloatArray, est: FloatArray, delta: float = 1.0) -> FloatArray:
     """Translation RPE over ``delta`` metres of the reference path (associated (N, 3) poses)."""
     out = []
     for i, j in path_pairs(ref[:, :2], delta):
@@ -90,12 +91,13 @@ def rpe(ref: np.ndarray, est: np.ndarray, delta: float = 1.0) -> np.ndarray:
     return np.array(out)
 
 
-def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+def nees(err: FloatArray, cov: FloatArray) -> FloatArray:
     """Normalized estimation error squared per step (err (N, d), cov (N, d, d))."""
-    return np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
+    out: FloatArray = np.einsum('ni,nij,nj->n', err, np.linalg.inv(cov), err)
+    return out
 
 
-def nees_in_bounds_share(err: np.ndarray, cov: np.ndarray, p: float = 0.95) -> float:
+def nees_in_bounds_share(err: FloatArray, cov: FloatArray, p: float = 0.95) -> float:
     """Share of steps whose NEES lies inside the two-sided ``p`` chi-square bounds (dof = d)."""
     from scipy.stats import chi2
 

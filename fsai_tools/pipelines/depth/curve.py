@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import least_squares
 
 from fsai_tools.cones import LARGE_SIZE, SMALL_SIZE
+from fsai_tools.geometry import BoolArray, FloatArray
 from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.rig import Camera
 
@@ -34,11 +36,12 @@ class CurveFit:
     residual_std_log: float
     residual_mad_log: float
 
-    def depth(self, h: np.ndarray) -> np.ndarray:
+    def depth(self, h: FloatArray) -> FloatArray:
         """z for box heights h."""
         h = np.asarray(h, float)
         with np.errstate(divide='ignore', invalid='ignore'):
-            return np.where(h > 0, self.a * np.power(h, self.b), np.nan)
+            z: FloatArray = np.where(h > 0, self.a * np.power(h, self.b), np.nan)
+        return z
 
 
 @dataclass
@@ -94,11 +97,12 @@ class Curve:
         Path(path).write_text(json.dumps(self.to_json(), indent=2))
 
 
-def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
+def _fit(h: FloatArray, z: FloatArray) -> tuple[CurveFit, BoolArray]:
     lh, lz = np.log(h), np.log(z)
 
-    def res(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
-        return (p[0] + p[1] * lh[keep]) - lz[keep]
+    def res(p: FloatArray, keep: BoolArray) -> FloatArray:
+        r: FloatArray = (p[0] + p[1] * lh[keep]) - lz[keep]
+        return r
 
     keep = np.ones(len(h), bool)
     p0 = np.polyfit(lh, lz, 1)[::-1]
@@ -114,8 +118,9 @@ def _fit(h: np.ndarray, z: np.ndarray) -> tuple[CurveFit, np.ndarray]:
     return fit, keep
 
 
-def fit_curve(h: np.ndarray, z: np.ndarray, cls: np.ndarray, camera: Camera,
-              by_class: bool = False, min_points: int = MIN_POINTS) -> tuple[Curve, dict]:
+def fit_curve(h: FloatArray, z: FloatArray, cls: npt.NDArray[Any], camera: Camera,
+              by_class: bool = False, min_points: int = MIN_POINTS
+              ) -> tuple[Curve, dict[str, BoolArray]]:
     """Fit the curves; returns the curve and the inlier mask per point (for reports)."""
     h, z, cls = np.asarray(h, float), np.asarray(z, float), np.asarray(cls)
     bad = ~(np.isfinite(h) & np.isfinite(z))
@@ -136,7 +141,7 @@ def fit_curve(h: np.ndarray, z: np.ndarray, cls: np.ndarray, camera: Camera,
     if large_sel.sum() >= min_points:
         f_large, keep = _fit(h[large_sel], z[large_sel])
         inlier[np.nonzero(large_sel)[0][keep]] = True
-    per = {}
+    per: dict[str, CurveFit] = {}
     if by_class:
         for c in sorted(set(cls[ok])):
             sel = ok & (cls == c)
@@ -152,13 +157,12 @@ def load_curve(path: Path) -> Curve:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
-        def one(d: dict | None) -> CurveFit | None:
-            if d is None:
-                return None
+        def one(d: dict[str, Any]) -> CurveFit:
             return CurveFit(float(d['a']), float(d['b']), int(d.get('n', 0)),
                             int(d.get('n_rejected', 0)), float(d.get('residual_std_log', 0)),
                             float(d.get('residual_mad_log', 0)))
-        curve = Curve(one(data['small']), one(data.get('large')), data['camera'],
+        large = data.get('large')
+        curve = Curve(one(data['small']), None if large is None else one(large), data['camera'],
                       {k: one(v) for k, v in (data.get('per_class') or {}).items()},
                       data.get('info', {}))
         cam = curve.camera

@@ -10,18 +10,24 @@ the disparity d and depth = f * B / d.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from fsai_tools.cones import model_for
-from fsai_tools.geometry import invert_T, project, transform_points
+from fsai_tools.geometry import FloatArray, invert_T, project, transform_points
 from fsai_tools.pipelines.depth.base import (
+    BoxRow,
     Estimate,
     FrameInput,
+    Image,
     check_box,
     from_depth,
     keypoints_of,
+    left_camera,
+    right_camera,
 )
 from fsai_tools.pipelines.depth.mono_pnp import solve_cone_pnp
 
@@ -44,19 +50,20 @@ class StereoConfig:
 
 STEREO = StereoConfig()
 
-_SIFT = None
+_SIFT: cv2.SIFT | None = None
 
 
 def _sift() -> cv2.SIFT:
     global _SIFT
     if _SIFT is None:
-        _SIFT = cv2.SIFT_create()
+        _SIFT = cv2.SIFT.create()       # the same factory as cv2.SIFT_create
     return _SIFT
 
 
-def _cone_depth_guess(row, box: np.ndarray, frame: FrameInput) -> tuple[float, np.ndarray | None]:
+def _cone_depth_guess(row: BoxRow, box: FloatArray, frame: FrameInput
+                      ) -> tuple[float, tuple[FloatArray, FloatArray] | None]:
     """Optical depth of the cone and its PnP pose (rvec, tvec) when keypoints exist."""
-    cam = frame.rig.left
+    cam = left_camera(frame.rig)
     kp = keypoints_of(row)
     if kp is not None:
         sol = solve_cone_pnp(kp, row.cls, cam)
@@ -66,30 +73,33 @@ def _cone_depth_guess(row, box: np.ndarray, frame: FrameInput) -> tuple[float, n
     return cam.fx * model_for(row.cls).height / max(h, 1.0), None
 
 
-def right_box(row, box: np.ndarray, frame: FrameInput) -> tuple[np.ndarray, float] | None:
+def right_box(row: BoxRow, box: FloatArray, frame: FrameInput
+              ) -> tuple[FloatArray, float] | None:
     """The cone's box in the right image and the expected disparity."""
     rig = frame.rig
+    right = right_camera(rig)
     z, pose = _cone_depth_guess(row, box, frame)
-    d0 = rig.left.fx * rig.baseline / max(z, 0.5)
+    d0 = left_camera(rig).fx * rig.baseline / max(z, 0.5)
     t_r_l = invert_T(rig.T_left_right)
     if pose is not None:
         m = model_for(row.cls)
         hw = m.base_width / 2
         # the cone's extent in its PnP frame (x right, y down, z toward the camera)
-        pts = np.array([[x, -y, zz] for x in (-hw, hw) for y in (0.0, m.height) for zz in (-hw, hw)])
+        pts = np.array([[x, -y, zz] for x in (-hw, hw) for y in (0.0, m.height)
+                        for zz in (-hw, hw)])
         r, _ = cv2.Rodrigues(pose[0])
         in_left = pts @ r.T + pose[1].ravel()
         in_right = transform_points(t_r_l, in_left)
-        uv, _ = project(rig.right.K, in_right)
+        uv, _ = project(right.K, in_right)
         rb = np.array([*uv.min(axis=0), *uv.max(axis=0)])
     else:
         rb = box - np.array([d0, 0, d0, 0])
-    rb = search_window(rb, d0, rig.right.width, rig.right.height, STEREO)
-    return None if rb is None else (rb, d0)
+    window = search_window(rb, d0, right.width, right.height, STEREO)
+    return None if window is None else (window, d0)
 
 
-def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: StereoConfig
-                  ) -> np.ndarray | None:
+def search_window(rb: FloatArray, d0: float, width: int, height: int, cfg: StereoConfig
+                  ) -> FloatArray | None:
     """The right image's search box: the expected right box widened by the disparity's
     uncertainty and ``cfg.window_rows_px`` rows, clipped to the image (None when empty)."""
     margin = 0.35 * d0 + 4
@@ -101,25 +111,36 @@ def search_window(rb: np.ndarray, d0: float, width: int, height: int, cfg: Stere
     return rb
 
 
+#: SIFT descriptors, one float32 row of 128 per keypoint.
+Descriptors = npt.NDArray[np.float32]
+
 PAD = 8                  # reflected border around each crop in the mosaic
+
+# A crop placed in the mosaic: canvas x, y, the padded crop, its image origin, its scale.
+Tile = tuple[int, int, Image, tuple[int, int], float]
+# A box's matching input: left box, expected disparity, left points and descriptors,
+# right points and descriptors.
+BoxFeatures = tuple[FloatArray, float, FloatArray, Descriptors, FloatArray, Descriptors]
 
 
 class _Mosaic:
     """Crops packed into one image so SIFT's fixed cost is paid once per frame and side."""
 
     def __init__(self) -> None:
-        self.crops: list[tuple[np.ndarray, tuple[int, int], float]] = []
-        self.tiles: list[tuple[int, int, np.ndarray, tuple[float, float], float]] = []
+        self.crops: list[tuple[Image, tuple[int, int], float]] = []
+        self.tiles: list[Tile] = []
 
-    def add(self, gray: np.ndarray, box: np.ndarray, scale: float) -> int | None:
+    def add(self, gray: Image, box: FloatArray, scale: float) -> int | None:
         x1, y1 = int(np.floor(box[0])), int(np.floor(box[1]))
         x2, y2 = int(np.ceil(box[2])), int(np.ceil(box[3]))
         crop = gray[y1:y2, x1:x2]
         if crop.size == 0:
             return None
         if scale != 1.0:
-            crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
-        tile = cv2.copyMakeBorder(crop, PAD, PAD, PAD, PAD, cv2.BORDER_REFLECT_101)
+            # cv2's stubs type results as MatLike; resize and copyMakeBorder keep uint8
+            crop = cast(Image, cv2.resize(crop, None, fx=scale, fy=scale,
+                                          interpolation=cv2.INTER_LINEAR))
+        tile = cast(Image, cv2.copyMakeBorder(crop, PAD, PAD, PAD, PAD, cv2.BORDER_REFLECT_101))
         self.crops.append((tile, (x1, y1), scale))
         return len(self.crops) - 1
 
@@ -128,7 +149,7 @@ class _Mosaic:
         area = sum(t.shape[0] * t.shape[1] for t, _, _ in self.crops)
         width = max(int(1.15 * np.sqrt(area)), max(t.shape[1] for t, _, _ in self.crops))
         order = sorted(range(len(self.crops)), key=lambda i: -self.crops[i][0].shape[0])
-        placed: dict[int, tuple] = {}
+        placed: dict[int, Tile] = {}
         x = y = row_h = 0
         for i in order:
             tile, origin, scale = self.crops[i]
@@ -140,7 +161,7 @@ class _Mosaic:
             row_h = max(row_h, h)
         self.tiles = [placed[i] for i in range(len(self.crops))]
 
-    def features(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    def features(self) -> list[tuple[FloatArray, Descriptors | None]]:
         """Per crop: keypoint positions in image pixels and their descriptors."""
         if not self.crops:
             return []
@@ -162,14 +183,14 @@ class _Mosaic:
         return out
 
 
-def crop_scale(box: np.ndarray) -> float:
+def crop_scale(box: FloatArray) -> float:
     """The scale a box's crop is given before SIFT (to about TARGET_CROP_H px high)."""
     return float(np.clip(TARGET_CROP_H / max(box[3] - box[1], 1), 0.5, MAX_UPSCALE))
 
 
-def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
-                  pairs: list[tuple[np.ndarray, np.ndarray]]
-                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str]:
+def pair_features(left_gray: Image, right_gray: Image,
+                  pairs: list[tuple[FloatArray, FloatArray]]
+                  ) -> list[tuple[FloatArray, Descriptors, FloatArray, Descriptors] | str]:
     """SIFT on each (left box, right search box) pair, in one mosaic per side: per pair
     (left points, left descriptors, right points, right descriptors) or why there are none."""
     left, right = _Mosaic(), _Mosaic()
@@ -179,7 +200,7 @@ def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
         li, ri = left.add(left_gray, box, scale), right.add(right_gray, rbox, scale)
         slots.append(None if li is None or ri is None else (li, ri))
     fl, fr = left.features(), right.features()
-    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | str] = []
+    out: list[tuple[FloatArray, Descriptors, FloatArray, Descriptors] | str] = []
     for slot in slots:
         if slot is None:
             out.append('empty crop')
@@ -192,8 +213,8 @@ def pair_features(left_gray: np.ndarray, right_gray: np.ndarray,
     return out
 
 
-def gated_matches(pl: np.ndarray, dl: np.ndarray, pr: np.ndarray, dr: np.ndarray, d0: float,
-                  cfg: StereoConfig = STEREO) -> tuple[np.ndarray, np.ndarray]:
+def gated_matches(pl: FloatArray, dl: Descriptors, pr: FloatArray, dr: Descriptors, d0: float,
+                  cfg: StereoConfig = STEREO) -> tuple[FloatArray, FloatArray]:
     """Ratio-tested matches inside the row and disparity gates, best descriptor first:
     (disparities, left minus right rows)."""
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
@@ -211,21 +232,25 @@ def gated_matches(pl: np.ndarray, dl: np.ndarray, pr: np.ndarray, dr: np.ndarray
     return np.array([g[1] for g in good]), np.array([g[2] for g in good])
 
 
-def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
+def _frame_features(frame: FrameInput) -> dict[int, BoxFeatures | str]:
     """SIFT on every box's full left crop and right search crop, in two mosaics (cached)."""
     key = 'stereo_features'
     if key in frame.cache:
-        return frame.cache[key]
+        cached: dict[int, BoxFeatures | str] = frame.cache[key]
+        return cached
     rig = frame.rig
-    result: dict[int, tuple | str] = {}
-    if rig.right is None or frame.right_gray is None:
-        why = 'rig has no right camera' if rig.right is None else 'frame has no right image'
+    result: dict[int, BoxFeatures | str] = {}
+    left_gray, right_gray = frame.left_gray, frame.right_gray
+    if rig.right is None or right_gray is None or left_gray is None:
+        why = ('rig has no right camera' if rig.right is None
+               else 'frame has no right image' if right_gray is None else 'frame has no left image')
         result = {int(r.box_id): why for r in frame.rows}
         frame.cache[key] = result
         return result
-    pending = {}
+    left = left_camera(rig)
+    pending: dict[int, tuple[FloatArray, FloatArray, float]] = {}
     for row in frame.rows:
-        box, why = check_box(row, rig.left.width, rig.left.height)
+        box, why = check_box(row, left.width, left.height)
         rb = right_box(row, box, frame) if box is not None else None
         if box is None:
             result[int(row.box_id)] = why
@@ -234,7 +259,7 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
             result[int(row.box_id)] = 'right box outside the right image'
             continue
         pending[int(row.box_id)] = (box, *rb)
-    feats = pair_features(frame.left_gray, frame.right_gray,
+    feats = pair_features(left_gray, right_gray,
                           [(box, rbox) for box, rbox, _ in pending.values()])
     for (box_id, (box, _, d0)), f in zip(pending.items(), feats):
         result[box_id] = f if isinstance(f, str) else (box, d0, *f)
@@ -242,7 +267,7 @@ def _frame_features(frame: FrameInput) -> dict[int, tuple | str]:
     return result
 
 
-def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
+def disparities(frame: FrameInput, row: BoxRow, variant: str) -> tuple[FloatArray, str]:
     """Gated match disparities of one box, best first (cached per frame), or a reason.
 
     ``slender`` keeps the left features inside a central strip of the box (SIFT is run
@@ -250,10 +275,11 @@ def disparities(frame: FrameInput, row, variant: str) -> tuple[np.ndarray, str]:
     """
     key = ('stereo', int(row.box_id), variant)
     if key in frame.cache:
-        return frame.cache[key]
+        cached: tuple[FloatArray, str] = frame.cache[key]
+        return cached
     feats = _frame_features(frame).get(int(row.box_id), 'box not seen')
     if isinstance(feats, str):
-        result = (np.zeros(0), feats)
+        result: tuple[FloatArray, str] = (np.zeros(0), feats)
     else:
         box, d0, pl, dl, pr, dr = feats
         if variant == 'slender':
@@ -289,7 +315,7 @@ class StereoTier:
                 out.append(Estimate(row.box_id, reason=why))
                 continue
             disp = float(np.mean(d[:self.top]))
-            z_feat = rig.left.fx * rig.baseline / disp
+            z_feat = left_camera(rig).fx * rig.baseline / disp
             # matches lie on the cone's front surface; its axis is about a radius behind
             z = z_feat + 0.6 * model_for(row.cls).body_base_radius
             out.append(from_depth(rig, row.box_id, (row.x1 + row.x2) / 2, z,
