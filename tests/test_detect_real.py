@@ -81,8 +81,12 @@ def test_eval_detect_runs_once_with_thresholds_and_says_why_breakdowns_are_missi
 
 def test_whole_datasets_validate_and_weights_share_the_draws(real_sets: dict[str, Path]) -> None:
     from fsai_tools.datasets.concat import DatasetSet
-    from fsai_tools.pipelines.detection.train import (TrainConfig, draw_probs, epoch_order,
-                                                      split_frames)
+    from fsai_tools.pipelines.detection.train import (
+        TrainConfig,
+        draw_probs,
+        epoch_order,
+        split_frames,
+    )
 
     ds = DatasetSet([real_sets['accel'], real_sets['autox2'], real_sets['autox4']])
     train_f, val_f = split_frames(ds, 6, val_parts=(2,))

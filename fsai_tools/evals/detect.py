@@ -131,7 +131,9 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     if lab.empty:
         raise EvalError(f'{dataset}: no labelled boxes to evaluate against')
     classes = [c for c in CLASSES if c in set(lab['cls']) | set(det['cls'])]
-    everything = lambda x: np.ones(len(x), bool)
+    def everything(x: pd.DataFrame) -> np.ndarray:
+        return np.ones(len(x), bool)
+
     gt, dt = _per_image(lab, det, frames, everything, everything)
     out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': len(lab),
                            'n_detections': len(det), 'coco': coco_map(gt, dt, classes),

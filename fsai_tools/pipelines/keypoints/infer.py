@@ -17,7 +17,8 @@ from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet
 def to_tensor(ims: np.ndarray, channels_last: bool = False) -> torch.Tensor:
     """(b, h, w, 3) BGR uint8 -> (b, 3, h, w) float in [0, 1], BGR as MIT feeds it."""
     x = torch.from_numpy(ims).permute(0, 3, 1, 2).float().div_(255.0)
-    return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    return x.contiguous(memory_format=fmt)
 
 
 @torch.no_grad()
