@@ -48,7 +48,7 @@ steps:
       options: {variants: ekf-nn}
       grid: {range-noise: [0.1, 0.3]}
   - calib-check: {}
-  - eval-slam: {name: bad-slam, options: {variants: bogus}}
+  - eval-slam: {name: bad-slam, options: {variants: ekf-nn, cones: bogus}}
 """
 
 
@@ -140,7 +140,7 @@ def test_local_run_results_and_season(local_run: tuple) -> None:
     for day, start in STARTS.items():
         # the failing job is reported with its error line; the others went on
         bad = res[f'{day}/bad-slam']
-        assert bad['status'] == 'failed' and "--variants: unknown 'bogus'" in bad['error']
+        assert bad['status'] == 'failed' and '--cones bogus: not gt, a tier' in bad['error']
         assert not (out / day / 'bad-slam').exists()
         meta = json.loads((out / day / 'dataset' / 'dataset.json').read_text())
         assert parse_utc_iso(meta['start_time']) == parse_utc_iso(start)
@@ -198,7 +198,8 @@ def test_rerun_skips_up_to_date_and_runs_only_new_grid_points(
     assert folder_digest(out / 'day1') == before
     wider = season / 'wider.yaml'
     wider.write_text(_spec_with_bad().replace('[0.1, 0.3]', '[0.1, 0.3, 0.5]')
-                     .replace("  - eval-slam: {name: bad-slam, options: {variants: bogus}}\n", ''))
+                     .replace('  - eval-slam: {name: bad-slam, options: {variants: ekf-nn, '
+                              'cones: bogus}}\n', ''))
     rep = run_many(wider, out, 'local', max_parallel=1, progress=False)
     ran = sorted(k for k, r in rep.results.items() if r['status'] == 'ok')
     assert ran == ['day1/eval-slam/range-noise=0.5', 'day2/eval-slam/range-noise=0.5']
