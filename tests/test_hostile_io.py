@@ -992,11 +992,8 @@ TIMINGS = ('wall_s', 'ms_per_frame', 'runtime_s', 'realtime_factor', 'mean_updat
 
 
 def _untimed(obj: object) -> object:
-    if isinstance(obj, dict):
-        return {k: _untimed(v) for k, v in obj.items() if k not in TIMINGS}
-    if isinstance(obj, list):
-        return [_untimed(v) for v in obj]
-    return obj
+    from fsai_tools.runmany.digest import strip_timings
+    return strip_timings(obj, TIMINGS)
 
 
 def _hashes(root: Path) -> dict[str, str]:

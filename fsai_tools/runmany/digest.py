@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +20,13 @@ TIMING_COLUMNS = ('ms/frame', 'runtime (s)', 'x real time')
 SKIP = ('.runmany',)
 
 
-def _strip(v: Any) -> Any:
+def strip_timings(v: Any, keys: Iterable[str] = TIMING_KEYS) -> Any:
+    """A JSON value without the fields named in ``keys`` (timings), at any depth."""
+    keys = frozenset(keys)
     if isinstance(v, dict):
-        return {k: _strip(x) for k, x in v.items() if k not in TIMING_KEYS}
+        return {k: strip_timings(x, keys) for k, x in v.items() if k not in keys}
     if isinstance(v, list):
-        return [_strip(x) for x in v]
+        return [strip_timings(x, keys) for x in v]
     return v
 
 
@@ -53,7 +56,7 @@ def file_digest(path: Path, root: Path) -> str:
         if text is not None:
             if path.suffix == '.json':
                 try:
-                    text = json.dumps(_strip(json.loads(text)), sort_keys=True)
+                    text = json.dumps(strip_timings(json.loads(text)), sort_keys=True)
                 except ValueError:
                     pass
             elif path.suffix == '.md':

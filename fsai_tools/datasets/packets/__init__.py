@@ -43,6 +43,15 @@ class PacketStats:
     bad_packets: int = 0
     examples: list[str] = field(default_factory=list)
 
+    def bad(self, text: str, skip_bad: bool) -> None:
+        """Count a bad packet (a few kept as examples); refused unless ``skip_bad``."""
+        self.bad_packets += 1
+        if len(self.examples) < 5:
+            self.examples.append(text)
+        if not skip_bad:
+            msg = f'{text}; pass --skip-bad to count and skip bad packets'
+            raise PacketError(msg)
+
 
 def stamp_s(stamp: object) -> float:
     """A ROS 2 (or ROS 1) time as float seconds."""

@@ -210,13 +210,7 @@ class PandarDecoder:
         self._frame = ''
 
     def _bad(self, where: str, why: str) -> None:
-        self.stats.bad_packets += 1
-        text = f'{self.topic} {where} {why}'
-        if len(self.stats.examples) < 5:
-            self.stats.examples.append(text)
-        if not self.skip_bad:
-            msg = f'{text}; pass --skip-bad to count and skip bad packets'
-            raise PacketError(msg)
+        self.stats.bad(f'{self.topic} {where} {why}', self.skip_bad)
 
     def _packets(self, msg: object, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         n = len(msg.packets)

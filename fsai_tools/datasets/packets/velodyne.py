@@ -98,13 +98,7 @@ class VelodyneDecoder:
 
     # ------------------------------------------------------------------ checks
     def _bad(self, where: str, why: str) -> None:
-        self.stats.bad_packets += 1
-        text = f'{self.topic} {where} {why}'
-        if len(self.stats.examples) < 5:
-            self.stats.examples.append(text)
-        if not self.skip_bad:
-            msg = f'{text}; pass --skip-bad to count and skip bad packets'
-            raise PacketError(msg)
+        self.stats.bad(f'{self.topic} {where} {why}', self.skip_bad)
 
     def _check(self, data: np.ndarray) -> str | None:
         if len(data) < PACKET_BYTES:
