@@ -429,18 +429,38 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
     _write_json(json_path, res, force, inputs)
 
 
+_LIMITS = 'fsai_tools.pipelines.planning.path', 'SpeedLimits'
+_CTL = 'fsai_tools.evals.control', 'ControlOptions'
+_SENSOR = 'fsai_tools.pipelines.planning.local', 'SensorModel'
+_STANLEY = 'fsai_tools.pipelines.control.stanley', 'StanleyGains'
+_PP = 'fsai_tools.pipelines.control.pure_pursuit', 'PurePursuitGains'
+_PLAN_METHODS = ['delaunay', 'pairs', 'min-curvature']
+_CONTROL_TIERS = ['gt', 'lidar', 'mono-bbox', 'stereo', '3-tier']  # planning.local.TIER_NOISE
+
+
+def _controller_names() -> list[str]:
+    from fsai_tools.pipelines.control import CONTROLLERS
+    return list(CONTROLLERS)
+
+
+def _map_inputs(*specs: str | None) -> list[Path]:
+    """The MAP-like arguments that are files or folders (bundled names and random:SEED are not)."""
+    return [Path(s) for s in specs if s and Path(s).exists()]
+
+
 @cli.command('plan')
 @click.argument('map_spec', metavar='MAP')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create (path.csv, plan.json, plan.png).')
-@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Delaunay midpoints (the paper), cone-pair midpoints (the older baseline), or the minimum-curvature line inside the track.')
-@click.option('--a-lat', default=6.0, show_default=True, help='Lateral acceleration limit of the speed profile (m/s^2).')
-@click.option('--a-acc', default=3.0, show_default=True, help='Acceleration limit (m/s^2).')
-@click.option('--a-brake', default=5.0, show_default=True, help='Braking limit (m/s^2).')
-@click.option('--v-max', default=12.0, show_default=True, help='Top speed (m/s).')
+@click.option('--method', type=click.Choice(_PLAN_METHODS), default='delaunay', show_default=True, help='Delaunay midpoints (the paper), cone-pair midpoints (the older baseline), or the minimum-curvature line inside the track.')
+@click.option('--a-lat', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_lat'), show_default=True, help='Lateral acceleration limit of the speed profile (m/s^2), above 0 to 50.')
+@click.option('--a-acc', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_acc'), show_default=True, help='Acceleration limit (m/s^2), above 0 to 50.')
+@click.option('--a-brake', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_brake'), show_default=True, help='Braking limit (m/s^2), above 0 to 50.')
+@click.option('--v-max', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_LIMITS, 'v_max'), show_default=True, help='Top speed (m/s), above 0 to 100.')
 @click.option('--truth', 'truth_spec', help='Score the path against this map\'s boundaries (e.g. the dataset when MAP is a SLAM map); default MAP itself.')
-@click.option('--force', is_flag=True, help='Replace an existing run folder.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary (plan.json\'s content) as JSON.')
 def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, a_brake: float,
-             v_max: float, truth_spec: str | None, force: bool) -> None:
+             v_max: float, truth_spec: str | None, force: bool, json_path: Path | None) -> None:
     """Plan a path on a cone map and write it with its speed profile.
 
     MAP is a dataset folder (its true map), an EUFS/FSDS track CSV, a SLAM run's map CSV
@@ -456,56 +476,61 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
     Examples:
       fsai plan data/sim0 --out runs/plan0
       fsai plan small_track --out runs/plan1 --method min-curvature
-      fsai plan runs/slam0/ekf-jcbb_map.csv --out runs/plan2 --method pairs
+      fsai plan runs/slam0/ekf-jcbb_map.csv --out runs/plan2 --method pairs --json plan2.json
     """
-    from fsai_tools.evals.plan import load_cone_map, plan_lines, run_plan, write_plan
+    from fsai_tools.evals.plan import check_plan_out, load_cone_map, plan_lines, run_plan, write_plan
     from fsai_tools.pipelines.planning.planner import PlanParams
 
+    inputs = _map_inputs(map_spec, truth_spec)
+    check_plan_out(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
     limits = _speed_limits(a_lat, a_acc, a_brake, v_max)
     truth = load_cone_map(truth_spec) if truth_spec else None
     cmap = load_cone_map(map_spec, start=truth.start if truth else None)
     res = run_plan(cmap, PlanParams(method=method, limits=limits), truth)
-    write_plan(res, out, force)
+    write_plan(res, out, force, inputs)
     click.echo('\n'.join(plan_lines(res)))
     click.echo(f'written to {out}')
+    _write_json(json_path, res.summary, force, inputs)
 
 
 @cli.command('eval-control')
 @click.argument('map_spec', metavar='MAP')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--controllers', default='stanley,pure-pursuit', show_default=True, help='Comma-separated: stanley, pure-pursuit.')
+@click.option('--controllers', type=NameList(_controller_names), default=','.join(('stanley', 'pure-pursuit')), show_default=True, help='Comma-separated: stanley, pure-pursuit.')
 @click.option('--event', type=click.Choice(['trackdrive', 'autocross', 'skidpad', 'acceleration']), default=None, help='Default: skidpad or acceleration for those maps, else trackdrive.')
-@click.option('--laps', type=int, default=None, help='Laps (trackdrive 10, others 1).')
-@click.option('--plan-from', 'plan_from', default='truth', show_default=True, help='truth, or a map CSV (e.g. runs/slam0/ekf-jcbb_map.csv) to plan on; cones hit and off-course are always judged on MAP.')
-@click.option('--method', type=click.Choice(['delaunay', 'pairs', 'min-curvature']), default='delaunay', show_default=True, help='Planner of the global path (laps 2 to N of trackdrive).')
+@click.option('--laps', type=count(1, 1000), default=None, help='Laps, 1 to 1000 (default: trackdrive 10, others 1).')
+@click.option('--plan-from', 'plan_from', default=default_of(*_CTL, 'plan_from'), show_default=True, help='truth, or a map CSV (e.g. runs/slam0/ekf-jcbb_map.csv) to plan on; cones hit and off-course are always judged on MAP.')
+@click.option('--method', type=click.Choice(_PLAN_METHODS), default=default_of(*_CTL, 'method'), show_default=True, help='Planner of the global path (laps 2 to N of trackdrive).')
 @click.option('--local', is_flag=True, help='Plan every lap online from the cones in view (trackdrive plans lap 1 so anyway; autocross and acceleration always do).')
-@click.option('--tier', default='3-tier', show_default=True, help='Depth tier whose range and bearing noise the cones in view get: gt, lidar, mono-bbox, stereo, 3-tier.')
-@click.option('--sensor-range', default=20.0, show_default=True, help='Cones seen up to this range (m).')
-@click.option('--fov', default=120.0, show_default=True, help='Field of view (deg) centred on the heading.')
-@click.option('--remove-cones', default=0.0, show_default=True, help='Share of cones the car never sees (seeded).')
-@click.option('--wrong-colours', default=0.0, show_default=True, help='Share of blue/yellow cones seen with the other colour (seeded).')
+@click.option('--tier', type=click.Choice(_CONTROL_TIERS), default='3-tier', show_default=True, help='Depth tier whose range and bearing noise the cones in view get.')
+@click.option('--sensor-range', type=FiniteFloat(0, 500, min_open=True), default=default_of(*_SENSOR, 'max_range'), show_default=True, help='Cones seen up to this range (m), above 0 to 500.')
+@click.option('--fov', type=FiniteFloat(0, 360, min_open=True), default=default_of(*_SENSOR, 'fov_deg'), show_default=True, help='Field of view (deg) centred on the heading, above 0 to 360.')
+@click.option('--remove-cones', type=FiniteFloat(0, 1, max_open=True), default=default_of(*_CTL, 'remove_share'), show_default=True, help='Share of cones the car never sees (seeded), 0 to below 1.')
+@click.option('--wrong-colours', type=FiniteFloat(0, 1, max_open=True), default=default_of(*_CTL, 'wrong_colour_share'), show_default=True, help='Share of blue/yellow cones seen with the other colour (seeded), 0 to below 1.')
 @click.option('--model', type=click.Choice(['kinematic', 'dynamic']), default='kinematic', show_default=True, help='Vehicle model: the simulator\'s kinematic bicycle, or a dynamic bicycle with linear tyres.')
-@click.option('--steer-rate', default=60.0, show_default=True, help='Steering-rate limit (deg/s).')
-@click.option('--delay-ms', default=50.0, show_default=True, help='Actuator delay (ms).')
-@click.option('--a-lat', default=6.0, show_default=True, help='Speed profile: lateral acceleration (m/s^2).')
-@click.option('--a-acc', default=3.0, show_default=True, help='Speed profile: acceleration (m/s^2).')
-@click.option('--a-brake', default=5.0, show_default=True, help='Speed profile: braking (m/s^2).')
-@click.option('--v-max', default=12.0, show_default=True, help='Speed profile: top speed (m/s).')
-@click.option('--stanley-k', default=None, type=float, help='Stanley cross-track gain (default: the tuned value).')
-@click.option('--stanley-soft', default=None, type=float, help='Stanley softening speed k_s (m/s).')
-@click.option('--pp-k', default=None, type=float, help='Pure Pursuit look-ahead per speed (s).')
-@click.option('--pp-lfc', default=None, type=float, help='Pure Pursuit minimum look-ahead (m).')
-@click.option('--cone-penalty', default=2.0, show_default=True, help='Seconds per cone hit.')
-@click.option('--off-course-penalty', default=10.0, show_default=True, help='Seconds per off-course.')
-@click.option('--seed', default=0, show_default=True, help='Seed of the observation noise and the removed/recoloured cones.')
-@click.option('--force', is_flag=True, help='Replace an existing run folder.')
-def eval_control(map_spec: str, out: Path, controllers: str, event: str | None, laps: int | None,
-                 plan_from: str, method: str, local: bool, tier: str, sensor_range: float,
-                 fov: float, remove_cones: float, wrong_colours: float, model: str,
-                 steer_rate: float, delay_ms: float, a_lat: float, a_acc: float, a_brake: float,
-                 v_max: float, stanley_k: float | None, stanley_soft: float | None,
-                 pp_k: float | None, pp_lfc: float | None, cone_penalty: float,
-                 off_course_penalty: float, seed: int, force: bool) -> None:
+@click.option('--steer-rate', type=FiniteFloat(0, 3600, min_open=True), default=60.0, show_default=True, help='Steering-rate limit (deg/s), above 0 to 3600.')
+@click.option('--delay-ms', type=FiniteFloat(0, 2000), default=50.0, show_default=True, help='Actuator delay (ms), 0 to 2000.')
+@click.option('--a-lat', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_lat'), show_default=True, help='Speed profile: lateral acceleration (m/s^2).')
+@click.option('--a-acc', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_acc'), show_default=True, help='Speed profile: acceleration (m/s^2).')
+@click.option('--a-brake', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_brake'), show_default=True, help='Speed profile: braking (m/s^2).')
+@click.option('--v-max', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_LIMITS, 'v_max'), show_default=True, help='Speed profile: top speed (m/s).')
+@click.option('--stanley-k', type=FiniteFloat(0, 100), default=default_of(*_STANLEY, 'k'), show_default=True, help='Stanley cross-track gain, 0 to 100 (the default is the tuned value).')
+@click.option('--stanley-soft', type=FiniteFloat(0, 100), default=default_of(*_STANLEY, 'k_soft'), show_default=True, help='Stanley softening speed k_s (m/s), 0 to 100.')
+@click.option('--pp-k', type=FiniteFloat(0, 10), default=default_of(*_PP, 'k'), show_default=True, help='Pure Pursuit look-ahead per speed (s), 0 to 10.')
+@click.option('--pp-lfc', type=FiniteFloat(0, 100, min_open=True), default=default_of(*_PP, 'l_fc'), show_default=True, help='Pure Pursuit minimum look-ahead (m), above 0 to 100.')
+@click.option('--cone-penalty', type=FiniteFloat(0, 3600), default=default_of(*_CTL, 'cone_penalty_s'), show_default=True, help='Seconds per cone hit.')
+@click.option('--off-course-penalty', type=FiniteFloat(0, 3600), default=default_of(*_CTL, 'off_course_penalty_s'), show_default=True, help='Seconds per off-course.')
+@click.option('--seed', type=SEED, default=default_of(*_CTL, 'seed'), show_default=True, help='Seed of the observation noise and the removed/recoloured cones.')
+@click.option('--force', is_flag=True, help='Replace an existing run folder (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (rows and settings) as JSON.')
+def eval_control(map_spec: str, out: Path, controllers: tuple[str, ...], event: str | None,
+                 laps: int | None, plan_from: str, method: str, local: bool, tier: str,
+                 sensor_range: float, fov: float, remove_cones: float, wrong_colours: float,
+                 model: str, steer_rate: float, delay_ms: float, a_lat: float, a_acc: float,
+                 a_brake: float, v_max: float, stanley_k: float, stanley_soft: float,
+                 pp_k: float, pp_lfc: float, cone_penalty: float, off_course_penalty: float,
+                 seed: int, force: bool, json_path: Path | None) -> None:
     """Drive an event closed-loop with each controller and score it on the true cones.
 
     MAP is the truth (a dataset, a track CSV, a bundled track or random:SEED). The path is
@@ -521,48 +546,40 @@ def eval_control(map_spec: str, out: Path, controllers: str, event: str | None, 
     Examples:
       fsai eval-control small_track --out runs/ctl0 --laps 3
       fsai eval-control data/sim0 --out runs/ctl1 --plan-from runs/slam0/ekf-jcbb_map.csv
-      fsai eval-control skidpad --out runs/ctl2
+      fsai eval-control skidpad --out runs/ctl2 --json ctl2.json
       fsai eval-control random:4 --out runs/ctl3 --event autocross --remove-cones 0.1 --wrong-colours 0.05
     """
     import dataclasses
     import math
 
-    from fsai_tools.evals.control import ControlOptions, control_markdown, run_eval_control, write_control
-    from fsai_tools.pipelines.control import CONTROLLERS
+    from fsai_tools.evals.control import (ControlOptions, check_control_out, control_markdown,
+                                          control_result, run_eval_control, write_control)
     from fsai_tools.pipelines.control.closed_loop import ControlParams
-    from fsai_tools.pipelines.planning.local import TIER_NOISE, SensorModel
+    from fsai_tools.pipelines.planning.local import SensorModel
 
-    names = tuple(c.strip() for c in controllers.split(',') if c.strip())
-    bad = [c for c in names if c not in CONTROLLERS]
-    if bad or not names:
-        raise UsageError(f'--controllers: unknown {bad[0] if bad else controllers!r}; choose from {", ".join(CONTROLLERS)}')
-    if tier not in TIER_NOISE:
-        raise UsageError(f'--tier {tier}: choose from {", ".join(TIER_NOISE)}')
-    for name, v in (('--remove-cones', remove_cones), ('--wrong-colours', wrong_colours)):
-        if not 0 <= v < 1:
-            raise UsageError(f'{name} {v}: a share in [0, 1)')
-    for name, v in (('--sensor-range', sensor_range), ('--fov', fov), ('--steer-rate', steer_rate)):
-        if not v > 0:
-            raise UsageError(f'{name} {v}: must be more than 0')
-    if delay_ms < 0 or (laps is not None and laps < 1):
-        raise UsageError('--delay-ms must be 0 or more and --laps at least 1')
+    if not controllers:
+        raise UsageError(f'--controllers: give at least one of {", ".join(_controller_names())}')
+    inputs = _map_inputs(map_spec, None if plan_from == 'truth' else plan_from)
+    check_control_out(out, force, inputs)
+    _check_files(force, inputs, [out], json=json_path)
     base = ControlParams()
     prm = dataclasses.replace(
         base, limits=_speed_limits(a_lat, a_acc, a_brake, v_max),
         vehicle=dataclasses.replace(base.vehicle, model=model, steer_rate=math.radians(steer_rate),
                                     delay=delay_ms / 1000),
-        stanley=dataclasses.replace(base.stanley, **{k: v for k, v in (('k', stanley_k), ('k_soft', stanley_soft)) if v is not None}),
-        pure_pursuit=dataclasses.replace(base.pure_pursuit, **{k: v for k, v in (('k', pp_k), ('l_fc', pp_lfc)) if v is not None}))
-    opts = ControlOptions(controllers=names, event=event, laps=laps, plan_from=plan_from,
+        stanley=dataclasses.replace(base.stanley, k=stanley_k, k_soft=stanley_soft),
+        pure_pursuit=dataclasses.replace(base.pure_pursuit, k=pp_k, l_fc=pp_lfc))
+    opts = ControlOptions(controllers=controllers, event=event, laps=laps, plan_from=plan_from,
                           method=method, local=local,
                           sensor=SensorModel.for_tier(tier, max_range=sensor_range, fov_deg=fov),
                           remove_share=remove_cones, wrong_colour_share=wrong_colours,
                           cone_penalty_s=cone_penalty, off_course_penalty_s=off_course_penalty,
                           seed=seed, params=prm)
     res = run_eval_control(map_spec, opts)
-    write_control(res, out, force)
+    write_control(res, out, force, inputs)
     click.echo(control_markdown(res).rstrip())
     click.echo(f'run written to {out}')
+    _write_json(json_path, control_result(res), force, inputs)
 
 
 def _speed_limits(a_lat: float, a_acc: float, a_brake: float, v_max: float) -> object:

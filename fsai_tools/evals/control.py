@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from fsai_tools.cones import LARGE_SIZE, SMALL_SIZE
 from fsai_tools.evals.plan import ConeMap, boundaries_of, load_cone_map, run_plan
-from fsai_tools.outputs import write_atomic
+from fsai_tools.outputs import check_output, write_atomic
 from fsai_tools.pipelines.control import ControlError
 from fsai_tools.pipelines.control.closed_loop import (
     ControlParams,
@@ -135,6 +136,8 @@ def _default_event(kind: str) -> str:
 def run_eval_control(map_spec: str, opts: ControlOptions) -> ControlRun:
     """Drive the event with every controller; one row each."""
     truth = load_cone_map(map_spec)
+    plan_src = (truth if opts.plan_from == 'truth'  # read first: refused before any driving
+                else load_cone_map(opts.plan_from, start=truth.start))
     event = opts.event or _default_event(truth.kind)
     if (event == 'skidpad') != (truth.kind == 'skidpad'):
         msg = (f'--event {event}: {map_spec} is a {truth.kind} map; use --event '
@@ -155,8 +158,7 @@ def run_eval_control(map_spec: str, opts: ControlOptions) -> ControlRun:
                 'off_course_penalty_s': opts.off_course_penalty_s}
     path_xy = None
     if event == 'skidpad':
-        src = truth if opts.plan_from == 'truth' else load_cone_map(opts.plan_from,
-                                                                   start=truth.start)
+        src = plan_src
         try:
             layout = skidpad_layout(src.xy, src.cls, truth.start)
             true_layout = skidpad_layout(truth.xy, truth.cls, truth.start)
@@ -172,8 +174,7 @@ def run_eval_control(map_spec: str, opts: ControlOptions) -> ControlRun:
         on_track = bnd.inside
         glob = None
         if event in ('trackdrive',) and not opts.local:
-            src = truth if opts.plan_from == 'truth' else load_cone_map(opts.plan_from,
-                                                                       start=truth.start)
+            src = plan_src
             plan = run_plan(src, prm_plan, truth)
             if not plan.path.closed:
                 msg = (f'{src.source}: the planned path does not close a loop '
@@ -293,7 +294,18 @@ def plot_control(run: ControlRun, out: Path) -> None:
     plt.close(fig)
 
 
-def write_control(run: ControlRun, out: Path, force: bool) -> Path:
+def check_control_out(out: Path, force: bool, inputs: Iterable[Path | str | None] = ()) -> None:
+    """Refuse the run folder before any driving (exists without --force, overlaps an input)."""
+    check_output(Path(out), force, inputs, 'dir', ControlError)
+
+
+def control_result(run: ControlRun) -> dict:
+    """The run as ``--json`` writes it: the rows and the settings (with per-run stats)."""
+    return {'rows': run.rows, 'settings': {**run.settings, 'runs': run.local_stats}}
+
+
+def write_control(run: ControlRun, out: Path, force: bool,
+                  inputs: Iterable[Path | str | None] = ()) -> Path:
     """control.json, control.md, settings.json, driven.csv, driven.png, cte.png."""
     def build(tmp: Path) -> None:
         (tmp / 'control.json').write_text(json.dumps({'rows': run.rows}, indent=2))
@@ -307,7 +319,7 @@ def write_control(run: ControlRun, out: Path, force: bool) -> Path:
         pd.concat(frames).round(5).to_csv(tmp / 'driven.csv', index=False)
         plot_control(run, tmp)
 
-    return write_atomic(Path(out), force, build, ControlError)
+    return write_atomic(Path(out), force, build, ControlError, inputs)
 
 
 def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,

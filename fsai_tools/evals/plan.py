@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools.datasets.mapcsv import MapError, read_map
-from fsai_tools.outputs import write_atomic
+from fsai_tools.outputs import check_output, write_atomic
 from fsai_tools.pipelines.planning import PlanningError
 from fsai_tools.pipelines.planning.boundaries import Boundaries
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polyline_path
@@ -234,14 +235,20 @@ def plot_plan(run: PlanRun, out: Path) -> None:
     plt.close(fig)
 
 
-def write_plan(run: PlanRun, out: Path, force: bool) -> Path:
-    """path.csv, plan.json and plan.png, written atomically."""
+def check_plan_out(out: Path, force: bool, inputs: Iterable[Path | str | None] = ()) -> None:
+    """Refuse the run folder before any work (exists without --force, overlaps an input)."""
+    check_output(Path(out), force, inputs, 'dir', PlanningError)
+
+
+def write_plan(run: PlanRun, out: Path, force: bool,
+               inputs: Iterable[Path | str | None] = ()) -> Path:
+    """path.csv, plan.json and plan.png, written atomically (never onto an input)."""
     def build(tmp: Path) -> None:
         path_frame(run.path).to_csv(tmp / 'path.csv', index=False)
         (tmp / 'plan.json').write_text(json.dumps(run.summary, indent=2, default=float))
         plot_plan(run, tmp / 'plan.png')
 
-    return write_atomic(Path(out), force, build, PlanningError)
+    return write_atomic(Path(out), force, build, PlanningError, inputs)
 
 
 def plan_lines(run: PlanRun) -> list[str]:
