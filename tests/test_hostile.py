@@ -307,6 +307,201 @@ ENUMS: list[tuple[str, list[str], str]] = [
 ]
 
 
+# ------------------------------------------------------------------ plan, eval-control, run-many
+
+PC_BASE: dict[str, object] = {
+    'plan': lambda w, d: ['plan', w.track, '--out', d / 'plan'],
+    'eval-control': lambda w, d: ['eval-control', w.track, '--out', d / 'ctl'],
+}
+
+# every numeric option of plan and eval-control is refused by its type (exit 2), before work
+PC_NUMERIC: dict[str, dict[str, list[str]]] = {
+    'plan': {'--a-lat': ['nan', 'inf', '0', '-1'], '--a-acc': ['0', 'abc'],
+             '--a-brake': ['nan', '-inf'], '--v-max': ['0', '1e9']},
+    'eval-control': {'--laps': ['0', '-1', 'abc'], '--remove-cones': ['2', '1', 'nan'],
+                     '--wrong-colours': ['-0.1', 'inf'], '--fov': ['0', '400', 'nan'],
+                     '--sensor-range': ['0', 'nan'], '--steer-rate': ['0', 'inf'],
+                     '--delay-ms': ['-1', 'nan'], '--a-lat': ['nan'], '--v-max': ['inf'],
+                     '--stanley-k': ['nan', '-1'], '--stanley-soft': ['inf'],
+                     '--pp-k': ['nan'], '--pp-lfc': ['0'], '--cone-penalty': ['-1', 'nan'],
+                     '--off-course-penalty': ['inf'], '--seed': ['-1', 'abc']},
+}
+
+PC_ENUMS: list[tuple[str, list[str], str]] = [
+    ('plan', ['--method', 'spline'], '--method'),
+    ('eval-control', ['--method', 'spline'], '--method'),
+    ('eval-control', ['--controllers', 'stanley,mpc'], "'mpc'"),
+    ('eval-control', ['--controllers', ' , '], '--controllers'),
+    ('eval-control', ['--tier', 'bogus'], '--tier'),
+    ('eval-control', ['--event', 'drag'], '--event'),
+    ('eval-control', ['--model', 'truck'], '--model'),
+]
+
+
+def map_file(kind: str, name: str = 'map.csv') -> object:
+    """A damaged cone map CSV in the case folder."""
+    def setup(w: W, d: Path) -> None:
+        p = d / name
+        if kind == 'binary':
+            junk(p)
+        elif kind == 'empty':
+            p.write_bytes(b'')
+        elif kind == 'blue':       # one colour only: no right boundary
+            p.write_text('tag,x,y\n' + ''.join(f'blue,{i},{i * i / 10}\n' for i in range(6)))
+        elif kind == 'latlon':
+            p.write_text('tag,latitude,longitude\nblue,45.1,9.2\nyellow,45.2,9.3\n')
+        elif kind == 'text':
+            p.write_text('these are not the cones you are looking for\n')
+        elif kind == 'good':
+            shutil.copy(w.track, p)
+        else:
+            raise AssertionError(kind)
+    return setup
+
+
+def spec_file(kind: str) -> object:
+    """A SPEC for run-many in the case folder, broken one way (inputs: the world's dataset)."""
+    def setup(w: W, d: Path) -> None:
+        p = d / 'season.yaml'
+        ds = str(w.dataset)
+        text = {
+            'step': f'inputs: [{ds}]\nsteps:\n  frobnicate: {{}}\n',
+            'option': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{options: {{rang-noise: 0.1}}}}\n',
+            'value': f'inputs: [{ds}]\nsteps:\n  eval-control: {{options: {{fov: .nan}}}}\n',
+            'controller': (f'inputs: [{ds}]\nsteps:\n  eval-control:\n'
+                           '    options: {controllers: mpc}\n'),
+            'grid-value': (f'inputs: [{ds}]\nsteps:\n  eval-control:\n'
+                           '    grid: {remove-cones: [0.1, 2]}\n'),
+            'glob': 'inputs: [nothing-here/*.mcap]\nsteps:\n  ingest: {}\n',
+            'yaml': 'inputs: [a\nsteps: {eval-slam: {\n',
+            'list': '- inputs\n- steps\n',
+            'top': f'inputs: [{ds}]\nsteps: {{eval-slam: {{}}}}\nretries: 3\n',
+            'grid-empty': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{grid: {{range-noise: []}}}}\n',
+            'set-by': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{options: {{out: /tmp/x}}}}\n',
+            'ref': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{options: {{cones: "{{detect}}"}}}}\n',
+            'no-steps': f'inputs: [{ds}]\nsteps: {{}}\n',
+            'good': f'inputs: [{ds}]\nsteps:\n  eval-control: {{options: {{laps: 1}}}}\n',
+        }.get(kind)
+        if kind == 'binary':
+            junk(p)
+        elif kind == 'empty':
+            p.write_bytes(b'')
+        elif text is not None:
+            p.write_text(text)
+        else:
+            raise AssertionError(kind)
+    return setup
+
+
+def _planning_cases() -> list[Case]:
+    """plan, eval-control and run-many: every refusal comes before any planning or driving."""
+    cases: list[Case] = []
+    for cmd, opts in PC_NUMERIC.items():
+        for opt, values in opts.items():
+            for v in values:
+                cases.append(Case(f'{cmd} {opt} {v}',
+                                  lambda w, d, c=cmd, o=opt, v=v: [*PC_BASE[c](w, d), o, v],
+                                  code=2, names=opt))
+    for cmd, extra, names in PC_ENUMS:
+        cases.append(Case(f'{cmd} {" ".join(extra)}',
+                          lambda w, d, c=cmd, e=extra: [*PC_BASE[c](w, d), *e], code=2,
+                          names=names))
+    m = lambda w, d: d / 'map.csv'  # noqa: E731
+    for cmd in ('plan', 'eval-control'):
+        out = lambda w, d, c=cmd: d / ('plan' if c == 'plan' else 'ctl')
+        for kind in ('binary', 'empty', 'blue', 'latlon', 'text'):
+            cases.append(Case(f'{cmd} map {kind}',
+                              lambda w, d, c=cmd, o=out: [c, d / 'map.csv', '--out', o(w, d)],
+                              setup=map_file(kind), names=lambda w, d: str(d / 'map.csv')))
+        cases += [
+            Case(f'{cmd} missing map', lambda w, d, c=cmd, o=out: [c, d / 'nope.csv', '--out',
+                                                                   o(w, d)],
+                 names=lambda w, d: str(d / 'nope.csv')),
+            Case(f'{cmd} unknown track', lambda w, d, c=cmd, o=out: [c, 'no_such_track',
+                                                                     '--out', o(w, d)],
+                 names='no_such_track'),
+            Case(f'{cmd} random:abc', lambda w, d, c=cmd, o=out: [c, 'random:abc', '--out',
+                                                                  o(w, d)],
+                 names='random:abc'),
+            Case(f'{cmd} --out onto the map', lambda w, d, c=cmd: [c, d / 'map.csv', '--out',
+                                                                   d / 'map.csv', '--force'],
+                 setup=map_file('good'), names='is the input'),
+            Case(f'{cmd} --out inside the dataset', lambda w, d, c=cmd: [
+                c, w.dataset, '--out', w.dataset / 'run', '--force'], names='lies inside'),
+            Case(f'{cmd} --out holding the map', lambda w, d, c=cmd: [
+                c, d / 'maps' / 'map.csv', '--out', d / 'maps', '--force'],
+                setup=lambda w, d: (d / 'maps').mkdir() or map_file('good', 'maps/map.csv')(w, d),
+                names='contains the input'),
+            Case(f'{cmd} existing --out', lambda w, d, c=cmd: [*PC_BASE[c](w, d)],
+                 setup=existing('plan', 'ctl'), names='exists already'),
+            Case(f'{cmd} --out a file', lambda w, d, c=cmd: [c, w.track, '--out', d / 'o.txt',
+                                                             '--force'],
+                 setup=existing('o.txt'), names='is a file'),
+            Case(f'{cmd} existing --json', lambda w, d, c=cmd: [*PC_BASE[c](w, d), '--json',
+                                                                d / 'r.json'],
+                 setup=existing('r.json'), names='exists already'),
+            Case(f'{cmd} --json inside --out', lambda w, d, c=cmd: [
+                *PC_BASE[c](w, d), '--json', PC_BASE[c](w, d)[3] / 'r.json'],
+                names='lies inside the output'),
+            Case(f'{cmd} --json onto the map', lambda w, d, c=cmd: [
+                c, d / 'map.csv', '--out', d / 'o', '--json', d / 'map.csv', '--force'],
+                setup=map_file('good'), names='is the input'),
+        ]
+    cases += [
+        Case('plan --truth binary', lambda w, d: [*PC_BASE['plan'](w, d), '--truth',
+                                                  d / 'map.csv'],
+             setup=map_file('binary'), names=lambda w, d: str(d / 'map.csv')),
+        Case('plan --truth missing', lambda w, d: [*PC_BASE['plan'](w, d), '--truth',
+                                                   d / 'nope.csv'],
+             names=lambda w, d: str(d / 'nope.csv')),
+        Case('eval-control --plan-from missing', lambda w, d: [
+            *PC_BASE['eval-control'](w, d), '--plan-from', d / 'nope.csv'],
+            names=lambda w, d: str(d / 'nope.csv')),
+        Case('eval-control --plan-from binary', lambda w, d: [
+            *PC_BASE['eval-control'](w, d), '--plan-from', d / 'map.csv'],
+            setup=map_file('binary'), names=lambda w, d: str(d / 'map.csv')),
+        Case('eval-control --local --plan-from binary', lambda w, d: [
+            *PC_BASE['eval-control'](w, d), '--local', '--plan-from', d / 'map.csv'],
+            setup=map_file('binary'), names=lambda w, d: str(d / 'map.csv')),
+        Case('eval-control --out onto --plan-from', lambda w, d: [
+            'eval-control', w.track, '--plan-from', d / 'map.csv', '--out', d / 'map.csv',
+            '--force'], setup=map_file('good'), names='is the input'),
+        Case('eval-control --event skidpad on a loop', lambda w, d: [
+            *PC_BASE['eval-control'](w, d), '--event', 'skidpad'], names='--event'),
+        Case('eval-control --event trackdrive on skidpad', lambda w, d: [
+            'eval-control', 'skidpad', '--out', d / 'ctl', '--event', 'trackdrive'],
+            names='--event'),
+    ]
+
+    spec = lambda w, d: d / 'season.yaml'  # noqa: E731
+    run_many = lambda w, d: ['run-many', d / 'season.yaml', '--out', d / 'season']  # noqa: E731
+    for kind, names in (('binary', 'not valid YAML'), ('empty', 'a SPEC is a mapping'),
+                        ('yaml', 'not valid YAML'), ('list', 'a SPEC is a mapping'),
+                        ('step', 'steps.frobnicate'), ('option', 'rang-noise'),
+                        ('value', "steps.eval-control: Invalid value for '--fov'"), ('controller', "'mpc'"),
+                        ('grid-value', 'steps.eval-control (remove-cones=2)'), ('glob', 'inputs[0]'),
+                        ('top', 'retries'), ('grid-empty', 'grid.range-noise'),
+                        ('set-by', 'set by run-many'), ('ref', '{detect}'),
+                        ('no-steps', 'no step given')):
+        cases.append(Case(f'run-many spec {kind}', run_many, setup=spec_file(kind), code=2,
+                          names=names, inputs=lambda w, d: [spec(w, d)]))
+    cases += [
+        Case('run-many missing spec', run_many, code=2, names=lambda w, d: str(spec(w, d))),
+        Case('run-many --out a file', lambda w, d: [*run_many(w, d)[:3], d / 'o.txt'],
+             setup=chain(spec_file('good'), existing('o.txt')), code=2, names='--out'),
+        Case('run-many --out the dataset', lambda w, d: [*run_many(w, d)[:3], w.dataset],
+             setup=spec_file('good'), code=2, names='overlaps input'),
+        Case('run-many --out inside the dataset', lambda w, d: [*run_many(w, d)[:3],
+                                                                w.dataset / 'season'],
+             setup=spec_file('good'), code=2, names='overlaps input'),
+        Case('run-many --max-parallel 0', lambda w, d: [*run_many(w, d), '--max-parallel', '0'],
+             setup=spec_file('good'), code=2, names='--max-parallel'),
+        Case('run-many --executor bogus', lambda w, d: [*run_many(w, d), '--executor', 'mpi'],
+             setup=spec_file('good'), code=2, names='--executor'),
+    ]
+    return cases
+
+
 def _cases() -> list[Case]:
     cases: list[Case] = []
     for cmd, opts in NUMERIC.items():
@@ -654,6 +849,7 @@ def _cases() -> list[Case]:
         Case('show extra argument', lambda w, d: [*BASE['show'](w, d), 'extra'], code=2,
              names='extra'),
     ]
+    cases += _planning_cases()
     return cases
 
 
