@@ -434,6 +434,7 @@ _CTL = 'fsai_tools.evals.control', 'ControlOptions'
 _SENSOR = 'fsai_tools.pipelines.planning.local', 'SensorModel'
 _STANLEY = 'fsai_tools.pipelines.control.stanley', 'StanleyGains'
 _PP = 'fsai_tools.pipelines.control.pure_pursuit', 'PurePursuitGains'
+_VEHICLE = 'fsai_tools.pipelines.control.vehicle', 'VehicleParams'  # steer rate in rad/s, delay in s
 _PLAN_METHODS = ['delaunay', 'pairs', 'min-curvature']
 _CONTROL_TIERS = ['gt', 'lidar', 'mono-bbox', 'stereo', '3-tier']  # planning.local.TIER_NOISE
 
@@ -508,7 +509,7 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
 @click.option('--fov', type=FiniteFloat(0, 360, min_open=True), default=default_of(*_SENSOR, 'fov_deg'), show_default=True, help='Field of view (deg) centred on the heading, above 0 to 360.')
 @click.option('--remove-cones', type=FiniteFloat(0, 1, max_open=True), default=default_of(*_CTL, 'remove_share'), show_default=True, help='Share of cones the car never sees (seeded), 0 to below 1.')
 @click.option('--wrong-colours', type=FiniteFloat(0, 1, max_open=True), default=default_of(*_CTL, 'wrong_colour_share'), show_default=True, help='Share of blue/yellow cones seen with the other colour (seeded), 0 to below 1.')
-@click.option('--model', type=click.Choice(['kinematic', 'dynamic']), default='kinematic', show_default=True, help='Vehicle model: the simulator\'s kinematic bicycle, or a dynamic bicycle with linear tyres.')
+@click.option('--model', type=click.Choice(['kinematic', 'dynamic']), default=default_of(*_VEHICLE, 'model'), show_default=True, help='Vehicle model: the simulator\'s kinematic bicycle, or a dynamic bicycle with linear tyres.')
 @click.option('--steer-rate', type=FiniteFloat(0, 3600, min_open=True), default=60.0, show_default=True, help='Steering-rate limit (deg/s), above 0 to 3600.')
 @click.option('--delay-ms', type=FiniteFloat(0, 2000), default=50.0, show_default=True, help='Actuator delay (ms), 0 to 2000.')
 @click.option('--a-lat', type=FiniteFloat(0, 50, min_open=True), default=default_of(*_LIMITS, 'a_lat'), show_default=True, help='Speed profile: lateral acceleration (m/s^2).')

@@ -862,6 +862,24 @@ def test_the_corpus_is_large_and_ids_unique() -> None:
     assert len(CASES) >= 150
 
 
+def test_eval_control_defaults_in_other_units_match_the_dataclasses() -> None:
+    """--steer-rate (deg/s), --delay-ms and the --tier choice are the library's, in CLI units."""
+    import math
+
+    import click
+
+    from fsai_tools.cli import _CONTROL_TIERS, cli
+    from fsai_tools.pipelines.control.vehicle import VehicleParams
+    from fsai_tools.pipelines.planning.local import TIER_NOISE
+
+    cmd = cli.commands['eval-control']
+    opts = {p.name: p for p in cmd.params if isinstance(p, click.Option)}
+    assert opts['steer_rate'].default == pytest.approx(math.degrees(VehicleParams.steer_rate))
+    assert opts['delay_ms'].default == pytest.approx(1000 * VehicleParams.delay)
+    assert list(TIER_NOISE) == _CONTROL_TIERS
+    assert opts['tier'].default in TIER_NOISE
+
+
 @pytest.mark.parametrize('case', CASES, ids=[c.id for c in CASES])
 def test_hostile(case: Case, world: World, tmp_path: Path) -> None:
     run_case(case, world, tmp_path / 'case')
