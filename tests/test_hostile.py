@@ -380,6 +380,9 @@ def spec_file(kind: str) -> object:
             'set-by': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{options: {{out: /tmp/x}}}}\n',
             'ref': f'inputs: [{ds}]\nsteps:\n  eval-slam: {{options: {{cones: "{{detect}}"}}}}\n',
             'no-steps': f'inputs: [{ds}]\nsteps: {{}}\n',
+            'json': (f'inputs: [{ds}]\nsteps:\n  eval-control:\n'
+                     f'    options: {{json: {d / "r.json"}}}\n'),
+            'plot': f'inputs: [{ds}]\nsteps:\n  fit-curve: {{options: {{plot: {d / "c.png"}}}}}\n',
             'good': f'inputs: [{ds}]\nsteps:\n  eval-control: {{options: {{laps: 1}}}}\n',
         }.get(kind)
         if kind == 'binary':
@@ -482,7 +485,9 @@ def _planning_cases() -> list[Case]:
                         ('grid-value', 'steps.eval-control (remove-cones=2)'), ('glob', 'inputs[0]'),
                         ('top', 'retries'), ('grid-empty', 'grid.range-noise'),
                         ('set-by', 'set by run-many'), ('ref', '{detect}'),
-                        ('no-steps', 'no step given')):
+                        ('no-steps', 'no step given'),
+                        ('json', 'eval-control.options.json: --json would write outside'),
+                        ('plot', 'fit-curve.options.plot: --plot would write outside')):
         cases.append(Case(f'run-many spec {kind}', run_many, setup=spec_file(kind), code=2,
                           names=names, inputs=lambda w, d: [spec(w, d)]))
     cases += [

@@ -36,6 +36,7 @@ from fsai_tools.runmany.steps import STEPS, Step
 TOP_KEYS = ('inputs', 'steps', 'shared')
 STEP_KEYS = ('options', 'grid', 'name')
 SET_BY_RUN_MANY = ('out', 'force', 'quiet', 'help')
+SIDE_OUTPUTS = ('json', 'plot', 'write-rig')   # files a job would write outside --out
 DEFAULT_NAMES = {'ingest': 'dataset'}   # output names that differ from the step's
 REF = re.compile(r'\{([A-Za-z][A-Za-z0-9 _-]*)\}')
 
@@ -141,6 +142,10 @@ def _check_options(path: Path, key: str, cmd: click.Command, step_name: str,
         name = str(k).lstrip('-')
         if name in SET_BY_RUN_MANY or (name == 'json' and STEPS[step_name].out_option == '--json'):
             raise _fail(path, f'{key}.{k}', f'--{name} is set by run-many; remove it')
+        if name in SIDE_OUTPUTS and name in names:
+            raise _fail(path, f'{key}.{k}', f'--{name} would write outside --out (and every job '
+                        'of a grid the same file); each job\'s results are in its run folder '
+                        'and season.json: remove it')
         if name not in names:
             known = ', '.join(sorted(n for n in names if n not in SET_BY_RUN_MANY))
             raise _fail(path, f'{key}.{k}', f'fsai {step_name} has no option --{name} '
