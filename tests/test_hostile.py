@@ -359,6 +359,26 @@ def map_file(kind: str, name: str = 'map.csv') -> object:
     return setup
 
 
+def map_dataset(kind: str) -> object:
+    """A dataset folder (the world's map.csv and dataset.json) with one damaged file."""
+    def setup(w: W, d: Path) -> None:
+        ds = d / 'ds'
+        ds.mkdir()
+        shutil.copy(w.track, ds / 'map.csv')
+        (ds / 'dataset.json').write_text('{"sources": ["x.mcap"]}')
+        if kind == 'meta-binary':
+            junk(ds / 'dataset.json')
+        elif kind == 'meta-list':
+            (ds / 'dataset.json').write_text('[1, 2]')
+        elif kind == 'odom-junk':
+            junk(ds / 'odometry.parquet')
+        elif kind == 'map-binary':
+            junk(ds / 'map.csv')
+        else:
+            raise AssertionError(kind)
+    return setup
+
+
 def spec_file(kind: str) -> object:
     """A SPEC for run-many in the case folder, broken one way (inputs: the world's dataset)."""
     def setup(w: W, d: Path) -> None:
@@ -450,6 +470,13 @@ def _planning_cases() -> list[Case]:
                 c, d / 'map.csv', '--out', d / 'o', '--json', d / 'map.csv', '--force'],
                 setup=map_file('good'), names='is the input'),
         ]
+    for kind, bad in (('meta-binary', 'dataset.json'), ('meta-list', 'dataset.json'),
+                      ('odom-junk', 'odometry.parquet'), ('map-binary', 'map.csv')):
+        for cmd in ('plan', 'eval-control'):
+            cases.append(Case(f'{cmd} dataset {kind}', lambda w, d, c=cmd: [c, d / 'ds', '--out',
+                                                                            d / 'run'],
+                              setup=map_dataset(kind),
+                              names=lambda w, d, b=bad: str(d / 'ds' / b)))
     cases += [
         Case('plan --truth binary', lambda w, d: [*PC_BASE['plan'](w, d), '--truth',
                                                   d / 'map.csv'],

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fsai_tools.datasets.dataset import ODOM_KINDS, read_json, read_table
 from fsai_tools.datasets.mapcsv import MapError, read_map
 from fsai_tools.outputs import check_output, write_atomic
 from fsai_tools.pipelines.planning import PlanningError
@@ -100,8 +101,12 @@ def load_cone_map(spec: str | Path, start: tuple[float, float, float] | None = N
             msg = f'{path}: the dataset has no true map (map.csv); ingest it with --map CSV'
             raise MapError(msg)
         cones = _read_csv(mp)
-        meta = json.loads((path / 'dataset.json').read_text())
-        name = ' '.join(str(s) for s in meta.get('sources', [])) or path.name
+        meta = read_json(path / 'dataset.json', 'ingest the recording again')
+        if not isinstance(meta, dict):
+            msg = f'{path / "dataset.json"}: not a dataset description (a JSON object expected)'
+            raise MapError(msg)
+        sources = meta.get('sources')
+        name = (' '.join(str(s) for s in sources) if isinstance(sources, list) else '') or path.name
         if start is None:
             start = _dataset_start(path) or _start_of(cones)
     elif path.is_file():
@@ -127,7 +132,7 @@ def _dataset_start(root: Path) -> tuple[float, float, float] | None:
     od = root / 'odometry.parquet'
     if not od.is_file():
         return None
-    o = pd.read_parquet(od, columns=['t_ns', 'source', 'x', 'y', 'yaw'])
+    o = read_table(od, ODOM_KINDS, 'ingest the recording again')
     o = o[o['source'] == 'truth'].sort_values('t_ns')
     if o.empty:
         return None
