@@ -479,7 +479,13 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
       fsai plan small_track --out runs/plan1 --method min-curvature
       fsai plan runs/slam0/ekf-jcbb_map.csv --out runs/plan2 --method pairs --json plan2.json
     """
-    from fsai_tools.evals.plan import check_plan_out, load_cone_map, plan_lines, run_plan, write_plan
+    from fsai_tools.evals.plan import (
+        check_plan_out,
+        load_cone_map,
+        plan_lines,
+        run_plan,
+        write_plan,
+    )
     from fsai_tools.pipelines.planning.planner import PlanParams
 
     inputs = _map_inputs(map_spec, truth_spec)
@@ -498,7 +504,7 @@ def plan_cmd(map_spec: str, out: Path, method: str, a_lat: float, a_acc: float, 
 @cli.command('eval-control')
 @click.argument('map_spec', metavar='MAP')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder to create.')
-@click.option('--controllers', type=NameList(_controller_names), default=','.join(('stanley', 'pure-pursuit')), show_default=True, help='Comma-separated: stanley, pure-pursuit.')
+@click.option('--controllers', type=NameList(_controller_names), default='stanley,pure-pursuit', show_default=True, help='Comma-separated: stanley, pure-pursuit.')
 @click.option('--event', type=click.Choice(['trackdrive', 'autocross', 'skidpad', 'acceleration']), default=None, help='Default: skidpad or acceleration for those maps, else trackdrive.')
 @click.option('--laps', type=count(1, 1000), default=None, help='Laps, 1 to 1000 (default: trackdrive 10, others 1).')
 @click.option('--plan-from', 'plan_from', default=default_of(*_CTL, 'plan_from'), show_default=True, help='truth, or a map CSV (e.g. runs/slam0/ekf-jcbb_map.csv) to plan on; cones hit and off-course are always judged on MAP.')
@@ -553,8 +559,14 @@ def eval_control(map_spec: str, out: Path, controllers: tuple[str, ...], event: 
     import dataclasses
     import math
 
-    from fsai_tools.evals.control import (ControlOptions, check_control_out, control_markdown,
-                                          control_result, run_eval_control, write_control)
+    from fsai_tools.evals.control import (
+        ControlOptions,
+        check_control_out,
+        control_markdown,
+        control_result,
+        run_eval_control,
+        write_control,
+    )
     from fsai_tools.pipelines.control.closed_loop import ControlParams
     from fsai_tools.pipelines.planning.local import SensorModel
 

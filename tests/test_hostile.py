@@ -429,7 +429,6 @@ def _planning_cases() -> list[Case]:
         cases.append(Case(f'{cmd} {" ".join(extra)}',
                           lambda w, d, c=cmd, e=extra: [*PC_BASE[c](w, d), *e], code=2,
                           names=names))
-    m = lambda w, d: d / 'map.csv'  # noqa: E731
     for cmd in ('plan', 'eval-control'):
         out = lambda w, d, c=cmd: d / ('plan' if c == 'plan' else 'ctl')
         for kind in ('binary', 'empty', 'blue', 'latlon', 'text'):
@@ -503,8 +502,12 @@ def _planning_cases() -> list[Case]:
             names='--event'),
     ]
 
-    spec = lambda w, d: d / 'season.yaml'  # noqa: E731
-    run_many = lambda w, d: ['run-many', d / 'season.yaml', '--out', d / 'season']  # noqa: E731
+    def spec(w: W, d: Path) -> Path:
+        return d / 'season.yaml'
+
+    def run_many(w: W, d: Path) -> list:
+        return ['run-many', d / 'season.yaml', '--out', d / 'season']
+
     for kind, names in (('binary', 'not valid YAML'), ('empty', 'a SPEC is a mapping'),
                         ('yaml', 'not valid YAML'), ('list', 'a SPEC is a mapping'),
                         ('step', 'steps.frobnicate'), ('option', 'rang-noise'),
@@ -910,6 +913,8 @@ def test_eval_control_defaults_in_other_units_match_the_dataclasses() -> None:
     assert opts['delay_ms'].default == pytest.approx(1000 * VehicleParams.delay)
     assert list(TIER_NOISE) == _CONTROL_TIERS
     assert opts['tier'].default in TIER_NOISE
+    from fsai_tools.evals.control import ControlOptions
+    assert tuple(opts['controllers'].default.split(',')) == ControlOptions().controllers
 
 
 @pytest.mark.parametrize('case', CASES, ids=[c.id for c in CASES])
