@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from fsai_tools.datasets.dataset import ODOM_KINDS, read_json, read_table
 from fsai_tools.datasets.mapcsv import MapError, read_map
-from fsai_tools.outputs import write_atomic
+from fsai_tools.outputs import check_output, write_atomic
 from fsai_tools.pipelines.planning import PlanningError
 from fsai_tools.pipelines.planning.boundaries import Boundaries
 from fsai_tools.pipelines.planning.path import PlannedPath, SpeedLimits, polyline_path
@@ -99,8 +101,12 @@ def load_cone_map(spec: str | Path, start: tuple[float, float, float] | None = N
             msg = f'{path}: the dataset has no true map (map.csv); ingest it with --map CSV'
             raise MapError(msg)
         cones = _read_csv(mp)
-        meta = json.loads((path / 'dataset.json').read_text())
-        name = ' '.join(str(s) for s in meta.get('sources', [])) or path.name
+        meta = read_json(path / 'dataset.json', 'ingest the recording again')
+        if not isinstance(meta, dict):
+            msg = f'{path / "dataset.json"}: not a dataset description (a JSON object expected)'
+            raise MapError(msg)
+        sources = meta.get('sources')
+        name = (' '.join(str(s) for s in sources) if isinstance(sources, list) else '') or path.name
         if start is None:
             start = _dataset_start(path) or _start_of(cones)
     elif path.is_file():
@@ -126,7 +132,7 @@ def _dataset_start(root: Path) -> tuple[float, float, float] | None:
     od = root / 'odometry.parquet'
     if not od.is_file():
         return None
-    o = pd.read_parquet(od, columns=['t_ns', 'source', 'x', 'y', 'yaw'])
+    o = read_table(od, ODOM_KINDS, 'ingest the recording again')
     o = o[o['source'] == 'truth'].sort_values('t_ns')
     if o.empty:
         return None
@@ -234,14 +240,20 @@ def plot_plan(run: PlanRun, out: Path) -> None:
     plt.close(fig)
 
 
-def write_plan(run: PlanRun, out: Path, force: bool) -> Path:
-    """path.csv, plan.json and plan.png, written atomically."""
+def check_plan_out(out: Path, force: bool, inputs: Iterable[Path | str | None] = ()) -> None:
+    """Refuse the run folder before any work (exists without --force, overlaps an input)."""
+    check_output(Path(out), force, inputs, 'dir', PlanningError)
+
+
+def write_plan(run: PlanRun, out: Path, force: bool,
+               inputs: Iterable[Path | str | None] = ()) -> Path:
+    """path.csv, plan.json and plan.png, written atomically (never onto an input)."""
     def build(tmp: Path) -> None:
         path_frame(run.path).to_csv(tmp / 'path.csv', index=False)
         (tmp / 'plan.json').write_text(json.dumps(run.summary, indent=2, default=float))
         plot_plan(run, tmp / 'plan.png')
 
-    return write_atomic(Path(out), force, build, PlanningError)
+    return write_atomic(Path(out), force, build, PlanningError, inputs)
 
 
 def plan_lines(run: PlanRun) -> list[str]:
