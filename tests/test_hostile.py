@@ -430,7 +430,9 @@ def _planning_cases() -> list[Case]:
                           lambda w, d, c=cmd, e=extra: [*PC_BASE[c](w, d), *e], code=2,
                           names=names))
     for cmd in ('plan', 'eval-control'):
-        out = lambda w, d, c=cmd: d / ('plan' if c == 'plan' else 'ctl')
+        def out(w: Path, d: Path, c: str = cmd) -> Path:
+            return d / ('plan' if c == 'plan' else 'ctl')
+
         for kind in ('binary', 'empty', 'blue', 'latlon', 'text'):
             cases.append(Case(f'{cmd} map {kind}',
                               lambda w, d, c=cmd, o=out: [c, d / 'map.csv', '--out', o(w, d)],
