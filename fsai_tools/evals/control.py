@@ -325,7 +325,8 @@ def write_control(run: ControlRun, out: Path, force: bool,
 def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
                laps: int = 2) -> list[str]:
     """``fsai demo``'s planning and control: plan and drive on the true map and on the
-    best SLAM variant's map (least map RMSE), judged on the true cones; writes
+    best SLAM variant's map (fewest duplicate landmarks, then least map RMSE: duplicates
+    break a track's boundaries), judged on the true cones; writes
     ``out/{truth,VARIANT}/`` (plan and control runs) and returns the lines to print."""
     from fsai_tools.evals.plan import write_plan
 
@@ -333,7 +334,7 @@ def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
             and np.isfinite(r.get('map_rmse_m', np.nan))]
     sources = [('truth', 'truth')]
     if maps:
-        best = min(maps, key=lambda r: r['map_rmse_m'])['variant']
+        best = min(maps, key=lambda r: (r.get('n_duplicates', 0), r['map_rmse_m']))['variant']
         sources.append((best, str(slam_dir / f'{best}_map.csv')))
     truth = load_cone_map(dataset)
     lines = ['| map planned on | n midpoints | centre dev. mean / max (m) | planned lap (s) | '
@@ -346,7 +347,8 @@ def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
             write_plan(plan, out / name / 'plan', force=True)
             run = run_eval_control(str(dataset), ControlOptions(laps=laps, plan_from=src))
         except (PlanningError, ControlError) as err:
-            lines.append(f'| {name} | – | – | – | – | no: {err} | – | – | – |')
+            why = str(err).replace(str(slam_dir), 'slam')   # not the demo's temporary folder
+            lines.append(f'| {name} | – | – | – | – | no: {why} | – | – | – |')
             continue
         write_control(run, out / name / 'control', force=True)
         s = plan.summary
