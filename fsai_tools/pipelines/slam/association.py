@@ -11,7 +11,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -20,6 +21,14 @@ from scipy.stats import chi2
 
 IC_QUANTILE = 0.99
 JOINT_QUANTILE = 0.99
+
+#: Joint innovation covariance S_H of a hypothesis (list of (obs, landmark) pairs).
+JointS = Callable[[list[tuple[int, int]]], np.ndarray]
+#: H_a P H_b^T of two candidate landmarks a, b (2x2).
+Block = Callable[[int, int], np.ndarray]
+#: A hypothesis' Cholesky factor of S_H, its whitened innovation and joint d2 (None, None, 0
+#: for the empty hypothesis).
+CholState = tuple[np.ndarray | None, np.ndarray | None, float]
 
 
 @lru_cache(maxsize=256)
@@ -55,7 +64,8 @@ def nn_mahalanobis(d2: np.ndarray, quantile: float = IC_QUANTILE) -> np.ndarray:
 def _greedy(cost: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """One-to-one assignment taking the cheapest allowed pair first; -1 = unassigned."""
     out = np.full(cost.shape[0], -1)
-    used_o, used_l = set(), set()
+    used_o: set[int] = set()
+    used_l: set[int] = set()
     for _, i, j in sorted((cost[i, j], i, j) for i, j in zip(*np.nonzero(allowed))):
         if i in used_o or j in used_l:
             continue
@@ -65,7 +75,7 @@ def _greedy(cost: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     return out
 
 
-def joint_d2(nu: np.ndarray, joint_S, hyp: list[tuple[int, int]]) -> float:
+def joint_d2(nu: np.ndarray, joint_S: JointS, hyp: list[tuple[int, int]]) -> float:
     """Joint Mahalanobis distance of a hypothesis (list of (obs, landmark))."""
     if not hyp:
         return 0.0
@@ -87,6 +97,15 @@ class JCBBResult:
     joint_d2: float
     nodes: int
     fell_back: bool
+
+
+@dataclass
+class _Best:
+    """JCBB's best hypothesis so far: its pairs, joint distance and size."""
+
+    pairs: list[tuple[int, int]] = field(default_factory=list)
+    d2: float = float('inf')
+    count: int = 0
 
 
 def visit_order(ok: np.ndarray) -> list[int]:
@@ -112,8 +131,8 @@ def _lsolve2(lc: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.array([w0, (x[1] - lc[1, 0] * w0) / lc[1, 1]])
 
 
-def _extend(state: tuple, new: tuple[int, int], nu: np.ndarray, block, R: np.ndarray,
-            pairs: list[tuple[int, int]]) -> tuple | None:
+def _extend(state: CholState, new: tuple[int, int], nu: np.ndarray, block: Block, R: np.ndarray,
+            pairs: list[tuple[int, int]]) -> CholState | None:
     """Grow the Cholesky factor of S_H by one pairing; (L, v, d2) or None if not positive."""
     L, v, d2_h = state
     i, j = new
@@ -138,9 +157,9 @@ def _extend(state: tuple, new: tuple[int, int], nu: np.ndarray, block, R: np.nda
     return Ln, np.concatenate([v, w]), d2_h + float(w @ w)
 
 
-def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
+def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S: JointS, max_nodes: int = 20000,
          ic_quantile: float = IC_QUANTILE, joint_quantile: float = JOINT_QUANTILE,
-         block=None, R: np.ndarray | None = None) -> JCBBResult:
+         block: Block | None = None, R: np.ndarray | None = None) -> JCBBResult:
     """Joint compatibility branch and bound: most pairings, ties by smallest joint distance.
 
     With ``block(a, b)`` (H_a P H_b^T of two candidate landmarks) and ``R``, the joint
@@ -150,16 +169,19 @@ def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
     k, n = d2.shape
     if k == 0 or n == 0:
         return JCBBResult(np.full(k, -1), 0.0, 0, False)
+    if block is not None and R is None:
+        raise TypeError('jcbb: block given without R')
     ok = gate_ic(d2, ic_quantile)
     order = visit_order(ok)
-    cands = {i: sorted(np.nonzero(ok[i])[0], key=lambda j: d2[i, j]) for i in order}
+    cands = {i: sorted((int(j) for j in np.nonzero(ok[i])[0]), key=lambda j: d2[i, j])
+             for i in order}
     thresholds = {m: chi2_threshold(joint_quantile, 2 * m) for m in range(1, k + 1)}
-    best: dict = {'pairs': [], 'd2': float('inf'), 'count': 0}
+    best = _Best()
     nodes = 0
     exhausted = False
 
     def recurse(pos: int, hyp: list[tuple[int, int]], used: set[int], hyp_d2: float,
-                state: tuple = (None, None, 0.0)) -> None:
+                state: CholState = (None, None, 0.0)) -> None:
         nonlocal nodes, exhausted
         if exhausted:
             return
@@ -168,20 +190,20 @@ def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
             exhausted = True
             return
         if pos == len(order):
-            if len(hyp) > best['count'] or (len(hyp) == best['count'] and hyp_d2 < best['d2']):
-                best.update(pairs=list(hyp), d2=hyp_d2, count=len(hyp))
+            if len(hyp) > best.count or (len(hyp) == best.count and hyp_d2 < best.d2):
+                best.pairs, best.d2, best.count = list(hyp), hyp_d2, len(hyp)
             return
         remaining = len(order) - pos
-        if len(hyp) + remaining < best['count']:
+        if len(hyp) + remaining < best.count:
             return
-        if len(hyp) + remaining == best['count'] and hyp_d2 >= best['d2']:
+        if len(hyp) + remaining == best.count and hyp_d2 >= best.d2:
             return
         i = order[pos]
         for j in cands[i]:
             if j in used:
                 continue
             trial = hyp + [(i, j)]
-            if block is not None:
+            if block is not None and R is not None:
                 grown = _extend(state, (i, j), nu, block, R, hyp)
                 if grown is None:
                     continue
@@ -199,12 +221,12 @@ def jcbb(nu: np.ndarray, d2: np.ndarray, joint_S, max_nodes: int = 20000,
     if exhausted:
         return JCBBResult(nn_mahalanobis(d2, ic_quantile), float('nan'), nodes, True)
     out = np.full(k, -1)
-    for i, j in best['pairs']:
+    for i, j in best.pairs:
         out[i] = j
-    return JCBBResult(out, best['d2'] if best['pairs'] else 0.0, nodes, False)
+    return JCBBResult(out, best.d2 if best.pairs else 0.0, nodes, False)
 
 
-def brute_force(nu: np.ndarray, d2: np.ndarray, joint_S, ic_quantile: float = IC_QUANTILE,
+def brute_force(nu: np.ndarray, d2: np.ndarray, joint_S: JointS, ic_quantile: float = IC_QUANTILE,
                 joint_quantile: float = JOINT_QUANTILE) -> tuple[np.ndarray, float]:
     """Every injective hypothesis of IC pairs checked (small cases only, for tests)."""
     import itertools

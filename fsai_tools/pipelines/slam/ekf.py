@@ -184,7 +184,8 @@ class EKFSlam:
         Hl[:, 1, 0], Hl[:, 1, 1] = -d[:, 1] / q, d[:, 0] / q
         return z, Hr, Hl
 
-    def _candidates(self, z: np.ndarray):
+    def _candidates(self, z: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, assoc.JointS | None, np.ndarray]:
         """Innovations, individual distances and the joint covariance for association."""
         n = self.n
         k = len(z)
@@ -221,7 +222,7 @@ class EKFSlam:
             for t, a in enumerate(cand):
                 H[2 * t:2 * t + 2, :3] = Hr[a]
                 H[2 * t:2 * t + 2, 3 + 2 * t:5 + 2 * t] = Hl[a]
-            S_all = H @ P[np.ix_(cols, cols)] @ H.T
+            S_all: np.ndarray = H @ P[np.ix_(cols, cols)] @ H.T
         else:
             S_all = np.zeros((0, 0))
 
@@ -254,7 +255,8 @@ class EKFSlam:
         nu, d2, joint_S, near = self._candidates(z[keep])
         fell_back = False
         method = self.cfg.association
-        if len(near) and keep.any():
+        # joint_S is None exactly when no observation is kept or no landmark is near
+        if joint_S is not None and len(near) and keep.any():
             if method == 'nn':
                 xy = self.world_xy(z[keep])
                 a = assoc.nn_euclidean(xy, self.landmarks[near], self.cfg.nn_gate_m)
@@ -279,7 +281,8 @@ class EKFSlam:
     def world_xy(self, z: np.ndarray) -> np.ndarray:
         """Map-frame positions of (range, bearing) observations from the current pose."""
         a = self.mu[2] + z[:, 1]
-        return self.mu[:2] + z[:, :1] * np.stack([np.cos(a), np.sin(a)], axis=1)
+        xy: np.ndarray = self.mu[:2] + z[:, :1] * np.stack([np.cos(a), np.sin(a)], axis=1)
+        return xy
 
     def _fuse(self, z: np.ndarray, lms: np.ndarray) -> None:
         zh, Hr, Hl = self._predict_obs(lms)

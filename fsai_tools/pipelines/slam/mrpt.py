@@ -31,6 +31,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -165,7 +166,7 @@ class MrptResult:
     landmarks: np.ndarray        # (n, 2) kf-slam's own final map
     landmark_classes: list[str]
     seen: np.ndarray             # (n,) observations associated to each landmark, its first included
-    associations: list[dict]
+    associations: list[dict[str, Any]]
     runtime_s: float
     timed_out: bool
     stdout_tail: str
@@ -183,8 +184,12 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
     if noise is None:
         hz = 1e9 / float(np.median(np.diff([f.t_ns for f in frames]))) if len(frames) > 1 else 10.0
         noise = mrpt_odometry(OdometryNoise(), hz)
-    tmp_ctx = tempfile.TemporaryDirectory(prefix='fsai-mrpt-') if workdir is None else None
-    work = Path(tmp_ctx.name) if tmp_ctx else Path(workdir)
+    tmp_ctx: tempfile.TemporaryDirectory[str] | None = None
+    if workdir is None:
+        tmp_ctx = tempfile.TemporaryDirectory(prefix='fsai-mrpt-')
+        work = Path(tmp_ctx.name)
+    else:
+        work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     try:
         rawlog, ini, out = work / 'cones.rawlog', work / 'kf-slam.ini', work / 'OUT'
@@ -275,13 +280,13 @@ def _last_scene(out: Path) -> tuple[int, dict[int, tuple[float, float]]]:
 
 
 def _associations(log: Path, frames: list[Frame]
-                  ) -> tuple[list[dict], dict[int, int], dict[int, list[str]]]:
+                  ) -> tuple[list[dict[str, Any]], dict[int, int], dict[int, list[str]]]:
     """Per-observation associations, sightings per landmark id and their classes."""
     if not log.is_file():
         raise MrptError(f'kf-slam wrote no {log.name}; cannot score its association')
     by_ts = {f.t_ns / 1e9: k for k, f in enumerate(frames)}   # the log prints unix seconds
     stamps = np.array(sorted(by_ts))
-    assocs = []
+    assocs: list[dict[str, Any]] = []
     seen: dict[int, int] = {}
     cls: dict[int, list[str]] = {}
     for line in log.read_text().splitlines():

@@ -37,7 +37,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
@@ -102,7 +102,8 @@ class NoiseModel:
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict of Python numbers (the YAML's content)."""
-        return json.loads(json.dumps(asdict(self), default=float))
+        # json.loads is typed Any; the round trip of asdict's dict is a dict again
+        return cast(dict[str, Any], json.loads(json.dumps(asdict(self), default=float)))
 
     def save(self, path: Path) -> None:
         """Write the model as YAML."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class SlamRun:
     landmarks: np.ndarray            # (n, 2)
     landmark_cov: np.ndarray         # (n, 2, 2)
     landmark_classes: list[str]
-    associations: list[dict]         # per observation: frame, obs, landmark, created, true_id
+    associations: list[dict[str, Any]]   # per observation: frame, obs, landmark, created, true_id
     frame_ms: list[float]            # measurement update wall time per processed frame
     assoc_ms: list[float]
     landmarks_over_time: list[tuple[int, int]]   # (t_ns, n landmarks)
@@ -80,8 +81,8 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     covs = np.zeros((n, 3, 3)) if keep_cov else None
     fi = 0
     busy_until = -1
-    updates = []          # (t_capture, pre pose, post pose)
-    assocs: list[dict] = []
+    updates: list[tuple[int, np.ndarray, np.ndarray]] = []   # (t_capture, pre pose, post pose)
+    assocs: list[dict[str, Any]] = []
     frame_ms, assoc_ms, lm_time, map_time = [], [], [], []
     skipped = 0
     steps = se2_between(odo_pose[:-1], odo_pose[1:]) if n > 1 else np.zeros((0, 3))
@@ -123,7 +124,8 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
                    time.perf_counter() - start, covs, ekf.odometry_bias)
 
 
-def delayed_output(t: np.ndarray, poses: np.ndarray, updates: list, latency_ns: int,
+def delayed_output(t: np.ndarray, poses: np.ndarray,
+                   updates: list[tuple[int, np.ndarray, np.ndarray]], latency_ns: int,
                    schedule: str) -> np.ndarray:
     """What planning receives at each odometry time, given the update latency."""
     out = poses.copy()
