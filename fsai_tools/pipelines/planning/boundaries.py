@@ -8,6 +8,8 @@ where the boundaries are locally parallel).
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import numpy as np
 from matplotlib.path import Path as MplPath
 from scipy.spatial import cKDTree
@@ -48,6 +50,16 @@ def order_boundary(xy: np.ndarray, max_gap: float = 12.0) -> tuple[np.ndarray, b
         line = np.insert(line, k + 1, xy[i], axis=0)
     closed = n > 3 and float(np.hypot(*(line[0] - line[-1]))) <= max_gap
     return line, closed
+
+
+@overload
+def segment_distance(pts: np.ndarray, line: np.ndarray, closed: bool,
+                     with_ends: Literal[False] = False) -> np.ndarray: ...
+
+
+@overload
+def segment_distance(pts: np.ndarray, line: np.ndarray, closed: bool,
+                     with_ends: Literal[True]) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def segment_distance(pts: np.ndarray, line: np.ndarray, closed: bool,
@@ -92,7 +104,8 @@ class Boundaries:
     def centre_deviation(self, pts: np.ndarray) -> np.ndarray:
         """|d_blue - d_yellow| / 2: each point's distance from the equidistant centre line."""
         db, dy = self.distances(pts)
-        return np.abs(db - dy) / 2
+        dev: np.ndarray = np.abs(db - dy) / 2
+        return dev
 
     def inside(self, pts: np.ndarray) -> np.ndarray:
         """Whether each point lies on the track: between the two closed boundaries, or, for
@@ -100,12 +113,14 @@ class Boundaries:
         beyond both lines' ends, before the first cones or after the last, count as on it)."""
         pts = np.asarray(pts, dtype=float)
         if self.closed:
-            in_b = MplPath(self.blue).contains_points(pts)
-            in_y = MplPath(self.yellow).contains_points(pts)
-            return in_b != in_y
+            in_b: np.ndarray = MplPath(self.blue).contains_points(pts)
+            in_y: np.ndarray = MplPath(self.yellow).contains_points(pts)
+            between: np.ndarray = in_b != in_y
+            return between
         db, end_b = segment_distance(pts, self.blue, self.blue_closed, with_ends=True)
         dy, end_y = segment_distance(pts, self.yellow, self.yellow_closed, with_ends=True)
-        return (db + dy <= _open_width(self, pts)) | (end_b & end_y)
+        on: np.ndarray = (db + dy <= _open_width(self, pts)) | (end_b & end_y)
+        return on
 
 
 def _open_width(bnd: Boundaries, pts: np.ndarray) -> np.ndarray:

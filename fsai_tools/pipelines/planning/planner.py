@@ -120,7 +120,7 @@ def average_neighbours(pts: np.ndarray, closed: bool) -> np.ndarray:
     the two sides' staggered cones); an open path keeps its end points."""
     if len(pts) < 3:
         return pts
-    out = (np.roll(pts, 1, axis=0) + 2 * pts + np.roll(pts, -1, axis=0)) / 4
+    out: np.ndarray = (np.roll(pts, 1, axis=0) + 2 * pts + np.roll(pts, -1, axis=0)) / 4
     if not closed:
         out[0], out[-1] = pts[0], pts[-1]
     return out

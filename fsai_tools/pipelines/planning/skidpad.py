@@ -41,12 +41,14 @@ class SkidpadLayout:
         """Straight from the start to the crossing."""
         s0 = np.asarray(self.start[:2])
         s = np.arange(0.0, float((self.crossing - s0) @ self.forward), step)
-        return s0 + s[:, None] * self.forward
+        line: np.ndarray = s0 + s[:, None] * self.forward
+        return line
 
     def exit(self, length: float = 20.0, step: float = 0.25) -> np.ndarray:
         """Straight on from the crossing to the stop zone."""
         s = np.arange(0.0, length, step)
-        return self.crossing + s[:, None] * self.forward
+        line: np.ndarray = self.crossing + s[:, None] * self.forward
+        return line
 
     def on_track(self, pts: np.ndarray, lane: float = 1.5) -> np.ndarray:
         """Whether points lie between a circle's inner and outer ring or on the entry/exit
