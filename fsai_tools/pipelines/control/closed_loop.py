@@ -86,7 +86,8 @@ class _Stepper:
         self.prm = prm
         self.car = Vehicle(pose, prm.vehicle, prm.dt)
         self.pid = Pid(prm.pid, prm.dt)
-        self.rows: list[tuple] = []
+        # per step: t, x, y, yaw, v, steer, cross-track error, heading error, local plan?
+        self.rows: list[tuple[float, float, float, float, float, float, float, float, bool]] = []
         self.t = 0.0
 
     def step(self, ref: Reference, v_override: float | None = None, local: bool = False
@@ -116,8 +117,8 @@ class _Stepper:
                         **extra)  # type: ignore[arg-type]
 
 
-def _local_step(planner: LocalPlanner, car: Vehicle, state: dict, prm: ControlParams,
-                t: float, extra: dict) -> Reference | None:
+def _local_step(planner: LocalPlanner, car: Vehicle, state: dict[str, Any], prm: ControlParams,
+                t: float, extra: dict[str, Any]) -> Reference | None:
     """Replan every replan_dt; keep the last good plan when a call fails (it ends at
     standstill, so the car stops at its end if no new plan comes)."""
     if state.get('ref') is None or t - state['t'] >= prm.replan_dt - 1e-9:
@@ -168,7 +169,7 @@ def drive_loop(path: PlannedPath | None, start: tuple[float, float, float], laps
     limit = t_max or laps * (3 * lap_len / 3.0 + 20.0)
     extra: dict[str, Any] = {'plans': [], 'plan_poses': [], 'plan_wall_s': [],
                              'plan_ok': [], 'followed': [], 'plan_failures': 0}
-    state: dict = {}
+    state: dict[str, Any] = {}   # the current plan ('ref') and the mission's timers and flags
     lap_times: list[float] = []
     last_cross, travelled = 0.0, 0.0
     prev = (car.x, car.y)
@@ -218,7 +219,7 @@ def drive_acceleration(local: LocalPlanner, start: tuple[float, float, float],
     car = st.car
     extra: dict[str, Any] = {'plans': [], 'plan_poses': [], 'plan_wall_s': [],
                              'plan_ok': [], 'followed': [], 'plan_failures': 0}
-    state: dict = {}
+    state: dict[str, Any] = {}   # the current plan ('ref') and the mission's timers and flags
     fx, fy = math.cos(start[2]), math.sin(start[2])
     finish: float | None = None
     reason, completed = 'time limit', False
