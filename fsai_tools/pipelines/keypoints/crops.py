@@ -65,11 +65,13 @@ def to_crop(uv: np.ndarray, bounds: np.ndarray, size: int = INPUT_SIZE) -> np.nd
     """(n, k, 2) image pixels -> network coordinates t in crop units."""
     b = np.asarray(bounds, float)[:, None, :]
     cw = (b[..., 2:4] - b[..., 0:2])
-    return ((uv - b[..., 0:2] + 0.5) * size / cw - 0.5) / size
+    t: np.ndarray = ((uv - b[..., 0:2] + 0.5) * size / cw - 0.5) / size
+    return t
 
 
 def to_image(t: np.ndarray, bounds: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:
     """(n, k, 2) network coordinates -> image pixels."""
     b = np.asarray(bounds, float)[:, None, :]
     cw = (b[..., 2:4] - b[..., 0:2])
-    return b[..., 0:2] - 0.5 + (np.asarray(t) * size + 0.5) * cw / size
+    uv: np.ndarray = b[..., 0:2] - 0.5 + (np.asarray(t) * size + 0.5) * cw / size
+    return uv

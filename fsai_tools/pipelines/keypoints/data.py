@@ -7,9 +7,11 @@ import ast
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from fsai_tools.datasets.dataset import KP_COLS
@@ -18,6 +20,10 @@ from fsai_tools.datasets.paths import contained
 from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
 from fsai_tools.pipelines.keypoints.crops import MARGIN, crop_bounds, cut, region, to_crop
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, KPT_NAMES
+
+if TYPE_CHECKING:
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.progress import progress_bar
 
 MIN_HEIGHT_PX = 10      # MIT skips crops under 10 px high
@@ -51,17 +57,17 @@ class CropSet:
     def __len__(self) -> int:
         return len(self.patches)
 
-    def subset(self, idx) -> CropSet:
+    def subset(self, idx: npt.ArrayLike) -> CropSet:
         idx = np.asarray(idx, int)
         return CropSet([self.patches[i] for i in idx], self.bounds[idx], self.kpts[idx],
                        self.info.iloc[idx].reset_index(drop=True))
 
-    def targets(self, idx=None) -> np.ndarray:
+    def targets(self, idx: npt.ArrayLike | None = None) -> np.ndarray:
         """(n, 7, 2) keypoints in network units at the base (unjittered) crops."""
         idx = np.arange(len(self)) if idx is None else np.asarray(idx, int)
         return to_crop(self.kpts[idx], self.bounds[idx])
 
-    def batch(self, idx, rng: np.random.Generator | None = None, jitter: float = 0.0,
+    def batch(self, idx: npt.ArrayLike, rng: np.random.Generator | None = None, jitter: float = 0.0,
               augment: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(b, 80, 80, 3) BGR crops and (b, 7, 2) targets in network units."""
         from fsai_tools.pipelines.keypoints.crops import jitter_bounds
@@ -93,8 +99,9 @@ def _patch(img: np.ndarray, bounds: np.ndarray, room: float) -> tuple[np.ndarray
     return region(img, *(int(v) for v in reg)), reg[:2]
 
 
-def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1,
-                       progress: bool = True, margin: float = MARGIN) -> CropSet:
+def crops_from_dataset(ds: Dataset | DatasetSet, labels: pd.DataFrame | None = None,
+                       room: float = 0.1, progress: bool = True, margin: float = MARGIN
+                       ) -> CropSet:
     """Crops of the given labels (default: every learnable one) of a dataset or DatasetSet."""
     lab = keypoint_labels(ds.labels) if labels is None else labels
     if lab.empty:
@@ -103,6 +110,8 @@ def crops_from_dataset(ds, labels: pd.DataFrame | None = None, room: float = 0.1
     patches, bounds, kpts, rows = [], [], [], []
     for f, g in progress_bar(lab.groupby('frame'), desc='crops', enabled=progress):
         img = ds.load_image(int(f), 'left')
+        if img is None:
+            raise KeypointError(f'{ds.root}: frame {int(f)} is labelled but has no left image')
         if img.ndim == 2:
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         cb = crop_bounds(g[['x1', 'y1', 'x2', 'y2']].to_numpy(float), margin)
@@ -126,9 +135,8 @@ def _point(cell: str, where: str) -> tuple[float, float] | None:
         val = ast.literal_eval(cell.strip()) if len(cell) < 200 else None
     except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
         val = None
-    ok = (isinstance(val, (list, tuple)) and len(val) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in val))
-    if not ok:
+    if not (isinstance(val, (list, tuple)) and len(val) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in val)):
         raise KeypointError(f'{where}: expected "[x, y]" with two numbers, got {cell[:40]!r}')
     if not all(np.isfinite(val)):
         return None
@@ -195,13 +203,16 @@ def concat_crops(parts: list[CropSet]) -> CropSet:
 
 
 def training_crops(datasets: list[Path], mit_csv: Path | None = None,
-                   mit_images: Path | None = None) -> tuple[CropSet, CropSet, dict]:
+                   mit_images: Path | None = None
+                   ) -> tuple[CropSet, CropSet, dict[str, str | list[str]]]:
     """Training and held-out crops: the last of 6 time blocks of each dataset, the first 15 %
     of an MIT CSV's rows (as MIT's loader holds out)."""
     from fsai_tools.datasets.concat import DatasetSet
     from fsai_tools.pipelines.detection.train import split_frames
 
-    parts_tr, parts_va, source = [], [], {}
+    parts_tr: list[CropSet] = []
+    parts_va: list[CropSet] = []
+    source: dict[str, str | list[str]] = {}
     if datasets:
         ds = DatasetSet(list(datasets))
         crops = crops_from_dataset(ds)
@@ -224,7 +235,7 @@ def training_crops(datasets: list[Path], mit_csv: Path | None = None,
 MIT_HEADER = ['', '', 'top', 'mid_R_top', 'mid_R_bot', 'bot_R', 'bot_L', 'mid_L_bot', 'mid_L_top']
 
 
-def write_mit_csv(ds, out: Path, progress: bool = False) -> int:
+def write_mit_csv(ds: Dataset | DatasetSet, out: Path, progress: bool = False) -> int:
     """Crops (the label box, as MIT's crops are the detector's) as PNGs in out/images and
     out/rektnet_label.csv in MIT's column order, keypoints in crop pixels; returns the count."""
     crops = crops_from_dataset(ds, room=0.0, progress=progress, margin=0.0)

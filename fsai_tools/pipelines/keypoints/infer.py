@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from fsai_tools.metrics.keypoints import l2_errors
@@ -34,7 +35,8 @@ def predict_crops(model: RekTNet | KeypointModel, ims: np.ndarray, batch: int = 
     return np.concatenate(out) if out else np.zeros((0, 7, 2))
 
 
-def crop_predictions(model: RekTNet | KeypointModel, crops: CropSet, idx=None
+def crop_predictions(model: RekTNet | KeypointModel, crops: CropSet,
+                     idx: npt.ArrayLike | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Predicted and true points (network units) at the base (unjittered) crops, and the
     (n, 7) errors in 80x80 input pixels and in image pixels."""
@@ -47,7 +49,8 @@ def crop_predictions(model: RekTNet | KeypointModel, crops: CropSet, idx=None
     return p, t, err80, errpx
 
 
-def crop_errors(model: RekTNet | KeypointModel, crops: CropSet, idx=None
+def crop_errors(model: RekTNet | KeypointModel, crops: CropSet,
+                idx: npt.ArrayLike | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(n, 7) errors in 80x80 input pixels and in image pixels, at the base (unjittered) crop."""
     return crop_predictions(model, crops, idx)[2:]

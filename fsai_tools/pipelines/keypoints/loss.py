@@ -18,12 +18,13 @@ HORIZONTAL = (((2, 1), (4, 3)), ((4, 3), (6, 5)))
 
 def _unit(pts: torch.Tensor, a: int, b: int) -> torch.Tensor:
     v = pts[:, b] - pts[:, a]
-    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    u: torch.Tensor = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return u
 
 
 def geo_terms(pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-sample (b,) vertical collinearity and horizontal parallelism losses, each in [0, 2]."""
-    def term(pairs):
+    def term(pairs: tuple[tuple[tuple[int, int], tuple[int, int]], ...]) -> torch.Tensor:
         cos = [(_unit(pts, *p) * _unit(pts, *q)).sum(-1) for p, q in pairs]
         return torch.stack([1 - c for c in cos]).mean(0)
     return term(VERTICAL), term(HORIZONTAL)

@@ -63,7 +63,8 @@ class RekTNet(nn.Module):
 
     def logits(self, x: torch.Tensor) -> torch.Tensor:
         x = torch.relu(self.bn(self.conv(x)))
-        return self.out(self.res4(self.res3(self.res2(self.res1(x)))))
+        y: torch.Tensor = self.out(self.res4(self.res3(self.res2(self.res1(x)))))
+        return y
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return soft_argmax(self.logits(x))
@@ -81,4 +82,6 @@ class RekTNet(nn.Module):
         for mod, c, b in pairs:
             setattr(mod, c, fuse_conv_bn(getattr(mod, c), getattr(mod, b)))
             setattr(mod, b, nn.Identity())
-        return m.to(memory_format=torch.channels_last)
+        # in place; torch's overloads of Module.to omit its documented memory_format keyword
+        m.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        return m

@@ -74,7 +74,8 @@ def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
     model = load_weights(weights)[0] if weights is not None else RekTNet()
     bf16 = cfg.precision == 'bf16'
     if bf16:
-        model = model.to(memory_format=torch.channels_last)
+        # torch's overloads of Module.to omit its documented memory_format keyword
+        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     vidx = np.arange(len(val))
     if cfg.val_max and len(val) > cfg.val_max:
@@ -105,7 +106,7 @@ def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
             _, pts = soft_argmax(logits.float())
             loss, _ = rektnet_loss(pts, torch.from_numpy(t).float(), cfg.gamma_vert, cfg.gamma_horz)
             opt.zero_grad()
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
             opt.step()
             tot += float(loss.detach())
             bar.set_postfix(loss=f'{tot / (bi + 1):.4f}')
@@ -125,7 +126,7 @@ def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
             'wall_s': round(time.perf_counter() - t0, 1)}
 
 
-def _write_log(out: Path, log: list[dict]) -> None:
+def _write_log(out: Path, log: list[dict[str, Any]]) -> None:
     with (out / 'results.csv').open('w', newline='') as fh:
         w = csv.DictWriter(fh, fieldnames=list(log[0]))
         w.writeheader()
