@@ -14,7 +14,7 @@ from __future__ import annotations
 import collections
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, NoReturn
 
 import torch
 
@@ -36,7 +36,7 @@ class _Inert:
         if isinstance(state, dict):
             self.__dict__.update(state)
 
-    def __reduce__(self):  # never re-pickled
+    def __reduce__(self) -> NoReturn:  # never re-pickled
         raise CheckpointError('stand-ins cannot be pickled')
 
 
@@ -81,7 +81,7 @@ class _PickleModule:
     __name__ = 'fsai_restricted_pickle'
 
     @staticmethod
-    def load(f, **kw):  # pragma: no cover - torch calls Unpickler directly
+    def load(f: IO[bytes], **kw: Any) -> Any:  # pragma: no cover - torch calls Unpickler directly
         return _Unpickler(f, **kw).load()
 
 

@@ -7,12 +7,18 @@ plus horizontal flips, HSV jitter and a 4-image mosaic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import torch
 
 from fsai_tools.cones import CLASS_ID
+from fsai_tools.pipelines.detection.checkpoint import CheckpointError
+
+if TYPE_CHECKING:
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.datasets.dataset import Dataset
 
 
 @dataclass
@@ -58,7 +64,7 @@ class Samples:
     an image smaller than the inference size keeps its own scale (never upscaled).
     """
 
-    def __init__(self, ds, frames: list[int], cache_mb: float = 1024.0,
+    def __init__(self, ds: Dataset | DatasetSet, frames: list[int], cache_mb: float = 1024.0,
                  keep_scale: bool = False) -> None:
         self.ds = ds
         self.frames = list(frames)
@@ -91,14 +97,17 @@ class Samples:
         """The frame's left image, BGR."""
         img = self._cache.get(f)
         if img is None:
-            img = as_bgr(self.ds.load_image(f, 'left'))
+            raw = self.ds.load_image(f, 'left')
+            if raw is None:
+                raise CheckpointError(f'{self.ds.root}: frame {f} has no left image')
+            img = as_bgr(raw)
             if sum(v.nbytes for v in self._cache.values()) + img.nbytes <= self.cache_bytes:
                 self._cache[f] = img
         return img
 
     def scale(self, img: np.ndarray, imgsz: int) -> float:
         """The factor that brings an image to inference size imgsz (long side)."""
-        long = max(img.shape[:2])
+        long: int = max(img.shape[:2])
         return min(imgsz, long) / long if self.keep_scale else imgsz / long
 
     def letterboxed(self, f: int, size: int) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -22,6 +22,10 @@ from fsai_tools.pipelines.detection.checkpoint import CheckpointError, load_weig
 from fsai_tools.pipelines.detection.data import letterbox
 from fsai_tools.pipelines.detection.nms import MAX_DET, postprocess
 from fsai_tools.pipelines.detection.yolo import YOLOv5
+
+if TYPE_CHECKING:
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.datasets.dataset import Dataset
 
 DET_COLUMNS = ['frame', 'cls', 'score', 'x1', 'y1', 'x2', 'y2']
 
@@ -170,8 +174,8 @@ class Detector:
                 **{k: v for k, v in self.meta.items() if isinstance(v, (int, float, str))}}
 
 
-def detect_dataset(ds, detector: Detector, out: Path, frames: Sequence[int] | None = None,
-                   progress: bool = True) -> pd.DataFrame:
+def detect_dataset(ds: Dataset | DatasetSet, detector: Detector, out: Path,
+                   frames: Sequence[int] | None = None, progress: bool = True) -> pd.DataFrame:
     """Detections of every frame (or of ``frames``) of a dataset: ``detections.parquet``,
     YOLO prediction files in ``out/labels`` and ``detect.json`` (what the run used)."""
     import json
@@ -185,7 +189,10 @@ def detect_dataset(ds, detector: Detector, out: Path, frames: Sequence[int] | No
     sizes: dict[int, tuple[int, int]] = {}
 
     def load(f: int) -> np.ndarray:
-        img = as_bgr(ds.load_image(f, 'left'))
+        raw = ds.load_image(f, 'left')
+        if raw is None:
+            raise CheckpointError(f'{ds.root}: frame {f} has no left image')
+        img = as_bgr(raw)
         sizes[f] = (img.shape[1], img.shape[0])
         return img
 
@@ -197,9 +204,10 @@ def detect_dataset(ds, detector: Detector, out: Path, frames: Sequence[int] | No
     return det
 
 
-def detect(ds, weights: Path, out: Path, imgsz: int | None = None, conf: float = 0.001,
-           iou: float = 0.6, progress: bool = True, frames: Sequence[int] | None = None,
-           max_det: int = MAX_DET, backend: str = 'torch') -> pd.DataFrame:
+def detect(ds: Dataset | DatasetSet, weights: Path, out: Path, imgsz: int | None = None,
+           conf: float = 0.001, iou: float = 0.6, progress: bool = True,
+           frames: Sequence[int] | None = None, max_det: int = MAX_DET,
+           backend: str = 'torch') -> pd.DataFrame:
     """:func:`detect_dataset` with a :class:`Detector` made from weights and thresholds."""
     return detect_dataset(ds, Detector(weights, InferConfig(imgsz, conf, iou, max_det), backend),
                           out, frames, progress)

@@ -10,6 +10,9 @@ from torch import nn
 
 from fsai_tools.pipelines.detection.yolo import YOLOv5
 
+#: Targets' image, anchor, grid row and grid column indices at one level.
+_Index = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
 
 def bbox_ciou(b1: torch.Tensor, b2: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
     """Complete IoU of (n, 4) boxes in cx, cy, w, h."""
@@ -37,7 +40,7 @@ class YoloLoss:
 
     def __init__(self, model: YOLOv5, imgsz: int, box: float = 0.05, obj: float = 1.0,
                  cls: float = 0.5, anchor_t: float = 4.0) -> None:
-        det = model.model[-1]
+        det = model.head
         self.na, self.nc, self.nl = det.na, det.nc, det.nl
         self.anchors = det.anchors        # (nl, na, 2) in grid units
         self.balance = [4.0, 1.0, 0.4]
@@ -71,15 +74,21 @@ class YoloLoss:
         loss = lbox * self.box + lobj * self.obj + lcls * self.cls
         return loss * bs, torch.cat((lbox, lobj, lcls)).detach()
 
-    def _build(self, preds, targets):
+    def _build(self, preds: list[torch.Tensor], targets: torch.Tensor
+               ) -> tuple[list[torch.Tensor], list[torch.Tensor], list[_Index], list[torch.Tensor]]:
+        """Per level: target classes, boxes, (image, anchor, gj, gi) indices and anchors."""
         na, nt = self.na, targets.shape[0]
-        tcls, tbox, indices, anch = [], [], [], []
+        tcls: list[torch.Tensor] = []
+        tbox: list[torch.Tensor] = []
+        indices: list[_Index] = []
+        anch: list[torch.Tensor] = []
         gain = torch.ones(7, device=targets.device)
         ai = torch.arange(na, device=targets.device).float().view(na, 1).repeat(1, nt)
         t_all = torch.cat((targets.repeat(na, 1, 1), ai[..., None]), 2)   # (na, nt, 7)
         g = 0.5
         off = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]],
                            device=targets.device).float() * g
+        offsets: torch.Tensor | float
         for i in range(self.nl):
             anchors, shape = self.anchors[i], preds[i].shape
             gain[2:6] = torch.tensor(shape)[[3, 2, 3, 2]]

@@ -12,11 +12,17 @@ import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from fsai_tools.pipelines.detection.checkpoint import CheckpointError
+
+if TYPE_CHECKING:
+    from onnxruntime import InferenceSession
+
+    from fsai_tools.pipelines.detection.yolo import YOLOv5
 
 EXPORT_VERSION = 1
 
@@ -55,7 +61,7 @@ def cached_onnx(weights: Path, kind: str, export: Callable[[Path], object]) -> P
     return path
 
 
-def session(path: Path):
+def session(path: Path) -> InferenceSession:
     """An onnxruntime CPU session (with the threads torch uses)."""
     try:
         import onnxruntime as ort
@@ -71,7 +77,7 @@ def session(path: Path):
 class OnnxForward:
     """YOLOv5's decoded forward pass on onnxruntime (dynamic batch and size)."""
 
-    def __init__(self, weights: Path, model) -> None:
+    def __init__(self, weights: Path, model: YOLOv5) -> None:
         from fsai_tools.pipelines.detection.export import export_onnx
 
         self.path = cached_onnx(weights, f'yolov5{model.size}',

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -34,6 +34,10 @@ from fsai_tools.pipelines.detection.infer import predict_frames
 from fsai_tools.pipelines.detection.loss import YoloLoss
 from fsai_tools.pipelines.detection.yolo import YOLOv5
 from fsai_tools.progress import progress_bar
+
+if TYPE_CHECKING:
+    from fsai_tools.datasets.concat import DatasetSet
+    from fsai_tools.datasets.dataset import Dataset
 
 
 @dataclass
@@ -86,15 +90,16 @@ class ModelEMA:
 
 def init_biases(model: YOLOv5, imgsz: int = 640) -> None:
     """Objectness and class biases as upstream initialises them (8 objects per 640 image)."""
-    det = model.model[-1]
+    det = model.head
     for conv, s in zip(det.m, det.stride.tolist()):
+        assert isinstance(conv, torch.nn.Conv2d) and conv.bias is not None   # as Detect makes them
         b = conv.bias.view(det.na, -1).detach()
         b[:, 4] += math.log(8 / (imgsz / s) ** 2)
         b[:, 5:] += math.log(0.6 / (det.nc - 0.99))
         conv.bias = torch.nn.Parameter(b.view(-1))
 
 
-def split_frames(ds, val_blocks: int, val_parts: tuple[int, ...] = ()
+def split_frames(ds: Dataset | DatasetSet, val_blocks: int, val_parts: tuple[int, ...] = ()
                  ) -> tuple[list[int], list[int]]:
     """Train and held-out frames: the last of ``val_blocks`` contiguous time blocks of each
     recording (``frames.part``, when several datasets are trained on together) is held out;
@@ -139,7 +144,7 @@ def evaluate(model: YOLOv5, samples: Samples, frames: list[int], imgsz: int) -> 
     return {'map50': r['map50'], 'map50_95': r['map50_95']}
 
 
-def _spread(val_f: list[int], n: int, ds, per_part: bool) -> list[int]:
+def _spread(val_f: list[int], n: int, ds: Dataset | DatasetSet, per_part: bool) -> list[int]:
     """At most n validation frames, evenly spaced (n of each dataset with ``per_part``)."""
     def pick(fs: list[int]) -> list[int]:
         return fs if len(fs) <= n else [fs[int(i)] for i in np.linspace(0, len(fs) - 1, n)]
@@ -166,20 +171,23 @@ def draw_probs(train_f: list[int], part_of: dict[int, int], cfg: TrainConfig,
     for k, name in enumerate(sorted(set(parts.tolist()))):
         m = parts == name
         w[m] = cfg.sample_weights[k] * p[m] / p[m].sum()
-    return w / w.sum()
+    probs: np.ndarray = w / w.sum()
+    return probs
 
 
 def epoch_order(rng: np.random.Generator, train_f: list[int], n: int,
                 probs: np.ndarray | None) -> np.ndarray:
     """The frames of one epoch: a permutation, or n draws by ``probs``."""
     if probs is not None or n != len(train_f):
-        return rng.choice(train_f, n, p=probs, replace=n > len(train_f) or probs is not None)
+        drawn: np.ndarray = rng.choice(train_f, n, p=probs,
+                                       replace=n > len(train_f) or probs is not None)
+        return drawn
     return rng.permutation(train_f)
 
 
-def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: bool = False,
-          progress: bool = True, frames: list[int] | None = None, force: bool = False,
-          inputs: tuple[Path, ...] = (),
+def train(ds: Dataset | DatasetSet, out: Path, cfg: TrainConfig, weights: Path | None = None,
+          resume: bool = False, progress: bool = True, frames: list[int] | None = None,
+          force: bool = False, inputs: tuple[Path, ...] = (),
           say: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
     """Train; writes last.pt, best.pt, results.csv, curves.png and split.json into out.
 
@@ -194,8 +202,8 @@ def train(ds, out: Path, cfg: TrainConfig, weights: Path | None = None, resume: 
         return _train_in(ds, tmp, cfg, weights, resume, progress, frames, say)
 
 
-def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: bool,
-              progress: bool, frames: list[int] | None,
+def _train_in(ds: Dataset | DatasetSet, out: Path, cfg: TrainConfig, weights: Path | None,
+              resume: bool, progress: bool, frames: list[int] | None,
               say: Callable[[str], None]) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -209,7 +217,7 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
             if cfg.val_parts else f'last of {cfg.val_blocks} time blocks')
     (out / 'split.json').write_text(json.dumps({'train': train_f, 'val': val_f, 'rule': rule}))
     if cfg.val_max:
-        val_f = _spread(val_f, cfg.val_max, ds, cfg.val_parts)
+        val_f = _spread(val_f, cfg.val_max, ds, bool(cfg.val_parts))
     train_size = cfg.crop or cfg.imgsz
     samples = Samples(ds, val_f, cache_mb=256, keep_scale=cfg.keep_scale)
     train_s = Samples(ds, train_f, keep_scale=cfg.keep_scale)
@@ -234,7 +242,8 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
     dev = torch.device(cfg.device)
     model.to(dev).train()
     if cfg.precision == 'bf16':
-        model.to(memory_format=torch.channels_last)
+        # torch's overloads of Module.to omit its documented memory_format keyword
+        model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     g_bn, g_w, g_b = [], [], []
     for mod in model.modules():
         if hasattr(mod, 'bias') and isinstance(mod.bias, torch.nn.Parameter):
@@ -243,6 +252,7 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
             g_bn.append(mod.weight)
         elif hasattr(mod, 'weight') and isinstance(mod.weight, torch.nn.Parameter):
             g_w.append(mod.weight)
+    opt: torch.optim.Optimizer
     if cfg.optimizer == 'adam':
         opt = torch.optim.Adam(g_bn, lr=cfg.lr0, betas=(cfg.momentum, 0.999))
     else:
@@ -261,8 +271,8 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
     nb = max(1, math.ceil((cfg.epoch_frames or len(train_f)) / cfg.batch))
     warm = max(round(cfg.warmup_epochs * nb), 1 if cfg.warmup_epochs == 0 else 20)
     aug = Augment() if cfg.augment else None
-    log: list[dict] = []
-    pending: list[dict] = []
+    log: list[dict[str, Any]] = []
+    pending: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
@@ -291,7 +301,7 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
                 preds = model(x)
             loss, items = loss_fn([p.float() for p in preds], t.to(dev))
             opt.zero_grad()
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
             opt.step()
             ema.update(model)
@@ -329,7 +339,7 @@ def _train_in(ds, out: Path, cfg: TrainConfig, weights: Path | None, resume: boo
             'wall_s': round(time.perf_counter() - t0, 1)}
 
 
-def _write_log(out: Path, log: list[dict]) -> None:
+def _write_log(out: Path, log: list[dict[str, Any]]) -> None:
     """Append rows to results.csv and redraw curves.png."""
     if not log:
         return
@@ -347,6 +357,7 @@ def _write_log(out: Path, log: list[dict]) -> None:
 
 def summary_lines(res: dict[str, Any], out: Path) -> list[str]:
     """The human summary train yolo prints."""
-    last = next((r for r in reversed(res['log']) if math.isfinite(r['map50'])), {})
+    last: dict[str, Any] = next((r for r in reversed(res['log'])
+                                 if math.isfinite(r['map50'])), {})
     return [f'trained {res["epochs"]} epochs in {res["wall_s"]} s; last held-out mAP@0.5 '
             f'{last.get("map50", float("nan")):.3f}; weights in {Path(out) / "best.pt"}']

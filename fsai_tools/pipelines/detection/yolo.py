@@ -8,6 +8,7 @@ Conv-BN-SiLU, C3, SPPF, a PAN neck and the anchor-based Detect head, at sizes n 
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -16,7 +17,12 @@ ANCHORS = ((10, 13, 16, 30, 33, 23), (30, 61, 62, 45, 59, 119), (116, 90, 156, 1
 STRIDES = (8.0, 16.0, 32.0)
 SIZES = {'n': (0.33, 0.25), 's': (0.33, 0.50)}
 
+#: A layer: from (-1: the previous layer), repeats, module name, the module's own arguments.
+LayerSpec = tuple[int | tuple[int, ...], int, str, tuple[Any, ...]]
+
 # (from, repeats, module, args) as in yolov5s.yaml (v6.0+)
+BACKBONE: list[LayerSpec]
+HEAD: list[LayerSpec]
 BACKBONE = [(-1, 1, 'Conv', (64, 6, 2, 2)), (-1, 1, 'Conv', (128, 3, 2)), (-1, 3, 'C3', (128,)),
             (-1, 1, 'Conv', (256, 3, 2)), (-1, 6, 'C3', (256,)), (-1, 1, 'Conv', (512, 3, 2)),
             (-1, 9, 'C3', (512,)), (-1, 1, 'Conv', (1024, 3, 2)), (-1, 3, 'C3', (1024,)),
@@ -43,17 +49,24 @@ class Conv(nn.Module):
         self.act = nn.SiLU()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(self.bn(self.conv(x)))
+        y: torch.Tensor = self.act(self.bn(self.conv(x)))
+        return y
 
 
 def fuse_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
     """A conv with the batch norm folded in (for inference)."""
-    fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
-                      conv.padding, conv.dilation, conv.groups, bias=True)
-    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    mean, var = bn.running_mean, bn.running_var
+    if mean is None or var is None:
+        raise ValueError('fuse_conv_bn: the batch norm keeps no running statistics')
+    # torch types ConvNd's sizes as tuple[int, ...]; a Conv2d's are pairs
+    k, s, d = (cast(tuple[int, int], v) for v in (conv.kernel_size, conv.stride, conv.dilation))
+    pad = cast('str | tuple[int, int]', conv.padding)
+    fused = nn.Conv2d(conv.in_channels, conv.out_channels, k, s, pad, d, conv.groups, bias=True)
+    assert fused.bias is not None                  # made with bias=True
+    scale = bn.weight / torch.sqrt(var + bn.eps)
     fused.weight.data = conv.weight.data * scale.view(-1, 1, 1, 1)
-    b = conv.bias.data if conv.bias is not None else torch.zeros_like(bn.running_mean)
-    fused.bias.data = (b - bn.running_mean) * scale + bn.bias
+    b = conv.bias.data if conv.bias is not None else torch.zeros_like(mean)
+    fused.bias.data = (b - mean) * scale + bn.bias
     return fused.requires_grad_(False)
 
 
@@ -63,7 +76,8 @@ class _FusedConv(nn.Module):
         self.conv, self.act = conv, act
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(self.conv(x))
+        y: torch.Tensor = self.act(self.conv(x))
+        return y
 
 
 class Bottleneck(nn.Module):
@@ -77,7 +91,7 @@ class Bottleneck(nn.Module):
         self.add = shortcut and c1 == c2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.cv2(self.cv1(x))
+        y: torch.Tensor = self.cv2(self.cv1(x))
         return x + y if self.add else y
 
 
@@ -93,7 +107,8 @@ class C3(nn.Module):
         self.m = nn.Sequential(*(Bottleneck(c_, c_, shortcut, e=1.0) for _ in range(n)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.cv3(torch.cat((self.m(self.cv1(x)), self.cv2(x)), 1))
+        y: torch.Tensor = self.cv3(torch.cat((self.m(self.cv1(x)), self.cv2(x)), 1))
+        return y
 
 
 class SPPF(nn.Module):
@@ -110,7 +125,8 @@ class SPPF(nn.Module):
         x = self.cv1(x)
         y1 = self.m(x)
         y2 = self.m(y1)
-        return self.cv2(torch.cat((x, y1, y2, self.m(y2)), 1))
+        y: torch.Tensor = self.cv2(torch.cat((x, y1, y2, self.m(y2)), 1))
+        return y
 
 
 class Concat(nn.Module):
@@ -122,6 +138,8 @@ class Concat(nn.Module):
 
 class Detect(nn.Module):
     """Anchor-based head: per level a 1x1 conv to na * (nc + 5); decoded as YOLOv5 does."""
+
+    anchors: torch.Tensor        # (nl, na, 2) a buffer, registered in __init__
 
     def __init__(self, nc: int, ch: tuple[int, ...]) -> None:
         super().__init__()
@@ -176,16 +194,18 @@ class YOLOv5(nn.Module):
 
         for i, (f, n, name, args) in enumerate(BACKBONE + HEAD):
             n = max(round(n * gd), 1) if n > 1 else n
+            c_in = [ch(j, i) for j in ((f,) if isinstance(f, int) else f)]
+            m: nn.Module
             if name in ('Conv', 'C3', 'SPPF'):
-                c1, c2 = ch(f, i), make_divisible(args[0] * gw, 8)
+                c1, c2 = c_in[0], make_divisible(args[0] * gw, 8)
                 m = (Conv(c1, c2, *args[1:]) if name == 'Conv' else
                      C3(c1, c2, n, *args[1:]) if name == 'C3' else SPPF(c1, c2, *args[1:]))
             elif name == 'Upsample':
-                m, c2 = nn.Upsample(None, 2, 'nearest'), ch(f, i)
+                m, c2 = nn.Upsample(None, 2, 'nearest'), c_in[0]
             elif name == 'Concat':
-                m, c2 = Concat(), sum(ch(j, i) for j in f)
+                m, c2 = Concat(), sum(c_in)
             else:
-                m, c2 = Detect(nc, tuple(ch(j, i) for j in f)), 0
+                m, c2 = Detect(nc, tuple(c_in)), 0
             layers.append(m)
             chans.append(c2)
             self.froms.append(f)
@@ -193,17 +213,26 @@ class YOLOv5(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Raw head outputs per level (for the loss)."""
-        saved: list[torch.Tensor | None] = []
+        # a layer's output is a tensor, Concat's input and Detect's output lists of them
+        y: Any = x
+        saved: list[Any] = []
         for m, f in zip(self.model, self.froms):
             if isinstance(f, tuple):
-                x = [x if j == -1 else saved[j] for j in f]
-            x = m(x)
-            saved.append(x)
-        return x
+                y = [y if j == -1 else saved[j] for j in f]
+            y = m(y)
+            saved.append(y)
+        out: list[torch.Tensor] = y
+        return out
+
+    @property
+    def head(self) -> Detect:
+        """The Detect head, the last layer."""
+        # nn.Sequential's items are typed Module; __init__ ends the list with Detect
+        return cast(Detect, self.model[-1])
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
         """Decoded predictions (b, n, 5 + nc)."""
-        return self.model[-1].decode(self.forward(x))
+        return self.head.decode(self.forward(x))
 
     def fused(self) -> YOLOv5:
         """A copy for inference: every Conv-BN folded into one conv, channels-last weights."""
@@ -215,4 +244,6 @@ class YOLOv5(nn.Module):
                 if isinstance(child, Conv):
                     setattr(mod, name, _FusedConv(fuse_conv_bn(child.conv, child.bn), child.act))
         # channels-last convolutions are about 20 % faster on CPU; inputs may stay as they are
-        return m.to(memory_format=torch.channels_last)
+        # in place; torch's overloads of Module.to omit its documented memory_format keyword
+        m.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        return m
