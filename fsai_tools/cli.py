@@ -620,7 +620,7 @@ def train() -> None:
 @click.option('--epochs', type=count(1, 10000), default=default_of(*_YOLO, 'epochs'), show_default=True)
 @click.option('--imgsz', type=count(32, 4096), default=default_of(*_YOLO, 'imgsz'), show_default=True, help='Training size, long side (a multiple of 32).')
 @click.option('--batch', type=count(1, 1024), default=default_of(*_YOLO, 'batch'), show_default=True)
-@click.option('--lr0', type=FiniteFloat(0, 1, min_open=True), default=default_of(*_YOLO, 'lr0'), show_default=True)
+@click.option('--lr0', type=FiniteFloat(0, 1), default=default_of(*_YOLO, 'lr0'), show_default=True, help='Initial learning rate (0 loads and evaluates the weights without changing them).')
 @click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default=default_of(*_YOLO, 'optimizer'), show_default=True)
 @click.option('--schedule', type=click.Choice(['cosine', 'linear']), default=default_of(*_YOLO, 'schedule'), show_default=True)
 @click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt, or yolov5n-sim).')

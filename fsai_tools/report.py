@@ -408,7 +408,7 @@ def pr_figure(path: Path, curves: dict[str, dict[str, list]], title: str) -> Non
 def keypoint_crops_figure(path: Path, crops, pred: np.ndarray, true: np.ndarray,
                           rows: pd.DataFrame, n: int = 24) -> None:
     """A grid of crops, true keypoints green, predicted red, picked across sizes."""
-    from fsai_tools.metrics.keypoints import KPT_NAMES
+    from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
     from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
 
     plt = _plt()
@@ -436,7 +436,7 @@ def keypoint_crops_figure(path: Path, crops, pred: np.ndarray, true: np.ndarray,
 
 def keypoint_error_by_height_figure(path: Path, rows: pd.DataFrame) -> None:
     """Mean error per cone against its box height, in both units."""
-    from fsai_tools.metrics.keypoints import KPT_NAMES
+    from fsai_tools.cones import KEYPOINT_NAMES as KPT_NAMES
 
     plt = _plt()
     e80 = rows[[f'err80_{k}' for k in KPT_NAMES]].mean(axis=1)

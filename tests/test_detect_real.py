@@ -39,14 +39,15 @@ def real_sets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = {}
     for video, n in (('accel', 4), ('autox2', 3), ('autox4', 3)):
         src = _image_set(d / f'src-{video}', video, n)
-        assert main(['ingest', str(src), '--out', str(d / video), '--quiet']) == 0
+        assert main(['ingest', str(src), '--out', str(d / video), '--quiet',
+                     '--follow-symlinks']) == 0
         out[video] = d / video
     rig = default_rig()
     rig.left.width, rig.left.height = 640, 640
     rig.left.K = np.array([[400.0, 0, 320], [0, 400.0, 320], [0, 0, 1]])
     save_rig(rig, d / 'rig.yaml')
     assert main(['ingest', str(d / 'src-accel'), '--out', str(d / 'accel-rig'), '--quiet',
-                 '--rig', str(d / 'rig.yaml')]) == 0
+                 '--rig', str(d / 'rig.yaml'), '--follow-symlinks']) == 0
     out['accel-rig'] = d / 'accel-rig'
     return out
 

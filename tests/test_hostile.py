@@ -272,7 +272,7 @@ NUMERIC: dict[str, dict[str, list[str]]] = {
                   '--mrpt-timeout': ['0', 'nan'], '--seed': ['-1']},
     'eval-keypoints': {'--min-height': ['nan', '-1']},
     'train-yolo': {'--epochs': ['0', '-1'], '--imgsz': ['0', '100000'], '--batch': ['0'],
-                   '--lr0': ['nan', '0', '2'], '--crop': ['-1'], '--val-max': ['-1'],
+                   '--lr0': ['nan', '-1', '2'], '--crop': ['-1'], '--val-max': ['-1'],
                    '--seed': ['-1']},
     'train-rektnet': {'--epochs': ['0'], '--batch': ['0'], '--lr': ['nan', '-1'],
                       '--jitter': ['nan', '0.9'], '--geo-vert': ['inf', '-1'],

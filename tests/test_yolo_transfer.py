@@ -84,7 +84,8 @@ def real_few(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (d / 'set' / 'images' / img.name).symlink_to(img)
         lab = REAL / 'labels' / f'{img.stem}.txt'
         (d / 'set' / 'labels' / lab.name).symlink_to(lab)
-    assert main(['ingest', str(d / 'set'), '--out', str(d / 'ds'), '--quiet']) == 0
+    assert main(['ingest', str(d / 'set'), '--out', str(d / 'ds'), '--quiet',
+                 '--follow-symlinks']) == 0
     return d / 'ds'
 
 
