@@ -20,7 +20,13 @@ from fsai_tools.evals.depth_rows import DepthRow
 from fsai_tools.geometry import camera_range, wrap_angle
 from fsai_tools.metrics.depth import BINS, by_distance, judgement_scores, relative_errors, summarize
 from fsai_tools.metrics.matching import match_detections
-from fsai_tools.pipelines.depth.base import KP_COLS, FrameInput, cached_estimates, require_rectified
+from fsai_tools.pipelines.depth.base import (
+    KP_COLS,
+    FrameInput,
+    cached_estimates,
+    left_camera,
+    require_rectified,
+)
 from fsai_tools.pipelines.depth.curve import Curve, fit_curve, load_curve
 from fsai_tools.pipelines.depth.errors import DepthError
 from fsai_tools.pipelines.depth.registry import (
@@ -80,15 +86,6 @@ def curve_points(lab: pd.DataFrame) -> pd.DataFrame:
     return sel
 
 
-def _left_camera(ds: Dataset) -> Any:
-    """The dataset's left camera; a one-line error for a dataset without a rig."""
-    rig = ds.rig
-    if rig is None or rig.left is None:
-        raise EvalError(f'{ds.root}: no rig with a left camera (rig.yaml); the depth curve needs '
-                        'the camera: ingest with --rig RIG.yaml')
-    return rig.left
-
-
 def run_fit_curve(dataset: Path | Dataset, by_class: bool = False, n_blocks: int = N_BLOCKS
                   ) -> CurveReport:
     """Fit on even time blocks, report the relative error on the odd (held-out) blocks."""
@@ -106,7 +103,7 @@ def run_fit_curve(dataset: Path | Dataset, by_class: bool = False, n_blocks: int
     if len(test) < 5:
         train, test = pts, pts.iloc[0:0]
     try:
-        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], _left_camera(ds),
+        curve, extra = fit_curve(train['h'], train['true_z'], train['cls'], left_camera(ds.rig),
                                  by_class=by_class)
     except DepthError as err:  # name the dataset
         raise EvalError(f'{dataset}: {err}') from None
@@ -198,7 +195,7 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     if opts.curve is not None:
         curve = load_curve(opts.curve)
         try:
-            curve.check_camera(_left_camera(ds), str(opts.curve))
+            curve.check_camera(left_camera(ds.rig), str(opts.curve))
         except DepthError as err:
             raise EvalError(str(err)) from None
         return curve, f'curve from {opts.curve}', lab
@@ -207,7 +204,7 @@ def _load_curve(opts: DepthOptions, ds: Dataset, lab: pd.DataFrame) -> tuple[Cur
     held = held_out(lab['t_ns'].to_numpy())
     fit_set = curve_points(lab[~held])
     try:
-        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], _left_camera(ds))
+        curve, _ = fit_curve(fit_set['h'], fit_set['true_z'], fit_set['cls'], left_camera(ds.rig))
     except DepthError as err:
         raise EvalError(f'{opts.dataset}: {err}') from None
     note = (f'no --curve given: fitted z = {curve.small.a:.4g} h^{curve.small.b:.4g} on '

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
-from tqdm import tqdm
 
 from fsai_tools.cones import SMALL_SIZE
 from fsai_tools.datasets.dataset import Dataset
@@ -34,6 +33,7 @@ from fsai_tools.geometry import transform_points
 from fsai_tools.metrics.depth import BINS, by_distance, relative_errors, summarize
 from fsai_tools.pipelines.depth.lidar import LidarConfig, deskew, fit_axis, segment
 from fsai_tools.pipelines.depth.registry import spec
+from fsai_tools.progress import progress_bar
 
 LIDAR_TIERS = ('lidar', 'lidar-centroid')
 MATCH_M = 0.75            # a cluster this close to a true cone detects it
@@ -147,8 +147,7 @@ def run_lidar_eval(opts: Any, ds: Dataset) -> dict[str, Any]:
     pose_at = odometry_interpolator(ds.odometry)
     rows, false_rows = [], []
     t_clusters = 0.0
-    for f in tqdm(frame_ids, desc='eval-depth', unit='frame', disable=not opts.progress,
-                  leave=False):
+    for f in progress_bar(frame_ids, desc='eval-depth', unit='frame', enabled=opts.progress):
         t0 = time.perf_counter()
         cl = frame_clusters(ds, int(f), int(frames.loc[f, 't_ns']), pose_at, cfg)
         t_clusters += time.perf_counter() - t0

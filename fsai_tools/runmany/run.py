@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
+from fsai_tools.progress import progress_bar
 from fsai_tools.runmany import RunManyError
 from fsai_tools.runmany.executors import EXECUTORS, import_ray, make_executor, run_graph
 from fsai_tools.runmany.jobs import Job, expand, plan, run_lock, stored_result, sweep
@@ -77,8 +75,8 @@ def run_many(spec_path: Path, out: Path, executor: str = 'local', address: str |
         swept = sweep(out, jobs)
         plan(jobs, out, force)
         ex = make_executor(executor, address, max_parallel)
-        show = sys.stderr.isatty() if progress is None else progress
-        bar = tqdm(total=len(jobs), unit='job', desc='run-many', disable=not show, leave=False)
+        bar = progress_bar(total=len(jobs), unit='job', desc='run-many',
+                           enabled=progress is not False)
 
         def done(job: Job, res: dict[str, Any]) -> None:
             if res['status'] == 'skipped':
