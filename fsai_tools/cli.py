@@ -792,7 +792,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
     box = {}
 
     def build(tmp: Path) -> None:
-        box['det'] = detect_dataset(ds, det, tmp, progress=not quiet and sys.stderr.isatty())
+        box['det'] = detect_dataset(ds, det, tmp, progress=not quiet)
 
     write_atomic(out, force, build, inputs)
     click.echo(f'{len(box["det"])} detections in {len(ds.frames)} frames written to {out}')
@@ -848,7 +848,7 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
         from fsai_tools.pipelines.detection.infer import Detector, InferConfig
 
         detector = Detector(weights, InferConfig(imgsz, conf, iou, max_det), backend)
-        det = detections_of(ds, detector, progress=not quiet and sys.stderr.isatty())
+        det = detections_of(ds, detector, progress=not quiet)
     else:
         det = read_yolo_predictions(pred, ds)
     res = run_eval_detect(dataset, det)
