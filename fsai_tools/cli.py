@@ -756,7 +756,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--weights', default='yolov5n-sim', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or the shipped yolov5n-sim.')
+@click.option('--weights', default='yolov5n-fs', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or a shipped name: yolov5n-fs (real and simulated frames), yolov5n-sim (simulated only).')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet, labels/<frame>.txt and detect.json.')
 @click.option('--imgsz', type=count(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
 @click.option('--conf', type=FiniteFloat(0, 1), default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
@@ -776,7 +776,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
     \b
     Example:
       fsai detect data/sim0 --weights runs/yolo/best.pt --out runs/det
-      fsai detect data/day1 --out runs/det --conf 0.25 --backend onnx   # yolov5n-sim
+      fsai detect data/day1 --out runs/det --conf 0.25 --backend onnx   # yolov5n-fs
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import check_run_folder, write_atomic
@@ -803,7 +803,7 @@ def detect(dataset: Path, weights: Path, out: Path, imgsz: int | None, conf: flo
 @cli.command('eval-detect')
 @click.argument('dataset', type=click.Path(path_type=Path))
 @click.option('--pred', type=click.Path(path_type=Path), help='Folder of YOLO prediction files (<frame>.txt: class cx cy w h conf, normalized; fsai export yolo class ids).')
-@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or the shipped yolov5n-sim.')
+@click.option('--weights', type=click.Path(path_type=Path), help='YOLOv5 weights to run (once, scored in the same pass), or a shipped name (yolov5n-fs, yolov5n-sim); without --pred, yolov5n-fs.')
 @click.option('--imgsz', type=count(32, 4096), help='Inference size with --weights (default: what they were trained at, else 640).')
 @click.option('--conf', type=FiniteFloat(0, 1), default=0.001, show_default=True, help='Score threshold with --weights (0.001, as COCO scoring wants).')
 @click.option('--iou', type=FiniteFloat(0, 1), default=0.6, show_default=True, help='NMS IoU threshold with --weights.')
@@ -823,6 +823,7 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     Example:
       fsai eval-detect data/sim0 --pred yolo_run/labels --out runs/det
       fsai eval-detect data/real --weights runs/fs/best.pt --out runs/deteval
+      fsai eval-detect data/day1 --out runs/deteval            # the shipped yolov5n-fs
     """
     from fsai_tools.datasets.dataset import Dataset
     from fsai_tools.evals.common import check_run_folder
@@ -835,9 +836,13 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
     )
     from fsai_tools.weights import resolve
 
-    if (weights is None) == (pred is None):
-        raise UsageError('give one of --weights W (YOLOv5, e.g. yolov5n-sim) or --pred DIR (YOLO '
-                         'prediction files)')
+    if weights is not None and pred is not None:
+        raise UsageError('give one of --weights W (YOLOv5, e.g. yolov5n-fs) or --pred DIR (YOLO '
+                         'prediction files), not both')
+    if pred is None and weights is None:
+        from fsai_tools.weights import DEFAULT_DETECTOR
+
+        weights = Path(DEFAULT_DETECTOR)
     weights = resolve(weights) if weights is not None else None
     inputs = [dataset, pred, weights]
     if out is not None:
@@ -848,10 +853,13 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
         from fsai_tools.pipelines.detection.infer import Detector, InferConfig
 
         detector = Detector(weights, InferConfig(imgsz, conf, iou, max_det), backend)
+        click.echo(f'weights: {weights.stem} ({weights})')
         det = detections_of(ds, detector, progress=not quiet)
     else:
         det = read_yolo_predictions(pred, ds)
     res = run_eval_detect(dataset, det)
+    if weights is not None:
+        res['weights'] = str(weights)
     _echo(summary_lines(res))
     if out is not None:
         write_report(out, res, force, inputs)

@@ -57,9 +57,9 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
     from fsai_tools.evals.detect import run_eval_detect
     from fsai_tools.pipelines.detection.infer import detect
     from fsai_tools.report import side_by_side_markdown
-    from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
+    from fsai_tools.weights import DEFAULT_DETECTOR, SHIPPED, WEIGHTS_DIR
 
-    yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in ('yolov5n-sim', 'rektnet-sim'))
+    yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in (DEFAULT_DETECTOR, 'rektnet-sim'))
     if not (yolo.is_file() and kp.is_file()):
         yield ''
         yield f'no shipped weights in {WEIGHTS_DIR}: the learned pipeline is skipped'
@@ -67,7 +67,7 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
     frames = sorted(int(f) for f in pd.read_parquet(tmp / 'depth' / 'estimates.parquet',
                                                     columns=['frame'])['frame'].unique())
     yield ''
-    yield f'detect: shipped YOLOv5n on the {len(frames)} frames Table 1 evaluated'
+    yield f'detect: shipped {yolo.stem} on the {len(frames)} frames Table 1 evaluated'
     det = detect(ds, yolo, tmp / 'detect', frames=frames)
     m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
     (tmp / 'detect' / 'metrics.json').write_text(json.dumps(

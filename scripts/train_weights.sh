@@ -8,7 +8,8 @@
 #   and write the weights (fp16) and their card. About 75 minutes on a 2-core CPU with AMX.
 # fs: yolov5n-fs, fine-tuned from the shipped yolov5n-sim on the real frames of
 #   ../shared/data/real-cones (CC BY 4.0, BGRacing; one dataset per video, the autox3 video held
-#   out) mixed with simulated runs, validated on other videos and another run than it trains on.
+#   out) mixed with simulated runs, validated on other videos and another run than it trains on;
+#   then a second stage with runs that see large orange cones from afar (FROM_STAGE=2 runs only it).
 # FSAI overrides the command (default .venv/bin/fsai); REAL the real-cones folder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +43,12 @@ if [ "$WHAT" = fs ] && [ "${FROM:-data}" = data ]; then
   sim random:21 21 15 simval &
   wait
   sim small_track 11 "" heldout
-  for b in fsds1 r3 r4 simval heldout; do
+  # stage 2's runs: tracks with large orange cones seen from afar (start and finish gates)
+  sim peanut 2 60 peanut2 &
+  sim acceleration 5 "" accel5 &
+  wait
+  sim skidpad 6 "" skid6
+  for b in fsds1 r3 r4 simval heldout peanut2 accel5 skid6; do
     $F ingest "$W/bags/$b" --out "$W/data/$b" --force --quiet
   done
   if [ "${STOP_AFTER_DATA:-0}" = 1 ]; then exit 0; fi
@@ -52,12 +58,25 @@ if [ "$WHAT" = fs ]; then
   # train on whole videos and runs, validate on other videos and another run; the autox3 video
   # and small_track seed 11 are never seen. Weights: real frames 60 %, simulated 40 %, each
   # dataset by its frame count (autox 219, autox4 45, single 3; fsds1 399, r3 299, r4 299).
+  VAL="--val $D/real-autox2 --val $D/real-accel --val $D/simval"
+  if [ "${FROM_STAGE:-1}" = 1 ]; then
   OMP_NUM_THREADS=1 nice -n 5 $F train yolo "$D/real-autox" "$D/real-autox4" "$D/real-single" \
-    "$D/fsds1" "$D/r3" "$D/r4" --val "$D/real-autox2" --val "$D/real-accel" --val "$D/simval" \
+    "$D/fsds1" "$D/r3" "$D/r4" $VAL \
     --sample-weights 49,10,1,16,12,12 --epoch-frames 240 --val-max 20 --keep-scale \
     --weights yolov5n-sim --model n --epochs 22 --imgsz 1280 --crop 640 --batch 16 \
     --optimizer adam --lr0 0.0015 --precision bf16 --balance --seed 0 \
     --out "$W/yolo-fs" --force > "$W/yolo-fs.log" 2>&1
+  fi
+  # stage 2: stage 1 had 36 large orange cones, all near (median box 132 px high); the held-out
+  # run's are far (median 21 px) and it found 43 % of them. Eight epochs more with three runs
+  # that see large orange cones from afar (peanut, acceleration, skidpad: 937 of them), real
+  # frames 55 %, simulated 45 %.
+  OMP_NUM_THREADS=1 nice -n 5 $F train yolo "$D/real-autox" "$D/real-autox4" "$D/real-single" \
+    "$D/fsds1" "$D/r3" "$D/r4" "$D/peanut2" "$D/accel5" "$D/skid6" $VAL \
+    --sample-weights 45,9,1,9,6,6,8,7,9 --epoch-frames 240 --val-max 20 --keep-scale \
+    --weights "$W/yolo-fs/best.pt" --model n --epochs 8 --imgsz 1280 --crop 640 --batch 16 \
+    --optimizer adam --lr0 0.0008 --precision bf16 --balance --seed 1 \
+    --out "$W/yolo-fs-stage2" --force > "$W/yolo-fs-stage2.log" 2>&1
   ${PYTHON:-.venv/bin/python} scripts/ship_weights.py "$W" fs
   exit 0
 fi

@@ -143,3 +143,33 @@ def test_onnx_backend_equals_torch_and_caches_outside_the_package(
     mtime = cached.stat().st_mtime_ns
     assert Detector(SIM_W, cfg, 'onnx').forward.path.stat().st_mtime_ns == mtime
 
+
+
+@pytest.mark.skipif(not (WEIGHTS_DIR / SHIPPED['yolov5n-fs']).is_file(),
+                    reason='no shipped yolov5n-fs')
+def test_default_detector_finds_real_cones_on_the_held_out_video(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """yolov5n-fs never saw the autox3 video: on every 8th of its frames it scores as its card
+    says (COCO mAP@0.5 0.66 on all 261), and it is what eval-detect runs without --weights."""
+    if not (REAL / 'images').is_dir():
+        pytest.skip(f'{REAL} is absent (the shared data beside the repository)')
+    src = tmp_path / 'src'
+    (src / 'images').mkdir(parents=True)
+    (src / 'labels').mkdir()
+    (src / 'data.yaml').write_bytes((REAL / 'data.yaml').read_bytes())
+    for img in sorted((REAL / 'images').glob('autox3_mp4-*.jpg'))[::8]:
+        (src / 'images' / img.name).symlink_to(img)
+        (src / 'labels' / f'{img.stem}.txt').symlink_to(REAL / 'labels' / f'{img.stem}.txt')
+    assert main(['ingest', str(src), '--out', str(tmp_path / 'ds'), '--quiet',
+                 '--follow-symlinks']) == 0
+    assert main(['eval-detect', str(tmp_path / 'ds'), '--json', str(tmp_path / 'fs.json'),
+                 '--quiet']) == 0
+    assert main(['eval-detect', str(tmp_path / 'ds'), '--weights', 'yolov5n-sim', '--json',
+                 str(tmp_path / 'sim.json'), '--quiet']) == 0
+    fs = json.loads((tmp_path / 'fs.json').read_text())['coco']
+    sim = json.loads((tmp_path / 'sim.json').read_text())['coco']
+    assert fs['map50'] >= 0.5, fs
+    assert fs['per_class']['blue']['ap50'] >= 0.4 and fs['per_class']['yellow']['ap50'] >= 0.4
+    assert fs['map50'] > 10 * sim['map50']
+    assert 'weights: yolov5n-fs' in capsys.readouterr().out
+    assert json.loads((tmp_path / 'fs.json').read_text())['weights'].endswith('yolov5n-fs.pt')

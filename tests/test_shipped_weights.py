@@ -22,7 +22,8 @@ def test_card_and_sizes() -> None:
     card = json.loads((WEIGHTS_DIR / 'card.json').read_text())
     for name, file in SHIPPED.items():
         assert shipped(name).stat().st_size < 5e6
-        assert card[file]['bytes'] == shipped(name).stat().st_size
+        entry = card[file] if file in card else card['candidates'][name]
+        assert entry['bytes'] == shipped(name).stat().st_size
         assert resolve(name) == shipped(name)
     assert card['yolov5n-sim.pt']['heldout_map50'] >= 0.8
     # yolov5n-fs, trained on real frames: its held-out results, and shipped only by the rule
@@ -42,9 +43,10 @@ def test_shipped_detector_and_keypoints_on_an_unseen_run(sim_dataset: Path, tmp_
     from fsai_tools.evals.detect import run_eval_detect
     from fsai_tools.pipelines.detection.infer import detect
 
-    det = detect(ds, shipped('yolov5n-sim'), tmp_path / 'det', frames=frames, progress=False)
-    res = run_eval_detect(sim_dataset, det.drop(columns=['det_id']), frames=frames)
-    assert res['coco']['map50'] >= 0.6, res['coco']
+    for name in ('yolov5n-sim', 'yolov5n-fs'):     # the default one was trained on real frames too
+        det = detect(ds, shipped(name), tmp_path / name, frames=frames, progress=False)
+        res = run_eval_detect(sim_dataset, det.drop(columns=['det_id']), frames=frames)
+        assert res['coco']['map50'] >= 0.6, (name, res['coco'])
     assert main(['eval-keypoints', str(sim_dataset), '--weights', 'rektnet-sim', '--quiet',
                  '--json', str(tmp_path / 'kp.json')]) == 0
     kp = json.loads((tmp_path / 'kp.json').read_text())
