@@ -130,4 +130,4 @@ def test_eval_detect_on_yolo_prediction_files(sim_dataset: Path, tmp_path: Path)
     assert (tmp_path / 'run' / 'pr_curve.png').is_file()
     (pred / '999999.txt').write_text('0 0.5 0.5 0.1 0.1 0.9\n')
     assert main(['eval-detect', str(sim_dataset), '--pred', str(pred)]) == 1
-    assert main(['eval-detect', str(sim_dataset)]) == 2
+    assert main(['eval-detect', str(sim_dataset), '--pred', str(pred), '--weights', 'x']) == 2

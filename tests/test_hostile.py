@@ -868,8 +868,6 @@ def _cases() -> list[Case]:
         Case('unknown option', lambda w, d: [*BASE['fit-curve'](w, d), '--bogus'], code=2,
              names='--bogus'),
         Case('unknown command', ['frobnicate'], code=2, names='frobnicate'),
-        Case('eval-detect with neither', lambda w, d: ['eval-detect', w.dataset], code=2,
-             names='--weights'),
         Case('eval-detect with both', lambda w, d: ['eval-detect', w.dataset, '--weights', 'x',
                                                     '--pred', d], code=2, names='--pred'),
         Case('train rektnet without data', lambda w, d: ['train', 'rektnet', '--out', d / 'r'],
