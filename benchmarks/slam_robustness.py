@@ -5,7 +5,11 @@ random tracks (random:101, random:202, random:303), seeds 1-3, 60 s each, record
 ``fsai simulate --no-cameras`` at the simulator's default odometry bias and at twice it
 (``--odom-bias-scale 2``). Every run's noise model is fitted on another seed's run of the
 same track and bias (``--noise-from``), so the whole run is scored. Variants: all of the
-registry, plus the 3-state EKF (``--no-bias-states``) as ``ekf-jcbb-3state`` for comparison.
+registry, plus the 3-state EKF (``--no-bias-states``) as ``ekf-jcbb-3state`` for comparison,
+and ekf-jcbb once more with cones 5x noisier in bearing (1 deg, the earlier default) as
+``ekf-jcbb-brg1deg``: there the ATE is set by the cones, not the odometry (see the report).
+Cones: ``--cones gt`` at eval-slam's defaults (range 0.15 m, bearing 0.2 deg, 10 % missed,
+0.3 false per frame, up to 20 m).
 
 Also: kf-slam's ATE against the bias horizon H that turns a bias magnitude into white noise
 (``noise.white_bias``), on the first runs of the grid.
@@ -36,7 +40,9 @@ ROOT = Path(__file__).resolve().parents[1]
 TRACKS = ('small_track', 'FSDS_Training', 'peanut', 'random:101', 'random:202', 'random:303')
 SEEDS = (1, 2, 3)
 BIAS = (1.0, 2.0)
-HORIZONS = (0.1, 1.0, 3.0, 10.0)
+HORIZONS = (3.0, 10.0, 30.0, 100.0)
+BEARINGS = (1.0, 0.5, 0.2, 0.1)
+STRESS_BEARING_DEG = 1.0   # the earlier default, 5x the default: ekf-jcbb only
 
 
 def dataset(work: Path, track: str, seed: int, bias: float, seconds: float) -> Path:
@@ -64,6 +70,10 @@ def evaluate(work: Path, ds: Path, other: Path, tag: str) -> list[dict]:
             rows.append({**r, 'variant': r['variant'] + suffix, 'run': tag})
         for v, why in res['skipped_variants'].items():
             rows.append({'variant': v + suffix, 'run': tag, 'skipped': why})
+    res = run_eval_slam(SlamOptions(ds, work / 'eval' / f'{tag}-brg1deg', variants=('ekf-jcbb',),
+                                    noise_from=other, bearing_noise_deg=STRESS_BEARING_DEG,
+                                    force=True))
+    rows += [{**r, 'variant': 'ekf-jcbb-brg1deg', 'run': tag} for r in res['rows']]
     return rows
 
 
@@ -87,6 +97,36 @@ def horizon_study(work: Path, runs: list[tuple[str, Path, Path]]) -> list[dict]:
             out.append({'run': tag, 'horizon_s': h, 'ate_rmse_m': row.get('ate_rmse_m'),
                         'ekf_jcbb_ate_m': res['rows'][0]['ate_rmse_m']})
     return out
+
+
+def bearing_study(work: Path, runs: list[tuple[str, Path, Path]], seconds: float) -> list[dict]:
+    """ekf-jcbb's ATE against the cones' bearing sigma, with the run's odometry bias and none.
+
+    If the ATE does not move when the odometry bias is removed but follows the bearing
+    sigma, it is set by what the cones tell, not by the odometry.
+    """
+    out = []
+    for tag, ds, other in runs:
+        track, seed = _track_seed(tag)
+        for b in (1.0, 0.0):
+            d = ds if b == 1.0 else dataset(work, track, seed, 0.0, seconds)
+            o = other if b == 1.0 else dataset(work, track, seed % 3 + 1, 0.0, seconds)
+            for brg in BEARINGS:
+                r = run_eval_slam(SlamOptions(d, work / 'eval' / f'{tag}-x{b:g}-brg{brg:g}',
+                                              variants=('ekf-jcbb',), noise_from=o,
+                                              bearing_noise_deg=brg, force=True))
+                out.append({'run': tag, 'odom_bias_scale': b, 'bearing_deg': brg,
+                            'ate_rmse_m': r['rows'][0]['ate_rmse_m']})
+    return out
+
+
+def _track_seed(tag: str) -> tuple[str, int]:
+    """(track, seed) back from a run tag such as random101-s1-b1."""
+    name, s = tag.split('-')[0], int(tag.split('-')[1][1:])
+    for t in TRACKS:
+        if t.replace(':', '') == name:
+            return t, s
+    return name, s
 
 
 def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
@@ -116,13 +156,16 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
     return out
 
 
-def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict) -> str:
+def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
+             bearings: list[dict] | None = None) -> str:
     """The report."""
     lines = ['# SLAM robustness', '',
              f'{meta["runs"]} of {meta.get("runs_planned", meta["runs"])} runs: tracks {", ".join(meta["tracks"])}; seeds '
              f'{", ".join(map(str, meta["seeds"]))}; {meta["seconds"]:g} s each; '
              'odometry bias x1 (the simulator\'s default) and x2; noise fitted on another '
-             'seed\'s run (`--noise-from`). `ekf-jcbb-3state`: the EKF without bias states. '
+             'seed\'s run (`--noise-from`); cones `--cones gt` at eval-slam\'s defaults (range '
+             'σ 0.15 m, bearing σ 0.2°). `ekf-jcbb-3state`: the EKF without bias states; '
+             '`ekf-jcbb-brg1deg`: ekf-jcbb with bearing σ 1° (the earlier default). '
              f'Wall time {meta["wall_s"]:.0f} s'
              + (f' ({meta["processes"]} processes in parallel, on a shared 2-core machine)'
                 if meta.get('processes') else '') + '.', '',
@@ -161,6 +204,19 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict) 
             lines.append(f'| {run} | {hs[0]["ekf_jcbb_ate_m"]:.3f} | ' + ' | '.join(
                 f'{h["ate_rmse_m"]:.3f}' if h['ate_rmse_m'] is not None else '–' for h in hs)
                 + ' |')
+        lines.append('')
+    if bearings:
+        lines += ['## ekf-jcbb against the cones\' bearing noise', '',
+                  'ATE (m) with the run\'s odometry bias and with none (`--odom-bias-scale 0`), '
+                  'same tracks and seeds: where the two rows agree the error comes from the '
+                  'cones, not the odometry.', '',
+                  '| run | odometry bias | ' + ' | '.join(f'{b:g}°' for b in BEARINGS) + ' |',
+                  '|---|---|' + '---|' * len(BEARINGS)]
+        for run in dict.fromkeys(b['run'] for b in bearings):
+            for x in (1.0, 0.0):
+                g = [b for b in bearings if b['run'] == run and b['odom_bias_scale'] == x]
+                lines.append(f'| {run} | x{x:g} | ' + ' | '.join(
+                    f'{b["ate_rmse_m"]:.3f}' for b in g) + ' |')
         lines.append('')
     worst = sorted((r for r in rows if 'skipped' not in r and r['variant'] == 'ekf-jcbb'),
                    key=lambda r: -r['ate_rmse_m'])[:3]
@@ -225,14 +281,16 @@ def main() -> None:
         parts = [json.loads(p.read_text()) for p in args.merge]
         rows = [r for p in parts for r in p['rows']]
         horizons = [h for p in parts for h in p['horizons']]
+        bearings = [b for p in parts for b in p.get('bearings', [])]
         meta = {**parts[0]['meta'], 'tracks': list(TRACKS), 'runs': len({r['run'] for r in rows}),
                 'runs_planned': len(TRACKS) * len(SEEDS) * len(BIAS),
                 'wall_s': max(p['meta']['wall_s'] for p in parts), 'processes': len(parts)}
         summary = summarise(rows)
         (args.out / 'slam_robustness.json').write_text(json.dumps(
-            {'meta': meta, 'summary': summary, 'horizons': horizons, 'rows': rows}, indent=2,
-            default=float))
-        (args.out / 'slam_robustness.md').write_text(markdown(summary, rows, horizons, meta))
+            {'meta': meta, 'summary': summary, 'horizons': horizons, 'bearings': bearings,
+             'rows': rows}, indent=2, default=float))
+        (args.out / 'slam_robustness.md').write_text(markdown(summary, rows, horizons, meta,
+                                                              bearings))
         figure(rows, args.out / 'slam_robustness.png')
         print((args.out / 'slam_robustness.md').read_text())
         return
@@ -251,15 +309,15 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     total = len(tracks) * len(seeds) * len(biases)
 
-    def write(horizons: list[dict]) -> None:
+    def write(horizons: list[dict], bearings: list[dict] | None = None) -> None:
         meta = {'tracks': list(tracks), 'seeds': list(seeds), 'seconds': seconds,
                 'runs': len({r['run'] for r in rows}), 'runs_planned': total,
                 'wall_s': time.perf_counter() - t0}
         summary = summarise(rows)
         (args.out / f'{name}.json').write_text(json.dumps(
-            {'meta': meta, 'summary': summary, 'horizons': horizons, 'rows': rows}, indent=2,
-            default=float))
-        (args.out / f'{name}.md').write_text(markdown(summary, rows, horizons, meta))
+            {'meta': meta, 'summary': summary, 'horizons': horizons,
+             'bearings': bearings or [], 'rows': rows}, indent=2, default=float))
+        (args.out / f'{name}.md').write_text(markdown(summary, rows, horizons, meta, bearings))
         figure(rows, args.out / f'{name}.png')
 
     # default bias over every track first, so a stopped run still has the must-hold grid
@@ -281,7 +339,7 @@ def main() -> None:
                 if i == 0 and len(first) < 2:
                     first.append((tag, sets[s], other))
                 write([])
-    write(horizon_study(args.work, first))
+    write(horizon_study(args.work, first), bearing_study(args.work, first, seconds))
     print((args.out / f'{name}.md').read_text())
 
 

@@ -114,6 +114,13 @@ def test_noise_model_file_round_trip_and_bad_files(grid: dict, tmp_path: Path,
     (tmp_path / 'bad.yaml').write_text('odometry:\n  xy_std_per_m: -1\n')
     with pytest.raises(NoiseModelError, match='xy_std_per_m'):
         NoiseModel.load(tmp_path / 'bad.yaml')
+    # YAML 1.1 reads 1e-4 (no dot) as a string; a hand-edited model may well say it so
+    (tmp_path / 'short.yaml').write_text('odometry:\n  gyro_bias_walk_rad_s_per_sqrt_s: 1e-4\n')
+    assert NoiseModel.load(tmp_path / 'short.yaml').odometry.gyro_bias_walk_rad_s_per_sqrt_s \
+        == pytest.approx(1e-4)
+    (tmp_path / 'word.yaml').write_text('measurement:\n  range_std_m: small\n')
+    with pytest.raises(NoiseModelError, match="range_std_m = 'small'"):
+        NoiseModel.load(tmp_path / 'word.yaml')
     (tmp_path / 'typo.yaml').write_text('odometry:\n  xy_sdt_per_m: 0.1\n')
     with pytest.raises(NoiseModelError, match='unknown key odometry.xy_sdt_per_m'):
         NoiseModel.load(tmp_path / 'typo.yaml')

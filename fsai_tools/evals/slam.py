@@ -42,7 +42,7 @@ class SlamOptions:
     cones: str = 'gt'
     cones_tier: str = '3-tier'
     range_noise: float = 0.15        # m, for --cones gt
-    bearing_noise_deg: float = 1.0
+    bearing_noise_deg: float = 0.2   # 2x the worst tier's measured bearing error (README)
     miss_rate: float = 0.1
     false_per_frame: float = 0.3
     max_range: float = 20.0
@@ -258,7 +258,7 @@ def _noise_model(ds: Dataset, opts: SlamOptions, odo_t: np.ndarray, odo: np.ndar
     ``--noise FILE``: as saved. ``--noise auto --noise-from D``: odometry noise fitted on all
     of dataset D. ``--noise auto``: fitted on the first 20 % of this run, which is then not
     scored. Measurement noise: for --cones gt the noise eval-slam itself adds; for a tier's
-    estimates, fitted on the same window (auto on this run) or 0.15 m / 1 deg.
+    estimates, fitted on the same window (auto on this run) or 0.15 m / 0.2 deg.
     """
     gt = opts.cones == 'gt'
     if opts.noise != 'auto':

@@ -33,7 +33,7 @@ class EKFConfig:
     """Noise models and association settings."""
 
     std_range: float = 0.15
-    std_bearing_deg: float = 1.0
+    std_bearing_deg: float = 0.2
     odo_xy_per_m: float = 0.02       # odometry sigma grows with distance travelled
     odo_xy_min: float = 1e-4
     odo_th_per_rad: float = 0.02

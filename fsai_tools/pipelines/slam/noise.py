@@ -15,10 +15,10 @@ Keys and units (``noise.yaml``, written into every eval-slam run folder)::
       gyro_bias_walk_rad_s_per_sqrt_s: 1.0e-3
       scale_error_abs: 0.005    # the bias magnitude a white-noise filter (kf-slam, the
       gyro_bias_abs_rad_s: 0.002  #   3-state EKF) turns into noise: see white_bias()
-      bias_horizon_s: 10.0      #   over this horizon
+      bias_horizon_s: 30.0      #   over this horizon
     measurement:
       range_std_m: 0.15
-      bearing_std_deg: 1.0
+      bearing_std_deg: 0.2
     association:
       ekf_ic_quantile: 0.99     # individual-compatibility chi-square quantile of the EKF
       mrpt_ic_quantile: 0.999999  # kf-slam's data_assoc_IC_chi2_thres (see mrpt_config)
@@ -72,7 +72,7 @@ class OdometryNoise:
     gyro_bias_walk_rad_s_per_sqrt_s: float = 1e-3
     scale_error_abs: float = 0.005
     gyro_bias_abs_rad_s: float = 0.002
-    bias_horizon_s: float = 10.0
+    bias_horizon_s: float = 30.0
 
 
 @dataclass
@@ -80,7 +80,7 @@ class MeasurementNoise:
     """Range-bearing cone observation noise."""
 
     range_std_m: float = 0.15
-    bearing_std_deg: float = 1.0
+    bearing_std_deg: float = 0.2
 
 
 @dataclass
@@ -131,12 +131,7 @@ class NoiseModel:
                 bad = sorted(set(sec) - known) if isinstance(sec, dict) else [name]
                 raise NoiseModelError(f'{path}: unknown key {name}.{bad[0]}; keys: '
                                       f'{", ".join(sorted(known))}')
-            for k, v in sec.items():
-                if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) \
-                        or v < 0:
-                    raise NoiseModelError(f'{path}: {name}.{k} = {v!r}: must be a finite number '
-                                          '>= 0')
-            parts[name] = typ(**{k: float(v) for k, v in sec.items()})
+            parts[name] = typ(**{k: _number(path, f'{name}.{k}', v) for k, v in sec.items()})
         q = parts['association']
         for k in ('ekf_ic_quantile', 'mrpt_ic_quantile'):
             if not 0 < getattr(q, k) < 1:
@@ -144,6 +139,18 @@ class NoiseModel:
         if parts['odometry'].rate_hz <= 0:
             raise NoiseModelError(f'{path}: odometry.rate_hz must be above 0')
         return cls(**parts, source=dict(raw.get('source') or {}, loaded_from=str(path)))
+
+
+def _number(path: Path, key: str, v: object) -> float:
+    """A finite number >= 0. YAML 1.1 reads ``1e-4`` (no dot) as a string: that is taken too."""
+    if isinstance(v, str):
+        try:
+            v = float(v)
+        except ValueError:
+            pass
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+        raise NoiseModelError(f'{path}: {key} = {v!r}: must be a finite number >= 0')
+    return float(v)
 
 
 @dataclass
@@ -250,10 +257,12 @@ def white_bias(noise: OdometryNoise, hz: float) -> tuple[float, float]:
     A bias is an error that does not average out: over the horizon H it grows as
     |s| x distance and |b| x H, while white noise grows as sqrt(steps). The white noise with
     the same growth over H = ``bias_horizon_s`` is |s| sqrt(H hz) per metre and
-    |b| sqrt(H / hz) per step. H = 10 s was chosen by measurement: mrpt-jcbb's ATE for
-    H = 0.1, 1, 3, 10 s was 0.173, 0.140, 0.105, 0.061 m on the demo run (small_track,
-    seed 0) and 1.408, 0.572, 0.398, 0.345 m on random:5 seed 11 (20 s); H = 30 and 100 s
-    gave 3.2 and 0.43 m against 0.36 m at 10 s on small_track seed 1 (60 s).
+    |b| sqrt(H / hz) per step. H = 30 s was chosen by measurement at the default cone noise
+    (range 0.15 m, bearing 0.2 deg), 60 s runs, default odometry: mrpt-jcbb's ATE for
+    H = 10, 30, 100 s was 0.126, 0.117, 0.215 m on small_track seed 1, 0.580, 0.310,
+    0.260 m on random:202 seed 1 and 0.564, 0.308, 0.217 m on FSDS_Training seed 1. (At
+    the earlier 1 deg bearing noise 10 s was best: the noisier the cones, the more the
+    odometry must be trusted.) The benchmark's horizon study repeats this.
     """
     h = noise.bias_horizon_s
     return noise.scale_error_abs * math.sqrt(h * hz), noise.gyro_bias_abs_rad_s * math.sqrt(h / hz)
