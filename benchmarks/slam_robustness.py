@@ -192,6 +192,12 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
                    m['ate_median_m'] <= 1.5 * e['ate_median_m'])]
         lines += ['## Must hold (default odometry)', '']
         lines += [f'- {"PASS" if ok else "FAIL"}: {name}' for name, ok in checks]
+        if 'ekf-jcbb-3state' in d:
+            t = d['ekf-jcbb-3state']
+            lines.append(f'- for scale: mrpt-jcbb median {m["ate_median_m"]:.3f} m against '
+                         f'{t["ate_median_m"]:.3f} m for the EKF without bias states '
+                         '(kf-slam has none either: its state is pose and landmarks), '
+                         f'{e["ate_median_m"]:.3f} m with them')
         lines.append('')
     if horizons:
         lines += ['## kf-slam against the bias horizon H', '',
