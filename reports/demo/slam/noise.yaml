@@ -12,10 +12,10 @@ odometry:
   gyro_bias_walk_rad_s_per_sqrt_s: 0.001
   scale_error_abs: 0.0011363737005318786
   gyro_bias_abs_rad_s: 0.000440327678949
-  bias_horizon_s: 10.0
+  bias_horizon_s: 30.0
 measurement:
   range_std_m: 0.15
-  bearing_std_deg: 1.0
+  bearing_std_deg: 0.2
 association:
   ekf_ic_quantile: 0.99
   mrpt_ic_quantile: 0.999999
