@@ -59,7 +59,8 @@ def main() -> None:
            'variants': {}}
     growth = {}
     for a in ('nn', 'nn-maha', 'jcbb'):
-        run = run_ekf(t, odo, frames, true[0], EKFConfig(association=a, max_range=20.0))
+        run = run_ekf(t, odo, frames, true[0], EKFConfig(association=a, max_range=20.0,
+                                                         std_bearing_deg=1.0))
         lm = np.array([n for _, n in run.landmarks_over_time])
         ms = np.array(run.frame_ms)
         res['variants'][f'ekf-{a}'] = {

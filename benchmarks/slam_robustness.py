@@ -99,34 +99,30 @@ def horizon_study(work: Path, runs: list[tuple[str, Path, Path]]) -> list[dict]:
     return out
 
 
-def bearing_study(work: Path, runs: list[tuple[str, Path, Path]], seconds: float) -> list[dict]:
-    """ekf-jcbb's ATE against the cones' bearing sigma, with the run's odometry bias and none.
+def bearing_study(work: Path, runs: list[tuple[str, int, float]], seconds: float) -> list[dict]:
+    """ekf-jcbb's and mrpt-jcbb's ATE against the cones' bearing sigma, with the run's odometry
+    bias and with none (``--odom-bias-scale 0``).
 
-    If the ATE does not move when the odometry bias is removed but follows the bearing
-    sigma, it is set by what the cones tell, not by the odometry.
+    If the EKF's ATE does not move when the odometry bias is removed but follows the bearing
+    sigma, it is set by what the cones tell, not by the odometry; kf-slam's gap to the EKF at
+    bias 0 against the run's bias shows what its missing bias states cost. Runs are
+    (track, seed, bias); each run's noise is fitted on the next seed's run at the same bias.
     """
     out = []
-    for tag, ds, other in runs:
-        track, seed = _track_seed(tag)
-        for b in (1.0, 0.0):
-            d = ds if b == 1.0 else dataset(work, track, seed, 0.0, seconds)
-            o = other if b == 1.0 else dataset(work, track, seed % 3 + 1, 0.0, seconds)
+    for track, seed, bias in runs:
+        tag = f'{track.replace(":", "")}-s{seed}-b{bias:g}'
+        for b in (bias, 0.0):
+            d = dataset(work, track, seed, b, seconds)
+            o = dataset(work, track, seed % 3 + 1, b, seconds)
             for brg in BEARINGS:
                 r = run_eval_slam(SlamOptions(d, work / 'eval' / f'{tag}-x{b:g}-brg{brg:g}',
-                                              variants=('ekf-jcbb',), noise_from=o,
+                                              variants=('ekf-jcbb', 'mrpt-jcbb'), noise_from=o,
                                               bearing_noise_deg=brg, force=True))
+                ate = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
                 out.append({'run': tag, 'odom_bias_scale': b, 'bearing_deg': brg,
-                            'ate_rmse_m': r['rows'][0]['ate_rmse_m']})
+                            'ate_rmse_m': ate.get('ekf-jcbb'),
+                            'mrpt_jcbb_ate_m': ate.get('mrpt-jcbb')})
     return out
-
-
-def _track_seed(tag: str) -> tuple[str, int]:
-    """(track, seed) back from a run tag such as random101-s1-b1."""
-    name, s = tag.split('-')[0], int(tag.split('-')[1][1:])
-    for t in TRACKS:
-        if t.replace(':', '') == name:
-            return t, s
-    return name, s
 
 
 def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
@@ -212,17 +208,24 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
                 + ' |')
         lines.append('')
     if bearings:
-        lines += ['## ekf-jcbb against the cones\' bearing noise', '',
+        lines += ['## ekf-jcbb and mrpt-jcbb against the cones\' bearing noise', '',
                   'ATE (m) with the run\'s odometry bias and with none (`--odom-bias-scale 0`), '
-                  'same tracks and seeds: where the two rows agree the error comes from the '
-                  'cones, not the odometry.', '',
-                  '| run | odometry bias | ' + ' | '.join(f'{b:g}°' for b in BEARINGS) + ' |',
-                  '|---|---|' + '---|' * len(BEARINGS)]
+                  'same tracks and seeds, cones otherwise at the defaults: where the two EKF rows '
+                  'agree the error comes from the cones, not the odometry; kf-slam\'s rows at no '
+                  'bias show what its missing bias states cost it.', '',
+                  '| run | odometry bias | variant | ' + ' | '.join(f'{b:g}°' for b in BEARINGS)
+                  + ' |', '|---|---|---|' + '---|' * len(BEARINGS)]
+
+        def cell(v: float | None) -> str:
+            return f'{v:.3f}' if v is not None else '–'
+
         for run in dict.fromkeys(b['run'] for b in bearings):
-            for x in (1.0, 0.0):
+            for x in dict.fromkeys(b['odom_bias_scale'] for b in bearings if b['run'] == run):
                 g = [b for b in bearings if b['run'] == run and b['odom_bias_scale'] == x]
-                lines.append(f'| {run} | x{x:g} | ' + ' | '.join(
-                    f'{b["ate_rmse_m"]:.3f}' for b in g) + ' |')
+                lines.append(f'| {run} | x{x:g} | ekf-jcbb | '
+                             + ' | '.join(cell(b['ate_rmse_m']) for b in g) + ' |')
+                lines.append(f'| {run} | x{x:g} | mrpt-jcbb | '
+                             + ' | '.join(cell(b.get('mrpt_jcbb_ate_m')) for b in g) + ' |')
         lines.append('')
     worst = sorted((r for r in rows if 'skipped' not in r and r['variant'] == 'ekf-jcbb'),
                    key=lambda r: -r['ate_rmse_m'])[:3]
@@ -280,9 +283,24 @@ def main() -> None:
                     help='odometry bias scales to run (a subset writes slam_robustness_bB.*)')
     ap.add_argument('--tracks', nargs='+', help='a subset of the tracks (with --name)')
     ap.add_argument('--name', help='base name of the report files (default from --bias)')
+    ap.add_argument('--bearing-study', type=Path, metavar='JSON',
+                    help='run only the bearing study (the first two tracks, seed 1, default '
+                    'bias) and put it into this report JSON, rewriting its .md')
     ap.add_argument('--merge', type=Path, nargs='+',
                     help='combine the JSONs of runs split by --bias into slam_robustness.*')
     args = ap.parse_args()
+    if args.bearing_study:
+        rep = json.loads(args.bearing_study.read_text())
+        t0 = time.perf_counter()
+        rep['bearings'] = bearing_study(args.work, [(t, SEEDS[0], BIAS[0]) for t in
+                                                    rep['meta']['tracks'][:2]],
+                                        rep['meta']['seconds'])
+        rep['meta']['bearing_study_s'] = time.perf_counter() - t0
+        args.bearing_study.write_text(json.dumps(rep, indent=2, default=float))
+        args.bearing_study.with_suffix('.md').write_text(markdown(
+            rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings']))
+        print(args.bearing_study.with_suffix('.md').read_text())
+        return
     if args.merge:
         parts = [json.loads(p.read_text()) for p in args.merge]
         rows = [r for p in parts for r in p['rows']]
@@ -305,6 +323,7 @@ def main() -> None:
     t0 = time.perf_counter()
     rows: list[dict] = []
     first: list[tuple[str, Path, Path]] = []
+    study: list[tuple[str, int, float]] = []
     biases = tuple(args.bias)
     if args.tracks:
         tracks = tuple(args.tracks)
@@ -344,8 +363,10 @@ def main() -> None:
                       + f' ({time.perf_counter() - t1:.0f} s)', flush=True)
                 if i == 0 and len(first) < 2:
                     first.append((tag, sets[s], other))
+                    if b == BIAS[0]:
+                        study.append((track, s, b))
                 write([])
-    write(horizon_study(args.work, first), bearing_study(args.work, first, seconds))
+    write(horizon_study(args.work, first), bearing_study(args.work, study, seconds))
     print((args.out / f'{name}.md').read_text())
 
 

@@ -623,7 +623,7 @@ def train() -> None:
 @click.option('--lr0', type=FiniteFloat(0, 1), default=default_of(*_YOLO, 'lr0'), show_default=True, help='Initial learning rate (0 loads and evaluates the weights without changing them).')
 @click.option('--optimizer', type=click.Choice(['sgd', 'adam']), default=default_of(*_YOLO, 'optimizer'), show_default=True)
 @click.option('--schedule', type=click.Choice(['cosine', 'linear']), default=default_of(*_YOLO, 'schedule'), show_default=True)
-@click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt, or yolov5n-sim).')
+@click.option('--weights', type=click.Path(path_type=Path), help='Start from these weights (toolkit or original YOLOv5 .pt, or a shipped name: yolov5n-fs, yolov5n-sim).')
 @click.option('--device', type=click.Choice(['cpu', 'cuda']), default=default_of(*_YOLO, 'device'), show_default=True)
 @click.option('--resume', is_flag=True, help='Continue from RUN/last.pt.')
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')

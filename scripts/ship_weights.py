@@ -64,11 +64,17 @@ def card_markdown(card: dict) -> str:
     train = [n for n in d if n != 'heldout']
     n_frames = sum(d[n]['frames'] for n in train)
     n_labels = sum(d[n]['labels'] for n in train)
+    fs = card.get('candidates', {}).get('yolov5n-fs')
+    fs_row = (f"| `yolov5n-fs.pt` (**the default detector**) | YOLOv5n, 5 classes, fine-tuned from "
+              f"`yolov5n-sim` on real frames and simulated runs (section below) | "
+              f"{fs['bytes'] / 1e6:.1f} MB (fp16) | {fs['epochs']} | {fs['train_wall_s'] / 60:.0f} "
+              f"min | real autox3 video mAP@0.5 {fs['autox3']['map50']:.3f}, simulated run "
+              f"{fs['sim_heldout']['map50']:.3f} (COCO) |\n") if fs and fs.get('shipped') else ''
     return f"""# Shipped weights
 
 | file | what | size | epochs | training wall time | held-out result |
 |---|---|---|---|---|---|
-| `yolov5n-sim.pt` | YOLOv5n, 5 classes (blue, yellow, orange, large_orange, unknown), inference at 1280 (long side) | {y['bytes'] / 1e6:.1f} MB (fp16) | {y['epochs']} | {y['train_wall_s'] / 60:.0f} min | mAP@0.5 {y['heldout_map50']:.3f}, mAP@0.5:0.95 {y['heldout_map50_95']:.3f} (COCO); YOLOv5's mAP@0.5 {y['heldout_yolov5_map50']:.3f} |
+{fs_row}| `yolov5n-sim.pt` | YOLOv5n, 5 classes (blue, yellow, orange, large_orange, unknown), inference at 1280 (long side) | {y['bytes'] / 1e6:.1f} MB (fp16) | {y['epochs']} | {y['train_wall_s'] / 60:.0f} min | mAP@0.5 {y['heldout_map50']:.3f}, mAP@0.5:0.95 {y['heldout_map50_95']:.3f} (COCO); YOLOv5's mAP@0.5 {y['heldout_yolov5_map50']:.3f} |
 | `rektnet-sim.pt` | RekTNet, 7 keypoints, crops = box + 10 % per side, 80x80 | {k['bytes'] / 1e6:.1f} MB (fp16) | {k['epochs']} | {k['train_wall_s'] / 60:.0f} min | {k['heldout_err_80px_good']:.2f} px (80x80) on good cones, {k['heldout_err_image_px_good']:.2f} image px; all cones {k['heldout_err_80px_all']:.2f} px (80x80) |
 
 **Data.** Five simulated runs made by `fsai simulate` (HD720 stereo, the default ZED 2i + VLP16
@@ -86,8 +92,9 @@ labels), a track and a seed the training never saw. The numbers above are on it:
 run and writes these files with fp16 tensors). Both trainings ran at once, one thread each, on the
 2-core development machine's CPU (bfloat16 autocast on AMX); no GPU was lent to this task.
 
-**Limits.** Simulated cones on a simulated ground: expect a drop on real images; fine-tune on a
-team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-sim`, `fsai train
+**Limits** (of `yolov5n-sim` and `rektnet-sim`). Simulated cones on a simulated ground: on real
+frames `yolov5n-sim` scores mAP@0.5 0.0015 (use `yolov5n-fs`); fine-tune on a
+team's own labelled frames (`fsai train yolo data/day1 --weights yolov5n-fs`, `fsai train
 rektnet data/day1 --weights rektnet-sim`). The detector's weak class is large orange (held-out
 AP@0.5 {y.get('heldout_ap50', {}).get('large_orange', float('nan')):.3f} against
 {y.get('heldout_ap50', {}).get('blue', float('nan')):.3f} for blue): far-away large orange cones

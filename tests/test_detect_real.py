@@ -150,7 +150,7 @@ def test_onnx_backend_equals_torch_and_caches_outside_the_package(
 def test_default_detector_finds_real_cones_on_the_held_out_video(
         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """yolov5n-fs never saw the autox3 video: on every 8th of its frames it scores as its card
-    says (COCO mAP@0.5 0.66 on all 261), and it is what eval-detect runs without --weights."""
+    says (COCO mAP@0.5 0.654 on all 261), and it is what eval-detect runs without --weights."""
     if not (REAL / 'images').is_dir():
         pytest.skip(f'{REAL} is absent (the shared data beside the repository)')
     src = tmp_path / 'src'

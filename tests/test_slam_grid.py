@@ -66,6 +66,16 @@ def test_every_variant_within_half_a_metre(case: tuple[str, int, float],
     assert rows['ekf-jcbb']['nees_in_bounds_share'] >= 0.5
 
 
+def test_ekf_holds_with_five_times_noisier_bearings(grid: dict, tmp_path: Path) -> None:
+    """The earlier default (1 deg) stays under test: the harder regime for the filter."""
+    out = tmp_path / 'slam'
+    assert main(['eval-slam', str(grid[GRID[0]]), '--out', str(out), '--variants', 'ekf-jcbb',
+                 '--bearing-noise', '1']) == 0
+    row = json.loads((out / 'slam.json').read_text())[0]
+    assert row['ate_rmse_m'] < ATE_LIMIT_M and row['nees_in_bounds_share'] >= 0.5
+    assert NoiseModel.load(out / 'noise.yaml').measurement.bearing_std_deg == 1.0
+
+
 def test_bias_states_survive_doubled_bias(grid: dict, tmp_path: Path) -> None:
     ds = grid[('small_track', 4, 2.0)]
     a, b = tmp_path / 'bias', tmp_path / 'plain'
