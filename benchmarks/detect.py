@@ -178,7 +178,8 @@ def eval_detect_300() -> dict:
             (src / 'labels' / f'{f.stem}.txt').symlink_to(REAL / 'labels' / f'{f.stem}.txt')
         cmd = [sys.executable, '-m', 'fsai_tools.cli']
         env = {**os.environ, 'PYTHONPATH': str(ROOT)}
-        subprocess.run(cmd + ['ingest', str(src), '--out', f'{tmp}/ds', '--quiet'], check=True,
+        subprocess.run(cmd + ['ingest', str(src), '--out', f'{tmp}/ds', '--quiet',
+                              '--follow-symlinks'], check=True,
                        env=env, capture_output=True)
         t0 = time.perf_counter()
         r = subprocess.run(cmd + ['eval-detect', f'{tmp}/ds', '--weights', str(weights()),
