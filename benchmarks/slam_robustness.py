@@ -58,6 +58,14 @@ def dataset(work: Path, track: str, seed: int, bias: float, seconds: float) -> P
     return ds
 
 
+def run_of(work: Path, track: str, seed: int, bias: float, seconds: float,
+           seeds: tuple[int, ...] = SEEDS) -> tuple[str, Path, Path]:
+    """A run's tag, its dataset, and the run its noise is fitted on (the next seed's)."""
+    nxt = seeds[(seeds.index(seed) + 1) % len(seeds)]
+    return (f'{track.replace(":", "")}-s{seed}-b{bias:g}',
+            dataset(work, track, seed, bias, seconds), dataset(work, track, nxt, bias, seconds))
+
+
 def evaluate(work: Path, ds: Path, other: Path, tag: str) -> list[dict]:
     """Every variant, then the 3-state EKF, with the noise fitted on ``other``."""
     rows = []
@@ -110,10 +118,9 @@ def bearing_study(work: Path, runs: list[tuple[str, int, float]], seconds: float
     """
     out = []
     for track, seed, bias in runs:
-        tag = f'{track.replace(":", "")}-s{seed}-b{bias:g}'
+        tag = run_of(work, track, seed, bias, seconds)[0]
         for b in (bias, 0.0):
-            d = dataset(work, track, seed, b, seconds)
-            o = dataset(work, track, seed % 3 + 1, b, seconds)
+            _, d, o = run_of(work, track, seed, b, seconds)
             for brg in BEARINGS:
                 r = run_eval_slam(SlamOptions(d, work / 'eval' / f'{tag}-x{b:g}-brg{brg:g}',
                                               variants=('ekf-jcbb', 'mrpt-jcbb'), noise_from=o,
@@ -243,6 +250,15 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
     return '\n'.join(lines) + '\n'
 
 
+def save(base: Path, rep: dict) -> str:
+    """Write BASE.json, BASE.md and BASE.png of a report; returns the markdown."""
+    base.with_suffix('.json').write_text(json.dumps(rep, indent=2, default=float))
+    md = markdown(rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings'])
+    base.with_suffix('.md').write_text(md)
+    figure(rep['rows'], base.with_suffix('.png'))
+    return md
+
+
 def figure(rows: list[dict], path: Path) -> None:
     """ATE distribution per variant, default and doubled bias side by side."""
     import matplotlib
@@ -296,10 +312,7 @@ def main() -> None:
                                                     rep['meta']['tracks'][:2]],
                                         rep['meta']['seconds'])
         rep['meta']['bearing_study_s'] = time.perf_counter() - t0
-        args.bearing_study.write_text(json.dumps(rep, indent=2, default=float))
-        args.bearing_study.with_suffix('.md').write_text(markdown(
-            rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings']))
-        print(args.bearing_study.with_suffix('.md').read_text())
+        print(save(args.bearing_study.with_suffix(''), rep))
         return
     if args.merge:
         parts = [json.loads(p.read_text()) for p in args.merge]
@@ -309,21 +322,15 @@ def main() -> None:
         meta = {**parts[0]['meta'], 'tracks': list(TRACKS), 'runs': len({r['run'] for r in rows}),
                 'runs_planned': len(TRACKS) * len(SEEDS) * len(BIAS),
                 'wall_s': max(p['meta']['wall_s'] for p in parts), 'processes': len(parts)}
-        summary = summarise(rows)
-        (args.out / 'slam_robustness.json').write_text(json.dumps(
-            {'meta': meta, 'summary': summary, 'horizons': horizons, 'bearings': bearings,
-             'rows': rows}, indent=2, default=float))
-        (args.out / 'slam_robustness.md').write_text(markdown(summary, rows, horizons, meta,
-                                                              bearings))
-        figure(rows, args.out / 'slam_robustness.png')
-        print((args.out / 'slam_robustness.md').read_text())
+        print(save(args.out / 'slam_robustness', {
+            'meta': meta, 'summary': summarise(rows), 'horizons': horizons,
+            'bearings': bearings, 'rows': rows}))
         return
     tracks, seeds, seconds = (TRACKS[:1] + TRACKS[3:4], SEEDS[:2], 30.0) if args.quick \
         else (TRACKS, SEEDS, 60.0)
     t0 = time.perf_counter()
     rows: list[dict] = []
-    first: list[tuple[str, Path, Path]] = []
-    study: list[tuple[str, int, float]] = []
+    first: list[tuple[str, int, float]] = []        # (track, seed, bias) of the studies
     biases = tuple(args.bias)
     if args.tracks:
         tracks = tuple(args.tracks)
@@ -338,22 +345,16 @@ def main() -> None:
         meta = {'tracks': list(tracks), 'seeds': list(seeds), 'seconds': seconds,
                 'runs': len({r['run'] for r in rows}), 'runs_planned': total,
                 'wall_s': time.perf_counter() - t0}
-        summary = summarise(rows)
-        (args.out / f'{name}.json').write_text(json.dumps(
-            {'meta': meta, 'summary': summary, 'horizons': horizons,
-             'bearings': bearings or [], 'rows': rows}, indent=2, default=float))
-        (args.out / f'{name}.md').write_text(markdown(summary, rows, horizons, meta, bearings))
-        figure(rows, args.out / f'{name}.png')
+        save(args.out / name, {'meta': meta, 'summary': summarise(rows), 'horizons': horizons,
+                               'bearings': bearings or [], 'rows': rows})
 
     # default bias over every track first, so a stopped run still has the must-hold grid
     for b in biases:
         for track in tracks:
-            sets = {s: dataset(args.work, track, s, b, seconds) for s in seeds}
             for i, s in enumerate(seeds):
-                other = sets[seeds[(i + 1) % len(seeds)]]
-                tag = f'{track.replace(":", "")}-s{s}-b{b:g}'
+                tag, ds, other = run_of(args.work, track, s, b, seconds, seeds)
                 t1 = time.perf_counter()
-                got = evaluate(args.work, sets[s], other, tag)
+                got = evaluate(args.work, ds, other, tag)
                 for r in got:
                     r.update(track=track, seed=s, bias=b)
                 rows += got
@@ -362,11 +363,11 @@ def main() -> None:
                                              if a is not None)
                       + f' ({time.perf_counter() - t1:.0f} s)', flush=True)
                 if i == 0 and len(first) < 2:
-                    first.append((tag, sets[s], other))
-                    if b == BIAS[0]:
-                        study.append((track, s, b))
+                    first.append((track, s, b))
                 write([])
-    write(horizon_study(args.work, first), bearing_study(args.work, study, seconds))
+    horizons = horizon_study(args.work, [run_of(args.work, *r, seconds, seeds) for r in first])
+    # the bearing study runs a bias of its own (0) beside the run's: once, at the default bias
+    write(horizons, bearing_study(args.work, [r for r in first if r[2] == BIAS[0]], seconds))
     print((args.out / f'{name}.md').read_text())
 
 
