@@ -230,10 +230,12 @@ def main(work: Path) -> None:
 def main_fs(work: Path) -> None:
     """yolov5n-fs: fp16 copy, held-out evaluation on autox3 and the simulated run, card."""
     DEST.mkdir(parents=True, exist_ok=True)
-    # the last stage trained (train_weights.sh: stage 2 continues from stage 1's best.pt)
-    final = work / 'yolo-fs-stage2' if (work / 'yolo-fs-stage2' / 'best.pt').is_file() \
-        else work / 'yolo-fs'
-    size = half(final / 'best.pt', work / 'yolov5n-fs.pt')
+    # the stages trained (train_weights.sh: stage 2 continues from stage 1's best.pt); the
+    # last one's weights are shipped
+    stages = [work / 'yolo-fs']
+    if (work / 'yolo-fs-stage2' / 'best.pt').is_file():
+        stages.append(work / 'yolo-fs-stage2')
+    size = half(stages[-1] / 'best.pt', work / 'yolov5n-fs.pt')
     # evaluated through the shipped name's path while it is scored, moved out if it fails
     shutil.copy(work / 'yolov5n-fs.pt', DEST / 'yolov5n-fs.pt')
     rep = REPORTS / 'fs'
@@ -254,12 +256,10 @@ def main_fs(work: Path) -> None:
     for p in procs:
         if p.wait():
             raise SystemExit(f'eval-detect failed ({p.args})')
-    for stage in sorted({work / 'yolo-fs', final}):
-        tag = '' if stage.name == 'yolo-fs' else '_stage2'
+    for stage, tag in zip(stages, ('', '_stage2')):
         for name in ('curves.png', 'results.csv'):
             shutil.copy(stage / name, rep / f'yolo_fs{tag}_{name}')
     m = {n: json.loads((rep / n / 'metrics.json').read_text())['coco'] for n, _, _ in jobs}
-    stages = [work / 'yolo-fs'] + ([final] if final.name != 'yolo-fs' else [])
     cks = [torch.load(st / 'best.pt', map_location='cpu', weights_only=True) for st in stages]
     rows = [list(csv.DictReader((st / 'results.csv').open())) for st in stages]
     ck = cks[-1]
