@@ -16,6 +16,7 @@ from fsai_tools import __version__
 from fsai_tools.cliparams import SEED, FiniteFloat, NameList, count, default_of
 from fsai_tools.errors import FsaiError, Terminated, UsageError
 from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, TIER_NAMES
+from fsai_tools.weights import DEFAULT_DETECTOR
 
 INTERNAL_ERROR_EXIT = 70  # an unexpected exception: a bug, never a user error
 
@@ -756,7 +757,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 
 @cli.command()
 @click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--weights', default='yolov5n-fs', show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or a shipped name: yolov5n-fs (real and simulated frames), yolov5n-sim (simulated only).')
+@click.option('--weights', default=DEFAULT_DETECTOR, show_default=True, type=click.Path(path_type=Path), help='YOLOv5 weights (toolkit or original .pt), or a shipped name: yolov5n-fs (real and simulated frames), yolov5n-sim (simulated only).')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Run folder: detections.parquet, labels/<frame>.txt and detect.json.')
 @click.option('--imgsz', type=count(32, 4096), help='Inference size, long side (default: what the weights were trained at, else 640).')
 @click.option('--conf', type=FiniteFloat(0, 1), default=0.001, show_default=True, help='Score threshold (0.001 for mAP, 0.25 for use).')
@@ -840,8 +841,6 @@ def eval_detect(dataset: Path, pred: Path | None, weights: Path | None, imgsz: i
         raise UsageError('give one of --weights W (YOLOv5, e.g. yolov5n-fs) or --pred DIR (YOLO '
                          'prediction files), not both')
     if pred is None and weights is None:
-        from fsai_tools.weights import DEFAULT_DETECTOR
-
         weights = Path(DEFAULT_DETECTOR)
     weights = resolve(weights) if weights is not None else None
     inputs = [dataset, pred, weights]
