@@ -416,19 +416,25 @@ def spec_file(kind: str) -> object:
     return setup
 
 
-def _planning_cases() -> list[Case]:
-    """plan, eval-control and run-many: every refusal comes before any planning or driving."""
+def _option_cases(numeric: dict, enums: list, base: dict) -> list[Case]:
+    """A usage refusal (exit 2, naming the option) per bad value and per bad choice."""
     cases: list[Case] = []
-    for cmd, opts in PC_NUMERIC.items():
+    for cmd, opts in numeric.items():
         for opt, values in opts.items():
             for v in values:
                 cases.append(Case(f'{cmd} {opt} {v}',
-                                  lambda w, d, c=cmd, o=opt, v=v: [*PC_BASE[c](w, d), o, v],
+                                  lambda w, d, c=cmd, o=opt, v=v: [*base[c](w, d), o, v],
                                   code=2, names=opt))
-    for cmd, extra, names in PC_ENUMS:
+    for cmd, extra, names in enums:
         cases.append(Case(f'{cmd} {" ".join(extra)}',
-                          lambda w, d, c=cmd, e=extra: [*PC_BASE[c](w, d), *e], code=2,
+                          lambda w, d, c=cmd, e=extra: [*base[c](w, d), *e], code=2,
                           names=names))
+    return cases
+
+
+def _planning_cases() -> list[Case]:
+    """plan, eval-control and run-many: every refusal comes before any planning or driving."""
+    cases = _option_cases(PC_NUMERIC, PC_ENUMS, PC_BASE)
     for cmd in ('plan', 'eval-control'):
         def out(w: Path, d: Path, c: str = cmd) -> Path:
             return d / ('plan' if c == 'plan' else 'ctl')
@@ -540,16 +546,7 @@ def _planning_cases() -> list[Case]:
 
 
 def _cases() -> list[Case]:
-    cases: list[Case] = []
-    for cmd, opts in NUMERIC.items():
-        for opt, values in opts.items():
-            for v in values:
-                cases.append(Case(f'{cmd} {opt} {v}',
-                                  lambda w, d, c=cmd, o=opt, v=v: [*BASE[c](w, d), o, v],
-                                  code=2, names=opt))
-    for cmd, extra, names in ENUMS:
-        cases.append(Case(f'{cmd} {" ".join(extra)}',
-                          lambda w, d, c=cmd, e=extra: [*BASE[c](w, d), *e], code=2, names=names))
+    cases = _option_cases(NUMERIC, ENUMS, BASE)
     cases.append(Case('export bogus format', lambda w, d: ['export', 'bogus', w.dataset, '--out',
                                                            d / 'x'], code=2, names="'bogus'"))
 
