@@ -17,12 +17,13 @@ REAL = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'real-cones'
 SIM_W = WEIGHTS_DIR / SHIPPED['yolov5n-sim']
 
 
-def _image_set(d: Path, video: str, n: int) -> Path:
-    """n frames of one real video as a YOLO folder (links to the shared frames)."""
+def _image_set(d: Path, video: str, n: int | None = None, every: int = 1) -> Path:
+    """Every ``every``-th frame of one real video, the first n of them, as a YOLO folder
+    (links to the shared frames)."""
     (d / 'images').mkdir(parents=True)
     (d / 'labels').mkdir()
     (d / 'data.yaml').write_bytes((REAL / 'data.yaml').read_bytes())
-    for img in sorted((REAL / 'images').glob(f'{video}_mp4-*.jpg'))[:n]:
+    for img in sorted((REAL / 'images').glob(f'{video}_mp4-*.jpg'))[::every][:n]:
         (d / 'images' / img.name).symlink_to(img)
         (d / 'labels' / f'{img.stem}.txt').symlink_to(REAL / 'labels' / f'{img.stem}.txt')
     return d
@@ -153,13 +154,7 @@ def test_default_detector_finds_real_cones_on_the_held_out_video(
     says (COCO mAP@0.5 0.654 on all 261), and it is what eval-detect runs without --weights."""
     if not (REAL / 'images').is_dir():
         pytest.skip(f'{REAL} is absent (the shared data beside the repository)')
-    src = tmp_path / 'src'
-    (src / 'images').mkdir(parents=True)
-    (src / 'labels').mkdir()
-    (src / 'data.yaml').write_bytes((REAL / 'data.yaml').read_bytes())
-    for img in sorted((REAL / 'images').glob('autox3_mp4-*.jpg'))[::8]:
-        (src / 'images' / img.name).symlink_to(img)
-        (src / 'labels' / f'{img.stem}.txt').symlink_to(REAL / 'labels' / f'{img.stem}.txt')
+    src = _image_set(tmp_path / 'src', 'autox3', every=8)
     assert main(['ingest', str(src), '--out', str(tmp_path / 'ds'), '--quiet',
                  '--follow-symlinks']) == 0
     assert main(['eval-detect', str(tmp_path / 'ds'), '--json', str(tmp_path / 'fs.json'),
