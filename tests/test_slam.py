@@ -186,6 +186,52 @@ def test_real_kf_slam_tracks_and_maps(method: str, tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
+def test_kf_slam_scalar_updates_are_the_batch_filter(tmp_path: Path) -> None:
+    """kfEKFAlaDavison (the toolkit's setting) against kfEKFNaive on the same noisy run."""
+    t, true, odo, frames, cfg, tr = _scenario(5, 0.05, 0.3, odo_noise=True, max_range=12.0)
+    frames = frames[:100]
+    f_t = np.array([f.t_ns for f in frames])
+    f_odo = odo[np.searchsorted(t, f_t)]
+    out = {}
+    for kf in ('kfEKFAlaDavison', 'kfEKFNaive'):
+        out[kf] = run_kf_slam(frames, f_odo, 'jcbb', 0.05, 0.3, 12.0, workdir=tmp_path / kf,
+                              timeout_s=200, kf_method=kf)
+        assert f'method = {kf}' in (tmp_path / kf / 'kf-slam.ini').read_text()
+    a, b = out['kfEKFAlaDavison'], out['kfEKFNaive']
+    assert len(a.poses) == len(b.poses) and len(a.landmarks) == len(b.landmarks)
+    gap = np.hypot(*(a.poses[:, :2] - b.poses[:, :2]).T)
+    assert gap.max() < 0.02, gap.max()
+    with pytest.raises(MrptError, match='Kalman method'):
+        run_kf_slam(frames, f_odo, 'nn', 0.05, 0.3, 12.0, workdir=tmp_path / 'x',
+                    kf_method='kfUKF')
+
+
+@pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
+def test_kf_slam_takes_each_actions_own_noise(tmp_path: Path) -> None:
+    """One action whose odometry is 0.5 m off: a model that says so there lets the cones win."""
+    from fsai_tools.pipelines.slam.noise import MrptOdometryModel
+
+    t, true, odo, frames, cfg, tr = _scenario(6, 0.05, 0.3, odo_noise=False, max_range=12.0)
+    frames = frames[:70]
+    f_t = np.array([f.t_ns for f in frames])
+    f_true = true[np.searchsorted(t, f_t)]
+    f_odo = f_true.copy()
+    f_odo[40:, :2] += [0.0, 0.5]            # the increment into frame 40 is 0.5 m wrong
+    tight = MrptOdometryModel(0.01, 0.0, 0.001, 0.01, 0.002, 0.0005)
+    loose = MrptOdometryModel(0.01, 0.0, 0.001, 0.01, 1.0, 0.0005)
+    err = {}
+    for name, noise in (('one', tight), ('per-action', [tight] * 40 + [loose] + [tight] * 29)):
+        r = run_kf_slam(frames, f_odo, 'nn', 0.05, 0.3, 12.0, noise=noise,
+                        workdir=tmp_path / name, timeout_s=200)
+        poses = se2_compose(f_true[0], r.poses)
+        err[name] = float(np.mean(np.hypot(*(poses[41:60, :2] - f_true[41:60, :2]).T)))
+    assert err['per-action'] < err['one'] / 3, err
+    with pytest.raises(MrptError, match='odometry noise models for'):
+        run_kf_slam(frames, f_odo, 'nn', 0.05, 0.3, 12.0, noise=[tight] * 3,
+                    workdir=tmp_path / 'x')
+
+
+@pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
 def test_kf_slam_that_finds_nothing_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(MrptError, match='no pose'):
         run_kf_slam([], np.zeros((0, 3)), 'nn', 0.1, 1.0, 20.0, workdir=tmp_path)

@@ -12,6 +12,12 @@ unassociated observation as a landmark, so each landmark's sightings are counted
 (``seen``): the confirmed map is the landmarks seen at least twice. Colour is restored from
 the classes of the observations associated to each landmark.
 
+Kalman update: ``kfEKFAlaDavison`` (MRPT's EKF that fuses one scalar of an observation at a
+time, the SLAM form of the same filter) instead of ``kfEKFNaive`` (one batch update per
+frame). Measured on the robustness grid's 18 default-bias runs: the same ATE per run (the
+same failures on the same runs; median of the per-run differences under 1 cm) in a tenth to a
+fifteenth of the time (benchmarks/slam.py times both on one track).
+
 Limitation (MRPT 2.5.8): its candidate search is a kd-tree over plain (range m, bearing rad)
 that stops at the first candidate past 6 chi2inv in that space, so with a low chi-square
 threshold the true match can go untested and a duplicate landmark appears; the threshold
@@ -75,6 +81,8 @@ def _pose3d_identity() -> bytes:
 
 OdoNoise = MrptOdometryModel
 MRPT_IC_QUANTILE = 0.999999     # data_assoc_IC_chi2_thres (see the module's limitation note)
+KF_METHODS = ('kfEKFNaive', 'kfEKFAlaDavison', 'kfIKFFull', 'kfIKF')
+KF_METHOD = 'kfEKFAlaDavison'   # see the module docstring
 
 
 def action(delta: np.ndarray, t_ns: int, noise: OdoNoise) -> bytes:
@@ -102,24 +110,32 @@ def sensory_frame(z: np.ndarray, t_ns: int, std_range: float, std_yaw: float,
     return _obj('CSensoryFrame', 2, struct.pack('<I', 1) + obs)
 
 
-def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray, noise: OdoNoise,
-                 std_range: float, std_yaw: float, max_range: float) -> None:
+def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray,
+                 noise: OdoNoise | list[OdoNoise], std_range: float, std_yaw: float,
+                 max_range: float) -> None:
     """Actions and sensory frames alternating; the action before frame k is the odometry
-    increment from frame k-1 (zero before the first)."""
+    increment from frame k-1 (zero before the first). Each action carries its own motion
+    model (kf-slam builds the action's covariance from it): one for all, or one per frame."""
+    per = noise if isinstance(noise, list) else [noise] * len(frames)
+    if len(per) != len(frames):
+        raise MrptError(f'{len(per)} odometry noise models for {len(frames)} frames')
     with open(path, 'wb') as fh:
         if not len(frames):
             return
         prev = frame_poses[0]
-        for f, pose in zip(frames, frame_poses):
-            fh.write(action(se2_between(prev, pose), f.t_ns, noise))
+        for f, pose, nz in zip(frames, frame_poses, per):
+            fh.write(action(se2_between(prev, pose), f.t_ns, nz))
             fh.write(sensory_frame(f.z, f.t_ns, std_range, std_yaw, max_range))
             prev = pose
 
 
 def write_ini(path: Path, rawlog: Path, out_dir: Path, method: str, std_range: float,
               std_yaw_deg: float, ic_quantile: float = MRPT_IC_QUANTILE,
-              save_every: int = 100000000) -> None:
+              save_every: int = 100000000, kf_method: str = KF_METHOD) -> None:
     """The kf-slam configuration (2D filter; per-step files and scenes every ``save_every``)."""
+    if kf_method not in KF_METHODS:
+        raise MrptError(f'unknown kf-slam Kalman method {kf_method!r}; one of '
+                        f'{", ".join(KF_METHODS)}')
     path.write_text(f"""[MappingApplication]
 kf_implementation = CRangeBearingKFSLAM2D
 rawlog_file = {rawlog}
@@ -145,7 +161,7 @@ data_assoc_IC_chi2_thres = {ic_quantile}
 data_assoc_IC_ml_threshold = 0
 
 [RangeBearingKFSLAM_KalmanFilter]
-method = kfEKFNaive
+method = {kf_method}
 verbosity_level = 1
 use_analytic_transition_jacobian = true
 use_analytic_observation_jacobian = true
@@ -174,9 +190,10 @@ class MrptResult:
 
 
 def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_range: float,
-                std_bearing_deg: float, max_range: float, noise: OdoNoise | None = None,
+                std_bearing_deg: float, max_range: float,
+                noise: OdoNoise | list[OdoNoise] | None = None,
                 timeout_s: float = 300.0, workdir: Path | None = None,
-                ic_quantile: float = MRPT_IC_QUANTILE) -> MrptResult:
+                ic_quantile: float = MRPT_IC_QUANTILE, kf_method: str = KF_METHOD) -> MrptResult:
     """Write the rawlog and ini, run kf-slam, read and check its output."""
     exe = kf_slam_path()
     if exe is None:
@@ -197,7 +214,7 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
                      max_range)
         # scenes at step 0 and at the last step (n - 1) only: the last one holds the final map
         write_ini(ini, rawlog, out, method, std_range, std_bearing_deg, ic_quantile,
-                  save_every=max(len(frames) - 1, 1))
+                  save_every=max(len(frames) - 1, 1), kf_method=kf_method)
         t0 = time.perf_counter()
         timed_out = False
         try:

@@ -53,6 +53,7 @@ class SlamRun:
     runtime_s: float = 0.0
     pose_cov: np.ndarray | None = None   # (N, 3, 3) zero-latency covariance
     odometry_bias: tuple[float, float] = (1.0, 0.0)   # final (scale k, gyro bias b rad/s)
+    bias_track: np.ndarray | None = None  # (N, 4) k, b, sigma_k, sigma_b at t_ns (bias states)
 
 
 def run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0: np.ndarray,
@@ -79,6 +80,7 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     n = len(odo_t)
     poses = np.zeros((n, 3))
     covs = np.zeros((n, 3, 3)) if keep_cov else None
+    track = np.zeros((n, 4)) if ekf.nr == 5 else None
     fi = 0
     busy_until = -1
     updates: list[tuple[int, np.ndarray, np.ndarray]] = []   # (t_capture, pre pose, post pose)
@@ -114,6 +116,8 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
         poses[k] = ekf.mu[:3]
         if covs is not None:
             covs[k] = ekf.P[:3, :3]
+        if track is not None:
+            track[k] = (ekf.mu[3], ekf.mu[4], ekf.P[3, 3] ** 0.5, ekf.P[4, 4] ** 0.5)
     n_lm = ekf.n
     o = ekf.nr
     cov = np.stack([ekf.P[o + 2 * i:o + 2 + 2 * i, o + 2 * i:o + 2 + 2 * i] for i in range(n_lm)]) \
@@ -121,7 +125,7 @@ def _run_ekf(odo_t: np.ndarray, odo_pose: np.ndarray, frames: list[Frame], pose0
     out = delayed_output(odo_t, poses, updates, lat, schedule)
     return SlamRun(odo_t, poses, out, ekf.landmarks.copy(), cov, ekf.landmark_classes(), assocs,
                    frame_ms, assoc_ms, lm_time, map_time, skipped, ekf.fallbacks,
-                   time.perf_counter() - start, covs, ekf.odometry_bias)
+                   time.perf_counter() - start, covs, ekf.odometry_bias, track)
 
 
 def delayed_output(t: np.ndarray, poses: np.ndarray,

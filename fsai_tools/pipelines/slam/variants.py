@@ -15,7 +15,7 @@ from fsai_tools.pipelines.slam.base import SlamInputs, SlamResult, SlamVariant
 from fsai_tools.pipelines.slam.ekf import EKFConfig
 from fsai_tools.pipelines.slam.errors import MrptError, VariantUnavailable
 from fsai_tools.pipelines.slam.mrpt import install_hint, kf_slam_path, run_kf_slam
-from fsai_tools.pipelines.slam.noise import at_rate, mrpt_odometry, white_bias
+from fsai_tools.pipelines.slam.noise import MrptOdometryModel, at_rate, mrpt_odometry, white_bias
 from fsai_tools.pipelines.slam.recorded import RecordedVariant
 from fsai_tools.pipelines.slam.runner import run_ekf
 
@@ -78,6 +78,12 @@ class MrptVariant:
 
     def run(self, inputs: SlamInputs) -> SlamResult:
         """Write the rawlog, run kf-slam, and put its poses and map in the map frame."""
+        return self.run_with(inputs)
+
+    def run_with(self, inputs: SlamInputs,
+                 action_noise: list[MrptOdometryModel] | None = None) -> SlamResult:
+        """``run``, optionally with one odometry model per cone frame (its action) instead of
+        the noise model's one for all (benchmarks/slam_robustness.py's odometry study)."""
         if kf_slam_path() is None:
             raise VariantUnavailable(install_hint())
         f_t = np.array([f.t_ns for f in inputs.frames])
@@ -89,7 +95,7 @@ class MrptVariant:
         try:
             res = run_kf_slam(inputs.frames, f_odo, self.method, nm.measurement.range_std_m,
                               nm.measurement.bearing_std_deg, inputs.max_range,
-                              noise=mrpt_odometry(nm.odometry, hz),
+                              noise=action_noise or mrpt_odometry(nm.odometry, hz),
                               timeout_s=inputs.mrpt_timeout_s,
                               ic_quantile=nm.association.mrpt_ic_quantile)
         except MrptError as err:
