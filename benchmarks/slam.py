@@ -21,7 +21,7 @@ from fsai_tools.datasets.sim.track import random_track
 from fsai_tools.datasets.sim.vehicle import drive
 from fsai_tools.geometry import se2_between, se2_compose
 from fsai_tools.pipelines.slam.ekf import EKFConfig
-from fsai_tools.pipelines.slam.mrpt import kf_slam_path, run_kf_slam
+from fsai_tools.pipelines.slam.mrpt import KF_METHOD, kf_slam_path, run_kf_slam
 from fsai_tools.pipelines.slam.runner import Frame, run_ekf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,18 +73,27 @@ def main() -> None:
     if kf_slam_path() is not None:
         f_t = np.array([f.t_ns for f in frames])
         f_odo = odo[np.searchsorted(t, f_t)]
-        for method, timeout in (('nn', 300.0), ('jcbb', 120.0)):
-            t0 = time.perf_counter()
-            r = run_kf_slam(frames, f_odo, method, 0.15, 1.0, 20.0, timeout_s=timeout)
-            wall = time.perf_counter() - t0
-            done = len(r.poses)
-            res['variants'][f'mrpt-{method}'] = {
-                'runtime_s': round(wall, 3), 'frames_done': done, 'timed_out': r.timed_out,
-                'realtime_factor': round(duration * done / len(frames) / wall, 2),
-                'landmarks': int(len(r.landmarks))}
+        f_true = true[np.searchsorted(t, f_t)]
+        for kf, suffix in ((KF_METHOD, ''), ('kfEKFNaive', ' (kfEKFNaive)')):
+            for method, timeout in (('nn', 300.0), ('jcbb', 120.0)):
+                t0 = time.perf_counter()
+                r = run_kf_slam(frames, f_odo, method, 0.15, 1.0, 20.0, timeout_s=timeout,
+                                kf_method=kf)
+                wall = time.perf_counter() - t0
+                done = len(r.poses)
+                # kf-slam's frame starts at the first frame's odometry pose, the true one here
+                err = np.hypot(*(r.poses[:, :2] - f_true[:done, :2]).T)
+                res['variants'][f'mrpt-{method}{suffix}'] = {
+                    'runtime_s': round(wall, 3), 'frames_done': done, 'timed_out': r.timed_out,
+                    'realtime_factor': round(duration * done / len(frames) / wall, 2),
+                    'landmarks': int(len(r.landmarks)),
+                    'position_rmse_m': round(float(np.sqrt(np.mean(err ** 2))), 4)}
         e = res['variants']['ekf-nn-maha']['runtime_s']
         m = res['variants']['mrpt-nn']
         res['ekf_nn_maha_over_mrpt_nn_time'] = round(e / m['runtime_s'], 3)
+        res['kf_naive_over_davison_time'] = {
+            a: round(res['variants'][f'mrpt-{a} (kfEKFNaive)']['runtime_s']
+                     / res['variants'][f'mrpt-{a}']['runtime_s'], 2) for a in ('nn', 'jcbb')}
     else:
         res['mrpt'] = 'kf-slam not installed (sudo apt-get install mrpt-apps)'
     res['goals'] = {'ekf-jcbb realtime factor': '>= 20', 'max association ms': '<= 50'}
@@ -94,15 +103,23 @@ def main() -> None:
     lines = ['# SLAM speed', '', f'{res["cones"]}-cone track, {res["seconds"]} s lap, '
              f'{res["frames"]} cone frames at 10 Hz, odometry at 100 Hz; 2-core machine, one run.',
              '', '| variant | runtime (s) | x real time | mean update (ms) | max association (ms) | '
-             'landmarks |', '|---|---|---|---|---|---|']
+             'landmarks | position RMSE (m) |', '|---|---|---|---|---|---|---|']
     for k, v in res['variants'].items():
         lines.append(f'| {k} | {v["runtime_s"]} | {v["realtime_factor"]} | '
                      f'{v.get("mean_update_ms", "–")} | {v.get("max_assoc_ms", "–")} | '
-                     f'{v["landmarks"]}' + (' (timed out)' if v.get('timed_out') else '') + ' |')
+                     f'{v["landmarks"]}' + (' (timed out)' if v.get('timed_out') else '')
+                     + f' | {v.get("position_rmse_m", "–")} |')
     if 'ekf_nn_maha_over_mrpt_nn_time' in res:
         lines.append(f'\nThe toolkit\'s EKF (Mahalanobis NN) takes '
                      f'{res["ekf_nn_maha_over_mrpt_nn_time"]}x the time of MRPT\'s C++ kf-slam '
                      '(assocNN) on the same observations.')
+    if 'kf_naive_over_davison_time' in res:
+        q = res['kf_naive_over_davison_time']
+        lines.append(f'\nkf-slam\'s Kalman update: kfEKFNaive (one batch update a frame) takes '
+                     f'{q["nn"]}x (assocNN) and {q["jcbb"]}x (assocJCBB) the time of '
+                     f'{KF_METHOD} (one scalar at a time), the toolkit\'s setting; the '
+                     'position RMSE column (against the true pose, no alignment) compares '
+                     'their results.')
     lines.append('\n![update time against landmarks](slam.png)')
     (ROOT / 'reports' / 'slam.md').write_text('\n'.join(lines) + '\n')
     import matplotlib
