@@ -68,7 +68,9 @@ def main() -> None:
             'realtime_factor': round(duration / run.runtime_s, 1),
             'mean_update_ms': round(float(ms.mean()), 3),
             'max_assoc_ms': round(max(run.assoc_ms), 2),
-            'landmarks': int(lm[-1]), 'jcbb_fallbacks': run.fallbacks}
+            'landmarks': int(lm[-1]), 'jcbb_fallbacks': run.fallbacks,
+            'position_rmse_m': round(float(np.sqrt(np.mean(np.sum(
+                (run.poses[:, :2] - true[:, :2]) ** 2, axis=1)))), 4)}
         growth[f'ekf-{a}'] = (lm, ms)
     if kf_slam_path() is not None:
         f_t = np.array([f.t_ns for f in frames])
@@ -81,8 +83,9 @@ def main() -> None:
                                 kf_method=kf)
                 wall = time.perf_counter() - t0
                 done = len(r.poses)
-                # kf-slam's frame starts at the first frame's odometry pose, the true one here
-                err = np.hypot(*(r.poses[:, :2] - f_true[:done, :2]).T)
+                # kf-slam's frame starts at the first frame's odometry pose
+                poses = se2_compose(f_odo[0], r.poses)
+                err = np.hypot(*(poses[:, :2] - f_true[:done, :2]).T)
                 res['variants'][f'mrpt-{method}{suffix}'] = {
                     'runtime_s': round(wall, 3), 'frames_done': done, 'timed_out': r.timed_out,
                     'realtime_factor': round(duration * done / len(frames) / wall, 2),
@@ -119,7 +122,8 @@ def main() -> None:
                      f'{q["nn"]}x (assocNN) and {q["jcbb"]}x (assocJCBB) the time of '
                      f'{KF_METHOD} (one scalar at a time), the toolkit\'s setting; the '
                      'position RMSE column (against the true pose, no alignment) compares '
-                     'their results.')
+                     'their results (the cones here are drawn at 1° bearing noise and the '
+                     'odometry noise model is the default, not fitted).')
     lines.append('\n![update time against landmarks](slam.png)')
     (ROOT / 'reports' / 'slam.md').write_text('\n'.join(lines) + '\n')
     import matplotlib

@@ -14,9 +14,10 @@ the classes of the observations associated to each landmark.
 
 Kalman update: ``kfEKFAlaDavison`` (MRPT's EKF that fuses one scalar of an observation at a
 time, the SLAM form of the same filter) instead of ``kfEKFNaive`` (one batch update per
-frame). Measured on the robustness grid's 18 default-bias runs: the same ATE per run (the
-same failures on the same runs; median of the per-run differences under 1 cm) in a tenth to a
-fifteenth of the time (benchmarks/slam.py times both on one track).
+frame): about a third of the time (benchmarks/slam.py, both on one track: 2.7x with assocNN,
+3.3x with assocJCBB) for the same results (the robustness grid's default-bias runs against
+the previous grid: per-run ATE differences of 1.7 cm (assocJCBB) and 2.7 cm (assocNN) in
+median, signed median under 3 mm, the same runs past 1 m with assocJCBB).
 
 Limitation (MRPT 2.5.8): its candidate search is a kd-tree over plain (range m, bearing rad)
 that stops at the first candidate past 6 chi2inv in that space, so with a low chi-square
