@@ -12,7 +12,10 @@ Cones: ``--cones gt`` at eval-slam's defaults (range 0.15 m, bearing 0.2 deg, 10
 0.3 false per frame, up to 20 m).
 
 Also: kf-slam's ATE against the bias horizon H that turns a bias magnitude into white noise
-(``noise.white_bias``), on the first runs of the grid.
+(``noise.white_bias``), on the first runs of the grid; ekf-jcbb's and kf-slam's against the
+cones' bearing noise with and without odometry bias; and kf-slam on odometry corrected by
+ekf-jcbb's own bias estimates (``--odometry-study``: what bias states outside kf-slam
+would give it).
 
 Writes reports/slam_robustness.{json,md,png}; datasets are cached under --work.
 
@@ -26,7 +29,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +37,11 @@ import numpy as np
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
 from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+from fsai_tools.geometry import se2_between, wrap_angle
 from fsai_tools.pipelines.slam import VARIANTS
+from fsai_tools.pipelines.slam import variants as slam_variants
+from fsai_tools.pipelines.slam.base import SlamInputs, SlamResult
+from fsai_tools.pipelines.slam.noise import mrpt_odometry
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACKS = ('small_track', 'FSDS_Training', 'peanut', 'random:101', 'random:202', 'random:303')
@@ -132,6 +139,76 @@ def bearing_study(work: Path, runs: list[tuple[str, int, float]], seconds: float
     return out
 
 
+def corrected_odometry(odo_t: np.ndarray, odo: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """Dead reckoning again, each increment corrected by the estimate made before it:
+    (k dx, k dy, dtheta - b dt) with (k, b) = ``bias[i]`` for the step from i to i + 1."""
+    d = se2_between(odo[:-1], odo[1:])
+    dt = np.diff(np.asarray(odo_t, float)) / 1e9
+    k, b = bias[:-1, 0], bias[:-1, 1]
+    th = odo[0, 2] + np.concatenate([[0.0], np.cumsum(d[:, 2] - b * dt)])
+    c, s = np.cos(th[:-1]), np.sin(th[:-1])
+    x = odo[0, 0] + np.concatenate([[0.0], np.cumsum(k * (c * d[:, 0] - s * d[:, 1]))])
+    y = odo[0, 1] + np.concatenate([[0.0], np.cumsum(k * (s * d[:, 0] + c * d[:, 1]))])
+    return np.stack([x, y, wrap_angle(th)], axis=1)
+
+
+@dataclass(frozen=True)
+class CorrectedMrpt:
+    """mrpt-jcbb on odometry corrected by ekf-jcbb's causal scale and gyro-bias estimates.
+
+    ``residual`` says what bias kf-slam still allows for: ``white`` none (the noise model's
+    white noise only); ``sigma`` the EKF's current sigma of k and b (at most the noise model's
+    magnitudes), turned into white noise over the same horizon H as for raw odometry.
+    """
+
+    name: str
+    residual: str
+    description: str = "mrpt-jcbb on odometry corrected by ekf-jcbb's bias estimates"
+
+    def run(self, inputs: SlamInputs) -> SlamResult:
+        """Run ekf-jcbb, correct the odometry with its estimates, run kf-slam on that."""
+        track = slam_variants.REGISTRY['ekf-jcbb'].run(inputs).run.bias_track
+        o = inputs.noise.odometry
+        f_t = np.array([f.t_ns for f in inputs.frames])
+        hz = 1e9 / float(np.median(np.diff(f_t)))
+        at = np.clip(np.searchsorted(inputs.odo_t, f_t, side='right') - 1, 0, len(track) - 1)
+        if self.residual == 'white':
+            sk, sb = np.zeros(len(at)), np.zeros(len(at))
+        else:
+            sk = np.minimum(track[at, 2], o.scale_error_abs)
+            sb = np.minimum(track[at, 3], o.gyro_bias_abs_rad_s)
+        models = [mrpt_odometry(replace(o, scale_error_abs=float(a), gyro_bias_abs_rad_s=float(b)),
+                                hz) for a, b in zip(sk, sb)]
+        odo = corrected_odometry(inputs.odo_t, inputs.odo, track)
+        return slam_variants.MrptVariant(self.name, 'jcbb', '').run_with(
+            replace(inputs, odo=odo), models)
+
+
+ODOMETRY_STUDY = (CorrectedMrpt('mrpt-jcbb-corr-white', 'white'),
+                  CorrectedMrpt('mrpt-jcbb-corr-sigma', 'sigma'))
+
+
+def odometry_study(work: Path, runs: list[tuple[str, Path, Path]],
+                   timeout_s: float = 120.0) -> list[dict]:
+    """ekf-jcbb, mrpt-jcbb and kf-slam on corrected odometry (``ODOMETRY_STUDY``) per run."""
+    names = ('ekf-jcbb', 'mrpt-jcbb') + tuple(v.name for v in ODOMETRY_STUDY)
+    slam_variants.REGISTRY.update({v.name: v for v in ODOMETRY_STUDY})
+    out = []
+    try:
+        for tag, ds, other in runs:
+            r = run_eval_slam(SlamOptions(ds, work / 'eval' / f'{tag}-odo', variants=names,
+                                          noise_from=other, mrpt_timeout_s=timeout_s,
+                                          force=True))
+            ate = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
+            out.append({'run': tag, **{v: ate.get(v) for v in names},
+                        'skipped': sorted(r['skipped_variants'])})
+            print(f'{tag}: ' + ', '.join(f'{v} {a:.3f}' for v, a in ate.items()), flush=True)
+    finally:
+        for v in ODOMETRY_STUDY:
+            slam_variants.REGISTRY.pop(v.name, None)
+    return out
+
+
 def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
     """Per bias level and variant: ATE median/max, association, duplicates, NEES, runtime."""
     out: dict[str, dict[str, dict[str, float]]] = {}
@@ -160,7 +237,7 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
 
 
 def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
-             bearings: list[dict] | None = None) -> str:
+             bearings: list[dict] | None = None, odometry: list[dict] | None = None) -> str:
     """The report."""
     lines = ['# SLAM robustness', '',
              f'{meta["runs"]} of {meta.get("runs_planned", meta["runs"])} runs: tracks {", ".join(meta["tracks"])}; seeds '
@@ -189,10 +266,16 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
     d = summary.get('bias x1', {})
     if 'ekf-jcbb' in d and 'mrpt-jcbb' in d:
         e, m = d['ekf-jcbb'], d['mrpt-jcbb']
+        # the ratio over the runs both finished (kf-slam's JCBB can pass its timeout)
+        ate = {(r['run'], r['variant']): r['ate_rmse_m'] for r in rows
+               if r.get('bias') == BIAS[0] and 'skipped' not in r}
+        both = sorted({run for run, v in ate if v == 'mrpt-jcbb' and (run, 'ekf-jcbb') in ate})
+        pe = float(np.median([ate[(r, 'ekf-jcbb')] for r in both]))
+        pm = float(np.median([ate[(r, 'mrpt-jcbb')] for r in both]))
         checks = [('ekf-jcbb ATE median <= 0.15 m', e['ate_median_m'] <= 0.15),
                   ('ekf-jcbb ATE max <= 0.4 m', e['ate_max_m'] <= 0.4),
-                  ('mrpt-jcbb median within 1.5x of ekf-jcbb',
-                   m['ate_median_m'] <= 1.5 * e['ate_median_m'])]
+                  (f'mrpt-jcbb median within 1.5x of ekf-jcbb (the {len(both)} runs both '
+                   f'finished: {pm:.3f} against {pe:.3f} m, {pm / pe:.2f}x)', pm <= 1.5 * pe)]
         lines += ['## Must hold (default odometry)', '']
         lines += [f'- {"PASS" if ok else "FAIL"}: {name}' for name, ok in checks]
         if 'ekf-jcbb-3state' in d:
@@ -234,6 +317,26 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
                 lines.append(f'| {run} | x{x:g} | mrpt-jcbb | '
                              + ' | '.join(cell(b.get('mrpt_jcbb_ate_m')) for b in g) + ' |')
         lines.append('')
+    if odometry:
+        names = ('ekf-jcbb', 'mrpt-jcbb') + tuple(v.name for v in ODOMETRY_STUDY)
+        lines += ['## kf-slam on odometry corrected by the EKF\'s bias estimates', '',
+                  'ATE (m), default odometry bias. `-corr-*`: mrpt-jcbb on the odometry '
+                  're-integrated with ekf-jcbb\'s scale and gyro-bias estimates as they stood '
+                  'before each step (causal, from the same cones; no true value); `white`: '
+                  'kf-slam then allows for no bias; `sigma`: for the EKF\'s current sigma of '
+                  'the two (at most the noise model\'s magnitudes) over H. This is what bias '
+                  'states outside kf-slam would give it; it is not MRPT alone, so it is a '
+                  'study, not a variant.', '',
+                  '| run | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
+        for o in odometry:
+            lines.append(f'| {o["run"]} | ' + ' | '.join(
+                f'{o[v]:.3f}' if o.get(v) is not None else '–' for v in names) + ' |')
+        med = [float(np.nanmedian([o[v] if o.get(v) is not None else math.nan
+                                   for o in odometry])) for v in names]
+        lines += ['| median | ' + ' | '.join(f'{m:.3f}' for m in med) + ' |', '']
+        lines += [f'- {v}: median {m / med[0]:.2f}x ekf-jcbb\'s' for v, m in
+                  zip(names[1:], med[1:])]
+        lines.append('')
     worst = sorted((r for r in rows if 'skipped' not in r and r['variant'] == 'ekf-jcbb'),
                    key=lambda r: -r['ate_rmse_m'])[:3]
     lines += ['## Worst ekf-jcbb runs', '']
@@ -253,7 +356,8 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
 def save(base: Path, rep: dict) -> str:
     """Write BASE.json, BASE.md and BASE.png of a report; returns the markdown."""
     base.with_suffix('.json').write_text(json.dumps(rep, indent=2, default=float))
-    md = markdown(rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings'])
+    md = markdown(rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings'],
+                  rep.get('odometry'))
     base.with_suffix('.md').write_text(md)
     figure(rep['rows'], base.with_suffix('.png'))
     return md
@@ -302,6 +406,9 @@ def main() -> None:
     ap.add_argument('--bearing-study', type=Path, metavar='JSON',
                     help='run only the bearing study (the first two tracks, seed 1, default '
                     'bias) and put it into this report JSON, rewriting its .md')
+    ap.add_argument('--odometry-study', type=Path, metavar='JSON',
+                    help='run only the corrected-odometry study (every track and seed, '
+                    'default bias) and put it into this report JSON, rewriting its .md')
     ap.add_argument('--merge', type=Path, nargs='+',
                     help='combine the JSONs of runs split by --bias into slam_robustness.*')
     args = ap.parse_args()
@@ -314,17 +421,33 @@ def main() -> None:
         rep['meta']['bearing_study_s'] = time.perf_counter() - t0
         print(save(args.bearing_study.with_suffix(''), rep))
         return
+    if args.odometry_study:
+        path = args.odometry_study
+        rep = json.loads(path.read_text()) if path.is_file() else {}
+        t0 = time.perf_counter()
+        tracks = tuple(args.tracks or rep.get('meta', {}).get('tracks', TRACKS))
+        seconds = rep.get('meta', {}).get('seconds', 60.0)
+        rep['odometry'] = odometry_study(args.work, [run_of(args.work, t, s, BIAS[0], seconds)
+                                                     for t in tracks for s in SEEDS])
+        rep.setdefault('meta', {})['odometry_study_s'] = time.perf_counter() - t0
+        if 'summary' in rep:
+            print(save(path.with_suffix(''), rep))
+        else:
+            path.write_text(json.dumps(rep, indent=2, default=float))
+        return
     if args.merge:
         parts = [json.loads(p.read_text()) for p in args.merge]
-        rows = [r for p in parts for r in p['rows']]
-        horizons = [h for p in parts for h in p['horizons']]
+        rows = [r for p in parts for r in p.get('rows', [])]
+        horizons = [h for p in parts for h in p.get('horizons', [])]
         bearings = [b for p in parts for b in p.get('bearings', [])]
-        meta = {**parts[0]['meta'], 'tracks': list(TRACKS), 'runs': len({r['run'] for r in rows}),
-                'runs_planned': len(TRACKS) * len(SEEDS) * len(BIAS),
-                'wall_s': max(p['meta']['wall_s'] for p in parts), 'processes': len(parts)}
+        odometry = [o for p in parts for o in p.get('odometry', [])]
+        meta = {k: v for p in parts for k, v in p['meta'].items()}
+        meta.update(tracks=list(TRACKS), runs=len({r['run'] for r in rows}),
+                    runs_planned=len(TRACKS) * len(SEEDS) * len(BIAS), processes=len(parts),
+                    wall_s=max(p['meta'].get('wall_s', 0.0) for p in parts))
         print(save(args.out / 'slam_robustness', {
             'meta': meta, 'summary': summarise(rows), 'horizons': horizons,
-            'bearings': bearings, 'rows': rows}))
+            'bearings': bearings, 'odometry': odometry, 'rows': rows}))
         return
     tracks, seeds, seconds = (TRACKS[:1] + TRACKS[3:4], SEEDS[:2], 30.0) if args.quick \
         else (TRACKS, SEEDS, 60.0)
