@@ -177,8 +177,51 @@ per video, ingests them, simulates and ingests the runs, then stage 1 `fsai trai
 one thread, under bfloat16 autocast, shared with other work (no GPU was lent);
 {c['train_wall_s'] / 60:.0f} min wall in all.
 
-**Limits.** {c['limits']}
+**Limits.** {c.get('limits') or fs_limits(c)}
 """
+
+
+# runs of a track and seed no decision looked at (train_weights.sh's fs data step makes them)
+FRESH_RUNS = {'fresh-small_track-s12': 'small_track seed 12, 26 s, 260 frames',
+              'fresh-random91-s91': 'random:91 seed 91, 25 s, 249 frames, no orange cones'}
+
+
+def fs_limits(c: dict) -> str:
+    """The card's limits paragraph, its figures from the card's own metrics."""
+    s, b = c['sim_heldout'], c['sim_baseline']
+    ap = {k: v['ap50_95'] for k, v in s['per_class'].items()}
+    bap = {k: v['ap50_95'] for k, v in b['per_class'].items()}
+    f = c['fresh_runs']['fresh-small_track-s12']
+    r = c['fresh_runs']['fresh-random91-s91']
+    lo = 'large_orange'
+    st1 = c.get('stage1_sim_heldout')
+    stage = (f'Large orange cones went from AP@0.5 {st1["per_class"][lo]["ap50"]:.2f} after stage '
+             f'1 to {s["per_class"][lo]["ap50"]:.2f} after stage 2 (yolov5n-sim '
+             f'{b["per_class"][lo]["ap50"]:.2f}): far ones were missing from the training runs, '
+             'not beyond the network. ') if st1 else ''
+    val = c.get('val_map50_last') or []
+    return (
+        'The simulated held-out run guided stage 2 (its far large orange cones are what stage 1 '
+        f'missed); on a fresh run no decision looked at ({f["run"]}) it scores mAP@0.5 '
+        f'{f["map50"]:.3f}, large orange {f["per_class"][lo]["ap50"]:.3f}, against '
+        f'yolov5n-sim\'s {f["yolov5n_sim"]["map50"]:.3f} and '
+        f'{f["yolov5n_sim"]["per_class"][lo]["ap50"]:.3f}; on a random track no test uses '
+        f'({r["run"]}) {r["map50"]:.3f} against {r["yolov5n_sim"]["map50"]:.3f}, mAP@0.5:0.95 '
+        f'{r["map50_95"]:.3f} against {r["yolov5n_sim"]["map50_95"]:.3f}. On the simulated '
+        'held-out run its boxes are looser than `yolov5n-sim`\'s (mAP@0.5:0.95 '
+        f'{s["map50_95"]:.3f} against {b["map50_95"]:.3f}; blue and yellow AP@0.5:0.95 '
+        f'{ap["blue"]:.2f} / {ap["yellow"]:.2f} against {bap["blue"]:.2f} / {bap["yellow"]:.2f}): '
+        '45 % of the draws were simulated, and the real frames teach the box edges of stretched '
+        f'640x640 images. {stage}On autox3 AP@0.5:0.95 is {c["autox3"]["map50_95"]:.2f}: the real '
+        'labels are loose and far cones are often unlabelled, so true detections of them count '
+        'as false positives. '
+        + (f'The validation mAP@0.5 (other videos and another run) over stage 2\'s last epochs: '
+           f'{", ".join(f"{v:.3f}" for v in val)}; ' if val else '')
+        + 'what would give more: more real videos (FSOCO, a team\'s own: the real set is 554 '
+        'frames of one car on one track), real large orange and small orange cones (autox3 has '
+        'none, so its mAP covers blue and yellow only), and a GPU run of 100+ epochs at full 1280 '
+        f'crops (this one: {c["epochs"]} epochs of {c["epoch_frames"]} frames, '
+        f'{c["train_wall_s"] / 60:.0f} min on one shared CPU core).')
 
 
 def main(work: Path) -> None:
@@ -245,17 +288,23 @@ def main_fs(work: Path) -> None:
     jobs = [('autox3', data / 'real-autox3', fs_w), ('sim-heldout', data / 'heldout', fs_w),
             ('autox3-yolov5n-sim', data / 'real-autox3', 'yolov5n-sim'),
             ('sim-heldout-yolov5n-sim', data / 'heldout', 'yolov5n-sim')]
-    procs = []
-    for name, ds, w in jobs:        # two cores: run them side by side
-        if w == 'yolov5n-sim' and (rep / name / 'metrics.json').is_file():
-            continue                # the baseline does not change with the new weights
-        cmd = [*shlex.split(FSAI), 'eval-detect', str(ds), '--weights', w, '--out',
-               str(rep / name), '--quiet', '--force']
-        print('$ fsai', ' '.join(cmd[len(shlex.split(FSAI)):]), flush=True)
-        procs.append(subprocess.Popen(cmd, stdout=(rep / f'{name}.txt').open('w')))
-    for p in procs:
-        if p.wait():
-            raise SystemExit(f'eval-detect failed ({p.args})')
+    if len(stages) > 1:
+        jobs.append(('sim-heldout-stage1', data / 'heldout', str(stages[0] / 'best.pt')))
+    for name in FRESH_RUNS:
+        jobs += [(name, data / name, fs_w), (f'{name}-yolov5n-sim', data / name, 'yolov5n-sim')]
+    todo = [(name, ds, w) for name, ds, w in jobs
+            # the baseline does not change with the new weights
+            if not (w == 'yolov5n-sim' and (rep / name / 'metrics.json').is_file())]
+    for k in range(0, len(todo), 2):   # two cores: two side by side
+        procs = []
+        for name, ds, w in todo[k:k + 2]:
+            cmd = [*shlex.split(FSAI), 'eval-detect', str(ds), '--weights', w, '--out',
+                   str(rep / name), '--quiet', '--force']
+            print('$ fsai', ' '.join(cmd[len(shlex.split(FSAI)):]), flush=True)
+            procs.append(subprocess.Popen(cmd, stdout=(rep / f'{name}.txt').open('w')))
+        for p in procs:
+            if p.wait():
+                raise SystemExit(f'eval-detect failed ({p.args})')
     for stage, tag in zip(stages, ('', '_stage2')):
         for name in ('curves.png', 'results.csv'):
             shutil.copy(stage / name, rep / f'yolo_fs{tag}_{name}')
@@ -279,8 +328,19 @@ def main_fs(work: Path) -> None:
                         'n_labels': json.loads((rep / 'sim-heldout' / 'metrics.json').read_text())['n_labels']},
         'baseline_sim_on_autox3': {k: m['autox3-yolov5n-sim'][k] for k in keep},
         'sim_baseline_map50': m['sim-heldout-yolov5n-sim']['map50'],
-        'limits': os.environ.get('FS_LIMITS', ''),
+        'sim_baseline': {k: m['sim-heldout-yolov5n-sim'][k] for k in keep},
+        'fresh_runs': {name: {'run': what, **{k: m[name][k] for k in keep},
+                              'yolov5n_sim': {k: m[f'{name}-yolov5n-sim'][k] for k in keep},
+                              'files': f'reports/weights/fs/{name}/'}
+                       for name, what in FRESH_RUNS.items()},
+        'val_map50_last': [round(float(r['map50']), 4) for r in rows[-1][-3:]
+                           if r.get('map50')],
     }
+    if 'sim-heldout-stage1' in m:
+        fs['stage1_sim_heldout'] = {k: m['sim-heldout-stage1'][k] for k in keep}
+    # an explicit paragraph (FS_LIMITS) replaces the one built from the figures
+    if os.environ.get('FS_LIMITS'):
+        fs['limits'] = os.environ['FS_LIMITS']
     # the gate, or else better than yolov5n-sim on both held-out sets
     gate = fs['autox3']['map50'] >= 0.6 and fs['sim_heldout']['map50'] >= 0.8
     beats = (fs['autox3']['map50'] > fs['baseline_sim_on_autox3']['map50']

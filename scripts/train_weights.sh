@@ -47,8 +47,13 @@ if [ "$WHAT" = fs ] && [ "${FROM:-data}" = data ]; then
   sim peanut 2 60 peanut2 &
   sim acceleration 5 "" accel5 &
   wait
-  sim skidpad 6 "" skid6
-  for b in fsds1 r3 r4 simval heldout peanut2 accel5 skid6; do
+  sim skidpad 6 "" skid6 &
+  # two runs no decision looks at, scored by ship_weights.py only (FRESH_RUNS there)
+  sim small_track 12 "" fresh-small_track-s12 &
+  wait
+  sim random:91 91 25 fresh-random91-s91
+  for b in fsds1 r3 r4 simval heldout peanut2 accel5 skid6 fresh-small_track-s12 \
+           fresh-random91-s91; do
     $F ingest "$W/bags/$b" --out "$W/data/$b" --force --quiet
   done
   if [ "${STOP_AFTER_DATA:-0}" = 1 ]; then exit 0; fi
