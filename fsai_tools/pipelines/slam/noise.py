@@ -260,9 +260,11 @@ def white_bias(noise: OdometryNoise, hz: float) -> tuple[float, float]:
     |b| sqrt(H / hz) per step. H = 30 s was chosen by measurement at the default cone noise
     (range 0.15 m, bearing 0.2 deg), 60 s runs, default odometry: mrpt-jcbb's ATE for
     H = 10, 30, 100 s was 0.126, 0.117, 0.215 m on small_track seed 1, 0.580, 0.310,
-    0.260 m on random:202 seed 1 and 0.564, 0.308, 0.217 m on FSDS_Training seed 1. (At
-    the earlier 1 deg bearing noise 10 s was best: the noisier the cones, the more the
-    odometry must be trusted.) The benchmark's horizon study repeats this.
+    0.260 m on random:202 seed 1 and 0.564, 0.308, 0.217 m on FSDS_Training seed 1 (with
+    kf-slam's kfEKFNaive update; the benchmark's horizon study repeats the first and third
+    with the current one: 0.123, 0.116, 0.215 and 0.543, 0.266, 0.169 m). (At the earlier
+    1 deg bearing noise 10 s was best: the noisier the cones, the more the odometry must be
+    trusted.)
     """
     h = noise.bias_horizon_s
     return noise.scale_error_abs * math.sqrt(h * hz), noise.gyro_bias_abs_rad_s * math.sqrt(h / hz)
