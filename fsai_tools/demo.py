@@ -105,14 +105,14 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
         yield f'reusing the cached dataset {data}'
     ds = Dataset(data)
     with atomic_output(out, force=True, inputs=[work]) as tmp:
-        yield from _reports(ds, data, tmp)
+        yield from _reports(ds, data, tmp, Path(out))
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from _label_table(ds)
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
 
 
-def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
+def _reports(ds: Dataset, data: Path, tmp: Path, out: Path) -> Iterator[str]:
     """Every evaluation of the demo, written into the reports folder being built."""
     frames = [int(f) for f in ds.frames['frame']]
     show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
@@ -147,7 +147,7 @@ def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
     from fsai_tools.evals.control import demo_drive
 
     t_drive = time.perf_counter()
-    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
+    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive', shown_dir=out / 'slam')
     yield ''
     yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
            f'true cones; {time.perf_counter() - t_drive:.1f} s):')

@@ -145,7 +145,8 @@ def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Pat
     write_map(slam / 'worse_map.csv', noisy.iloc[::2])
     rows = [{'variant': 'worse', 'map_rmse_m': 0.5}, {'variant': 'ekf-test', 'map_rmse_m': 0.1},
             {'variant': 'recorded', 'map_rmse_m': float('nan')}]
-    lines = demo_drive(sim_dataset, slam, rows, tmp_path / 'drive')
+    lines = demo_drive(sim_dataset, slam, rows, tmp_path / 'drive',
+                       shown_dir=tmp_path / 'final' / 'slam')
     body = [ln for ln in lines[2:] if ln.startswith('|')]
     assert [ln.split('|')[1].strip() for ln in body] == ['truth'] * 2 + ['ekf-test'] * 2
     for ln in body:
@@ -153,3 +154,8 @@ def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Pat
         assert cells[6] == 'yes' and cells[-2] == '0', ln
     assert (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.json').is_file()
     assert (tmp_path / 'drive' / 'drive.md').is_file()
+    # the reports name the map where it will be, not the demo's temporary folder
+    final = str(tmp_path / 'final' / 'slam' / 'ekf-test_map.csv')
+    plan = json.loads((tmp_path / 'drive' / 'ekf-test' / 'plan' / 'plan.json').read_text())
+    md = (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.md').read_text()
+    assert plan['map'] == final and final in md and str(slam) + '/' not in md
