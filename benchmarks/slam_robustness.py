@@ -37,11 +37,12 @@ import numpy as np
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
 from fsai_tools.evals.slam import SlamOptions, run_eval_slam
-from fsai_tools.geometry import se2_between, wrap_angle
 from fsai_tools.pipelines.slam import VARIANTS
 from fsai_tools.pipelines.slam import variants as slam_variants
 from fsai_tools.pipelines.slam.base import SlamInputs, SlamResult
+from fsai_tools.pipelines.slam.errors import VariantUnavailable
 from fsai_tools.pipelines.slam.noise import mrpt_odometry
+from fsai_tools.pipelines.slam.odometry import corrected_odometry
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACKS = ('small_track', 'FSDS_Training', 'peanut', 'random:101', 'random:202', 'random:303')
@@ -139,19 +140,6 @@ def bearing_study(work: Path, runs: list[tuple[str, int, float]], seconds: float
     return out
 
 
-def corrected_odometry(odo_t: np.ndarray, odo: np.ndarray, bias: np.ndarray) -> np.ndarray:
-    """Dead reckoning again, each increment corrected by the estimate made before it:
-    (k dx, k dy, dtheta - b dt) with (k, b) = ``bias[i]`` for the step from i to i + 1."""
-    d = se2_between(odo[:-1], odo[1:])
-    dt = np.diff(np.asarray(odo_t, float)) / 1e9
-    k, b = bias[:-1, 0], bias[:-1, 1]
-    th = odo[0, 2] + np.concatenate([[0.0], np.cumsum(d[:, 2] - b * dt)])
-    c, s = np.cos(th[:-1]), np.sin(th[:-1])
-    x = odo[0, 0] + np.concatenate([[0.0], np.cumsum(k * (c * d[:, 0] - s * d[:, 1]))])
-    y = odo[0, 1] + np.concatenate([[0.0], np.cumsum(k * (s * d[:, 0] + c * d[:, 1]))])
-    return np.stack([x, y, wrap_angle(th)], axis=1)
-
-
 @dataclass(frozen=True)
 class CorrectedMrpt:
     """mrpt-jcbb on odometry corrected by ekf-jcbb's causal scale and gyro-bias estimates.
@@ -167,11 +155,17 @@ class CorrectedMrpt:
 
     def run(self, inputs: SlamInputs) -> SlamResult:
         """Run ekf-jcbb, correct the odometry with its estimates, run kf-slam on that."""
-        track = slam_variants.REGISTRY['ekf-jcbb'].run(inputs).run.bias_track
+        if not inputs.bias_states:
+            raise VariantUnavailable(f'{self.name} needs the EKF with bias states')
+        run = slam_variants.REGISTRY['ekf-jcbb'].run(inputs).run
+        assert run is not None and run.bias_track is not None
+        track = run.bias_track
         o = inputs.noise.odometry
         f_t = np.array([f.t_ns for f in inputs.frames])
         hz = 1e9 / float(np.median(np.diff(f_t)))
+        # action j is the increment from frame j - 1 to j: the sigma as it stood at frame j - 1
         at = np.clip(np.searchsorted(inputs.odo_t, f_t, side='right') - 1, 0, len(track) - 1)
+        at = np.r_[at[:1], at[:-1]]
         if self.residual == 'white':
             sk, sb = np.zeros(len(at)), np.zeros(len(at))
         else:
@@ -186,12 +180,15 @@ class CorrectedMrpt:
 
 ODOMETRY_STUDY = (CorrectedMrpt('mrpt-jcbb-corr-white', 'white'),
                   CorrectedMrpt('mrpt-jcbb-corr-sigma', 'sigma'))
+STUDY_NAMES = ('ekf-jcbb', 'mrpt-jcbb') + tuple(v.name for v in ODOMETRY_STUDY)
+STUDY_TIMEOUT_S = 120.0
 
 
 def odometry_study(work: Path, runs: list[tuple[str, Path, Path]],
-                   timeout_s: float = 120.0) -> list[dict]:
-    """ekf-jcbb, mrpt-jcbb and kf-slam on corrected odometry (``ODOMETRY_STUDY``) per run."""
-    names = ('ekf-jcbb', 'mrpt-jcbb') + tuple(v.name for v in ODOMETRY_STUDY)
+                   timeout_s: float = STUDY_TIMEOUT_S) -> list[dict]:
+    """ekf-jcbb, mrpt-jcbb and kf-slam on corrected odometry (``ODOMETRY_STUDY``) per run;
+    a variant that passed ``timeout_s`` is listed in the row's ``timed_out``."""
+    names = STUDY_NAMES
     slam_variants.REGISTRY.update({v.name: v for v in ODOMETRY_STUDY})
     out = []
     try:
@@ -201,7 +198,9 @@ def odometry_study(work: Path, runs: list[tuple[str, Path, Path]],
                                           force=True))
             ate = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
             out.append({'run': tag, **{v: ate.get(v) for v in names},
-                        'skipped': sorted(r['skipped_variants'])})
+                        'skipped': sorted(r['skipped_variants']),
+                        'timed_out': sorted(row['variant'] for row in r['rows']
+                                            if row.get('timed_out'))})
             print(f'{tag}: ' + ', '.join(f'{v} {a:.3f}' for v, a in ate.items()), flush=True)
     finally:
         for v in ODOMETRY_STUDY:
@@ -215,7 +214,9 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
     for b in BIAS:
         key = f'bias x{b:g}'
         out[key] = {}
-        sel = [r for r in rows if r.get('bias') == b and 'skipped' not in r]
+        # a run kf-slam did not finish within its timeout has a partial trajectory: left out
+        sel = [r for r in rows if r.get('bias') == b and 'skipped' not in r
+               and not r.get('timed_out')]
         for v in dict.fromkeys(r['variant'] for r in sel):
             g = [r for r in sel if r['variant'] == v]
 
@@ -268,7 +269,7 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
         e, m = d['ekf-jcbb'], d['mrpt-jcbb']
         # the ratio over the runs both finished (kf-slam's JCBB can pass its timeout)
         ate = {(r['run'], r['variant']): r['ate_rmse_m'] for r in rows
-               if r.get('bias') == BIAS[0] and 'skipped' not in r}
+               if r.get('bias') == BIAS[0] and 'skipped' not in r and not r.get('timed_out')}
         both = sorted({run for run, v in ate if v == 'mrpt-jcbb' and (run, 'ekf-jcbb') in ate})
         pe = float(np.median([ate[(r, 'ekf-jcbb')] for r in both]))
         pm = float(np.median([ate[(r, 'mrpt-jcbb')] for r in both]))
@@ -318,7 +319,7 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
                              + ' | '.join(cell(b.get('mrpt_jcbb_ate_m')) for b in g) + ' |')
         lines.append('')
     if odometry:
-        names = ('ekf-jcbb', 'mrpt-jcbb') + tuple(v.name for v in ODOMETRY_STUDY)
+        names = STUDY_NAMES
         lines += ['## kf-slam on odometry corrected by the EKF\'s bias estimates', '',
                   'ATE (m), default odometry bias. `-corr-*`: mrpt-jcbb on the odometry '
                   're-integrated with ekf-jcbb\'s scale and gyro-bias estimates as they stood '
@@ -326,16 +327,25 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
                   'kf-slam then allows for no bias; `sigma`: for the EKF\'s current sigma of '
                   'the two (at most the noise model\'s magnitudes) over H. This is what bias '
                   'states outside kf-slam would give it; it is not MRPT alone, so it is a '
-                  'study, not a variant.', '',
+                  'study, not a variant. kf-slam\'s timeout here is '
+                  f'{STUDY_TIMEOUT_S:g} s; "partial": it did not finish, and the run is left '
+                  'out of the medians, which are over the runs every column finished.', '',
                   '| run | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
+
+        def done(o: dict, v: str) -> bool:
+            return o.get(v) is not None and v not in o.get('timed_out', [])
+
         for o in odometry:
             lines.append(f'| {o["run"]} | ' + ' | '.join(
-                f'{o[v]:.3f}' if o.get(v) is not None else '–' for v in names) + ' |')
-        med = [float(np.nanmedian([o[v] if o.get(v) is not None else math.nan
-                                   for o in odometry])) for v in names]
-        lines += ['| median | ' + ' | '.join(f'{m:.3f}' for m in med) + ' |', '']
-        lines += [f'- {v}: median {m / med[0]:.2f}x ekf-jcbb\'s' for v, m in
-                  zip(names[1:], med[1:])]
+                f'{o[v]:.3f}' if done(o, v) else ('partial' if o.get(v) is not None else '–')
+                for v in names) + ' |')
+        full = [o for o in odometry if all(done(o, v) for v in names)]
+        med = [float(np.median([o[v] for o in full])) for v in names] if full else []
+        if med:
+            lines += [f'| median of the {len(full)} complete runs | '
+                      + ' | '.join(f'{m:.3f}' for m in med) + ' |', '']
+            lines += [f'- {v}: median {m / med[0]:.2f}x ekf-jcbb\'s' for v, m in
+                      zip(names[1:], med[1:])]
         lines.append('')
     worst = sorted((r for r in rows if 'skipped' not in r and r['variant'] == 'ekf-jcbb'),
                    key=lambda r: -r['ate_rmse_m'])[:3]
@@ -350,6 +360,10 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
               '"dup. confirmed" counts duplicates among landmarks seen at least twice.']
     skipped = sorted({(r['variant'], r['skipped']) for r in rows if 'skipped' in r})
     lines += [f'- skipped {v}: {why}' for v, why in skipped]
+    partial = sorted(f'{r["variant"]} on {r["run"]}' for r in rows if r.get('timed_out'))
+    if partial:
+        lines.append('- left out as partial (kf-slam passed its timeout with part of the run '
+                     'done): ' + ', '.join(partial))
     return '\n'.join(lines) + '\n'
 
 
@@ -409,6 +423,8 @@ def main() -> None:
     ap.add_argument('--odometry-study', type=Path, metavar='JSON',
                     help='run only the corrected-odometry study (every track and seed, '
                     'default bias) and put it into this report JSON, rewriting its .md')
+    ap.add_argument('--render', type=Path, metavar='JSON',
+                    help='summarise a report JSON again and rewrite its .md and .png')
     ap.add_argument('--merge', type=Path, nargs='+',
                     help='combine the JSONs of runs split by --bias into slam_robustness.*')
     args = ap.parse_args()
@@ -420,6 +436,11 @@ def main() -> None:
                                         rep['meta']['seconds'])
         rep['meta']['bearing_study_s'] = time.perf_counter() - t0
         print(save(args.bearing_study.with_suffix(''), rep))
+        return
+    if args.render:
+        rep = json.loads(args.render.read_text())
+        rep['summary'] = summarise(rep['rows'])
+        print(save(args.render.with_suffix(''), rep))
         return
     if args.odometry_study:
         path = args.odometry_study

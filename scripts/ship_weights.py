@@ -187,7 +187,9 @@ FRESH_RUNS = {'fresh-small_track-s12': 'small_track seed 12, 26 s, 260 frames',
 
 
 def fs_limits(c: dict) -> str:
-    """The card's limits paragraph, its figures from the card's own metrics."""
+    """The card's limits paragraph: its figures come from the card's metrics, its sentences
+    (what the figures mean, the data shares) are this training's findings, to be read again
+    when the training changes."""
     s, b = c['sim_heldout'], c['sim_baseline']
     ap = {k: v['ap50_95'] for k, v in s['per_class'].items()}
     bap = {k: v['ap50_95'] for k, v in b['per_class'].items()}

@@ -158,4 +158,7 @@ def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Pat
     final = str(tmp_path / 'final' / 'slam' / 'ekf-test_map.csv')
     plan = json.loads((tmp_path / 'drive' / 'ekf-test' / 'plan' / 'plan.json').read_text())
     md = (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.md').read_text()
-    assert plan['map'] == final and final in md and str(slam) + '/' not in md
+    assert plan['map'] == final and final in md
+    for f in (tmp_path / 'drive').rglob('*'):
+        if f.is_file() and f.suffix in ('.json', '.md', '.csv'):
+            assert str(slam) + '/' not in f.read_text(), f'{f} names the temporary folder'

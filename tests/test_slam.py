@@ -206,6 +206,38 @@ def test_kf_slam_scalar_updates_are_the_batch_filter(tmp_path: Path) -> None:
                     kf_method='kfUKF')
 
 
+def test_corrected_odometry_is_the_ekfs_motion_model(tmp_path: Path) -> None:
+    """k = 1, b = 0 gives the odometry back; varying (k, b) give the EKF's own mean poses."""
+    from fsai_tools.pipelines.slam.mrpt import write_ini
+    from fsai_tools.pipelines.slam.odometry import corrected_odometry
+
+    t, true, odo, frames, cfg, tr = _scenario(7, 0.05, 0.3, odo_noise=True)
+    t, odo = t[:800], odo[:800]
+    same = corrected_odometry(t, odo, np.tile([1.0, 0.0], (len(t), 1)))
+    assert np.abs(same - odo).max() < 1e-9
+    rng = np.random.default_rng(0)
+    bias = np.stack([1 + 0.01 * np.cumsum(rng.normal(0, 0.1, len(t))) / 30,
+                     0.004 * np.sin(np.arange(len(t)) / 50)], axis=1)
+    ekf = EKFSlam(tuple(odo[0]), EKFConfig())
+    steps, dts = se2_between(odo[:-1], odo[1:]), np.diff(t) / 1e9
+    want = [odo[0]]
+    for i in range(len(t) - 1):
+        ekf.mu[3:5] = bias[i]
+        ekf.predict(steps[i], dt=float(dts[i]))
+        want.append(ekf.mu[:3].copy())
+    got = corrected_odometry(t, odo, bias)
+    assert np.abs(got[:, :2] - np.array(want)[:, :2]).max() < 1e-9
+    # the runner's per-step record of the bias states ends at the final estimate
+    run = run_ekf(t, odo, [f for f in frames if f.t_ns <= t[-1]], true[0], cfg)
+    assert run.bias_track is not None and run.bias_track.shape == (len(t), 4)
+    assert tuple(run.bias_track[-1, :2]) == run.odometry_bias
+    assert (run.bias_track[:, 2:] > 0).all() and run.bias_track[-1, 3] < run.bias_track[0, 3]
+    # the Kalman method is checked before kf-slam runs
+    with pytest.raises(MrptError, match='Kalman method'):
+        write_ini(tmp_path / 'x.ini', tmp_path / 'x.rawlog', tmp_path, 'nn', 0.1, 0.2,
+                  kf_method='kfIKF')
+
+
 @pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
 def test_kf_slam_takes_each_actions_own_noise(tmp_path: Path) -> None:
     """One action whose odometry is 0.5 m off: a model that says so there lets the cones win."""

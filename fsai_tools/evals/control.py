@@ -353,8 +353,10 @@ def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
             write_plan(plan, out / name / 'plan', force=True)
             run = run_eval_control(str(dataset), ControlOptions(laps=laps, plan_from=src))
             run.settings['plan_from'] = shown(str(run.settings['plan_from']))
+            if isinstance(run.settings.get('plan'), dict):
+                run.settings['plan']['map'] = shown(str(run.settings['plan']['map']))
         except (PlanningError, ControlError) as err:
-            why = str(err).replace(str(slam_dir), 'slam')   # not the demo's temporary folder
+            why = shown(str(err)) if shown_dir else str(err).replace(str(slam_dir), 'slam')
             lines.append(f'| {name} | – | – | – | – | no: {why} | – | – | – |')
             continue
         write_control(run, out / name / 'control', force=True)

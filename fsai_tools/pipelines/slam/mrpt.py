@@ -13,11 +13,15 @@ unassociated observation as a landmark, so each landmark's sightings are counted
 the classes of the observations associated to each landmark.
 
 Kalman update: ``kfEKFAlaDavison`` (MRPT's EKF that fuses one scalar of an observation at a
-time, the SLAM form of the same filter) instead of ``kfEKFNaive`` (one batch update per
-frame): about a third of the time (benchmarks/slam.py, both on one track: 2.7x with assocNN,
-3.3x with assocJCBB) for the same results (the robustness grid's default-bias runs against
-the previous grid: per-run ATE differences of 1.7 cm (assocJCBB) and 2.7 cm (assocNN) in
-median, signed median under 3 mm, the same runs past 1 m with assocJCBB).
+time, relinearising after each: equal to ``kfEKFNaive``'s one batch update per frame to first
+order) in about a third of the time (benchmarks/slam.py, both on one track, two runs: 2.7x and
+3.0x with assocNN, 3.3x and 2.5x with assocJCBB). Results against the previous grid's
+kfEKFNaive: at the default odometry bias per-run ATE differences of 1.7 cm (assocJCBB) and
+2.7 cm (assocNN) in median, signed median under 3 mm, the same runs past 1 m with assocJCBB;
+at doubled bias 4.9 cm in median, and runs that diverge land metres apart.
+
+kf-slam dies with the Python process that started it (Linux: PR_SET_PDEATHSIG), so a killed
+eval-slam leaves no kf-slam running.
 
 Limitation (MRPT 2.5.8): its candidate search is a kd-tree over plain (range m, bearing rad)
 that stops at the first candidate past 6 chi2inv in that space, so with a low chi-square
@@ -27,15 +31,18 @@ threshold the true match can go untested and a duplicate landmark appears; the t
 
 from __future__ import annotations
 
+import ctypes
 import gzip
 import math
 import re
 import shutil
+import signal
 import struct
 import subprocess
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -82,7 +89,7 @@ def _pose3d_identity() -> bytes:
 
 OdoNoise = MrptOdometryModel
 MRPT_IC_QUANTILE = 0.999999     # data_assoc_IC_chi2_thres (see the module's limitation note)
-KF_METHODS = ('kfEKFNaive', 'kfEKFAlaDavison', 'kfIKFFull', 'kfIKF')
+KF_METHODS = ('kfEKFNaive', 'kfEKFAlaDavison', 'kfIKFFull')   # kfIKF: not implemented in 2.5.8
 KF_METHOD = 'kfEKFAlaDavison'   # see the module docstring
 
 
@@ -112,12 +119,12 @@ def sensory_frame(z: np.ndarray, t_ns: int, std_range: float, std_yaw: float,
 
 
 def write_rawlog(path: Path, frames: list[Frame], frame_poses: np.ndarray,
-                 noise: OdoNoise | list[OdoNoise], std_range: float, std_yaw: float,
+                 noise: OdoNoise | Sequence[OdoNoise], std_range: float, std_yaw: float,
                  max_range: float) -> None:
     """Actions and sensory frames alternating; the action before frame k is the odometry
     increment from frame k-1 (zero before the first). Each action carries its own motion
     model (kf-slam builds the action's covariance from it): one for all, or one per frame."""
-    per = noise if isinstance(noise, list) else [noise] * len(frames)
+    per = [noise] * len(frames) if isinstance(noise, MrptOdometryModel) else list(noise)
     if len(per) != len(frames):
         raise MrptError(f'{len(per)} odometry noise models for {len(frames)} frames')
     with open(path, 'wb') as fh:
@@ -192,7 +199,7 @@ class MrptResult:
 
 def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_range: float,
                 std_bearing_deg: float, max_range: float,
-                noise: OdoNoise | list[OdoNoise] | None = None,
+                noise: OdoNoise | Sequence[OdoNoise] | None = None,
                 timeout_s: float = 300.0, workdir: Path | None = None,
                 ic_quantile: float = MRPT_IC_QUANTILE, kf_method: str = KF_METHOD) -> MrptResult:
     """Write the rawlog and ini, run kf-slam, read and check its output."""
@@ -221,7 +228,8 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
         try:
             proc = subprocess.run([exe, str(ini), str(rawlog)], cwd=work, capture_output=True,
                                   text=True, stdin=subprocess.DEVNULL, timeout=timeout_s,
-                                  env={'PATH': '/usr/bin:/bin', 'HOME': str(work)})
+                                  env={'PATH': '/usr/bin:/bin', 'HOME': str(work)},
+                                  preexec_fn=_die_with_parent)
             stdout, rc = proc.stdout, proc.returncode
         except subprocess.TimeoutExpired as err:
             stdout = err.stdout.decode() if isinstance(err.stdout, bytes) else (err.stdout or '')
@@ -260,6 +268,15 @@ def run_kf_slam(frames: list[Frame], frame_poses: np.ndarray, method: str, std_r
     finally:
         if tmp_ctx:
             tmp_ctx.cleanup()
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL it when its parent dies (Linux; elsewhere nothing)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)      # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def read_scene_landmarks(path: Path) -> dict[int, tuple[float, float]]:
