@@ -106,10 +106,20 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     ds = Dataset(data)
     with atomic_output(out, force=True, inputs=[work]) as tmp:
         yield from _reports(ds, data, tmp, Path(out))
+        _name_final_folder(tmp, Path(out))
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from _label_table(ds)
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
+
+
+def _name_final_folder(tmp: Path, out: Path) -> None:
+    """Reports that name a file of the demo's temporary folder name it where it will be."""
+    for f in tmp.rglob('*'):
+        if f.is_file() and f.suffix in ('.json', '.md', '.csv', '.yaml'):
+            text = f.read_text()
+            if str(tmp) in text:
+                f.write_text(text.replace(str(tmp), str(out)))
 
 
 def _reports(ds: Dataset, data: Path, tmp: Path, out: Path) -> Iterator[str]:

@@ -162,3 +162,20 @@ def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Pat
     for f in (tmp_path / 'drive').rglob('*'):
         if f.is_file() and f.suffix in ('.json', '.md', '.csv'):
             assert str(slam) + '/' not in f.read_text(), f'{f} names the temporary folder'
+
+
+def test_demo_reports_name_the_final_folder(tmp_path: Path) -> None:
+    """fsai demo writes into a temporary folder, then renames it: text reports that name a
+    file inside it are rewritten to the final folder first (binary files are left alone)."""
+    from fsai_tools.demo import _name_final_folder
+
+    tmp, out = tmp_path / '.demo.tmp-1-abc', tmp_path / 'demo'
+    (tmp / 'depth').mkdir(parents=True)
+    (tmp / 'depth' / 'summary.json').write_text(json.dumps({'boxes': str(tmp / 'd.parquet')}))
+    (tmp / 'table1.md').write_text(f'boxes: {tmp}/d.parquet\n')
+    (tmp / 'x.png').write_bytes(str(tmp).encode())
+    _name_final_folder(tmp, out)
+    summary = json.loads((tmp / 'depth' / 'summary.json').read_text())
+    assert summary['boxes'] == str(out / 'd.parquet')
+    assert (tmp / 'table1.md').read_text() == f'boxes: {out}/d.parquet\n'
+    assert (tmp / 'x.png').read_bytes() == str(tmp).encode()
