@@ -185,13 +185,21 @@ def test_real_kf_slam_tracks_and_maps(method: str, tmp_path: Path) -> None:
     assert ms['map_rmse_m'] < 0.2 and ms['colour_accuracy'] == 1.0
 
 
+def _kf_frames(seed: int, n: int, odo_noise: bool
+               ) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """The first n cone frames of a _scenario lap (range 0.05 m, bearing 0.3 deg, up to 12 m)
+    with the true and the odometry poses at their stamps, for kf-slam."""
+    t, true, odo, frames, cfg, tr = _scenario(seed, 0.05, 0.3, odo_noise=odo_noise,
+                                              max_range=12.0)
+    frames = frames[:n]
+    at = np.searchsorted(t, np.array([f.t_ns for f in frames]))
+    return frames, true[at], odo[at]
+
+
 @pytest.mark.skipif(kf_slam_path() is None, reason='kf-slam (Debian mrpt-apps) not installed')
 def test_kf_slam_scalar_updates_are_the_batch_filter(tmp_path: Path) -> None:
     """kfEKFAlaDavison (the toolkit's setting) against kfEKFNaive on the same noisy run."""
-    t, true, odo, frames, cfg, tr = _scenario(5, 0.05, 0.3, odo_noise=True, max_range=12.0)
-    frames = frames[:100]
-    f_t = np.array([f.t_ns for f in frames])
-    f_odo = odo[np.searchsorted(t, f_t)]
+    frames, _, f_odo = _kf_frames(5, 100, odo_noise=True)
     out = {}
     for kf in ('kfEKFAlaDavison', 'kfEKFNaive'):
         out[kf] = run_kf_slam(frames, f_odo, 'jcbb', 0.05, 0.3, 12.0, workdir=tmp_path / kf,
@@ -243,10 +251,7 @@ def test_kf_slam_takes_each_actions_own_noise(tmp_path: Path) -> None:
     """One action whose odometry is 0.5 m off: a model that says so there lets the cones win."""
     from fsai_tools.pipelines.slam.noise import MrptOdometryModel
 
-    t, true, odo, frames, cfg, tr = _scenario(6, 0.05, 0.3, odo_noise=False, max_range=12.0)
-    frames = frames[:70]
-    f_t = np.array([f.t_ns for f in frames])
-    f_true = true[np.searchsorted(t, f_t)]
+    frames, f_true, _ = _kf_frames(6, 70, odo_noise=False)
     f_odo = f_true.copy()
     f_odo[40:, :2] += [0.0, 0.5]            # the increment into frame 40 is 0.5 m wrong
     tight = MrptOdometryModel(0.01, 0.0, 0.001, 0.01, 0.002, 0.0005)
