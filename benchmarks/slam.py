@@ -20,6 +20,7 @@ import numpy as np
 from fsai_tools.datasets.sim.track import random_track
 from fsai_tools.datasets.sim.vehicle import drive
 from fsai_tools.geometry import se2_between, se2_compose
+from fsai_tools.metrics.trajectory import ape, stats
 from fsai_tools.pipelines.slam.ekf import EKFConfig
 from fsai_tools.pipelines.slam.mrpt import KF_METHOD, kf_slam_path, run_kf_slam
 from fsai_tools.pipelines.slam.runner import Frame, run_ekf
@@ -69,8 +70,7 @@ def main() -> None:
             'mean_update_ms': round(float(ms.mean()), 3),
             'max_assoc_ms': round(max(run.assoc_ms), 2),
             'landmarks': int(lm[-1]), 'jcbb_fallbacks': run.fallbacks,
-            'position_rmse_m': round(float(np.sqrt(np.mean(np.sum(
-                (run.poses[:, :2] - true[:, :2]) ** 2, axis=1)))), 4)}
+            'position_rmse_m': round(stats(ape(true[:, :2], run.poses[:, :2]))['rmse'], 4)}
         growth[f'ekf-{a}'] = (lm, ms)
     if kf_slam_path() is not None:
         f_t = np.array([f.t_ns for f in frames])
@@ -85,12 +85,12 @@ def main() -> None:
                 done = len(r.poses)
                 # kf-slam's frame starts at the first frame's odometry pose
                 poses = se2_compose(f_odo[0], r.poses)
-                err = np.hypot(*(poses[:, :2] - f_true[:done, :2]).T)
+                rmse = stats(ape(f_true[:done, :2], poses[:, :2]))['rmse']
                 res['variants'][f'mrpt-{method}{suffix}'] = {
                     'runtime_s': round(wall, 3), 'frames_done': done, 'timed_out': r.timed_out,
                     'realtime_factor': round(duration * done / len(frames) / wall, 2),
                     'landmarks': int(len(r.landmarks)),
-                    'position_rmse_m': round(float(np.sqrt(np.mean(err ** 2))), 4)}
+                    'position_rmse_m': round(rmse, 4)}
         e = res['variants']['ekf-nn-maha']['runtime_s']
         m = res['variants']['mrpt-nn']
         res['ekf_nn_maha_over_mrpt_nn_time'] = round(e / m['runtime_s'], 3)
