@@ -105,7 +105,7 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
         yield f'reusing the cached dataset {data}'
     ds = Dataset(data)
     with atomic_output(out, force=True, inputs=[work]) as tmp:
-        yield from _reports(ds, data, tmp, Path(out))
+        yield from _reports(ds, data, tmp)
         _name_final_folder(tmp, Path(out))
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
@@ -122,7 +122,7 @@ def _name_final_folder(tmp: Path, out: Path) -> None:
                 f.write_text(text.replace(str(tmp), str(out)))
 
 
-def _reports(ds: Dataset, data: Path, tmp: Path, out: Path) -> Iterator[str]:
+def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
     """Every evaluation of the demo, written into the reports folder being built."""
     frames = [int(f) for f in ds.frames['frame']]
     show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
@@ -157,7 +157,7 @@ def _reports(ds: Dataset, data: Path, tmp: Path, out: Path) -> Iterator[str]:
     from fsai_tools.evals.control import demo_drive
 
     t_drive = time.perf_counter()
-    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive', shown_dir=out / 'slam')
+    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
     yield ''
     yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
            f'true cones; {time.perf_counter() - t_drive:.1f} s):')

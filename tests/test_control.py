@@ -133,33 +133,36 @@ def test_demo_drive_on_a_dataset_and_a_slam_map(sim_dataset: Path, tmp_path: Pat
     """The demo's block: plan and drive on the dataset's true map and on the best of the SLAM
     maps (a noisy copy of the truth here), judged on the true cones."""
     from fsai_tools.datasets.mapcsv import read_map, write_map
+    from fsai_tools.demo import _name_final_folder
     from fsai_tools.evals.control import demo_drive
 
     truth = read_map(sim_dataset / 'map.csv')
     rng = np.random.default_rng(5)
-    slam = tmp_path / 'slam'
-    slam.mkdir()
+    demo = tmp_path / '.demo.tmp-1-abc'     # the demo's folder before its rename
+    slam = demo / 'slam'
+    slam.mkdir(parents=True)
     noisy = truth.assign(x=truth['x'] + rng.normal(0, 0.1, len(truth)),
                          y=truth['y'] + rng.normal(0, 0.1, len(truth)))
     write_map(slam / 'ekf-test_map.csv', noisy)
     write_map(slam / 'worse_map.csv', noisy.iloc[::2])
     rows = [{'variant': 'worse', 'map_rmse_m': 0.5}, {'variant': 'ekf-test', 'map_rmse_m': 0.1},
             {'variant': 'recorded', 'map_rmse_m': float('nan')}]
-    lines = demo_drive(sim_dataset, slam, rows, tmp_path / 'drive',
-                       shown_dir=tmp_path / 'final' / 'slam')
+    lines = demo_drive(sim_dataset, slam, rows, demo / 'drive')
     body = [ln for ln in lines[2:] if ln.startswith('|')]
     assert [ln.split('|')[1].strip() for ln in body] == ['truth'] * 2 + ['ekf-test'] * 2
     for ln in body:
         cells = [c.strip() for c in ln.split('|')]
         assert cells[6] == 'yes' and cells[-2] == '0', ln
-    assert (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.json').is_file()
-    assert (tmp_path / 'drive' / 'drive.md').is_file()
-    # the reports name the map where it will be, not the demo's temporary folder
+    drive = demo / 'drive'
+    assert (drive / 'ekf-test' / 'control' / 'control.json').is_file()
+    assert (drive / 'drive.md').is_file()
+    # once the demo names its final folder, the reports name the map there
+    _name_final_folder(demo, tmp_path / 'final')
     final = str(tmp_path / 'final' / 'slam' / 'ekf-test_map.csv')
-    plan = json.loads((tmp_path / 'drive' / 'ekf-test' / 'plan' / 'plan.json').read_text())
-    md = (tmp_path / 'drive' / 'ekf-test' / 'control' / 'control.md').read_text()
+    plan = json.loads((drive / 'ekf-test' / 'plan' / 'plan.json').read_text())
+    md = (drive / 'ekf-test' / 'control' / 'control.md').read_text()
     assert plan['map'] == final and final in md
-    for f in (tmp_path / 'drive').rglob('*'):
+    for f in drive.rglob('*'):
         if f.is_file() and f.suffix in ('.json', '.md', '.csv'):
             assert str(slam) + '/' not in f.read_text(), f'{f} names the temporary folder'
 

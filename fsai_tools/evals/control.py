@@ -323,16 +323,11 @@ def write_control(run: ControlRun, out: Path, force: bool,
 
 
 def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
-               laps: int = 2, shown_dir: Path | None = None) -> list[str]:
+               laps: int = 2) -> list[str]:
     """``fsai demo``'s planning and control: plan and drive on the true map and on the
     best SLAM variant's map (fewest duplicate landmarks, then least map RMSE: duplicates
     break a track's boundaries), judged on the true cones; writes
-    ``out/{truth,VARIANT}/`` (plan and control runs) and returns the lines to print.
-    ``shown_dir``: where ``slam_dir`` will be once the demo's temporary folder is renamed;
-    the written reports name the map there."""
-    def shown(path: str) -> str:
-        return path.replace(str(slam_dir), str(shown_dir)) if shown_dir else path
-
+    ``out/{truth,VARIANT}/`` (plan and control runs) and returns the lines to print."""
     from fsai_tools.evals.plan import write_plan
 
     maps = [r for r in slam_rows if (slam_dir / f'{r["variant"]}_map.csv').is_file()
@@ -349,14 +344,10 @@ def demo_drive(dataset: Path, slam_dir: Path, slam_rows: list[dict], out: Path,
         cmap = truth if src == 'truth' else load_cone_map(src, start=truth.start)
         try:
             plan = run_plan(cmap, PlanParams(), truth)
-            plan.summary['map'] = shown(str(plan.summary['map']))
             write_plan(plan, out / name / 'plan', force=True)
             run = run_eval_control(str(dataset), ControlOptions(laps=laps, plan_from=src))
-            run.settings['plan_from'] = shown(str(run.settings['plan_from']))
-            if isinstance(run.settings.get('plan'), dict):
-                run.settings['plan']['map'] = shown(str(run.settings['plan']['map']))
         except (PlanningError, ControlError) as err:
-            why = shown(str(err)) if shown_dir else str(err).replace(str(slam_dir), 'slam')
+            why = str(err).replace(str(slam_dir), 'slam')   # not the demo's temporary folder
             lines.append(f'| {name} | – | – | – | – | no: {why} | – | – | – |')
             continue
         write_control(run, out / name / 'control', force=True)
