@@ -368,7 +368,9 @@ def markdown(summary: dict, rows: list[dict], horizons: list[dict], meta: dict,
 
 
 def save(base: Path, rep: dict) -> str:
-    """Write BASE.json, BASE.md and BASE.png of a report; returns the markdown."""
+    """Write BASE.json (with the summary of its rows), BASE.md and BASE.png of a report;
+    returns the markdown."""
+    rep['summary'] = summarise(rep['rows'])
     base.with_suffix('.json').write_text(json.dumps(rep, indent=2, default=float))
     md = markdown(rep['summary'], rep['rows'], rep['horizons'], rep['meta'], rep['bearings'],
                   rep.get('odometry'))
@@ -438,9 +440,7 @@ def main() -> None:
         print(save(args.bearing_study.with_suffix(''), rep))
         return
     if args.render:
-        rep = json.loads(args.render.read_text())
-        rep['summary'] = summarise(rep['rows'])
-        print(save(args.render.with_suffix(''), rep))
+        print(save(args.render.with_suffix(''), json.loads(args.render.read_text())))
         return
     if args.odometry_study:
         path = args.odometry_study
@@ -451,7 +451,7 @@ def main() -> None:
         rep['odometry'] = odometry_study(args.work, [run_of(args.work, t, s, BIAS[0], seconds)
                                                      for t in tracks for s in SEEDS])
         rep.setdefault('meta', {})['odometry_study_s'] = time.perf_counter() - t0
-        if 'summary' in rep:
+        if 'rows' in rep:
             print(save(path.with_suffix(''), rep))
         else:
             path.write_text(json.dumps(rep, indent=2, default=float))
@@ -467,7 +467,7 @@ def main() -> None:
                     runs_planned=len(TRACKS) * len(SEEDS) * len(BIAS), processes=len(parts),
                     wall_s=max(p['meta'].get('wall_s', 0.0) for p in parts))
         print(save(args.out / 'slam_robustness', {
-            'meta': meta, 'summary': summarise(rows), 'horizons': horizons,
+            'meta': meta, 'horizons': horizons,
             'bearings': bearings, 'odometry': odometry, 'rows': rows}))
         return
     tracks, seeds, seconds = (TRACKS[:1] + TRACKS[3:4], SEEDS[:2], 30.0) if args.quick \
@@ -489,7 +489,7 @@ def main() -> None:
         meta = {'tracks': list(tracks), 'seeds': list(seeds), 'seconds': seconds,
                 'runs': len({r['run'] for r in rows}), 'runs_planned': total,
                 'wall_s': time.perf_counter() - t0}
-        save(args.out / name, {'meta': meta, 'summary': summarise(rows), 'horizons': horizons,
+        save(args.out / name, {'meta': meta, 'horizons': horizons,
                                'bearings': bearings or [], 'rows': rows})
 
     # default bias over every track first, so a stopped run still has the must-hold grid
