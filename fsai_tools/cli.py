@@ -28,6 +28,12 @@ _DEPTH = 'fsai_tools.evals.depth', 'DepthOptions'
 _SLAM = 'fsai_tools.evals.slam', 'SlamOptions'
 _YOLO = 'fsai_tools.pipelines.detection.train', 'TrainConfig'
 _KP = 'fsai_tools.pipelines.keypoints.train', 'KeypointTrainConfig'
+_PRECISION_HELP = ('auto: bfloat16 autocast (channels-last) only where the device runs it '
+                   'natively (CUDA with bf16; a CPU with AVX512-BF16 or AMX, confirmed by a '
+                   'cached micro-benchmark), else fp32. bf16 on a CPU without those '
+                   'instructions is emulated and several times slower than fp32 (a warning '
+                   'gives the measured factor). The choice is printed and recorded in the '
+                   'checkpoints and the --json result.')
 _TOL = 'fsai_tools.evals.calib', 'Tolerances'
 
 
@@ -630,7 +636,7 @@ def train() -> None:
 @click.option('--no-augment', is_flag=True, help='Train without augmentation.')
 @click.option('--crop', type=count(0, 4096), default=default_of(*_YOLO, 'crop'), show_default=True, help='Train on CROP x CROP windows cut at inference scale (long side IMGSZ) instead of whole letterboxed frames: small cones keep their size at a fraction of the cost (e.g. --imgsz 1280 --crop 640).')
 @click.option('--val-max', type=count(0), default=default_of(*_YOLO, 'val_max'), show_default=True, help='Validate on at most this many held-out frames, evenly spaced (of each --val dataset when given; 0: all).')
-@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default=default_of(*_YOLO, 'precision'), show_default=True, help='bf16: bfloat16 autocast with channels-last tensors (about 2x faster on CPUs with AMX or AVX512-BF16).')
+@click.option('--precision', type=click.Choice(['auto', 'fp32', 'bf16']), default=default_of(*_YOLO, 'precision'), show_default=True, help=_PRECISION_HELP)
 @click.option('--balance', is_flag=True, help='Sample frames (and crop centres) by inverse class frequency, so rare classes (large orange) are seen often enough.')
 @click.option('--val', 'val_sets', multiple=True, type=click.Path(path_type=Path), help='Validate on this dataset, whole (repeatable); the DATASETS are then trained on whole, so no recording or video is split.')
 @click.option('--sample-weights', help='One weight per DATASET, comma-separated (e.g. 3,1,1): each dataset\'s share of the frames drawn per epoch.')
@@ -655,7 +661,7 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
     \b
     Examples:
       fsai train yolo data/sim0 --out runs/yolo --model n --epochs 100 --imgsz 640
-      fsai train yolo data/day1 data/day2 --out runs/yolo --imgsz 1280 --crop 640 --precision bf16
+      fsai train yolo data/day1 data/day2 --out runs/yolo --imgsz 1280 --crop 640 --precision auto
       fsai train yolo data/real-a data/sim0 --val data/real-b --sample-weights 3,1 \\
           --imgsz 1280 --crop 640 --keep-scale --weights yolov5n-sim --out runs/fs
     """
@@ -710,7 +716,7 @@ def train_yolo(datasets: tuple[Path, ...], out: Path, size: str, epochs: int, im
 @click.option('--jitter', type=FiniteFloat(0, 0.5), default=default_of(*_KP, 'jitter'), show_default=True, help='Crop edges moved by up to this share of the crop.')
 @click.option('--geo-vert', type=FiniteFloat(0, 100), default=default_of(*_KP, 'gamma_vert'), show_default=True, help='Weight of the vertical collinearity term.')
 @click.option('--geo-horz', type=FiniteFloat(0, 100), default=default_of(*_KP, 'gamma_horz'), show_default=True, help='Weight of the horizontal parallelism term.')
-@click.option('--precision', type=click.Choice(['fp32', 'bf16']), default=default_of(*_KP, 'precision'), show_default=True, help='bf16: bfloat16 autocast, channels-last (3-4x faster on CPUs with AMX).')
+@click.option('--precision', type=click.Choice(['auto', 'fp32', 'bf16']), default=default_of(*_KP, 'precision'), show_default=True, help=_PRECISION_HELP)
 @click.option('--weights', type=click.Path(path_type=Path), help='Start from these RekTNet weights (toolkit or MIT checkpoint, or rektnet-sim).')
 @click.option('--no-augment', is_flag=True)
 @click.option('--seed', type=SEED, default=default_of(*_KP, 'seed'), show_default=True)
@@ -728,7 +734,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
 
     \b
     Examples:
-      fsai train rektnet data/sim0 data/sim1 --out runs/rektnet --epochs 10 --precision bf16
+      fsai train rektnet data/sim0 data/sim1 --out runs/rektnet --epochs 10
       fsai train rektnet --mit-csv rektnet_label.csv --out runs/mit
     """
     from fsai_tools.outputs import check_output
@@ -750,7 +756,7 @@ def train_rektnet(datasets: tuple[Path, ...], out: Path, mit_csv: Path | None,
                               gamma_horz=geo_horz, precision=precision, seed=seed)
     click.echo(f'{len(train_c)} training crops, {len(val_c)} held out')
     res = run(train_c, val_c, out, cfg, weights, source=source, force=force,
-              inputs=tuple(p for p in inputs if p is not None))
+              inputs=tuple(p for p in inputs if p is not None), say=click.echo)
     _echo(summary_lines(res, out, epochs))
     _write_json(json_path, res, force, inputs)
 

@@ -147,7 +147,8 @@ def world_to_vehicle(pose: FloatArray | tuple[float, float, float], pts_xy: Floa
 
 def wrap_angle(a: FloatArray | float, half_turn: float = np.pi) -> FloatArray | float:
     """Wrap angles to [-pi, pi) (``half_turn=180`` for degrees, [-180, 180))."""
-    return (np.asarray(a) + half_turn) % (2 * half_turn) - half_turn
+    wrapped: FloatArray = (np.asarray(a, dtype=float) + half_turn) % (2 * half_turn) - half_turn
+    return wrapped
 
 
 def se2_compose(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -25,8 +25,12 @@ PY=${PYTHON:-python3}
 if [[ ! -x .venv/bin/python ]]; then
   "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install -q --upgrade pip
+# Every package at the version in requirements.lock (the versions the suite passed with), so
+# the same commands give the same set-up whatever the index publishes next; scripts/lock.sh
+# refreshes the lock on purpose and reruns the suite.
+LOCK=(-c requirements.lock)
+.venv/bin/python -m pip install -q "${LOCK[@]}" --upgrade pip
 # The CPU build of torch first, pinned: an unpinned torch pulls a multi-GB CUDA build.
-.venv/bin/python -m pip install -q 'torch==2.13.0'
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q "${LOCK[@]}" 'torch==2.13.0'
+.venv/bin/python -m pip install -q "${LOCK[@]}" -e '.[test]'
 echo "setup: done (.venv/bin/fsai)"

@@ -188,7 +188,7 @@ def trained(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
     fixed.bounds = jitter_bounds(fixed.bounds, np.random.default_rng(0), 0.15)
     out = tmp_path_factory.mktemp('rektnet') / 'run'
     cfg = KeypointTrainConfig(epochs=30, batch=8, lr=5e-3, jitter=0.0, augment=False,
-                              precision='bf16', val_max=0, seed=0)
+                              precision='auto', val_max=0, seed=0)
     res = train_rektnet(fixed, fixed, out, cfg, progress=False)
     return {'crops': fixed, 'out': out, 'res': res}
 
@@ -296,6 +296,9 @@ def test_train_rektnet_cli_on_a_dataset_and_an_mit_csv(sim_dataset: Path, tmp_pa
     assert main(args) == 0
     _, meta = load_weights(out / 'best.pt')
     assert meta['source']['mit_csv'].endswith('labels.csv') and meta['source']['datasets']
+    # what --precision auto chose, and why, is recorded with the weights
+    assert meta['precision']['requested'] == 'auto' and meta['precision']['reason']
+    assert meta['precision']['chosen'] == ('bf16' if meta['precision']['native_bf16'] else 'fp32')
     assert main(args) == 1                       # the run folder exists: --force needed
     assert main(['train', 'rektnet', '--out', str(tmp_path / 'none')]) == 2
 

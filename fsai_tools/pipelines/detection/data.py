@@ -91,7 +91,8 @@ class Samples:
         w = np.array([self.class_weight[self.boxes[f][:, 0].astype(int)].max()
                       if len(self.boxes[f]) else 0.0 for f in frames])
         u = np.full(len(frames), 1.0 / len(frames))
-        return 0.75 * u + 0.25 * (w / w.sum() if w.sum() > 0 else u)
+        p: np.ndarray = 0.75 * u + 0.25 * (w / w.sum() if w.sum() > 0 else u)
+        return p
 
     def image(self, f: int) -> np.ndarray:
         """The frame's left image, BGR."""

@@ -33,6 +33,7 @@ from fsai_tools.pipelines.detection.data import Augment, Samples, make_batch
 from fsai_tools.pipelines.detection.infer import predict_frames
 from fsai_tools.pipelines.detection.loss import YoloLoss
 from fsai_tools.pipelines.detection.yolo import YOLOv5
+from fsai_tools.pipelines.precision import choose_precision
 from fsai_tools.progress import progress_bar
 
 if TYPE_CHECKING:
@@ -61,7 +62,7 @@ class TrainConfig:
     optimizer: str = 'sgd'       # sgd (the original's default) or adam
     crop: int = 0                # >0: train on crop x crop windows at inference scale imgsz
     val_max: int = 0             # >0: validate on at most this many held-out frames (evenly)
-    precision: str = 'fp32'      # fp32, or bf16 autocast (channels-last; ~2x on AMX CPUs)
+    precision: str = 'auto'      # auto (bf16 where native, else fp32), fp32 or bf16 autocast
     balance: bool = False        # sample frames and crop centres by inverse class frequency
     keep_scale: bool = False     # frames smaller than imgsz keep their scale (never upscaled)
     val_parts: tuple[int, ...] = ()       # datasets (by position) only validated on, whole
@@ -240,8 +241,13 @@ def _train_in(ds: Dataset | DatasetSet, out: Path, cfg: TrainConfig, weights: Pa
         model = YOLOv5(len(CLASSES), cfg.size)
         init_biases(model, train_size)
     dev = torch.device(cfg.device)
+    prec = choose_precision(cfg.precision, dev.type)
+    say(f'precision {prec.chosen} ({cfg.precision}: {prec.reason})')
+    if (warn := prec.warning()) is not None:
+        say(warn)
+    bf16 = prec.bf16
     model.to(dev).train()
-    if cfg.precision == 'bf16':
+    if bf16:
         # torch's overloads of Module.to omit its documented memory_format keyword
         model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     g_bn, g_w, g_b = [], [], []
@@ -295,9 +301,9 @@ def _train_in(ds: Dataset | DatasetSet, out: Path, cfg: TrainConfig, weights: Pa
             x, t = make_batch(train_s, [int(f) for f in order[bi * cfg.batch:(bi + 1) * cfg.batch]],
                               cfg.imgsz, aug, rng, cfg.crop)
             x = x.to(dev)
-            if cfg.precision == 'bf16':
+            if bf16:
                 x = x.contiguous(memory_format=torch.channels_last)
-            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.precision == 'bf16'):
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
                 preds = model(x)
             loss, items = loss_fn([p.float() for p in preds], t.to(dev))
             opt.zero_grad()
@@ -332,11 +338,11 @@ def _train_in(ds: Dataset | DatasetSet, out: Path, cfg: TrainConfig, weights: Pa
             best = fitness
             save_weights(ema.ema, out / 'best.pt', epoch=epoch, map50=m['map50'],
                          map50_95=m['map50_95'], imgsz=cfg.imgsz, keep_scale=cfg.keep_scale,
-                         config=asdict(cfg))
+                         config=asdict(cfg), precision=prec.as_dict())
     _write_log(out, pending)
     log += pending
     return {'epochs': cfg.epochs, 'log': log, 'best_fitness': best,
-            'wall_s': round(time.perf_counter() - t0, 1)}
+            'wall_s': round(time.perf_counter() - t0, 1), 'precision': prec.as_dict()}
 
 
 def _write_log(out: Path, log: list[dict[str, Any]]) -> None:

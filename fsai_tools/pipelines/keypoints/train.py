@@ -11,6 +11,7 @@ import csv
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from fsai_tools.pipelines.keypoints.data import CropSet
 from fsai_tools.pipelines.keypoints.infer import crop_errors, to_tensor
 from fsai_tools.pipelines.keypoints.loss import rektnet_loss
 from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE, RekTNet, soft_argmax
+from fsai_tools.pipelines.precision import choose_precision
 from fsai_tools.progress import progress_bar
 
 
@@ -43,7 +45,7 @@ class KeypointTrainConfig:
     augment: bool = True
     gamma_vert: float = 0.0
     gamma_horz: float = 0.0
-    precision: str = 'fp32'        # or bf16 autocast with channels-last tensors
+    precision: str = 'auto'        # auto (bf16 where native, else fp32), fp32 or bf16 autocast
     val_max: int = 600
     seed: int = 0
 
@@ -56,23 +58,31 @@ def mean_layout_error(train: CropSet, val: CropSet) -> float:
 def train_rektnet(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
                   weights: Path | None = None, progress: bool = True,
                   source: dict[str, Any] | None = None, force: bool = False,
-                  inputs: tuple[Path, ...] = ()) -> dict[str, Any]:
+                  inputs: tuple[Path, ...] = (),
+                  say: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
     """Train; writes best.pt, last.pt, results.csv and curves.png into out.
+
+    ``cfg.precision`` is resolved by :func:`~fsai_tools.pipelines.precision.choose_precision`;
+    ``say`` gets one line on what was chosen and why (and a warning for an emulated bf16).
 
     The run folder is built beside ``out`` and renamed into place when training ends
     (:func:`fsai_tools.outputs.atomic_output`).
     """
     with atomic_output(out, force=force, inputs=inputs, error=KeypointError) as tmp:
-        return _train_in(train, val, tmp, cfg, weights, progress, source)
+        return _train_in(train, val, tmp, cfg, weights, progress, source, say)
 
 
 def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
-              weights: Path | None, progress: bool, source: dict[str, Any] | None
-              ) -> dict[str, Any]:
+              weights: Path | None, progress: bool, source: dict[str, Any] | None,
+              say: Callable[[str], None]) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     model = load_weights(weights)[0] if weights is not None else RekTNet()
-    bf16 = cfg.precision == 'bf16'
+    prec = choose_precision(cfg.precision)
+    say(f'precision {prec.chosen} ({cfg.precision}: {prec.reason})')
+    if (warn := prec.warning()) is not None:
+        say(warn)
+    bf16 = prec.bf16
     if bf16:
         # torch's overloads of Module.to omit its documented memory_format keyword
         model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -116,14 +126,15 @@ def _train_in(train: CropSet, val: CropSet, out: Path, cfg: KeypointTrainConfig,
                'wall_s': round(time.perf_counter() - t0, 1)}
         log.append(row)
         meta = {'epoch': epoch, 'val_err_80px': row['val_err_80px'], 'margin': MARGIN,
-                'input_size': INPUT_SIZE, 'config': asdict(cfg), 'source': source or {}}
+                'input_size': INPUT_SIZE, 'config': asdict(cfg), 'source': source or {},
+                'precision': prec.as_dict()}
         save_weights(model, out / 'last.pt', **meta)
         if row['val_err_80px'] < best:
             best = row['val_err_80px']
             save_weights(model, out / 'best.pt', **meta)
     _write_log(out, log)
     return {'log': log, 'best_val_err_80px': best, 'mean_layout_err_80px': base,
-            'wall_s': round(time.perf_counter() - t0, 1)}
+            'wall_s': round(time.perf_counter() - t0, 1), 'precision': prec.as_dict()}
 
 
 def _write_log(out: Path, log: list[dict[str, Any]]) -> None:

@@ -127,4 +127,5 @@ def _open_width(bnd: Boundaries, pts: np.ndarray) -> np.ndarray:
     """Local track width near each point for an open track (nearest blue to yellow line)."""
     tree = cKDTree(bnd.blue)
     _, j = tree.query(pts)
-    return segment_distance(bnd.blue[j], bnd.yellow, bnd.yellow_closed) + 0.2
+    width: np.ndarray = segment_distance(bnd.blue[j], bnd.yellow, bnd.yellow_closed) + 0.2
+    return width

@@ -55,10 +55,10 @@ def lap_time(xy: np.ndarray, v: np.ndarray, closed: bool) -> float:
 
 def _dedupe(pts: np.ndarray, closed: bool) -> np.ndarray:
     keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-3])
-    pts = pts[keep]
-    if closed and len(pts) > 2 and np.hypot(*(pts[0] - pts[-1])) < 1e-3:
-        pts = pts[:-1]
-    return pts
+    kept: np.ndarray = pts[keep]
+    if closed and len(kept) > 2 and np.hypot(*(kept[0] - kept[-1])) < 1e-3:
+        kept = kept[:-1]
+    return kept
 
 
 def spline_path(points: np.ndarray, closed: bool, step: float = 0.25,

@@ -35,7 +35,8 @@ class SkidpadLayout:
         a0 = math.atan2(*(self.crossing - centre)[::-1])
         n = max(int(2 * math.pi * self.radius / step), 16)
         ang = a0 + sign * np.linspace(0, 2 * math.pi, n, endpoint=False)
-        return centre + self.radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        loop: np.ndarray = centre + self.radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        return loop
 
     def entry(self, step: float = 0.25) -> np.ndarray:
         """Straight from the start to the crossing."""
