@@ -114,7 +114,7 @@ def measure_bf16_slowdown(reps: int = 3) -> float:
             t0 = time.perf_counter()
             with torch.autocast('cpu', dtype=torch.bfloat16, enabled=bf16):
                 y = net(xi)
-            y.float().sum().backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
+            y.float().sum().backward()
             best = min(best, time.perf_counter() - t0)
         return best
 
