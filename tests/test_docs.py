@@ -1,0 +1,215 @@
+"""The docs cannot go stale: README.md and docs/ are checked against the code and the files.
+
+- every relative link (and image) resolves to a file or folder of the repository;
+- every ``fsai ...`` line in a ```bash or ```console block parses against the real click
+  commands: the command exists, every option name exists, required arguments and options are
+  given, and every value converts with the option's own type (choices, name lists, ranges);
+  nothing is run;
+- every ``reports/...`` path a page cites exists;
+- every option of every command (from click) is mentioned in docs/ as ``--name``.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import click
+import pytest
+
+from fsai_tools.cli import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted([ROOT / 'README.md', *(ROOT / 'docs').glob('*.md')])
+DOCS = sorted((ROOT / 'docs').glob('*.md'))
+
+_FENCE = re.compile(r'^```(\w*)\s*$')
+_LINK = re.compile(r'!?\[[^\]]*\]\(([^)\s]+)(?:\s+"[^"]*")?\)')
+_REPORT = re.compile(r'(?<![\w/.-])(reports/[\w./-]*[\w/])')
+_FSAI = re.compile(r'^(?:\S*/)?fsai$')
+
+
+def _rel(p: Path) -> str:
+    return str(p.relative_to(ROOT))
+
+
+def _prose(text: str) -> str:
+    """The page without its fenced code blocks (links there are not links)."""
+    out, in_code = [], False
+    for line in text.splitlines():
+        if _FENCE.match(line.strip()):
+            in_code = not in_code
+            continue
+        if not in_code:
+            out.append(line)
+    return '\n'.join(out)
+
+
+def _shell_blocks(text: str) -> list[tuple[int, str]]:
+    """(line number, logical line) of every ```bash / ```console block, continuations joined."""
+    lines, out, lang, start, buf = text.splitlines(), [], None, 0, ''
+    for i, line in enumerate(lines, 1):
+        m = _FENCE.match(line.strip())
+        if m:
+            lang = None if lang is not None else m.group(1)
+            continue
+        if lang not in ('bash', 'console', 'sh', 'shell'):
+            continue
+        if not buf:
+            start = i
+        stripped = line.rstrip()
+        if stripped.endswith('\\'):
+            buf += stripped[:-1] + ' '
+            continue
+        out.append((start, buf + stripped))
+        buf = ''
+    return out
+
+
+def _fsai_commands(line: str) -> list[list[str]]:
+    """Argument lists after ``fsai`` of each command of one shell line."""
+    line = line.strip()
+    if line.startswith('$ '):
+        line = line[2:]
+    try:
+        words = shlex.split(line, comments=True)
+    except ValueError as exc:
+        raise AssertionError(f'{line!r}: not a shell line ({exc})') from exc
+    commands, cur = [], []
+    for w in [*words, '&&']:
+        if w in ('&&', '||', ';', '|'):
+            if cur:
+                commands.append(cur)
+            cur = []
+        else:
+            cur.append(w)
+    found = []
+    for cmd in commands:
+        while cmd and re.match(r'^\w+=', cmd[0]):  # VAR=value fsai ...
+            cmd = cmd[1:]
+        if cmd and _FSAI.match(cmd[0]):
+            found.append(cmd[1:])
+    return found
+
+
+def _check_fsai(args: list[str]) -> None:
+    """Parse ``fsai ARGS`` with click's own parser and types; raise with the reason."""
+    cmd: click.Command = cli
+    path = ['fsai']
+    while isinstance(cmd, click.Group):
+        if not args or args[0].startswith('-'):
+            raise AssertionError(f'{" ".join(path)}: no command given')
+        sub = cmd.get_command(click.Context(cmd), args[0])
+        if sub is None:
+            raise AssertionError(f'{" ".join(path)} has no command {args[0]!r}')
+        path.append(args[0])
+        cmd, args = sub, args[1:]
+    name = ' '.join(path)
+    try:
+        ctx = cmd.make_context(name, list(args), resilient_parsing=True)
+    except click.UsageError as exc:
+        raise AssertionError(f'{name}: {exc.format_message()}') from exc
+    parser = cmd.make_parser(ctx)
+    opts, extra, _ = parser.parse_args(list(args))
+    if extra:
+        raise AssertionError(f'{name}: unexpected arguments {extra}')
+    for param in cmd.params:
+        raw = opts.get(param.name) if param.name else None
+        if raw is None or raw == ():
+            if param.required:
+                what = param.opts[0] if isinstance(param, click.Option) else param.name.upper()
+                raise AssertionError(f'{name}: missing {what}')
+            continue
+        if isinstance(param.type, click.Path) and param.type.exists:
+            continue  # a real file is not needed to show a command
+        try:
+            param.type_cast_value(ctx, raw)
+        except click.BadParameter as exc:
+            raise AssertionError(f'{name}: {param.opts[0] if param.opts else param.name}: '
+                                 f'{exc.format_message()}') from exc
+
+
+def _walk(cmd: click.Command, path: list[str]) -> list[tuple[str, click.Command]]:
+    if isinstance(cmd, click.Group):
+        ctx = click.Context(cmd)
+        out = []
+        for n in cmd.list_commands(ctx):
+            sub = cmd.get_command(ctx, n)
+            assert sub is not None
+            out += _walk(sub, [*path, n])
+        return out
+    return [(' '.join(path), cmd)]
+
+
+def test_pages_exist() -> None:
+    assert (ROOT / 'README.md').is_file() and DOCS
+
+
+def test_readme_is_short_with_the_two_commands_first() -> None:
+    lines = (ROOT / 'README.md').read_text().splitlines()
+    assert len(lines) <= 250, f'README.md has {len(lines)} lines (at most 250)'
+    first = '\n'.join(lines[:40])
+    for command in ('bash scripts/setup.sh && .venv/bin/fsai demo',
+                    'bash scripts/setup.sh && .venv/bin/python -m pytest'):
+        assert command in first, f'README.md: {command!r} not in its first 40 lines'
+
+
+@pytest.mark.parametrize('page', PAGES, ids=_rel)
+def test_relative_links_resolve(page: Path) -> None:
+    bad = []
+    for target in _LINK.findall(_prose(page.read_text())):
+        if re.match(r'^[a-z][a-z0-9+.-]*:', target) or target.startswith('#'):
+            continue  # http(s), mailto: not relative
+        path = target.split('#', 1)[0]
+        if not (page.parent / path).exists():
+            bad.append(target)
+    assert not bad, f'{_rel(page)}: links that resolve to nothing: {bad}'
+
+
+@pytest.mark.parametrize('page', PAGES, ids=_rel)
+def test_command_lines_parse(page: Path) -> None:
+    bad = []
+    for lineno, line in _shell_blocks(page.read_text()):
+        for args in _fsai_commands(line):
+            try:
+                _check_fsai(args)
+            except AssertionError as exc:
+                bad.append(f'{_rel(page)}:{lineno}: {exc}')
+    assert not bad, '\n'.join(bad)
+
+
+@pytest.mark.parametrize('page', PAGES, ids=_rel)
+def test_cited_reports_exist(page: Path) -> None:
+    missing = sorted({p for p in _REPORT.findall(page.read_text())
+                      if '*' not in p and not (ROOT / p.rstrip('/')).exists()})
+    assert not missing, f'{_rel(page)} cites reports that do not exist: {missing}'
+
+
+def test_every_option_is_documented() -> None:
+    text = '\n'.join(p.read_text() for p in DOCS)
+    missing = []
+    for name, cmd in _walk(cli, ['fsai']):
+        for param in cmd.params:
+            if not isinstance(param, click.Option):
+                continue
+            for opt in [*param.opts, *param.secondary_opts]:
+                if opt.startswith('--') and not re.search(re.escape(opt) + r'(?![\w-])', text):
+                    missing.append(f'{name} {opt}')
+    assert not missing, 'options not mentioned in docs/: ' + ', '.join(missing)
+
+
+def test_checker_refuses_what_click_refuses() -> None:
+    """The command-line check can fail: unknown commands, options and choices are caught."""
+    _check_fsai(['eval-slam', 'data/sim0', '--out', 'runs/s', '--schedule', 'serial'])
+    for args in (['eval-slm', 'data/sim0', '--out', 'r'],
+                 ['eval-slam', 'data/sim0', '--out', 'r', '--rang-noise', '1'],
+                 ['eval-slam', 'data/sim0', '--out', 'r', '--schedule', 'never'],
+                 ['eval-depth', 'data/sim0', '--out', 'r', '--tiers', 'lidar,nope'],
+                 ['eval-slam', 'data/sim0', '--out', 'r', '--miss-rate', '2'],
+                 ['eval-slam', 'data/sim0'],
+                 ['train'],
+                 ['train', 'yolo', 'data/sim0', '--out', 'r', '--model', 'x']):
+        with pytest.raises(AssertionError):
+            _check_fsai(args)
+    assert _fsai_commands('bash scripts/setup.sh && .venv/bin/fsai demo  # the demo') == [['demo']]
