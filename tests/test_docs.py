@@ -1,6 +1,7 @@
 """The docs cannot go stale: README.md and docs/ are checked against the code and the files.
 
-- every relative link (and image) resolves to a file or folder of the repository;
+- every relative link (and image) resolves to a file or folder of the repository, and a
+  ``#anchor`` to a heading of the page it names;
 - every ``fsai ...`` line in a ```bash or ```console block parses against the real click
   commands: the command exists, every option name exists, required arguments and options are
   given, and every value converts with the option's own type (choices, name lists, ranges);
@@ -98,6 +99,8 @@ def _check_fsai(args: list[str]) -> None:
     cmd: click.Command = cli
     path = ['fsai']
     while isinstance(cmd, click.Group):
+        if args and args[0] in ('--help', '-h', '--version'):
+            return
         if not args or args[0].startswith('-'):
             raise AssertionError(f'{" ".join(path)}: no command given')
         sub = cmd.get_command(click.Context(cmd), args[0])
@@ -106,12 +109,15 @@ def _check_fsai(args: list[str]) -> None:
         path.append(args[0])
         cmd, args = sub, args[1:]
     name = ' '.join(path)
+    if '--help' in args or '-h' in args:
+        return
+    # click's own parser on a resilient context: option names, arities and arguments, without
+    # defaults (read lazily from the options' dataclasses, which would import torch) or callbacks
+    ctx = click.Context(cmd, info_name=name, resilient_parsing=True)
     try:
-        ctx = cmd.make_context(name, list(args), resilient_parsing=True)
+        opts, extra, _ = cmd.make_parser(ctx).parse_args(list(args))
     except click.UsageError as exc:
         raise AssertionError(f'{name}: {exc.format_message()}') from exc
-    parser = cmd.make_parser(ctx)
-    opts, extra, _ = parser.parse_args(list(args))
     if extra:
         raise AssertionError(f'{name}: unexpected arguments {extra}')
     for param in cmd.params:
@@ -128,6 +134,21 @@ def _check_fsai(args: list[str]) -> None:
         except click.BadParameter as exc:
             raise AssertionError(f'{name}: {param.opts[0] if param.opts else param.name}: '
                                  f'{exc.format_message()}') from exc
+
+
+def _anchors(page: Path) -> set[str]:
+    """GitHub's heading anchors of a page (lower case, punctuation dropped, spaces to -)."""
+    seen: dict[str, int] = {}
+    out = set()
+    for line in _prose(page.read_text()).splitlines():
+        m = re.match(r'^#{1,6}\s+(.*?)\s*#*\s*$', line)
+        if not m:
+            continue
+        slug = re.sub(r'[^\w\- ]', '', m.group(1).lower()).replace(' ', '-')
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.add(slug if n == 0 else f'{slug}-{n}')
+    return out
 
 
 def _walk(cmd: click.Command, path: list[str]) -> list[tuple[str, click.Command]]:
@@ -159,11 +180,14 @@ def test_readme_is_short_with_the_two_commands_first() -> None:
 def test_relative_links_resolve(page: Path) -> None:
     bad = []
     for target in _LINK.findall(_prose(page.read_text())):
-        if re.match(r'^[a-z][a-z0-9+.-]*:', target) or target.startswith('#'):
+        if re.match(r'^[a-z][a-z0-9+.-]*:', target):
             continue  # http(s), mailto: not relative
-        path = target.split('#', 1)[0]
-        if not (page.parent / path).exists():
+        path, _, anchor = target.partition('#')
+        dest = (page.parent / path) if path else page
+        if not dest.exists():
             bad.append(target)
+        elif anchor and dest.suffix == '.md' and anchor not in _anchors(dest):
+            bad.append(f'{target} (no such heading)')
     assert not bad, f'{_rel(page)}: links that resolve to nothing: {bad}'
 
 
