@@ -28,6 +28,7 @@ DOCS = sorted((ROOT / 'docs').glob('*.md'))
 _FENCE = re.compile(r'^```(\w*)\s*$')
 _LINK = re.compile(r'!?\[[^\]]*\]\(([^)\s]+)(?:\s+"[^"]*")?\)')
 _REPORT = re.compile(r'(?<![\w/.-])(reports/[\w./-]*[\w/])')
+_UNSET = getattr(click.core, 'UNSET', None)  # click 8.2+: a parameter the line did not give
 _FSAI = re.compile(r'^(?:\S*/)?fsai$')
 
 
@@ -111,9 +112,10 @@ def _check_fsai(args: list[str]) -> None:
     name = ' '.join(path)
     if '--help' in args or '-h' in args:
         return
-    # click's own parser on a resilient context: option names, arities and arguments, without
-    # defaults (read lazily from the options' dataclasses, which would import torch) or callbacks
-    ctx = click.Context(cmd, info_name=name, resilient_parsing=True)
+    # click's own parser (option names, arities, arguments) without make_context, which would
+    # read every default (some from dataclasses whose modules import torch) and run callbacks;
+    # a resilient context would hide unknown options, so the context is a plain one
+    ctx = click.Context(cmd, info_name=name)
     try:
         opts, extra, _ = cmd.make_parser(ctx).parse_args(list(args))
     except click.UsageError as exc:
@@ -122,7 +124,7 @@ def _check_fsai(args: list[str]) -> None:
         raise AssertionError(f'{name}: unexpected arguments {extra}')
     for param in cmd.params:
         raw = opts.get(param.name) if param.name else None
-        if raw is None or raw == ():
+        if raw is None or raw == () or raw is _UNSET:
             if param.required:
                 what = param.opts[0] if isinstance(param, click.Option) else param.name.upper()
                 raise AssertionError(f'{name}: missing {what}')
@@ -226,14 +228,18 @@ def test_every_option_is_documented() -> None:
 def test_checker_refuses_what_click_refuses() -> None:
     """The command-line check can fail: unknown commands, options and choices are caught."""
     _check_fsai(['eval-slam', 'data/sim0', '--out', 'runs/s', '--schedule', 'serial'])
-    for args in (['eval-slm', 'data/sim0', '--out', 'r'],
-                 ['eval-slam', 'data/sim0', '--out', 'r', '--rang-noise', '1'],
-                 ['eval-slam', 'data/sim0', '--out', 'r', '--schedule', 'never'],
-                 ['eval-depth', 'data/sim0', '--out', 'r', '--tiers', 'lidar,nope'],
-                 ['eval-slam', 'data/sim0', '--out', 'r', '--miss-rate', '2'],
-                 ['eval-slam', 'data/sim0'],
-                 ['train'],
-                 ['train', 'yolo', 'data/sim0', '--out', 'r', '--model', 'x']):
-        with pytest.raises(AssertionError):
+    cases = {"has no command 'eval-slm'": ['eval-slm', 'data/sim0', '--out', 'r'],
+             'No such option': ['eval-slam', 'data/sim0', '--out', 'r', '--rang-noise', '1'],
+             'not one of': ['eval-slam', 'data/sim0', '--out', 'r', '--schedule', 'never'],
+             "unknown 'nope'": ['eval-depth', 'data/sim0', '--out', 'r', '--tiers', 'lidar,nope'],
+             'not in the range': ['eval-slam', 'data/sim0', '--out', 'r', '--miss-rate', '2'],
+             'missing --out': ['eval-slam', 'data/sim0'],
+             'missing DATASET': ['eval-slam', '--out', 'r'],
+             'unexpected arguments': ['compare', 'a', 'b', 'c'],
+             'requires an argument': ['eval-slam', 'data/sim0', '--out'],
+             'no command given': ['train'],
+             "'x' is not one of": ['train', 'yolo', 'data/sim0', '--out', 'r', '--model', 'x']}
+    for why, args in cases.items():
+        with pytest.raises(AssertionError, match=why):
             _check_fsai(args)
     assert _fsai_commands('bash scripts/setup.sh && .venv/bin/fsai demo  # the demo') == [['demo']]
