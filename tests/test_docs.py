@@ -172,10 +172,10 @@ def test_pages_exist() -> None:
 def test_readme_is_short_with_the_two_commands_first() -> None:
     lines = (ROOT / 'README.md').read_text().splitlines()
     assert len(lines) <= 250, f'README.md has {len(lines)} lines (at most 250)'
-    first = '\n'.join(lines[:40])
+    first = '\n'.join(lines[:30])
     for command in ('bash scripts/setup.sh && .venv/bin/fsai demo',
                     'bash scripts/setup.sh && .venv/bin/python -m pytest'):
-        assert command in first, f'README.md: {command!r} not in its first 40 lines'
+        assert command in first, f'README.md: {command!r} not in its first screen (30 lines)'
 
 
 @pytest.mark.parametrize('page', PAGES, ids=_rel)
