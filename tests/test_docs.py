@@ -176,6 +176,11 @@ def test_readme_is_short_with_the_two_commands_first() -> None:
     for command in ('bash scripts/setup.sh && .venv/bin/fsai demo',
                     'bash scripts/setup.sh && .venv/bin/python -m pytest'):
         assert command in first, f'README.md: {command!r} not in its first screen (30 lines)'
+    # and they stay true: the script exists and installs the `fsai` entry point of cli.main
+    assert (ROOT / 'scripts' / 'setup.sh').is_file()
+    assert '.[test]' in (ROOT / 'scripts' / 'setup.sh').read_text()
+    pyproject = (ROOT / 'pyproject.toml').read_text()
+    assert re.search(r'^fsai = "fsai_tools\.cli:main"$', pyproject, re.M)
 
 
 @pytest.mark.parametrize('page', PAGES, ids=_rel)
