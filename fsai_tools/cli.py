@@ -382,7 +382,7 @@ def eval_keypoints(dataset: Path, weights: Path, out: Path | None, min_height: f
 @click.option('--false-per-frame', type=FiniteFloat(0, 100), default=default_of(*_SLAM, 'false_per_frame'), show_default=True, help='Mean false cones per frame (--cones gt).')
 @click.option('--max-range', type=FiniteFloat(0, 200, min_open=True), default=default_of(*_SLAM, 'max_range'), show_default=True, help='Observations beyond this range are dropped (m).')
 @click.option('--latency-ms', type=FiniteFloat(0, 2000), default=default_of(*_SLAM, 'latency_ms'), show_default=True, help='Measurement-update latency L.')
-@click.option('--schedule', type=click.Choice(['serial', 'parallel']), default=default_of(*_SLAM, 'schedule'), show_default=True, help='How motion and measurement updates share time (see README).')
+@click.option('--schedule', type=click.Choice(['serial', 'parallel']), default=default_of(*_SLAM, 'schedule'), show_default=True, help='How motion and measurement updates share time (see docs/slam.md).')
 @click.option('--seed', type=SEED, default=default_of(*_SLAM, 'seed'), show_default=True)
 @click.option('--mrpt-timeout', type=FiniteFloat(0, 86400, min_open=True), default=default_of(*_SLAM, 'mrpt_timeout_s'), show_default=True, help='Seconds before kf-slam is stopped (its JCBB is slow).')
 @click.option('--noise', default='auto', show_default=True, help='Noise model of every variant: auto (fitted on the true poses of the first 20 % of the run, which is then not scored) or a noise.yaml (every run folder holds the one it used).')
@@ -954,7 +954,7 @@ def run_many_cmd(spec: Path, out: Path, executor: str, address: str | None,
     eval-detect, eval-depth, eval-slam, eval-keypoints, fit-curve, calib-check, train yolo)
     with their options under the CLI's names and optional grids (one job per combination).
     A job whose output exists with the same key (input identity + options) is skipped; a
-    failed job is reported and the others go on. See the README for the SPEC format.
+    failed job is reported and the others go on. See docs/run-many.md for the SPEC format.
 
     \b
     Examples:

@@ -344,7 +344,7 @@ def test_tier_estimates_are_eval_depths_rows(sim_dataset: Path, tmp_path: Path) 
 
 def test_a_new_tier_is_one_class_and_one_registry_entry(sim_dataset: Path, tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    """The README's worked example: eval-depth runs and reports a tier only the registry names."""
+    """docs/architecture.md's worked example: eval-depth runs and reports a tier only the registry names."""
     from fsai_tools.pipelines.depth.base import Estimate
     from fsai_tools.pipelines.depth.registry import REGISTRY, TierSpec
 

@@ -1,4 +1,4 @@
-"""The SLAM variant registry: a new variant is one class and one entry (README's example)."""
+"""The SLAM variant registry: a new variant is one class and one entry (docs/architecture.md)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from fsai_tools.pipelines.slam import variants as registry
 from fsai_tools.pipelines.slam.base import SlamInputs, SlamResult
 from fsai_tools.pipelines.slam.errors import SlamError, VariantUnavailable
 
-README = Path(__file__).resolve().parents[1] / 'README.md'
+PAGE = Path(__file__).resolve().parents[1] / 'docs' / 'architecture.md'
 
 
 @dataclass(frozen=True)
@@ -31,13 +31,13 @@ class Broken:
 
 
 def _readme_example() -> type:
-    """The dead-reckoning class exactly as README.md's SLAM section writes it."""
-    text = README.read_text()
+    """The dead-reckoning class exactly as docs/architecture.md writes it."""
+    text = PAGE.read_text()
     code = re.search(r'```python\n(# fsai_tools/pipelines/slam/dead_reckoning.py\n.*?)```', text,
                      re.DOTALL)
-    assert code, 'README lost its "how to add a SLAM variant" example'
+    assert code, 'docs/architecture.md lost its "adding a SLAM variant" example'
     ns: dict = {}
-    exec(compile(code.group(1), 'README.md', 'exec'), ns)   # noqa: S102 - our own README
+    exec(compile(code.group(1), str(PAGE), 'exec'), ns)   # noqa: S102 - our own docs page
     return ns['DeadReckoning']
 
 

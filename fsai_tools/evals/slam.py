@@ -42,7 +42,7 @@ class SlamOptions:
     cones: str = 'gt'
     cones_tier: str = '3-tier'
     range_noise: float = 0.15        # m, for --cones gt
-    bearing_noise_deg: float = 0.2   # 2x the worst tier's measured bearing error (README)
+    bearing_noise_deg: float = 0.2   # 2x the worst tier's measured bearing error (docs/slam.md)
     miss_rate: float = 0.1
     false_per_frame: float = 0.3
     max_range: float = 20.0
