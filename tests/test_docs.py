@@ -2,10 +2,10 @@
 
 - every relative link (and image) resolves to a file or folder of the repository, and a
   ``#anchor`` to a heading of the page it names;
-- every ``fsai ...`` line in a ```bash or ```console block parses against the real click
-  commands: the command exists, every option name exists, required arguments and options are
-  given, and every value converts with the option's own type (choices, name lists, ranges);
-  nothing is run;
+- every ``fsai ...`` line in a ```bash or ```console block, and each example of the README's
+  command list, parses against the real click commands: the command exists, every option name
+  exists, required arguments and options are given, and every value converts with the
+  option's own type (choices, name lists, ranges); nothing is run;
 - every ``reports/...`` path a page cites exists;
 - every option of every command (from click) is mentioned in docs/ as ``--name``.
 """
@@ -208,6 +208,22 @@ def test_command_lines_parse(page: Path) -> None:
             except AssertionError as exc:
                 bad.append(f'{_rel(page)}:{lineno}: {exc}')
     assert not bad, '\n'.join(bad)
+
+
+def test_readme_command_table_examples_parse() -> None:
+    """The one-example column of the README's command list parses like a code block."""
+    bad, n = [], 0
+    for lineno, line in enumerate((ROOT / 'README.md').read_text().splitlines(), 1):
+        cells = [c.strip() for c in line.split('|')]
+        if not line.startswith('| `fsai') or len(cells) < 4:
+            continue
+        for example in re.findall(r'`(fsai [^`]+)`', cells[2]):
+            n += 1
+            try:
+                _check_fsai(shlex.split(example)[1:])
+            except AssertionError as exc:
+                bad.append(f'README.md:{lineno}: {exc}')
+    assert n >= 15 and not bad, '\n'.join(bad) or f'only {n} examples found'
 
 
 @pytest.mark.parametrize('page', PAGES, ids=_rel)
