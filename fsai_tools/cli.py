@@ -89,6 +89,8 @@ def cli() -> None:
 @click.option('--frames-from', type=click.Choice(['left', 'lidar']), help='A frame per left image, or per LiDAR sweep (a LiDAR-only dataset; the default when the bag has no camera).')
 @click.option('--lidar-calibration', type=click.Path(path_type=Path), help="LiDAR packets: the sensor's calibration (Hesai angle-correction CSV, required for Pandar40P; velodyne_pointcloud YAML, default: the model's bundled one).")
 @click.option('--lidar-model', help='Velodyne packets without a product id: VLP16, PuckHiRes, VLP32A/B/C, HDL32E, HDL64E_S1/S2/S3, VLS128.')
+@click.option('--point-fields', help='KITTI folders: the float32 columns of velodyne/*.bin, comma-separated (default x,y,z,intensity; also ring, time, return_type; other names are read and dropped).')
+@click.option('--classes', type=click.Path(path_type=Path), help='KITTI folders: YAML mapping label types to classes (e.g. "Cone_B: blue"); blue_cone, Blue, OrangeBig and the like are known.')
 @click.option('--force', is_flag=True, help='Replace an existing dataset (and --json file).')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the summary as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
@@ -97,8 +99,10 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
            lidar: str | None, odom: str | None, truth_pose: str | None, tolerance_ms: float,
            require: tuple[str, ...], skip_bad: bool, follow_symlinks: bool,
            frames_from: str | None, lidar_calibration: Path | None, lidar_model: str | None,
+           point_fields: str | None, classes: Path | None,
            force: bool, json_path: Path | None, quiet: bool) -> None:
-    """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap) or an image set into a dataset.
+    """Turn bags (ROS1 .bag, rosbag2 folders, .db3, .mcap), an image set or a KITTI 3D-object
+    folder (calib/, image_2/, image_3/, velodyne/, label_2/) into a dataset.
 
     \b
     Examples:
@@ -106,6 +110,7 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
       fsai ingest day2/ --out data/day2 --map survey.csv --require right,lidar
       fsai ingest fsoco_subset/ --out data/fsoco
       fsai ingest pandar_bag/ --out data/lidar --lidar-calibration Pandar40P.csv
+      fsai ingest kitti_cones/training --out data/kitti --classes classes.yaml
     """
     from fsai_tools.datasets.ingest import IngestOptions
     from fsai_tools.datasets.ingest import ingest as run_ingest
@@ -116,7 +121,8 @@ def ingest(sources: tuple[Path, ...], out: Path, rig: Path | None, map_csv: Path
                          tolerance_ms=tolerance_ms, require=require, skip_bad=skip_bad,
                          force=force, progress=not quiet, sources=sources,
                          follow_symlinks=follow_symlinks, frames_from=frames_from,
-                         lidar_calibration=lidar_calibration, lidar_model=lidar_model)
+                         lidar_calibration=lidar_calibration, lidar_model=lidar_model,
+                         point_fields=point_fields, classes=classes)
     _check_files(force, opts.inputs(), [out], json=json_path)
     report = run_ingest(list(sources), opts)
     _echo(report.lines())
@@ -150,29 +156,54 @@ def show(dataset: Path, frames: str | None, out: Path, force: bool) -> None:
     click.echo(f'wrote {len(paths)} pictures to {out}')
 
 
+EXPORT_FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'kitti')
+
+
 @cli.command()
-@click.argument('fmt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum', 'rektnet']))
-@click.argument('dataset', type=click.Path(path_type=Path))
+@click.argument('args', nargs=-1, required=True, metavar='[FORMAT] DATASET')
+@click.option('--format', 'fmt_opt', type=click.Choice(EXPORT_FORMATS), help='The format (instead of the FORMAT argument): ' + ', '.join(EXPORT_FORMATS) + '.')
 @click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create.')
+@click.option('--point-fields', default='x,y,z,intensity', show_default=True, help='--format kitti: the float32 columns written to velodyne/*.bin (x, y, z, intensity, ring, time, return_type).')
 @click.option('--force', is_flag=True, help='Replace an existing folder.')
-def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
-    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories or
-    MIT RekTNet crops (images/ and rektnet_label.csv).
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, point_fields: str,
+           force: bool, quiet: bool) -> None:
+    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories,
+    MIT RekTNet crops (images/ and rektnet_label.csv) or the KITTI 3D-object layout (calib/,
+    image_2/, image_3/, velodyne/, label_2/, poses.txt, times.txt; read back by fsai ingest).
 
     \b
     Examples:
       fsai export yolo data/run1 --out yolo_run1     # images/, labels/, data.yaml
       fsai export tum data/run1 --out traj           # odometry.tum, truth.tum
       fsai export rektnet data/run1 --out kp_run1    # crops + rektnet_label.csv (MIT's format)
+      fsai export data/run1 --format kitti --out kitti_run1
     """
     from fsai_tools.datasets.export import export as run_export
 
-    writers = {}
+    fmt, dataset = _export_args(args, fmt_opt)
+    writers: dict[str, object] = {}
     if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
         from fsai_tools.pipelines.keypoints.data import write_mit_csv
         writers['rektnet'] = write_mit_csv
+    if fmt == 'kitti':
+        from fsai_tools.datasets.kitti import export_kitti, parse_fields
+        fields = parse_fields(point_fields)
+        writers['kitti'] = lambda ds, tmp: export_kitti(ds, tmp, fields, progress=not quiet)
     path = run_export(fmt, dataset, out, force=force, writers=writers)
     click.echo(f'exported {dataset} as {fmt} to {path}')
+
+
+def _export_args(args: tuple[str, ...], fmt_opt: str | None) -> tuple[str, Path]:
+    """(format, dataset) of ``export FORMAT DATASET`` or ``export DATASET --format F``."""
+    if fmt_opt is not None:
+        if len(args) != 1:
+            raise UsageError(f'export --format {fmt_opt}: give one DATASET (got {" ".join(args)})')
+        return fmt_opt, Path(args[0])
+    if len(args) != 2 or args[0] not in EXPORT_FORMATS:
+        raise UsageError('export: give FORMAT DATASET or DATASET --format FORMAT (formats: '
+                         + ', '.join(EXPORT_FORMATS) + ')')
+    return args[0], Path(args[1])
 
 
 @cli.command()

@@ -1,5 +1,5 @@
-"""``fsai export``: a dataset in the formats other tools read (YOLO, COCO, FSOCO, TUM, and MIT's
-RekTNet crops with their label CSV)."""
+"""``fsai export``: a dataset in the formats other tools read (YOLO, COCO, FSOCO, TUM, MIT's
+RekTNet crops with their label CSV, and the KITTI 3D-object layout of :mod:`.kitti`)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,8 @@ from fsai_tools.datasets.dataset import Dataset, DatasetError, read_image
 from fsai_tools.errors import FsaiError
 from fsai_tools.outputs import check_output, write_atomic
 
-FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet')
+FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'kitti')
+NO_CAMERA_NEEDED = ('tum', 'kitti')     # formats a LiDAR-only dataset can be written in
 
 
 class ExportError(FsaiError):
@@ -191,12 +192,15 @@ def export(fmt: str, dataset: Path, out: Path, force: bool = False,
         raise ExportError(msg)
     check_output(Path(out), force, [dataset], 'dir', ExportError)
     ds = Dataset(dataset)
-    if fmt != 'tum':
+    if fmt not in NO_CAMERA_NEEDED:
         ds.require_camera(f'export {fmt}')
     if fmt != 'tum' and not len(ds.frames):
         raise DatasetError(f'{dataset}: no frames to export')
-    own = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum}
-    fn = own.get(fmt) or (writers or {}).get(fmt)
+    from fsai_tools.datasets.kitti import export_kitti
+
+    own = {'yolo': export_yolo, 'coco': export_coco, 'fsoco': export_fsoco, 'tum': export_tum,
+           'kitti': export_kitti}
+    fn = (writers or {}).get(fmt) or own.get(fmt)
     if fn is None:
         raise ExportError(f'export {fmt}: its writer lives in a pipeline; call it through '
                           'fsai export (or pass writers=)')

@@ -51,11 +51,14 @@ class IngestOptions:
     frames_from: str | None = None        # 'left' or 'lidar'; None: left when there is a camera
     lidar_calibration: Path | None = None
     lidar_model: str | None = None
+    point_fields: str | None = None       # KITTI velodyne/*.bin columns (default x,y,z,intensity)
+    classes: Path | None = None           # KITTI label types -> classes (YAML)
     sources: tuple[Path, ...] = ()
 
     def inputs(self) -> tuple[Path, ...]:
         """Every path read: the output may never be, contain or lie inside one of them."""
-        named = (self.rig, self.map_csv, self.labels, self.static_csv, self.lidar_calibration)
+        named = (self.rig, self.map_csv, self.labels, self.static_csv, self.lidar_calibration,
+                 self.classes)
         return (*self.sources, *(Path(p) for p in named if p is not None))
 
 
@@ -694,6 +697,24 @@ def ingest(sources: list[Path], opts: IngestOptions) -> IngestReport:
         TruthBuilder.read_static(opts.static_csv)
     if opts.labels is not None and not is_image_set(Path(sources[0])):
         read_labels(opts.labels)
+    from fsai_tools.datasets import kitti
+
+    if any(kitti.is_kitti(Path(s)) for s in sources):
+        if len(sources) > 1:
+            msg = 'a KITTI folder is ingested on its own; give it as the only SOURCE'
+            raise UsageError(msg)
+        given = [o for o, v in (('--rig', opts.rig), ('--map', opts.map_csv),
+                                ('--labels', opts.labels), ('--static', opts.static_csv)) if v]
+        if given:
+            msg = (f'{given[0]}: {sources[0]} is a KITTI folder, whose calib/ and label_2/ are '
+                   'used; drop it')
+            raise UsageError(msg)
+        return kitti.ingest_kitti(Path(sources[0]), opts, kitti.KittiOptions(
+            kitti.parse_fields(opts.point_fields), opts.classes))
+    for name, value in (('--point-fields', opts.point_fields), ('--classes', opts.classes)):
+        if value is not None:
+            msg = f'{name} is for KITTI folders (calib/, velodyne/, label_2/); {sources[0]} is not one'
+            raise UsageError(msg)
     sets = [s for s in sources if is_image_set(Path(s))]
     if sets:
         if len(sources) > 1:
