@@ -32,6 +32,9 @@ def table1_markdown(result: dict[str, Any]) -> str:
              + (f' (box noise σ {result["box_noise_px"]} px, keypoint noise σ '
                 f'{result["keypoint_noise_px"]} px)' if result['boxes'] == 'gt' else '') + '.',
              f'Curve: {result["curve"]}.', '',
+             *(['Skipped (the data cannot run them): ' + '; '.join(
+                 f'{t} ({w})' for t, w in result['skipped_tiers'].items()) + '.', '']
+               if result.get('skipped_tiers') else []),
              '| Pipeline | Method | Variant | Avg. error (%) | excl. outliers | median | < 5 % | '
              '< 10 % | < 20 % | coverage | < 10 % of all |',
              '|---|---|---|---|---|---|---|---|---|---|---|']

@@ -34,8 +34,14 @@ import yaml
 
 from fsai_tools.cones import CLASSES, FSOCO_NAMES, model_for, normalize_class
 from fsai_tools.datasets import decode
-from fsai_tools.datasets.dataset import (Dataset, DatasetWriter, LABEL_COLUMNS,
-                                         normalize_labels, read_image, utc_iso)
+from fsai_tools.datasets.dataset import (
+    LABEL_COLUMNS,
+    Dataset,
+    DatasetWriter,
+    normalize_labels,
+    read_image,
+    utc_iso,
+)
 from fsai_tools.errors import FsaiError, UsageError
 from fsai_tools.geometry import R_OPTICAL_BODY, invert_T, make_T, transform_points
 from fsai_tools.progress import progress_bar
@@ -302,7 +308,8 @@ def scan(path: Path) -> KittiFolder:
         if lack or extra:
             how = (f'{s}/ lacks {_few(lack)} that {ref}/ has' if lack else
                    f'{s}/ has {_few(extra)} that {ref}/ lacks')
-            msg = f'{root}: frame names differ between folders: {how}; every folder needs the same frames'
+            msg = (f'{root}: frame names differ between folders: {how}; every folder needs the '
+                   'same frames')
             raise KittiError(msg)
     calib_files = ([sets['calib'][n] for n in names] if 'calib' in sets
                    else [root / 'calib.txt'])
@@ -417,7 +424,8 @@ def read_sidecar(root: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        msg = f'{path}: not valid JSON ({err}); delete the fsai/ folder to ingest the KITTI files alone'
+        msg = (f'{path}: not valid JSON ({err}); delete the fsai/ folder to ingest the KITTI '
+               'files alone')
         raise KittiError(msg) from None
     if not isinstance(data, dict) or data.get('schema') != SIDECAR_SCHEMA:
         msg = (f'{path}: not an fsai KITTI sidecar ({SIDECAR_SCHEMA}); delete the fsai/ folder '
@@ -792,7 +800,8 @@ def export_kitti(ds: Dataset, out: Path, point_fields: tuple[str, ...] = DEFAULT
     calib, t_rect_base = kitti_calib(rig)
     frames = ds.frames.reset_index(drop=True)
     names = [f'{int(f):06d}' for f in frames['frame']]
-    has_left = rig.left is not None and not ds.lidar_only and (frames['left'].fillna('') != '').all()
+    has_left = (rig.left is not None and not ds.lidar_only
+                and (frames['left'].fillna('') != '').all())
     has_right = has_left and rig.right is not None and (frames['right'].fillna('') != '').all()
     has_cloud = rig.lidar is not None and (frames['cloud'].fillna('') != '').any()
     subs = ['calib', 'label_2'] + (['image_2'] if has_left else []) + (
@@ -907,7 +916,8 @@ def _check_export(ds: Dataset, out: Path, fields: tuple[str, ...], names: list[s
         pos = transform_points(t_base_rect, g.location[None, :])[0]
         bad_box = has_left and np.isfinite([r.x1, r.y1, r.x2, r.y2]).all() and np.abs(
             g.box - [r.x1, r.y1, r.x2, r.y2]).max() > 0.01
-        if len(got) != len(want) or math.hypot(pos[0] - r.pos_x, pos[1] - r.pos_y) > 1e-3 or bad_box:
+        off = math.hypot(pos[0] - r.pos_x, pos[1] - r.pos_y)
+        if len(got) != len(want) or off > 1e-3 or bad_box:
             msg = f'{out}: read back, frame {names[i]} does not hold the dataset\'s labels'
             raise KittiError(msg)
     if (out / 'velodyne').is_dir():

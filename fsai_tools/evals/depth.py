@@ -222,6 +222,8 @@ def eval_depth_lines(res: dict[str, Any], min_score: float) -> list[str]:
         out.append(f'detections (score >= {min_score:g}): {d["detections"]}, matched '
                    f'{d["matched"]}, false {d["false_detections"]}, cones missed '
                    f'{d["missed_cones"]}')
+    for tier, why in res.get('skipped_tiers', {}).items():
+        out.append(f'skipped {tier}: {why}')
     bad = [c for c in res['checks'] if not c['ok']]
     out.append(f'checks: {len(res["checks"]) - len(bad)} of {len(res["checks"])} hold')
     out += [f'  NOT: {c["check"]} in {c["bin"]} m' for c in bad]
@@ -243,6 +245,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     require_rectified(ds.rig, str(ds.root / 'rig.yaml'))
     if lab_all.empty:
         raise EvalError(f'{opts.dataset}: no label has both a box and a true position')
+    opts, skipped = _runnable_tiers(opts, ds)
     curve, curve_note, lab = _load_curve(opts, ds, lab_all)
     recorded = _recorded(ds, opts.tiers)
     build_tiers(opts.tiers, curve, recorded)      # refuses a tier that cannot run here
@@ -265,6 +268,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
                                        opts.progress, opts.executor, opts.address)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
+    result['skipped_tiers'] = skipped
     result['wall_s'] = round(time.perf_counter() - t_start, 2)
 
     def build(tmp: Path) -> None:
@@ -277,6 +281,47 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
 
     write_atomic(opts.out, opts.force, build, inputs)
     return result
+
+
+def tier_needs(name: str) -> set[str]:
+    """The sensors a tier reads, its parts' included: 'right' (stereo), 'lidar'."""
+    s = spec(name)
+    own = ({'right'} if name.startswith('stereo-') else set()) | (
+        {'lidar'} if name in ('lidar', 'lidar-centroid') else set())
+    return own.union(*(tier_needs(p) for p in s.combines))
+
+
+def missing_sensors(ds: Dataset) -> dict[str, str]:
+    """Why a sensor's tiers cannot run on this dataset ('right', 'lidar' -> reason)."""
+    rig, f = ds.rig, ds.frames
+    out = {}
+    if rig.right is None or (f['right'].fillna('') == '').all():
+        out['right'] = ('no right camera (KITTI: no image_3/)' if ds.meta.get('kind') == 'kitti'
+                        else 'no right camera images or calibration')
+    if rig.lidar is None or (f['cloud'].fillna('') == '').all():
+        out['lidar'] = ('no LiDAR sweeps (KITTI: no velodyne/)' if ds.meta.get('kind') == 'kitti'
+                        else 'no LiDAR clouds or extrinsic')
+    return out
+
+
+def _runnable_tiers(opts: DepthOptions, ds: Dataset) -> tuple[DepthOptions, dict[str, str]]:
+    """The default tiers less those the data cannot run (tier -> why); a tier asked for by
+    name that cannot run is refused in one line."""
+    from dataclasses import replace
+
+    missing = missing_sensors(ds)
+    why = {t: '; '.join(missing[s] for s in sorted(tier_needs(t)) if s in missing)
+           for t in opts.tiers}
+    why = {t: w for t, w in why.items() if w}
+    if not why:
+        return opts, {}
+    if tuple(opts.tiers) != tuple(DEFAULT_TIERS):
+        t = next(iter(why))
+        raise EvalError(f'{ds.root}: tier {t} cannot run: {why[t]}; drop it from --tiers')
+    keep = tuple(t for t in opts.tiers if t not in why)
+    if not keep:
+        raise EvalError(f'{ds.root}: no tier can run ({"; ".join(set(why.values()))})')
+    return replace(opts, tiers=keep), why
 
 
 def _recorded(ds: Dataset, tiers: tuple[str, ...]) -> pd.DataFrame | None:
