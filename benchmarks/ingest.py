@@ -6,6 +6,10 @@ Writes reports/ingest.json, reports/ingest.md and reports/ingest.png. Run:
 With --packets: LiDAR packets decoded per second (the real VLP16 and Pandar40P recordings of
 ../shared/data/real-lidar, repeated), fsai's decoders against velodyne-decoder's bare call in
 the same run; writes reports/ingest_packets.json and reports/ingest_packets.md.
+
+With --kitti: ingest of a KITTI 3D-object folder (--frames, default 300: stereo PNG images,
+VLP16-sized sweeps, labels) against ``cp -r`` of the same folder; writes
+reports/ingest_kitti.json and reports/ingest_kitti.md.
 """
 
 from __future__ import annotations
@@ -220,13 +224,97 @@ def packets_report(res: dict) -> None:
     print('\n'.join(lines))
 
 
+# ---------------------------------------------------------------------------- KITTI
+
+def write_kitti(root: Path, n: int) -> int:
+    """A KITTI folder of n frames: 1280x720 stereo PNGs, 28.7k-point sweeps, 8 labels a frame."""
+    from fsai_tools.datasets.kitti import calib_text, kitti_calib
+    from fsai_tools.rig import default_rig
+
+    for sub in ('calib', 'image_2', 'image_3', 'velodyne', 'label_2'):
+        (root / sub).mkdir(parents=True)
+    calib, _ = kitti_calib(default_rig())
+    text = calib_text(calib)
+    rng = np.random.default_rng(0)
+    pts = np.tile(scene_points(), 28)
+    cloud = np.stack([pts['x'], pts['y'], pts['z'], pts['intensity']], axis=1).astype('<f4')
+    label = ''.join(f'blue_cone 0.00 0 0 {600 + 10 * j} 380 {606 + 10 * j} 392 0.325 0.228 '
+                    f'0.228 {j - 4:.3f} 1.05 {10 + j:.3f} 0\n' for j in range(8))
+    for i in range(n):
+        name = f'{i:06d}'
+        (root / 'calib' / f'{name}.txt').write_text(text)
+        img = _frame(i, rng)
+        for sub in ('image_2', 'image_3'):
+            cv2.imwrite(str(root / sub / f'{name}.png'), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        cloud.tofile(root / 'velodyne' / f'{name}.bin')
+        (root / 'label_2' / f'{name}.txt').write_text(label)
+    return sum(f.stat().st_size for f in root.rglob('*') if f.is_file())
+
+
+def kitti_benchmark(n: int, repeat: int) -> dict:
+    """Seconds of ``cp -r`` and of fsai ingest on the same KITTI folder, medians of repeats."""
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        size = write_kitti(tmp / 'kitti', n)
+        subprocess.run(['cp', '-r', str(tmp / 'kitti'), str(tmp / 'warm')], check=True)
+        shutil.rmtree(tmp / 'warm')          # both timings read from the page cache
+
+        def copy() -> None:
+            subprocess.run(['cp', '-r', str(tmp / 'kitti'), str(tmp / 'copy')], check=True)
+            shutil.rmtree(tmp / 'copy')
+
+        def run() -> None:
+            ingest([tmp / 'kitti'], IngestOptions(out=tmp / 'ds', progress=False))
+            shutil.rmtree(tmp / 'ds')
+
+        cp_s, cp_all, ing_s, ing_all = [], [], [], []
+        for _ in range(repeat):                 # interleaved: load on the machine hits both
+            t0 = time.perf_counter()
+            copy()
+            cp_all.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            run()
+            ing_all.append(time.perf_counter() - t0)
+        cp_s, ing_s = statistics.median(cp_all), statistics.median(ing_all)
+    return {'frames': n, 'folder_mb': round(size / 1e6, 1), 'repeat': repeat,
+            'cp_r_s': round(cp_s, 3), 'fsai_ingest_s': round(ing_s, 3),
+            'cp_r_runs_s': [round(v, 3) for v in cp_all],
+            'fsai_ingest_runs_s': [round(v, 3) for v in ing_all],
+            'ratio_to_cp': round(ing_s / cp_s, 2), 'goal_max_ratio': 5.0}
+
+
+def kitti_report(res: dict) -> None:
+    reports = ROOT / 'reports'
+    reports.mkdir(exist_ok=True)
+    (reports / 'ingest_kitti.json').write_text(json.dumps(res, indent=2))
+    lines = ['# KITTI ingest against cp -r', '',
+             f'{res["frames"]} KITTI frames ({res["folder_mb"]} MB: 1280x720 stereo PNGs, '
+             '28.7k-point float32 sweeps, 8 labels and a calib file a frame), median of '
+             f'{res["repeat"]} interleaved runs in the same process, the folder in the page '
+             'cache. Images are copied as they are (their size read from the header); sweeps '
+             'are checked (size, NaN) and stored as .npy.', '',
+             '| what | seconds |', '|---|---|',
+             f'| `cp -r` of the folder | {res["cp_r_s"]} |',
+             f'| `fsai ingest` of the folder | {res["fsai_ingest_s"]} |', '',
+             f'Ingest takes {res["ratio_to_cp"]}x the time of `cp -r` (goal: at most '
+             f'{res["goal_max_ratio"]:g}x).']
+    (reports / 'ingest_kitti.md').write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument('--frames', type=int, default=300)
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--packets', action='store_true', help='benchmark LiDAR packet decoding')
     ap.add_argument('--copies', type=int, default=25, help='--packets: recording repeats')
+    ap.add_argument('--kitti', action='store_true', help='benchmark KITTI folder ingest vs cp -r')
     args = ap.parse_args()
+    if args.kitti:
+        kitti_report(kitti_benchmark(args.frames, max(args.repeat, 3)))
+        return
     if args.packets:
         packets_report(packets_benchmark(max(args.repeat, 3), args.copies))
         return

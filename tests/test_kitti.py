@@ -231,7 +231,7 @@ def test_classes_map_and_unknown_classes(tmp_path: Path, capsys: pytest.CaptureF
     _write_third_party(tmp_path / 'k', 1, cones)
     rc = main(['ingest', str(tmp_path / 'k'), '--out', str(tmp_path / 'ds'), '--quiet'])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and 'cone_b, cone_y, traffic_cone' in err[0]
+    assert rc == 1 and len(err) == 1 and 'cone_b, cone_y, traffic_cone' in err[0]
     assert '--classes' in err[0]
     (tmp_path / 'map.yaml').write_text('cone_b: blue\ncone_y: yellow\ntraffic_cone: orange\n')
     assert main(['ingest', str(tmp_path / 'k'), '--out', str(tmp_path / 'ds'), '--classes',

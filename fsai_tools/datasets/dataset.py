@@ -168,6 +168,12 @@ class DatasetWriter:
         """Write a byte buffer (bytes, memoryview or uint8 array) in the background."""
         self._submit(_write_buffer, self.tmp / rel, data)
 
+    def copy_file(self, rel: str, src: Path) -> None:
+        """Copy a file in as it is, in the background (the kernel's copy, no Python buffer)."""
+        import shutil
+
+        self._submit(shutil.copyfile, src, self.tmp / rel)
+
     def save_array(self, rel: str, arr: np.ndarray) -> None:
         """np.save an array in the background."""
         self._submit(np.save, self.tmp / rel, arr)

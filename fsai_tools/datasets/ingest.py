@@ -709,8 +709,8 @@ def ingest(sources: list[Path], opts: IngestOptions) -> IngestReport:
             msg = (f'{given[0]}: {sources[0]} is a KITTI folder, whose calib/ and label_2/ are '
                    'used; drop it')
             raise UsageError(msg)
-        return kitti.ingest_kitti(Path(sources[0]), opts, kitti.KittiOptions(
-            kitti.parse_fields(opts.point_fields), opts.classes))
+        fields = None if opts.point_fields is None else kitti.parse_fields(opts.point_fields)
+        return kitti.ingest_kitti(Path(sources[0]), opts, kitti.KittiOptions(fields, opts.classes))
     for name, value in (('--point-fields', opts.point_fields), ('--classes', opts.classes)):
         if value is not None:
             msg = f'{name} is for KITTI folders (calib/, velodyne/, label_2/); {sources[0]} is not one'

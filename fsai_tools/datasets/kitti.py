@@ -382,8 +382,9 @@ def read_points(path: Path, fields: tuple[str, ...]) -> np.ndarray:
     for i, name in enumerate(fields):
         if name in dtype.names:
             col = raw[:, i]
-            out[name] = np.clip(np.nan_to_num(col), 0, 65535) if name in ('ring', 'return_type') \
-                else col
+            if name in ('ring', 'return_type'):
+                col = np.clip(np.nan_to_num(col), 0, np.iinfo(dtype[name]).max)
+            out[name] = col
     return out
 
 
@@ -459,7 +460,7 @@ def _numbers_file(path: Path, per_line: int, n: int) -> np.ndarray:
 class KittiOptions:
     """The KITTI-specific ingest options."""
 
-    point_fields: tuple[str, ...] = DEFAULT_FIELDS
+    point_fields: tuple[str, ...] | None = None    # None: fsai/fsai.json's, else x,y,z,intensity
     classes: Path | None = None
 
 
@@ -484,9 +485,9 @@ def ingest_kitti(source: Path, opts: Any, kopts: KittiOptions) -> Any:
     if folder.has['image_3'] and 'P3' not in calib:
         msg = f'{calib_path}: no P3, which the images of image_3/ need (12 numbers)'
         raise KittiError(msg)
-    fields = kopts.point_fields
-    if side is not None and kopts.point_fields == DEFAULT_FIELDS and side.get('point_fields'):
-        fields = tuple(side['point_fields'])
+    fields = kopts.point_fields or DEFAULT_FIELDS
+    if side is not None and kopts.point_fields is None and side.get('point_fields'):
+        fields = parse_fields(tuple(str(f) for f in side['point_fields']))
         report.notes.append(f'point columns {",".join(fields)} from {SIDECAR}/fsai.json')
     classes = class_map(kopts.classes)
     labels = _read_all_labels(folder, classes) if folder.has['label_2'] else {}
@@ -574,12 +575,8 @@ def ingest_kitti(source: Path, opts: Any, kopts: KittiOptions) -> Any:
 
 def _copy_image(writer: DatasetWriter, src: Path, side: str, fid: int,
                 sizes: dict[str, tuple[int, int]], rig: Rig) -> tuple[str, str]:
-    """An image kept as it is (its size read from the header, nothing decoded)."""
-    data = src.read_bytes()
-    size = decode.image_size(data)
-    if size is None or size[0] not in ('png', 'jpg'):
-        msg = f'{src}: not a PNG or JPEG image'
-        raise KittiError(msg)
+    """An image copied as it is (its size read from the header, nothing decoded)."""
+    size = _header_size(src)
     kind, w, h = size
     decode.check_size(w, h, str(src))
     cam = getattr(rig, side)
@@ -588,21 +585,30 @@ def _copy_image(writer: DatasetWriter, src: Path, side: str, fid: int,
                f'{cam.width}x{cam.height}; one camera a folder')
         raise KittiError(msg)
     rel = f'images/{side}/{fid:06d}.{kind}'
-    writer.write_bytes(rel, np.frombuffer(data, np.uint8))
+    writer.copy_file(rel, src)
     return rel, kind
 
 
-def _first_size(folder: KittiFolder, sub: str) -> tuple[int, int]:
-    src = folder.path(sub, folder.names[0])
-    with src.open('rb') as fh:
-        head = fh.read(1 << 16)
-    size = decode.image_size(head)
-    if size is None:
-        size = decode.image_size(src.read_bytes())
-    if size is None:
+def _header_size(src: Path) -> tuple[str, int, int]:
+    """(kind, width, height) of a PNG or JPEG file from its first bytes."""
+    try:
+        with src.open('rb') as fh:
+            head = fh.read(1 << 16)
+            size = decode.image_size(head)
+            if size is None and head[:3] == b'\xff\xd8\xff':     # a JPEG's SOF past 64 kB
+                size = decode.image_size(head + fh.read(1 << 20))
+    except OSError as err:
+        msg = f'{src}: cannot be read ({err.strerror})'
+        raise KittiError(msg) from None
+    if size is None or size[0] not in ('png', 'jpg'):
         msg = f'{src}: not a PNG or JPEG image'
         raise KittiError(msg)
-    return size[1], size[2]
+    return size
+
+
+def _first_size(folder: KittiFolder, sub: str) -> tuple[int, int]:
+    _, w, h = _header_size(folder.path(sub, folder.names[0]))
+    return w, h
 
 
 def _rig(folder: KittiFolder, calib: dict[str, np.ndarray], calib_path: Path,
@@ -656,7 +662,7 @@ def _read_all_labels(folder: KittiFolder, classes: dict[str, str]
         msg = (f'{unknown[first]}: unknown label type(s) {", ".join(sorted(unknown))} (types '
                f'seen: {", ".join(sorted(seen))}); map them with --classes MAP.yaml, e.g. '
                f'"{first}: blue" (classes: {", ".join(CLASSES)})')
-        raise UsageError(msg)
+        raise KittiError(msg)
     return out
 
 
@@ -843,7 +849,7 @@ def _export_image(ds: Dataset, row: Any, side: str, dest: Path, name: str) -> No
         shutil.copyfile(src, dest / f'{name}.png')
         return
     img = read_image(src, getattr(row, f'{side}_encoding'), ds.expected_size(side))
-    cv2.imwrite(str(dest / f'{name}.png'), img)
+    cv2.imwrite(str(dest / f'{name}.png'), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
 
 
 def _kitti_label(r: Any, t_rect_base: np.ndarray, has_left: bool) -> KittiLabel:
