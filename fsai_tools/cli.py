@@ -162,11 +162,11 @@ EXPORT_FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'kitti')
 @cli.command()
 @click.argument('args', nargs=-1, required=True, metavar='[FORMAT] DATASET')
 @click.option('--format', 'fmt_opt', type=click.Choice(EXPORT_FORMATS), help='The format (instead of the FORMAT argument): ' + ', '.join(EXPORT_FORMATS) + '.')
-@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create.')
+@click.option('--out', type=click.Path(path_type=Path), help='Folder to create (required).')
 @click.option('--point-fields', default='x,y,z,intensity', show_default=True, help='--format kitti: the float32 columns written to velodyne/*.bin (x, y, z, intensity, ring, time, return_type).')
 @click.option('--force', is_flag=True, help='Replace an existing folder.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
-def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, point_fields: str,
+def export(args: tuple[str, ...], fmt_opt: str | None, out: Path | None, point_fields: str,
            force: bool, quiet: bool) -> None:
     """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories,
     MIT RekTNet crops (images/ and rektnet_label.csv) or the KITTI 3D-object layout (calib/,
@@ -181,7 +181,9 @@ def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, point_fields: 
     """
     from fsai_tools.datasets.export import export as run_export
 
-    fmt, dataset = _export_args(args, fmt_opt)
+    fmt, dataset = _export_args(args, fmt_opt)   # the format is checked first, then --out
+    if out is None:
+        raise UsageError("export: missing option '--out' (the folder to create)")
     writers: dict[str, object] = {}
     if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
         from fsai_tools.pipelines.keypoints.data import write_mit_csv
@@ -200,9 +202,11 @@ def _export_args(args: tuple[str, ...], fmt_opt: str | None) -> tuple[str, Path]
         if len(args) != 1:
             raise UsageError(f'export --format {fmt_opt}: give one DATASET (got {" ".join(args)})')
         return fmt_opt, Path(args[0])
-    if len(args) != 2 or args[0] not in EXPORT_FORMATS:
-        raise UsageError('export: give FORMAT DATASET or DATASET --format FORMAT (formats: '
-                         + ', '.join(EXPORT_FORMATS) + ')')
+    if args[0] not in EXPORT_FORMATS:
+        raise UsageError(f'export: FORMAT {args[0]!r} is not one of {", ".join(EXPORT_FORMATS)}; '
+                         'give FORMAT DATASET or DATASET --format FORMAT')
+    if len(args) != 2:
+        raise UsageError(f'export {args[0]}: give one DATASET (got {" ".join(args[1:]) or "none"})')
     return args[0], Path(args[1])
 
 
