@@ -311,3 +311,44 @@ def test_export_cli_forms(trip: dict, tmp_path: Path,
     assert not (tmp_path / 'x').exists()
     side = json.loads((trip['k'] / 'fsai' / 'fsai.json').read_text())
     assert side['point_fields'] == FIELDS.split(',')
+
+
+def test_without_fsai_sidecar_positions_stay_relative_to_the_camera(trip: dict) -> None:
+    d = trip['d']
+    shutil.copytree(trip['k'], d / 'k_third', ignore=shutil.ignore_patterns('fsai'))
+    assert main(['ingest', str(d / 'k_third'), '--out', str(d / 'third'), '--point-fields',
+                 FIELDS, '--quiet']) == 0
+    a, b = Dataset(trip['ds']), Dataset(d / 'third')
+    rel = [ds.labels[['pos_x', 'pos_y']].to_numpy() - ds.rig.left.T_base_cam[:2, 3]
+           for ds in (a, b)]
+    assert np.abs(rel[0] - rel[1]).max() < 1e-3 and np.abs(b.labels['pos_z']).max() < 1e-3
+    # base_link under the LiDAR, on the ground: the LiDAR's height is the original's
+    assert b.rig.lidar.T_base_lidar[2, 3] == pytest.approx(a.rig.lidar.T_base_lidar[2, 3], abs=1e-3)
+    assert b.labels['kp0_u'].isna().all()                  # KITTI has no keypoints
+    assert any('no fsai/ sidecar' in n for n in b.meta['notes'])
+
+
+def test_jpeg_images_are_kept_as_they_are(tmp_path: Path) -> None:
+    root = tmp_path / 'k'
+    _write_third_party(root, 2)
+    for p in sorted((root / 'image_2').iterdir()):
+        cv2.imwrite(str(p.with_suffix('.jpg')), cv2.imread(str(p)))
+        p.unlink()
+    assert main(['ingest', str(root), '--out', str(tmp_path / 'ds'), '--quiet']) == 0
+    ds = Dataset(tmp_path / 'ds')
+    assert (ds.frames['left_encoding'] == 'jpg').all()
+    assert ds.image_path(1).read_bytes() == (root / 'image_2' / '000001.jpg').read_bytes()
+
+
+def test_kitti_options_are_refused_where_they_do_not_apply(trip: dict, tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture) -> None:
+    capsys.readouterr()
+    rc = main(['ingest', str(trip['d'] / 'bag'), '--out', str(tmp_path / 'a'), '--point-fields',
+               'x,y,z', '--quiet'])
+    assert rc == 2 and '--point-fields' in capsys.readouterr().err
+    (tmp_path / 'rig.yaml').write_text('{}')
+    rc = main(['ingest', str(trip['k']), '--out', str(tmp_path / 'b'), '--rig',
+               str(tmp_path / 'rig.yaml'), '--quiet'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and '--rig' in err[0] and 'KITTI' in err[0]
+    assert not (tmp_path / 'a').exists() and not (tmp_path / 'b').exists()
