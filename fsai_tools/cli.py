@@ -184,6 +184,8 @@ def export(args: tuple[str, ...], fmt_opt: str | None, out: Path | None, point_f
     fmt, dataset = _export_args(args, fmt_opt)   # the format is checked first, then --out
     if out is None:
         raise UsageError("export: missing option '--out' (the folder to create)")
+    if fmt != 'kitti' and point_fields != 'x,y,z,intensity':
+        raise UsageError(f'--point-fields: only for --format kitti (not {fmt})')
     writers: dict[str, object] = {}
     if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
         from fsai_tools.pipelines.keypoints.data import write_mit_csv
