@@ -189,6 +189,7 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--displaced-share', type=FiniteFloat(0, 1), default=default_of(*_SCENE, 'displaced_share'), show_default=True, help='Share of cones displaced by 0.2-0.5 m (0 to 1).')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
 @click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
+@click.option('--lidar-model', type=click.Choice(['vlp16', 'pandar40p'], case_sensitive=False), default='vlp16', show_default=True, help='Simulated LiDAR for --lidar-packets: pandar40p writes Hesai Pandar40P packets (pandar_msgs/PandarScan on /pandar_packets, in the Hesai driver frame) and its angle-correction CSV Pandar40P.csv into --out; without --rig it is mounted with azimuth 0 forward (yaw -90 deg in /tf_static, frame hesai).')
 @click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
 @click.option('--no-cameras', is_flag=True, help='SLAM-only recording: odometry, truth and cone labels from projection (no occlusion), one grey placeholder left image per frame; no rendering, right image or LiDAR.')
 @click.option('--odom-bias-scale', default=default_of(*_SIM, 'odom_bias_scale'), show_default=True, type=FiniteFloat(0, 100), help='Multiply the odometry\'s speed-scale error and gyro bias (the same seeded draws): 2 doubles them.')
@@ -198,7 +199,7 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int,
              rig_path: Path | None, advertise_rig: Path | None, time_offset_ms: float,
              stack_output: bool, knocked_share: float, displaced_share: float, motion_blur: bool,
-             lidar_packets: bool, start_time: str | None, no_cameras: bool,
+             lidar_packets: bool, lidar_model: str, start_time: str | None, no_cameras: bool,
              odom_bias_scale: float, force: bool, json_path: Path | None, quiet: bool) -> None:
     """Record a simulated run: stereo JPEGs, a VLP16 cloud, odometry and exact ground truth.
 
@@ -208,9 +209,10 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
       fsai simulate --track random:7 --out runs/r7 --duration 60 --stack-output
       fsai simulate --track skidpad --out runs/skid --advertise-rig stale.yaml --time-offset-ms 30
       fsai simulate --track random:3 --out runs/r3 --duration 60 --no-cameras --odom-bias-scale 2
+      fsai simulate --track random:5 --out runs/p40 --lidar-packets --lidar-model pandar40p
     """
     from fsai_tools.datasets.sim.scene import SceneConfig
-    from fsai_tools.datasets.sim.simulate import SimError, SimOptions, summary_lines
+    from fsai_tools.datasets.sim.simulate import SimError, SimOptions, pandar_rig, summary_lines
     from fsai_tools.datasets.sim.simulate import simulate as run_sim
     from fsai_tools.outputs import check_output
     from fsai_tools.rig import default_rig, load_rig
@@ -223,12 +225,15 @@ def simulate(track: str, out: Path, seed: int, duration: float | None, laps: int
     inputs = [p for p in (rig_path, advertise_rig) if p is not None]
     check_output(out, force, inputs, 'dir', SimError)
     _check_files(force, inputs, [out], json=json_path)
-    opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps,
-                      rig=load_rig(rig_path) if rig_path else default_rig(),
+    lidar_model = lidar_model.lower()
+    rig = load_rig(rig_path) if rig_path else default_rig()
+    if lidar_model == 'pandar40p':
+        rig = pandar_rig(rig, default_mount=rig_path is None)
+    opts = SimOptions(track=track, out=out, seed=seed, duration=duration, laps=laps, rig=rig,
                       advertise_rig=load_rig(advertise_rig) if advertise_rig else None,
                       time_offset_ms=time_offset_ms, stack_output=stack_output,
                       motion_blur=motion_blur, force=force, progress=not quiet,
-                      lidar_packets=lidar_packets, start_ns=start_ns,
+                      lidar_packets=lidar_packets, lidar_model=lidar_model, start_ns=start_ns,
                       scene=SceneConfig(knocked_share=knocked_share,
                                         displaced_share=displaced_share),
                       inputs=tuple(inputs), no_cameras=no_cameras,
@@ -996,6 +1001,10 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
 
+    # a command names an old-frame dataset once (Dataset.announce_cloud_frame marks the
+    # environment so that its worker processes stay quiet): each command starts unmarked
+    for key in [k for k in os.environ if k.startswith('FSAI_CLOUD_FRAME_NOTED_')]:
+        del os.environ[key]
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGHUP):

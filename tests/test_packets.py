@@ -132,9 +132,9 @@ def test_real_pandar40p_properties(tmp_path: Path) -> None:
         laser = np.argsort(cal.ring)[pts['ring']]      # ring (0 = lowest) back to laser index
         elev = np.degrees(np.arcsin(xyz[:, 2] / r))
         assert np.abs(elev - cal.elevation_deg[laser]).max() < 0.01
-        # REP-103 bearing is minus Hesai's clockwise azimuth: block azimuth + correction
-        bearing = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
-        expect = -(block_az / 100.0 + cal.azimuth_deg[laser])
+        # the Hesai driver frame: the clockwise azimuth from +y (block azimuth + correction)
+        bearing = np.degrees(np.arctan2(xyz[:, 0], xyz[:, 1]))
+        expect = block_az / 100.0 + cal.azimuth_deg[laser]
         diff = (bearing - expect + 180) % 360 - 180
         assert np.abs(diff).max() < 0.01
         assert set(np.unique(pts['return_type'])) <= {1, 2, 3, 4}
@@ -225,7 +225,7 @@ def test_pandar_writer_round_trip(mode: int, tmp_path: Path) -> None:
         same = np.zeros_like(keep)
         same[1::2] = (dist[1::2] == dist[0::2]) & (refl[1::2] == refl[0::2])
         keep &= ~same
-    exp = np.stack([dist * np.cos(el) * np.cos(a), -dist * np.cos(el) * np.sin(a),
+    exp = np.stack([dist * np.cos(el) * np.sin(a), dist * np.cos(el) * np.cos(a),
                     dist * np.sin(el)], axis=-1)[keep]
     assert len(pts) == int(keep.sum())
     got = _xyz(pts)

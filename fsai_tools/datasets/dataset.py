@@ -7,6 +7,8 @@ complete, so a failed ingest leaves nothing behind. It is never changed afterwar
 from __future__ import annotations
 
 import json
+import os
+import sys
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -325,13 +327,59 @@ class Dataset:
             return None
         return read_image(self.file(rel), enc, self.expected_size(side))
 
+    @property
+    def cloud_frame(self) -> str:
+        """The convention of the stored clouds (``packets.CLOUD_FRAMES``).
+
+        dataset.json records it as ``cloud_frame``; a dataset written before has none, and
+        its Pandar sweeps (packets decoded, a Hesai model or topic) are in fsai's old frame.
+        """
+        from fsai_tools.datasets import packets as pk
+
+        if isinstance(self.meta.get('cloud_frame'), str):
+            return str(self.meta['cloud_frame'])
+        counts = self.meta.get('counts') or {}
+        if not (isinstance(counts, dict) and counts.get('packets_decoded')):
+            return pk.POINTCLOUD_FRAME
+        topic = str((self.meta.get('topics') or {}).get('lidar', '')).lower()
+        try:
+            model = self.rig.lidar.model.lower() if self.rig and self.rig.lidar else ''
+        except DatasetError:
+            model = ''
+        hesai = model.startswith('pandar') or 'pandar' in topic or 'hesai' in topic
+        return pk.OLD_HESAI_FRAME if hesai else pk.VELODYNE_FRAME
+
+    def cloud_frame_note(self) -> str | None:
+        """The one line naming clouds stored in fsai's old Hesai frame, else None."""
+        from fsai_tools.datasets.packets import OLD_HESAI_FRAME
+
+        if self.cloud_frame != OLD_HESAI_FRAME:
+            return None
+        return (f'note: {self.root}: its Hesai sweeps were decoded by an older fsai in its own '
+                'frame (x to azimuth 0, no cloud_frame in dataset.json): they are read turned '
+                "+90 deg about z into the Hesai driver frame its rig and tf expect; ingest the "
+                'recording again to store them so')
+
+    def announce_cloud_frame(self) -> None:
+        """Print :meth:`cloud_frame_note` once (on stderr; worker processes inherit the mark)."""
+        note = self.cloud_frame_note()
+        import hashlib
+
+        digest = hashlib.sha1(str(self.root.resolve()).encode()).hexdigest()[:12]
+        key = f'FSAI_CLOUD_FRAME_NOTED_{digest}'
+        if note is None or os.environ.get(key):
+            return
+        os.environ[key] = '1'
+        print(note, file=sys.stderr)
+
     def load_cloud(self, frame: int, nearest: bool = False) -> np.ndarray | None:
         """A frame's point cloud (x, y, z, intensity, ring, time, return_type) or None.
 
         ``nearest`` gives the nearest sweep even beyond ingest's tolerance (column
         ``nearest_cloud``, offset ``dt_nearest_cloud_ms``; older datasets lack them). Clouds
         stored without return_type (from PointCloud2 topics, or version-1 datasets) read with
-        return_type 0.
+        return_type 0. Sweeps stored in fsai's old Hesai frame are returned in the Hesai driver
+        frame (:attr:`cloud_frame`), with one note on stderr.
         """
         row = self.frames.loc[self.frames['frame'] == frame]
         col = 'nearest_cloud' if nearest and 'nearest_cloud' in self.frames else 'cloud'
@@ -341,7 +389,7 @@ class Dataset:
         path = self.file(rel)
         try:
             npy_shape(path)
-            return as_sweep(np.load(path))
+            cloud = as_sweep(np.load(path))
         except ImageSizeError as err:
             raise DatasetError(f'{err}; {_AGAIN}') from None
         except FileNotFoundError:
@@ -351,6 +399,12 @@ class Dataset:
             why = ' '.join(str(err).split())[:100]
             msg = f'{path}: not a point cloud array ({why}); {_AGAIN}'
             raise DatasetError(msg) from None
+        if self.cloud_frame_note() is not None:
+            self.announce_cloud_frame()
+            x = cloud['x'].copy()                   # old frame to the Hesai driver frame
+            cloud['x'] = -cloud['y']
+            cloud['y'] = x
+        return cloud
 
     def summary(self) -> dict[str, Any]:
         """Counts for a human summary."""

@@ -20,7 +20,7 @@ from fsai_tools.datasets.bags import BagError, BagSource
 from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels, utc_iso
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
-from fsai_tools.datasets.packets import PACKET_TYPES, make_decoder
+from fsai_tools.datasets.packets import PACKET_TYPES, frame_of, make_decoder
 from fsai_tools.datasets.sync import FrameSync, PendingFrame
 from fsai_tools.datasets.topics import TopicPlan, plan_topics
 from fsai_tools.datasets.truth import TruthBuilder
@@ -378,12 +378,16 @@ class _BagIngest:
             rig.check_image_size(side, w, h, f'{self.plan.left if side == "left" else self.plan.right}')
         return rig
 
+    def _lidar_model(self) -> str:
+        """The LiDAR's model: the packet decoder's, else the VLP16 the default rig holds."""
+        return getattr(self.packets, 'model', None) or (
+            'Pandar40P' if self.packets is not None else 'VLP16')
+
     def _lidar_rig(self) -> Rig:
         """The LiDAR of a LiDAR-only dataset, mounted as /tf_static says (else at base_link)."""
         tree = _tf_tree(self.tf, 'base_link')
         lid = self.cloud_frame.lstrip('/') or 'lidar'
-        model = getattr(self.packets, 'model', None) or (
-            'Pandar40P' if self.packets is not None else 'VLP16')
+        model = self._lidar_model()
         if lid in tree:
             return Rig(name='from-bag', lidar=Lidar(tree[lid], model, lid))
         self.report.notes.append(f'no /tf_static chain from base_link to LiDAR frame {lid!r}: '
@@ -418,7 +422,7 @@ class _BagIngest:
             rig.right = camera_from_info(rinfo, t_right, rfid)
         lid = self.cloud_frame.lstrip('/')
         if lid and lid in tree:
-            rig.lidar = Lidar(tree[lid], 'VLP16', lid)
+            rig.lidar = Lidar(tree[lid], self._lidar_model(), lid)
         elif self.plan.lidar:
             self.report.notes.append(f'no /tf_static chain from base_link to LiDAR frame {lid!r}: '
                                      'the rig has no LiDAR; pass --rig to use the clouds')
@@ -495,6 +499,8 @@ class _BagIngest:
                     'notes': self.report.notes, 'tolerance_ms': opts.tolerance_ms,
                     'truth': self.truth_sources,
                     'frames_from': 'lidar' if self.lidar_frames else 'left',
+                    **({'cloud_frame': frame_of(self.source.topics[self.plan.lidar].msgtype)}
+                       if self.plan.lidar else {}),
                     'start_time': utc_iso(start_ns)}
             writer.commit(meta, frames, labels, odom, rig)
         return self.report

@@ -236,6 +236,8 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
     inputs = (opts.dataset, opts.curve, opts.boxes, opts.keypoints)
     check_run_folder(opts.out, opts.force, inputs)
     ds = Dataset(opts.dataset)
+    if ds.lidar_only or any('lidar' in t for t in opts.tiers):
+        ds.announce_cloud_frame()   # before the workers start: they inherit the mark
     if ds.lidar_only:  # no camera: the LiDAR's own detections, ranged from the LiDAR
         from fsai_tools.evals.lidar_detection import run_lidar_eval
         return run_lidar_eval(opts, ds)

@@ -1,8 +1,10 @@
 """Raw LiDAR packets into sweeps: Velodyne (through velodyne-decoder) and Hesai Pandar40P.
 
 A decoder takes the deserialized scan messages of one topic and returns :class:`Sweep`
-objects: points in :data:`~fsai_tools.datasets.decode.SWEEP_DTYPE`, in the sensor frame of
-REP-103 (x forward, y left, z up), ``time`` in seconds after ``stamp_ns``. Sweeps are cut as
+objects: points in :data:`~fsai_tools.datasets.decode.SWEEP_DTYPE`, in the frame the sensor's
+own ROS driver publishes (the ``frame_id`` of the packet topic, so a recording's
+``/tf_static`` applies unchanged; :data:`CLOUD_FRAMES`), ``time`` in seconds after
+``stamp_ns``. Sweeps are cut as
 the drivers cut them: a scan message that holds a whole turn is one sweep; packets streamed
 a few at a time are cut where the azimuth wraps.
 """
@@ -20,6 +22,19 @@ VELODYNE_SCAN = 'velodyne_msgs/msg/VelodyneScan'
 PANDAR_SCAN = 'pandar_msgs/msg/PandarScan'
 PACKET_TYPES = (VELODYNE_SCAN, PANDAR_SCAN)
 FULL_TURN_DEG = 300.0   # a message whose packets cover more than this is one sweep
+
+# dataset.json ``cloud_frame``: the convention of the stored clouds, per source
+VELODYNE_FRAME = 'velodyne-driver'    # x to azimuth 0, y left (velodyne_pointcloud, nebula)
+HESAI_FRAME = 'hesai-driver'          # y to azimuth 0, x to its right (Hesai SDK, nebula)
+POINTCLOUD_FRAME = 'as-recorded'      # PointCloud2 clouds, kept as their driver published them
+OLD_HESAI_FRAME = 'fsai-old-hesai'    # Pandar sweeps decoded before cloud_frame: x to azimuth 0
+CLOUD_FRAMES = {
+    VELODYNE_FRAME: 'Velodyne packets: x to azimuth 0, y left, z up (velodyne_pointcloud, nebula)',
+    HESAI_FRAME: 'Hesai packets: y to azimuth 0, x to its right, z up (Hesai SDK, nebula)',
+    POINTCLOUD_FRAME: 'PointCloud2 clouds as their driver published them',
+    OLD_HESAI_FRAME: ("Hesai packets decoded by an fsai before the Hesai driver frame: x to "
+                      "azimuth 0, 90 deg about z from the driver's frame"),
+}
 
 
 class PacketError(FsaiError):
@@ -75,6 +90,12 @@ def azimuth_span_deg(azimuths_cdeg: np.ndarray) -> float:
     if len(a) < 2:
         return 0.0
     return float(np.sum(np.diff(a) % 36000)) / 100.0
+
+
+def frame_of(msgtype: str | None) -> str:
+    """The ``cloud_frame`` of clouds from a LiDAR topic of this message type."""
+    return {VELODYNE_SCAN: VELODYNE_FRAME, PANDAR_SCAN: HESAI_FRAME}.get(msgtype or '',
+                                                                         POINTCLOUD_FRAME)
 
 
 def make_decoder(msgtype: str, topic: str, calibration: Path | None = None,

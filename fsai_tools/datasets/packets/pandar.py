@@ -11,11 +11,12 @@ with the optional 4-byte sequence number):
 
 In dual-return mode a firing fills two adjacent blocks of the same azimuth: the even block
 (0-based) holds the last return, the odd one the strongest (or the second strongest when
-the last return is also the strongest). Hesai's azimuth turns clockwise seen from above
-from the sensor's front, so in REP-103 ``x = d cos(el) cos(az)``, ``y = -d cos(el) sin(az)``,
-``z = d sin(el)``, with ``az`` the block azimuth plus the laser's azimuth correction and
-``el`` its elevation, both from the angle-correction CSV. Each laser fires at its own time
-before the packet's stamp (the manual's firing-time table).
+the last return is also the strongest). Points are in the frame Hesai's drivers publish
+(HesaiLidar_General_SDK, TIER IV's nebula; :data:`HESAI_FRAME`): ``x = d cos(el) sin(az)``,
+``y = d cos(el) cos(az)``, ``z = d sin(el)``, with ``az`` the block azimuth plus the laser's
+azimuth correction and ``el`` its elevation, both from the angle-correction CSV. Azimuth 0
+(the sensor's front) is +y, and the azimuth turns clockwise seen from above, towards +x.
+Each laser fires at its own time before the packet's stamp (the manual's firing-time table).
 """
 
 from __future__ import annotations
@@ -166,8 +167,8 @@ def decode_packets(packets: np.ndarray, stamps_s: np.ndarray, cal: PandarCalibra
     a = np.radians(az.ravel()[blk] / 100.0 + cal.azimuth_deg[li])
     xy = dist * np.cos(el)[li]
     out = np.zeros(len(pi), SWEEP_DTYPE)
-    out['x'] = xy * np.cos(a)
-    out['y'] = -xy * np.sin(a)
+    out['x'] = xy * np.sin(a)           # the Hesai driver frame: azimuth 0 is +y, 90 deg +x
+    out['y'] = xy * np.cos(a)
     out['z'] = dist * np.sin(el)[li]
     out['intensity'] = refl.ravel()[flat]
     out['ring'] = cal.ring[li]
@@ -322,3 +323,59 @@ def encode_packet(azimuth_cdeg: np.ndarray, distance_m: np.ndarray, reflectivity
     if sequence is not None:
         buf[PACKET_BYTES:] = int(sequence).to_bytes(4, 'little')
     return bytes(buf)
+
+
+# Nominal angles of the Pandar40P's lasers (user manual; a real sensor's CSV differs by a few
+# hundredths of a degree): what the simulator casts and writes as its angle-correction CSV
+NOMINAL_ELEVATION_DEG = np.array(
+    [15.0, 11.0, 8.0, 5.0, 3.0, 2.0] + [round(5 / 3 - k / 3, 3) for k in range(24)]
+    + [-7.0, -8.0, -9.0, -10.0, -11.0, -12.0, -13.0, -14.0, -19.0, -25.0])
+NOMINAL_AZIMUTH_DEG = np.array([-1.042] * 6 + [(3.125, -5.208, -1.042)[k % 3] for k in range(24)]
+                               + [-1.042] * 10)
+
+
+def nominal_calibration() -> PandarCalibration:
+    """The nominal Pandar40P angles (:data:`NOMINAL_ELEVATION_DEG`, azimuth offsets)."""
+    return PandarCalibration(NOMINAL_ELEVATION_DEG, NOMINAL_AZIMUTH_DEG, 'nominal Pandar40P')
+
+
+def write_calibration(cal: PandarCalibration, path: Path) -> None:
+    """Write Hesai's angle-correction CSV (``Laser id,Elevation,Azimuth``)."""
+    rows = ['Laser id,Elevation,Azimuth'] + [
+        f'{i + 1},{e:.3f},{a:.3f}' for i, (e, a) in enumerate(zip(cal.elevation_deg,
+                                                                   cal.azimuth_deg))]
+    Path(path).write_text('\n'.join(rows) + '\n')
+
+
+def encode_pandar_packets(ranges_m: np.ndarray, intensity: np.ndarray, start_cdeg: int,
+                          step_cdeg: int, t0_ns: int) -> list[tuple[int, bytes]]:
+    """Pandar40P strongest-return packets for ``ranges_m`` (firings, 40 lasers by laser id).
+
+    Firing (block) ``j`` is at azimuth ``start + j * step`` (0.01 deg) and fires at
+    ``t0 + j * 55.56 us``; each packet is stamped so that the decoder's firing-time table
+    puts laser ``l`` of block ``j`` at that time minus the laser's own offset. A range of 0
+    (or beyond 262 m) is no return. Returns (stamp_ns, 1262 bytes) per packet.
+    """
+    n = len(ranges_m)
+    if n % BLOCKS:
+        msg = f'{n} firings: a whole number of packets needs a multiple of {BLOCKS}'
+        raise ValueError(msg)
+    raw = np.round(np.nan_to_num(np.asarray(ranges_m, float), posinf=0.0) / DISTANCE_UNIT_M)
+    raw[(raw < 0) | (raw > 0xFFFF)] = 0
+    p = n // BLOCKS
+    blocks = np.zeros((p, BLOCKS), BLOCK_DTYPE)
+    blocks['flag'] = 0xEEFF                        # bytes FF EE, little-endian
+    blocks['azimuth'] = ((start_cdeg + np.arange(n) * step_cdeg) % 36000).reshape(p, BLOCKS)
+    blocks['units']['distance'] = raw.astype(np.uint16).reshape(p, BLOCKS, LASERS)
+    blocks['units']['reflectivity'] = np.clip(np.nan_to_num(intensity), 0, 255).astype(
+        np.uint8).reshape(p, BLOCKS, LASERS)
+    body = blocks.view(np.uint8).reshape(p, BODY_BYTES)
+    out = []
+    for k in range(p):
+        # the last block's firing time plus the tail gap (LAST_BLOCK_US) is the stamp
+        stamp = t0_ns + round(((k * BLOCKS + BLOCKS - 1) * BLOCK_US + LAST_BLOCK_US) * 1e3)
+        usec = (stamp // 1000) % 1_000_000
+        tail = encode_packet(np.zeros(BLOCKS), np.zeros((BLOCKS, LASERS)),
+                             np.zeros((BLOCKS, LASERS)), usec=usec)[BODY_BYTES:]
+        out.append((stamp, body[k].tobytes() + tail))
+    return out

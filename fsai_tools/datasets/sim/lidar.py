@@ -1,9 +1,11 @@
-"""VLP16 ray casting against the ground and every cone's true shape.
+"""LiDAR ray casting (VLP16 or Pandar40P) against the ground and every cone's true shape.
 
-16 lasers from -15 to +15 deg in 2 deg steps, 1800 azimuths a turn (0.2 deg) at 10 Hz,
-each azimuth fired at its own time along the car's motion (a rolling sweep, as on the
-car), range noise, intensity, ring and time. Points are in the sensor frame at their
-firing time, as the driver publishes them (not deskewed).
+VLP16: 16 lasers from -15 to +15 deg in 2 deg steps; Pandar40P: its 40 lasers at their
+nominal elevations and azimuth offsets. 1800 azimuths a turn (0.2 deg) at 10 Hz, each
+azimuth fired at its own time along the car's motion (a rolling sweep, as on the car),
+range noise, intensity, ring and time. Points are in the sensor frame at their firing time,
+as the sensor's driver publishes them (not deskewed): the VLP16's x to azimuth 0, the
+Pandar40P's y to azimuth 0 and x to its right (the Hesai driver frame).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ AZIMUTHS = 1800
 SWEEP_S = 0.1
 MIN_RANGE, MAX_RANGE = 0.9, 100.0
 PACKET_START_CDEG, PACKET_STEP_CDEG = 18000, 20   # --lidar-packets: 180 deg, 0.2 deg a sequence
+PANDAR_START_CDEG = 0                             # Pandar40P: from azimuth 0, 0.2 deg a block
+MODELS = ('vlp16', 'pandar40p')
 
 
 @dataclass
@@ -36,13 +40,21 @@ class Lidar:
     """Casts sweeps for a scene."""
 
     def __init__(self, cones: list[SceneCone], T_base_lidar: np.ndarray,
-                 cfg: LidarConfig | None = None, packets: bool = False) -> None:
+                 cfg: LidarConfig | None = None, packets: bool = False,
+                 model: str = 'vlp16') -> None:
         self.cones = cones
         self.T_base_lidar = T_base_lidar
         self.cfg = cfg or LidarConfig()
         self.centres = np.array([c.T_map_cone[:3, 3] for c in cones]) if cones else np.zeros((0, 3))
         self.frames = np.stack([invert_T(c.T_map_cone) for c in cones]) if cones else None
         self.radius = np.array([max(c.model.height, c.model.base_width) for c in cones])
+        self.model = model
+        if model == 'pandar40p':
+            self._pandar()
+            return
+        self.lasers = 16
+        self.ring = np.arange(16)
+        self.az_spread = 0.0
         el = np.radians(ELEVATIONS_DEG)
         # clockwise seen from above, as the VLP16 spins
         self.az = -np.arange(AZIMUTHS) * (2 * math.pi / AZIMUTHS) + math.pi
@@ -58,6 +70,23 @@ class Lidar:
         self.dirs = np.stack([np.cos(el)[None, :] * np.cos(az), np.cos(el)[None, :] * np.sin(az),
                               np.broadcast_to(np.sin(el)[None, :], (AZIMUTHS, 16))], axis=2)
 
+    def _pandar(self) -> None:
+        """The Pandar40P's rays in the Hesai driver frame: block j at azimuth j * 0.2 deg
+        (clockwise from +y) plus each laser's azimuth offset, as its packets are decoded."""
+        from fsai_tools.datasets.packets.pandar import LASERS, nominal_calibration
+
+        cal = nominal_calibration()
+        self.lasers = LASERS
+        self.ring = cal.ring.astype(np.int64)          # columns are laser ids 1..40
+        self.az_spread = float(np.radians(np.abs(cal.azimuth_deg).max()))
+        el = np.radians(cal.elevation_deg)
+        block = (PANDAR_START_CDEG + np.arange(AZIMUTHS) * PACKET_STEP_CDEG) / 100.0
+        a = np.radians(block[:, None] + cal.azimuth_deg[None, :])          # (A, 40)
+        # the REP-103 bearing of block j's column: atan2(cos a, sin a) = 90 deg - a
+        self.az = math.pi / 2 - np.radians(block)
+        self.dirs = np.stack([np.cos(el)[None, :] * np.sin(a), np.cos(el)[None, :] * np.cos(a),
+                              np.broadcast_to(np.sin(el)[None, :], a.shape)], axis=2)
+
     def sweep(self, poses: np.ndarray, rng: np.random.Generator, brute_force: bool = False
               ) -> np.ndarray:
         """One revolution; ``poses`` holds the (x, y, yaw) of base_link at each azimuth's firing.
@@ -72,9 +101,10 @@ class Lidar:
         r_map_l = rot_b @ self.T_base_lidar[:3, :3]
         origin = np.einsum('aij,j->ai', rot_b, self.T_base_lidar[:3, 3]) + np.column_stack(
             [poses[:, 0], poses[:, 1], np.zeros(AZIMUTHS)])
-        d_map = np.einsum('aij,arj->ari', r_map_l, self.dirs)           # (A, 16, 3)
-        rng_m = np.full((AZIMUTHS, 16), np.inf)
-        hit_cone = np.full((AZIMUTHS, 16), -1)
+        n_l = self.lasers
+        d_map = np.einsum('aij,arj->ari', r_map_l, self.dirs)           # (A, lasers, 3)
+        rng_m = np.full((AZIMUTHS, n_l), np.inf)
+        hit_cone = np.full((AZIMUTHS, n_l), -1)
         with np.errstate(divide='ignore', invalid='ignore'):
             t_ground = np.where(d_map[..., 2] < -1e-6, -origin[:, None, 2] / d_map[..., 2], np.inf)
         rng_m = np.minimum(rng_m, t_ground)
@@ -87,17 +117,18 @@ class Lidar:
             for i in np.nonzero(dist < 60.0)[0]:
                 half = math.atan2(self.radius[i] + 0.1, max(dist[i] - self.radius[i], 0.3))
                 az_c = math.atan2(rel[i, 1], rel[i, 0])
-                rel_az = (az_c - yaw_l - math.pi) % (2 * math.pi)
+                # column k looks along bearing az[0] - k * step in the sensor frame
+                rel_az = (az_c - yaw_l - self.az[0]) % (2 * math.pi)
                 k_c = (-rel_az) % (2 * math.pi) / (2 * math.pi / AZIMUTHS)
-                span = half / (2 * math.pi / AZIMUTHS) + 4
+                span = (half + self.az_spread) / (2 * math.pi / AZIMUTHS) + 4
                 cols = np.arange(int(k_c - span), int(k_c + span) + 2) % AZIMUTHS
                 if brute_force:
                     cols = np.arange(AZIMUTHS)
                 t_cm = self.frames[i]
                 o = origin[cols] @ t_cm[:3, :3].T + t_cm[:3, 3]
-                d = d_map[cols] @ t_cm[:3, :3].T                         # (C, 16, 3)
-                oo = np.repeat(o, 16, axis=0)
-                t = ray_hits(self.cones[i].model, oo, d.reshape(-1, 3)).reshape(len(cols), 16)
+                d = d_map[cols] @ t_cm[:3, :3].T                         # (C, lasers, 3)
+                oo = np.repeat(o, n_l, axis=0)
+                t = ray_hits(self.cones[i].model, oo, d.reshape(-1, 3)).reshape(len(cols), n_l)
                 closer = t < rng_m[cols]
                 rng_m[cols] = np.where(closer, t, rng_m[cols])
                 hit_cone[cols] = np.where(closer, i, hit_cone[cols])
@@ -111,7 +142,7 @@ class Lidar:
         out['x'], out['y'], out['z'] = p[keep, 0], p[keep, 1], p[keep, 2]
         inten = np.where(hit_cone >= 0, 60.0, 8.0) + rng.normal(0, 2.0, rng_m.shape)
         out['intensity'] = np.clip(inten[keep], 0, 255)
-        out['ring'] = np.broadcast_to(np.arange(16), rng_m.shape)[keep]
+        out['ring'] = np.broadcast_to(self.ring, rng_m.shape)[keep]
         out['time'] = np.broadcast_to((np.arange(AZIMUTHS) * SWEEP_S / AZIMUTHS)[:, None],
                                       rng_m.shape)[keep]
         self.last_hit_cone = hit_cone[keep]

@@ -136,8 +136,9 @@ def ray_hits(model: ConeModel, o: np.ndarray, d: np.ndarray) -> np.ndarray:
         sq = np.sqrt(np.where(ok, disc, 0.0))
         for sign in (-1.0, 1.0):
             t = np.where(ok, (-b + sign * sq) / np.where(ok, 2 * a, 1.0), np.inf)
-            zz = o[:, 2] + t * d[:, 2]
-            valid = ok & (t > 1e-6) & (zz >= z0) & (zz <= z1) & (k0 + ks * t >= 0)
+            with np.errstate(invalid='ignore'):     # inf * 0 on a level ray: NaN, no hit
+                zz = o[:, 2] + t * d[:, 2]
+                valid = ok & (t > 1e-6) & (zz >= z0) & (zz <= z1) & (k0 + ks * t >= 0)
             best = np.where(valid & (t < best), t, best)
     # plate: slab test against the box
     hw, th = model.base_width / 2, model.plate_thickness

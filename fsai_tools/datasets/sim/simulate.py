@@ -5,6 +5,8 @@ Topics (what the car records, plus truth):
   /zed/zed_node/{left,right}/camera_info                   sensor_msgs/CameraInfo
   /velodyne_points                                         sensor_msgs/PointCloud2 (XYZIRT, 22 B)
   /velodyne_packets  (--lidar-packets, instead)            velodyne_msgs/VelodyneScan (VLP-16)
+  /pandar_packets    (--lidar-packets --lidar-model pandar40p) pandar_msgs/PandarScan, with the
+                     sensor's angle-correction CSV written beside the bag (Pandar40P.csv)
   /odom                                                    nav_msgs/Odometry, 100 Hz, drifting
   /tf_static                                               mounting poses
   /ground_truth/odom, /ground_truth/track                  true pose (100 Hz) and cone map
@@ -30,10 +32,11 @@ import numpy as np
 from fsai_tools.progress import progress_bar
 from fsai_tools.cones import CLASS_ID, EUFS_ARRAYS
 from fsai_tools.datasets.msgtypes import typestore
+from fsai_tools.datasets.packets.pandar import BLOCK_US, encode_pandar_packets
 from fsai_tools.datasets.packets.velodyne import SEQUENCE_US, encode_vlp16_packets
 from fsai_tools.datasets.sim.camera import Renderer
-from fsai_tools.datasets.sim.lidar import (AZIMUTHS, PACKET_START_CDEG, PACKET_STEP_CDEG, SWEEP_S,
-                                           Lidar, LidarConfig)
+from fsai_tools.datasets.sim.lidar import (AZIMUTHS, MODELS, PACKET_START_CDEG, PACKET_STEP_CDEG,
+                                           PANDAR_START_CDEG, SWEEP_S, Lidar, LidarConfig)
 from fsai_tools.datasets.sim.scene import SceneConfig, build_scene
 from fsai_tools.datasets.sim.track import load_track
 from fsai_tools.datasets.sim.vehicle import DriveConfig, Trajectory, drive
@@ -44,6 +47,7 @@ from fsai_tools.rig import Rig, default_rig
 
 LEFT_TOPIC = '/zed/zed_node/left/image_rect_color/compressed'
 RIGHT_TOPIC = '/zed/zed_node/right/image_rect_color/compressed'
+PANDAR_CSV = 'Pandar40P.csv'     # the simulated Pandar40P's angle-correction CSV, in the bag folder
 FRAME_HZ = 10.0
 ODOM_HZ = 100.0
 
@@ -72,6 +76,7 @@ class SimOptions:
     scene: SceneConfig = field(default_factory=SceneConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     lidar_packets: bool = False       # VLP-16 packets on /velodyne_packets instead of clouds
+    lidar_model: str = 'vlp16'        # 'pandar40p': Hesai packets on /pandar_packets (with packets)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     start_ns: int | None = None      # the recording's start (ns since the epoch; default 2023-11-14)
     inputs: tuple[Path, ...] = ()     # files read (rig YAMLs): the output may not touch them
@@ -166,10 +171,42 @@ class _Msgs:
             data=np.frombuffer(data, np.uint8)) for t, data in packets]
         return T['velodyne_msgs/msg/VelodyneScan'](header=self.header(t_ns, frame), packets=pk)
 
+    def pandar_scan(self, t_ns: int, frame: str, packets: list[tuple[int, bytes]]) -> object:
+        T = self.T
+        pk = []
+        for t, data in packets:
+            buf = np.zeros(1500, np.uint8)           # PandarPacket.data is uint8[1500]
+            buf[:len(data)] = np.frombuffer(data, np.uint8)
+            pk.append(T['pandar_msgs/msg/PandarPacket'](
+                stamp=T['builtin_interfaces/msg/Time'](sec=int(t // 10**9), nanosec=int(t % 10**9)),
+                data=buf, size=len(data)))
+        return T['pandar_msgs/msg/PandarScan'](header=self.header(t_ns, frame), packets=pk)
+
     def image(self, t_ns: int, frame: str, jpeg: np.ndarray) -> object:
         return self.T['sensor_msgs/msg/CompressedImage'](header=self.header(t_ns, frame),
                                                         format='bgr8; jpeg compressed bgr8',
                                                         data=jpeg)
+
+
+def pandar_rig(rig: Rig, default_mount: bool) -> Rig:
+    """The rig with a Pandar40P as its LiDAR: at the rig's LiDAR mounting, or, for the
+    default rig, at the VLP16's place turned so that its azimuth 0 (+y of the Hesai frame)
+    faces forward (yaw -90 deg, frame ``hesai``)."""
+    from dataclasses import replace as dc_replace
+
+    from fsai_tools.rig import Lidar as RigLidar
+    from fsai_tools.rig import mount_pose
+
+    if rig.lidar is None:
+        return rig
+    out = dc_replace(rig)
+    if default_mount:
+        t = rig.lidar.T_base_lidar[:3, 3]
+        out.lidar = RigLidar(mount_pose(float(t[0]), float(t[1]), float(t[2]), yaw_deg=-90.0),
+                             'Pandar40P', 'hesai')
+    else:
+        out.lidar = dc_replace(rig.lidar, model='Pandar40P')
+    return out
 
 
 def _label(msgs: _Msgs, cone, view_l, view_r, pos_vehicle: np.ndarray) -> object:
@@ -202,6 +239,13 @@ def simulate(opts: SimOptions) -> dict[str, object]:
 
     rig = opts.rig
     rig.require('left')
+    if opts.lidar_model not in MODELS:
+        msg = f'--lidar-model {opts.lidar_model}: the simulator has {", ".join(MODELS)}'
+        raise SimError(msg)
+    if opts.lidar_model != 'vlp16' and not opts.lidar_packets:
+        msg = (f'--lidar-model {opts.lidar_model}: a simulated Pandar40P is recorded as its '
+               'packets; add --lidar-packets')
+        raise SimError(msg)
     advertised = opts.advertise_rig or rig
     out = Path(opts.out)
     track_file = Path(opts.track) if Path(opts.track).suffix else None
@@ -219,8 +263,8 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         msg = f'track {opts.track}: the car did not move; check the track file'
         raise SimError(msg)
     renderer = Renderer(cones, opts.seed)
-    lidar = (Lidar(cones, rig.lidar.T_base_lidar, opts.lidar, packets=opts.lidar_packets)
-             if rig.lidar is not None else None)
+    lidar = (Lidar(cones, rig.lidar.T_base_lidar, opts.lidar, packets=opts.lidar_packets,
+                   model=opts.lidar_model) if rig.lidar is not None else None)
     rng_cam = np.random.default_rng(opts.seed + 1)
     rng_lidar = np.random.default_rng(opts.seed + 2)
     rng_stack = np.random.default_rng(opts.seed + 3)
@@ -238,6 +282,10 @@ def simulate(opts: SimOptions) -> dict[str, object]:
         # folder named as the output inside this run's temporary folder, so that its bytes do
         # not depend on the run, and then moved up
         bag = tmp / out.name
+        if lidar is not None and opts.lidar_model == 'pandar40p' and not opts.no_cameras:
+            from fsai_tools.datasets.packets.pandar import nominal_calibration, write_calibration
+
+            write_calibration(nominal_calibration(), tmp / PANDAR_CSV)
         with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
             conns: dict[str, object] = {}
 
@@ -283,6 +331,9 @@ def simulate(opts: SimOptions) -> dict[str, object]:
     return {'bag': str(out), 'track': track.name, 'seconds': round(seconds, 2),
             'cones': len(cones), 'knocked_over': sum(c.knocked_over for c in cones),
             'displaced': sum(c.displaced for c in cones), 'lidar_packets': opts.lidar_packets,
+            'lidar_model': opts.lidar_model,
+            **({'lidar_calibration': str(out / PANDAR_CSV)}
+               if (out / PANDAR_CSV).is_file() and opts.lidar_model == 'pandar40p' else {}),
             **counts}
 
 
@@ -327,11 +378,18 @@ def _frame(opts: SimOptions, m: _Msgs, put, traj: Trajectory, t: int, renderer: 
     counts['labels'] += len(labels)
     if lidar is not None and not opts.no_cameras:
         t_sweep = t  # the sweep starts when the camera fires; stamped at its start
-        seq_ns = SEQUENCE_US * 1e3 if opts.lidar_packets else SWEEP_S * 1e9 / AZIMUTHS
+        pandar = opts.lidar_model == 'pandar40p'
+        seq_ns = ((BLOCK_US if pandar else SEQUENCE_US) * 1e3 if opts.lidar_packets
+                  else SWEEP_S * 1e9 / AZIMUTHS)
         times = t_sweep + (np.arange(AZIMUTHS) * seq_ns).astype(np.int64)
         pts = lidar.sweep(traj.pose_at(times), rng_lidar)
         frame_id = advertised.lidar.frame_id if advertised.lidar is not None else 'velodyne'
-        if opts.lidar_packets:   # the exact VLP-16 packet layout, one scan message a turn
+        if pandar:               # Hesai's packet layout, one scan message a turn
+            packets = encode_pandar_packets(lidar.last_range, lidar.last_intensity,
+                                            PANDAR_START_CDEG, PACKET_STEP_CDEG, t_sweep)
+            put('/pandar_packets', 'pandar_msgs/msg/PandarScan', t_sweep,
+                m.pandar_scan(t_sweep, frame_id, packets))
+        elif opts.lidar_packets:   # the exact VLP-16 packet layout, one scan message a turn
             packets = encode_vlp16_packets(lidar.last_range, lidar.last_intensity,
                                            PACKET_START_CDEG, PACKET_STEP_CDEG, t_sweep)
             put('/velodyne_packets', 'velodyne_msgs/msg/VelodyneScan', t_sweep,
@@ -360,4 +418,6 @@ def summary_lines(summary: dict[str, object]) -> list[str]:
     return [f'wrote {s["bag"]}: {s["seconds"]} s on {s["track"]}, {s["frames"]} stereo frames, '
             f'{s["clouds"]} {"LiDAR packet sweeps" if s.get("lidar_packets") else "clouds"}, '
             f'{s["labels"]} cone labels ({s["cones"]} cones, '
-            f'{s["knocked_over"]} knocked over, {s["displaced"]} displaced)']
+            f'{s["knocked_over"]} knocked over, {s["displaced"]} displaced)'] + (
+        [f'  Pandar40P angle corrections: {s["lidar_calibration"]} (ingest with '
+         f'--lidar-calibration {s["lidar_calibration"]})'] if s.get('lidar_calibration') else [])
