@@ -5,9 +5,10 @@ Writes reports/lidar_frames.json and reports/lidar_frames.md. Run:
 
 1. The real Pandar40P recording (../shared/data/real-lidar): each sweep in the driver frame
    against fsai's old frame (x to azimuth 0) turned +90 deg about z. With ``--reference``, a
-   cloud that TIER IV's nebula decoded from the same packets (its test ground truth, a PCD;
-   matched to the scan message of the nearest stamp, from the file name's nanoseconds when
-   it has them, else the last one): the share of points within 5 cm of the other cloud, both ways.
+   cloud that TIER IV's nebula decoded from the same packets (its test ground truth, a PCD
+   named by the bag time of its scan message, e.g. 1673400149711850138.pcd: the message of
+   the nearest bag time, else the last one): the share of points within 5 cm of the other
+   cloud, both ways, for the driver frame and for the old frame.
 2. Simulated Pandar40P runs (noise-free, upright cones) on a track and seed no test uses,
    with a mounting yaw in /tf_static: every decoded point carried into base_link by the
    dataset's tf, the share of rays ending on the scene within 1 cm and the largest distance
@@ -66,7 +67,8 @@ def real_pandar(reference: Path | None) -> dict:
 
         ref = np.asarray(o3d.io.read_point_cloud(str(reference)).points, float)
         digits = ''.join(ch for ch in reference.stem if ch.isdigit())
-        stamps = np.array([s.stamp_ns for s in sweeps])
+        # nebula names its cloud by the bag time of the scan message (one sweep a message)
+        stamps = np.array([m.t_ns for m in msgs])
         k = int(np.argmin(np.abs(stamps - int(digits)))) if len(digits) >= 18 else len(sweeps) - 1
         ours = _xyz(sweeps[k].points)
         out['reference'] = {'file': str(reference), 'sweep': k, 'points': len(ours),
@@ -113,14 +115,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--reference', type=Path, help="nebula's decoded cloud of the real "
                     'Pandar40P recording (PCD) to compare with, both ways')
-    ap.add_argument('--track', default='random:8')
+    ap.add_argument('--track', default='random:8', help='simulated track (no test uses it)')
     ap.add_argument('--seed', type=int, default=8)
     ap.add_argument('--seconds', type=float, default=2.0)
-    ap.add_argument('--yaws', default='90,30,-90,180')
+    ap.add_argument('--yaws', default='90,30,-90,180', help='mounting yaws (deg), comma-separated')
     args = ap.parse_args()
     res = {'real_pandar40p': real_pandar(args.reference) if REAL.is_dir() else None,
            'simulated': simulated(args.track, args.seed,
-                                  [float(y) for y in args.yaws.split(',')], args.seconds)}
+                                  [float(y) for y in args.yaws.split(',') if y], args.seconds)}
     (ROOT / 'reports' / 'lidar_frames.json').write_text(json.dumps(res, indent=2))
     lines = ['# Hesai clouds in the Hesai driver frame', '',
              'Regenerate: `.venv/bin/python benchmarks/lidar_frames.py` (add `--reference '
@@ -131,7 +133,7 @@ def main() -> None:
         lines += [f'Real Pandar40P (TIER IV nebula test recording): {len(real["sweeps"])} sweeps '
                   f'of {min(r["points"] for r in real["sweeps"])}-'
                   f'{max(r["points"] for r in real["sweeps"])} points; each is the old fsai '
-                  f'sweep turned +90 deg about z within {worst * 1000:.3f} mm.', '']
+                  f'sweep turned +90 deg about z within {worst * 1e6:.1f} um (float32).', '']
         ref = real['reference']
         if ref is None:
             lines += ['No reference cloud given: the comparison with nebula was not run.', '']
@@ -142,12 +144,20 @@ def main() -> None:
                              f'{100 * r["ours_within_5cm_of_reference"]:.1f} % of ours within '
                              f'5 cm, {100 * r["reference_within_5cm_of_ours"]:.1f} % of its')
             lines.append('')
-    lines += ['| track | seed | mount yaw (deg) | sweeps | rays within 1 cm of the scene | '
-              'cone points | largest off-surface (cm) |', '|---|---|---|---|---|---|---|']
+    lines += ['Simulated Pandar40P (noise-free, upright cones), mounted at (1.2, -0.2, 0.6) m '
+              'with the yaw below in /tf_static, ingested with `--frames-from lidar`: rays '
+              'off the scene by more than 1 cm (those a 1 mm sideways nudge does not explain '
+              'in brackets), cone points, their largest distance from the true surface in '
+              'base_link, and the share of cone points within 2 cm if the cloud were in the '
+              'old frame.', '',
+              '| track | seed | mount yaw (deg) | sweeps | rays | off the scene (unexplained) | '
+              'cone points | largest off-surface (cm) | old frame within 2 cm |',
+              '|---|---|---|---|---|---|---|---|---|']
     for r in res['simulated']:
         lines.append(f'| {r["track"]} | {r["seed"]} | {r["yaw_deg"]:g} | {r["sweeps"]} | '
-                     f'{100 * r["rays_within_1cm"]:.3f} % | {r["cone_points"]} | '
-                     f'{100 * r["worst_cone_error_m"]:.2f} |')
+                     f'{r["rays"]} | {r["off_scene"]} ({r["unexplained"]}) | '
+                     f'{r["cone_points"]} | {100 * r["worst_cone_error_m"]:.2f} | '
+                     f'{100 * r["old_frame_cone_share"]:.1f} % |')
     (ROOT / 'reports' / 'lidar_frames.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
 

@@ -263,9 +263,20 @@ def test_old_frame_datasets_are_read_and_named(pandar_run: Path, tmp_path: Path,
     assert 'azimuth 0' not in capsys.readouterr().err
     rows = [json.loads((tmp_path / d / 'table1.json').read_text()) for d in ('ev', 'ev_new')]
     assert [r['avg_error_pct'] for r in rows[0]] == [r['avg_error_pct'] for r in rows[1]]
-    # an old Velodyne packet dataset needs no turn
+    # an old camera-bag dataset recorded a VLP16 model for any packets: 40 rings name a Hesai
     meta = json.loads((old / 'dataset.json').read_text())
-    meta['topics']['lidar'] = '/velodyne_packets'
+    meta['topics']['lidar'] = '/sensing/lidar/top/packets'
     (old / 'rig.yaml').write_text((old / 'rig.yaml').read_text().replace('Pandar40P', 'VLP16'))
     (old / 'dataset.json').write_text(json.dumps(meta))
+    assert Dataset(old).cloud_frame == VELODYNE_FRAME      # up to ring 27: the lasers above 0
+    first = old / 'clouds' / '000000.npy'                  # deg see nothing in the simulator
+    a = np.load(first)
+    a['ring'][:50] = 36                                    # a real scene: the +8 deg laser
+    np.save(first, a)
+    assert Dataset(old).cloud_frame == OLD_HESAI_FRAME
+    # an old Velodyne packet dataset (16 rings) needs no turn
+    for f in (old / 'clouds').iterdir():
+        a = np.load(f)
+        a['ring'] %= 16
+        np.save(f, a)
     assert Dataset(old).cloud_frame == VELODYNE_FRAME and Dataset(old).cloud_frame_note() is None

@@ -245,6 +245,7 @@ class Dataset:
         self._labels: pd.DataFrame | None = None
         self._odometry: pd.DataFrame | None = None
         self._rig: Rig | None | bool = False
+        self._cloud_frame: str | None = None
 
     @property
     def labels(self) -> pd.DataFrame:
@@ -332,8 +333,14 @@ class Dataset:
         """The convention of the stored clouds (``packets.CLOUD_FRAMES``).
 
         dataset.json records it as ``cloud_frame``; a dataset written before has none, and
-        its Pandar sweeps (packets decoded, a Hesai model or topic) are in fsai's old frame.
+        its Pandar sweeps (packets decoded, and a Pandar model in rig.yaml, a Hesai topic
+        name or 33-40 rings, which no Velodyne has) are in fsai's old frame.
         """
+        if self._cloud_frame is None:
+            self._cloud_frame = self._find_cloud_frame()
+        return self._cloud_frame
+
+    def _find_cloud_frame(self) -> str:
         from fsai_tools.datasets import packets as pk
 
         if isinstance(self.meta.get('cloud_frame'), str):
@@ -347,6 +354,15 @@ class Dataset:
         except DatasetError:
             model = ''
         hesai = model.startswith('pandar') or 'pandar' in topic or 'hesai' in topic
+        if not hesai:       # camera bags recorded a VLP16 model for any packets: the rings
+            clouds = self.frames['cloud'].dropna() if 'cloud' in self.frames else []
+            rels = [c for c in clouds if isinstance(c, str) and c][:3]
+            try:
+                top = max((int(np.load(self.file(r))['ring'].max(initial=0)) for r in rels),
+                          default=0)
+                hesai = 32 <= top < 40
+            except (OSError, ValueError, KeyError, IndexError, DatasetError):
+                hesai = False
         return pk.OLD_HESAI_FRAME if hesai else pk.VELODYNE_FRAME
 
     def cloud_frame_note(self) -> str | None:
