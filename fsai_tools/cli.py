@@ -188,7 +188,7 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
 @click.option('--knocked-share', type=FiniteFloat(0, 1), default=default_of(*_SCENE, 'knocked_share'), show_default=True, help='Share of cones knocked over (0 to 1).')
 @click.option('--displaced-share', type=FiniteFloat(0, 1), default=default_of(*_SCENE, 'displaced_share'), show_default=True, help='Share of cones displaced by 0.2-0.5 m (0 to 1).')
 @click.option('--motion-blur', is_flag=True, help='Blur images along the motion.')
-@click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw VLP-16 packets (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout) instead of clouds.')
+@click.option('--lidar-packets', is_flag=True, help='Record the LiDAR as raw packets instead of clouds: VLP-16 (velodyne_msgs/VelodyneScan on /velodyne_packets, the exact packet layout), or Pandar40P with --lidar-model pandar40p.')
 @click.option('--lidar-model', type=click.Choice(['vlp16', 'pandar40p'], case_sensitive=False), default='vlp16', show_default=True, help='Simulated LiDAR for --lidar-packets: pandar40p writes Hesai Pandar40P packets (pandar_msgs/PandarScan on /pandar_packets, in the Hesai driver frame) and its angle-correction CSV Pandar40P.csv into --out; without --rig it is mounted with azimuth 0 forward (yaw -90 deg in /tf_static, frame hesai).')
 @click.option('--start-time', help='Recording start, ISO 8601 UTC (e.g. 2026-05-14T09:30:00Z; default 2023-11-14T22:13:20Z): the season report\'s time axis.')
 @click.option('--no-cameras', is_flag=True, help='SLAM-only recording: odometry, truth and cone labels from projection (no occlusion), one grey placeholder left image per frame; no rendering, right image or LiDAR.')
