@@ -151,20 +151,32 @@ def show(dataset: Path, frames: str | None, out: Path, force: bool) -> None:
 
 
 @cli.command()
-@click.argument('fmt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum', 'rektnet']))
-@click.argument('dataset', type=click.Path(path_type=Path))
-@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create.')
-@click.option('--force', is_flag=True, help='Replace an existing folder.')
-def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
-    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories or
-    MIT RekTNet crops (images/ and rektnet_label.csv).
+@click.argument('args', nargs=-1, required=True, metavar='[FORMAT] DATASET')
+@click.option('--format', 'fmt_opt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'foxglove']), help='The format (instead of the FORMAT argument). foxglove: one MCAP file (--out FILE.mcap) and FILE.layout.json beside it.')
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create (foxglove: the .mcap file).')
+@click.option('--runs', multiple=True, type=click.Path(path_type=Path), help='foxglove: a run folder of this dataset (detect, eval-depth, eval-slam, plan, eval-control, a reference dataset) or a folder of them; repeat for more.')
+@click.option('--force', is_flag=True, help='Replace an existing folder (foxglove: the file and its layout).')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, runs: tuple[Path, ...],
+           force: bool, quiet: bool) -> None:
+    """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories,
+    MIT RekTNet crops (images/ and rektnet_label.csv), or a Foxglove MCAP with the results of
+    run folders.
 
     \b
     Examples:
       fsai export yolo data/run1 --out yolo_run1     # images/, labels/, data.yaml
       fsai export tum data/run1 --out traj           # odometry.tum, truth.tum
       fsai export rektnet data/run1 --out kp_run1    # crops + rektnet_label.csv (MIT's format)
+      fsai export data/run1 --format foxglove --out run1.mcap --runs runs/depth --runs runs/slam
     """
+    fmt, dataset = _export_args(args, fmt_opt)
+    if fmt == 'foxglove':
+        from fsai_tools.foxglove import export_foxglove
+        _echo(export_foxglove(dataset, out, list(runs), force, not quiet).lines())
+        return
+    if runs:
+        raise UsageError('--runs is for --format foxglove')
     from fsai_tools.datasets.export import export as run_export
 
     writers = {}
@@ -173,6 +185,20 @@ def export(fmt: str, dataset: Path, out: Path, force: bool) -> None:
         writers['rektnet'] = write_mit_csv
     path = run_export(fmt, dataset, out, force=force, writers=writers)
     click.echo(f'exported {dataset} as {fmt} to {path}')
+
+
+def _export_args(args: tuple[str, ...], fmt_opt: str | None) -> tuple[str, Path]:
+    """``fsai export FORMAT DATASET`` or ``fsai export DATASET --format FORMAT``."""
+    formats = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'foxglove')
+    if fmt_opt is not None:
+        if len(args) != 1:
+            raise UsageError(f'export --format {fmt_opt}: give one DATASET (got {len(args)} '
+                             'arguments)')
+        return fmt_opt, Path(args[0])
+    if len(args) != 2 or args[0] not in formats:
+        raise UsageError(f'export: give FORMAT DATASET or DATASET --format FORMAT; formats: '
+                         f'{", ".join(formats)}')
+    return args[0], Path(args[1])
 
 
 @cli.command()

@@ -303,9 +303,10 @@ def slam_figures(out: Path, runs: dict[str, Any], truth_t: np.ndarray, truth: np
         run = r.run
         if run is None or not run.map_over_time:
             continue
-        n_obs = [len(m) for _, m in run.map_over_time]
+        steps = run.map_over_time[9::10]   # every 10th measurement update
+        n_obs = [len(m) for _, m in steps]
         err = [map_scores(m, ['unknown'] * len(m), true_xy, ['unknown'] * len(true_xy))['map_rmse_m']
-               for _, m in run.map_over_time]
+               for _, m in steps]
         ax.plot(n_obs, err, marker='.', lw=0.8, label=name)
     ax.set_xlabel('landmarks in the map')
     ax.set_ylabel('map RMSE (m)')

@@ -398,10 +398,48 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
                     write_map(tmp / f'{v}_map{suffix}.csv', pd.DataFrame(
                         {'cls': [c for c, k in zip(r.landmark_classes, keep) if k],
                          'x': r.landmarks[keep, 0], 'y': r.landmarks[keep, 1]}))
+            hist = map_history(r)
+            if hist is not None:
+                hist.to_parquet(tmp / f'{v}_map_history.parquet', index=False)
         slam_figures(tmp, results, truth_t, truth, cone_map)
 
     write_atomic(opts.out, opts.force, build, inputs=read)
     return result
+
+
+def map_history(r: SlamResult) -> pd.DataFrame | None:
+    """The map at each measurement step (``VARIANT_map_history.parquet``: t_ns, landmark, cls,
+    x, y; one row per landmark the map held then). EKF variants: the landmarks as estimated at
+    that step. Others (kf-slam): each final landmark from the step that created it."""
+    cols = ['t_ns', 'landmark', 'cls', 'x', 'y']
+    cls_all = list(r.landmark_classes)
+    parts: list[pd.DataFrame] = []
+    if r.run is not None and r.run.map_over_time:
+        for t, lm in r.run.map_over_time:
+            n = len(lm)
+            parts.append(pd.DataFrame({'t_ns': np.full(n, int(t), np.int64),
+                                       'landmark': np.arange(n, dtype=np.int64),
+                                       'cls': [cls_all[i] if i < len(cls_all) else 'unknown'
+                                               for i in range(n)],
+                                       'x': lm[:, 0].astype(float), 'y': lm[:, 1].astype(float)}))
+    elif r.associations and len(r.landmarks):
+        first: dict[int, int] = {}
+        for a in r.associations:
+            lid, t = int(a.get('landmark', -1)), a.get('t_ns')
+            if 0 <= lid < len(r.landmarks) and t is not None:
+                first[lid] = min(int(t), first.get(lid, int(t)))
+        if not first:
+            return None
+        ids = np.array(sorted(first, key=lambda i: (first[i], i)), np.int64)
+        born = np.array([first[i] for i in ids], np.int64)
+        for t in np.unique(born):
+            sel = ids[born <= t]
+            parts.append(pd.DataFrame({'t_ns': np.full(len(sel), int(t), np.int64),
+                                       'landmark': sel, 'cls': [cls_all[i] for i in sel],
+                                       'x': r.landmarks[sel, 0], 'y': r.landmarks[sel, 1]}))
+    if not parts:
+        return None
+    return pd.concat(parts, ignore_index=True)[cols]
 
 
 def _write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:

@@ -177,7 +177,8 @@ class Detector:
 def detect_dataset(ds: Dataset | DatasetSet, detector: Detector, out: Path,
                    frames: Sequence[int] | None = None, progress: bool = True) -> pd.DataFrame:
     """Detections of every frame (or of ``frames``) of a dataset: ``detections.parquet``,
-    YOLO prediction files in ``out/labels`` and ``detect.json`` (what the run used)."""
+    YOLO prediction files in ``out/labels`` and ``detect.json`` (what the run used, and the
+    dataset it ran on)."""
     import json
 
     from fsai_tools.datasets.export import write_yolo_labels
@@ -200,7 +201,7 @@ def detect_dataset(ds: Dataset | DatasetSet, detector: Detector, out: Path,
     det.insert(1, 'det_id', np.arange(len(det)))
     write_yolo_labels(out / 'labels', det, frames, sizes)
     det.to_parquet(out / 'detections.parquet', index=False)
-    (out / 'detect.json').write_text(json.dumps(detector.info()))
+    (out / 'detect.json').write_text(json.dumps({'dataset': str(ds.root), **detector.info()}))
     return det
 
 

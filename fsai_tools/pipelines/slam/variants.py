@@ -54,7 +54,7 @@ class EkfVariant:
     def run(self, inputs: SlamInputs) -> SlamResult:
         """Filter the odometry and frames from the true first pose (so already map frame)."""
         run = run_ekf(inputs.odo_t, inputs.odo, inputs.frames, inputs.pose0, self.config(inputs),
-                      inputs.latency_ms, inputs.schedule, keep_cov=True, map_every=10)
+                      inputs.latency_ms, inputs.schedule, keep_cov=True, map_every=1)
         fields = {'skipped_frames': run.skipped_frames, 'jcbb_fallbacks': run.fallbacks,
                   'max_assoc_ms': round(max(run.assoc_ms, default=0.0), 2),
                   'mean_update_ms': round(float(np.mean(run.frame_ms)) if run.frame_ms else 0.0,

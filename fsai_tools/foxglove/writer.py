@@ -1,0 +1,500 @@
+"""Streaming a dataset and its runs into one MCAP file with Foxglove's schemas.
+
+Frames are written as they are read, in time order: a frame's images (their bytes as stored),
+cloud, transforms, labels and every run's results for that frame, then the next frame, so
+memory holds one frame's files and the runs' tables, never the recording. Whole-run items
+(maps, trajectories, paths) are logged once at the first frame's time. Channel names are
+``/fsai/dataset/<what>`` for the recording and ``/fsai/<run>/<what>`` for each run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fsai_tools.datasets.dataset import Dataset, DatasetError
+from fsai_tools.foxglove import messages as mk
+from fsai_tools.foxglove.layout import layout
+from fsai_tools.foxglove.runs import FoxgloveError, Run, check_run, find_runs, load, reference_map
+from fsai_tools.outputs import atomic_output, check_output
+
+DS = '/fsai/dataset'
+MAX_POSES = 4000          # a trajectory message holds at most this many poses (evenly thinned)
+ERROR_SCHEMA = {
+    'title': 'fsai.DepthError', 'type': 'object',
+    'description': "A depth tier's range error over the labelled cones of one frame (percent).",
+    'properties': {'avg_error_pct': {'type': 'number'}, 'max_error_pct': {'type': 'number'},
+                   'n': {'type': 'integer'}},
+    'required': ['avg_error_pct', 'max_error_pct', 'n'],
+}
+
+
+@dataclass
+class ExportSummary:
+    """What the export wrote."""
+
+    out: Path
+    layout: Path
+    frames: int
+    runs: list[str]
+    counts: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def lines(self) -> list[str]:
+        """The human summary."""
+        n = sum(self.counts.values())
+        return [f'wrote {self.out}: {self.frames} frames, {len(self.counts)} channels, '
+                f'{n} messages ({self.seconds:.1f} s)',
+                f'  runs: {", ".join(self.runs) if self.runs else "none"}',
+                f'  layout: {self.layout} (Foxglove: Layouts > Import from file)']
+
+
+def layout_path(out: Path) -> Path:
+    """``FILE.layout.json`` beside ``FILE.mcap``."""
+    out = Path(out)
+    stem = out.stem if out.suffix.lower() == '.mcap' else out.name
+    return out.with_name(f'{stem}.layout.json')
+
+
+class _Channels:
+    """Channels created on first use, with a message count per topic."""
+
+    def __init__(self, context: Any) -> None:
+        import foxglove.channels as fc
+
+        self._fc = fc
+        self._ctx = context
+        self._open: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.schemas: dict[str, str] = {}
+
+    def log(self, topic: str, msg: Any, t_ns: int) -> None:
+        ch = self._open.get(topic)
+        if ch is None:
+            name = type(msg).__name__
+            ch = getattr(self._fc, f'{name}Channel')(topic, context=self._ctx)
+            self._open[topic] = ch
+            self.schemas[topic] = f'foxglove.{name}'
+        ch.log(msg, log_time=int(t_ns))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def log_json(self, topic: str, schema: dict[str, Any], data: dict[str, Any],
+                 t_ns: int) -> None:
+        import foxglove
+
+        ch = self._open.get(topic)
+        if ch is None:
+            sch = foxglove.Schema(name=str(schema['title']), encoding='jsonschema',
+                                  data=json.dumps(schema).encode())
+            ch = foxglove.Channel(topic, schema=sch, message_encoding='json', context=self._ctx)
+            self._open[topic] = ch
+            self.schemas[topic] = str(schema['title'])
+        ch.log(json.dumps(data).encode(), log_time=int(t_ns))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+
+def _thin(arr: np.ndarray, n: int = MAX_POSES) -> np.ndarray:
+    if len(arr) <= n:
+        return arr
+    idx = np.unique(np.linspace(0, len(arr) - 1, n).round().astype(int))
+    return arr[idx]
+
+
+def _by_frame(frames: np.ndarray) -> dict[int, np.ndarray]:
+    """Row indices of each frame number (in row order)."""
+    frames = np.asarray(frames, np.int64)
+    if not len(frames):
+        return {}
+    order = np.argsort(frames, kind='stable')
+    f = frames[order]
+    uniq, start = np.unique(f, return_index=True)
+    end = np.r_[start[1:], len(f)]
+    return {int(u): order[a:b] for u, a, b in zip(uniq, start, end)}
+
+
+_NONE = np.zeros(0, np.int64)
+
+
+def _cylinders(x: np.ndarray, y: np.ndarray, cls: np.ndarray, alpha: float = 1.0,
+               knocked: np.ndarray | None = None) -> list[Any]:
+    ko = np.zeros(len(x), bool) if knocked is None else knocked
+    return [mk.cone(a, b, c, alpha, k) for a, b, c, k in zip(x.tolist(), y.tolist(), cls, ko)]
+
+
+def _cones_entity(t_ns: int, frame_id: str, ident: str, df: pd.DataFrame, alpha: float = 1.0,
+                  knocked: bool = True) -> Any:
+    ko = df['knocked_over'].to_numpy(bool) if knocked and 'knocked_over' in df else None
+    cyl = _cylinders(df['x'].to_numpy(float), df['y'].to_numpy(float),
+                     df['cls'].to_numpy(object), alpha, ko)
+    return mk.entity(t_ns, frame_id, ident, cylinders=cyl)
+
+
+class _Export:
+    """One export: the dataset, its runs, the channels; :meth:`run` writes every message."""
+
+    def __init__(self, ds: Dataset, runs: list[Run], channels: _Channels) -> None:
+        self.ds, self.runs, self.ch = ds, runs, channels
+        rig = ds.rig
+        self.cams = {}
+        for side in ('left', 'right'):
+            cam = getattr(rig, side, None) if rig is not None else None
+            if cam is not None:
+                self.cams[side] = cam
+        self.lidar = rig.lidar if rig is not None else None
+        self.cam_frame = {s: (c.frame_id or f'{s}_camera_optical') for s, c in self.cams.items()}
+        self.lidar_frame = (self.lidar.frame_id or 'lidar') if self.lidar is not None else 'lidar'
+        self.error_topics: dict[str, str] = {}
+        lab = ds.labels
+        self.lab_rows = _by_frame(lab['frame'].to_numpy())
+        self.lab_cls = lab['cls'].to_numpy(object)
+        self.lab_box = lab[['x1', 'y1', 'x2', 'y2']].to_numpy(float)
+        self.lab_kp = lab[[f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]].to_numpy(float)
+        self.lab_pos = lab[['pos_x', 'pos_y']].to_numpy(float)
+        self.lab_ko = lab['knocked_over'].to_numpy(bool)
+        ids = lab['label'].to_numpy(np.int64)
+        self.lab_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, np.int64)
+        self.lab_of[ids[ids >= 0]] = np.flatnonzero(ids >= 0)
+        for run in runs:
+            if run.kind == 'depth':
+                run.data['by_tier'] = {t: _tier_arrays(g) for t, g in
+                                       run.data['estimates'].groupby('tier', sort=False)}
+            elif run.kind == 'detect':
+                det = run.data['detections']
+                run.data['arrays'] = (_by_frame(det['frame'].to_numpy()),
+                                      det[['x1', 'y1', 'x2', 'y2']].to_numpy(float),
+                                      det['score'].to_numpy(float), det['cls'].to_numpy(object))
+
+    def label_row(self, label: np.ndarray) -> np.ndarray:
+        """Row in labels.parquet of each label id (-1 where unknown)."""
+        label = np.asarray(label, np.int64)
+        ok = (label >= 0) & (label < len(self.lab_of))
+        out = np.full(len(label), -1, np.int64)
+        out[ok] = self.lab_of[label[ok]]
+        return out
+
+    # -- whole-recording items, logged once at the first frame's time ----------------------
+
+    def statics(self, t0: int) -> None:
+        ds = self.ds
+        cone_map = ds.map()
+        if cone_map is not None and len(cone_map) and cone_map[['x', 'y']].notna().all().all():
+            self.ch.log(f'{DS}/map', mk.scene(_cones_entity(t0, mk.MAP_FRAME, 'map', cone_map,
+                                                            knocked=False)), t0)
+        odo = ds.odometry
+        for src, what in (('truth', 'truth'), ('odom', 'odometry'), ('recorded', 'recorded')):
+            sel = odo[odo['source'] == src].sort_values('t_ns') if len(odo) else odo
+            sel = sel[np.isfinite(sel[['x', 'y', 'yaw']].to_numpy(float)).all(axis=1)] \
+                if len(sel) else sel
+            if len(sel):
+                self.ch.log(f'{DS}/{what}', mk.poses_in_frame(
+                    t0, _thin(sel[['x', 'y', 'yaw']].to_numpy(float))), t0)
+        if 'reference' in ds.meta:
+            self._reference(f'{DS}/reference_map', reference_map(ds.root), t0)
+        for run in self.runs:
+            base = f'/fsai/{run.name}'
+            if run.kind == 'slam':
+                for v, item in run.data['variants'].items():
+                    traj = item['trajectory']
+                    if len(traj):
+                        self.ch.log(f'{base}/{_c(v)}/trajectory',
+                                    mk.poses_in_frame(t0, _thin(traj[:, 1:4])), t0)
+                    if 'map' in item and len(item['map']):
+                        self.ch.log(f'{base}/{_c(v)}/map_final', mk.scene(_cones_entity(
+                            t0, mk.MAP_FRAME, 'map', item['map'], knocked=False)), t0)
+            elif run.kind == 'plan':
+                p = run.data['path']
+                xy = p[['x_m', 'y_m']].to_numpy(float)
+                if len(xy):
+                    line = mk.line_strip(xy, mk.speed_colours(p['speed_mps'].to_numpy(float)))
+                    self.ch.log(f'{base}/path', mk.scene(mk.entity(t0, mk.MAP_FRAME, 'path',
+                                                                   lines=[line])), t0)
+            elif run.kind == 'control':
+                for ctl, g in run.data['driven'].groupby('controller', sort=False):
+                    arr = g[['x_m', 'y_m', 'yaw_rad']].to_numpy(float)
+                    self.ch.log(f'{base}/{_c(str(ctl))}/driven',
+                                mk.poses_in_frame(t0, _thin(arr)), t0)
+            elif run.kind == 'reference':
+                self._reference(f'{base}/reference_map', run.data['reference'], t0)
+
+    def _reference(self, topic: str, ref: pd.DataFrame, t0: int) -> None:
+        """Reference cones with their 1-σ (solid) and 3-σ (faint) position ellipses."""
+        ent = _cones_entity(t0, mk.MAP_FRAME, 'cones', ref, knocked=False)
+        lines = []
+        for r in ref.itertuples():
+            cov = np.array([[r.cov_xx, r.cov_xy], [r.cov_xy, r.cov_yy]], float)
+            if not np.isfinite(cov).all():
+                continue
+            lines.append(mk.ellipse(r.x, r.y, cov, 1.0, mk.class_colour(r.cls)))
+            lines.append(mk.ellipse(r.x, r.y, cov, 3.0, mk.class_colour(r.cls, 0.35)))
+        sig = mk.entity(t0, mk.MAP_FRAME, 'sigma', lines=lines)
+        self.ch.log(topic, mk.scene(ent, sig), t0)
+
+    # -- one frame ---------------------------------------------------------------------------
+
+    def frame(self, row: Any) -> None:
+        f, t = int(row.frame), int(row.t_ns)
+        ds = self.ds
+        for side in self.cams:
+            self._image(row, side, t)
+        rel = getattr(row, 'cloud', '')
+        if isinstance(rel, str) and rel:
+            sweep = _load_sweep(ds.file(rel))
+            self.ch.log(f'{DS}/lidar', mk.point_cloud(sweep, t, self.lidar_frame), t)
+        self._tf(row, t)
+        rows = self.lab_rows.get(f, _NONE)
+        if 'left' in self.cams:
+            self.ch.log(f'{DS}/labels/boxes', self._label_boxes(rows, t), t)
+        known = rows[np.isfinite(self.lab_pos[rows]).all(axis=1)]
+        cyl = _cylinders(self.lab_pos[known, 0], self.lab_pos[known, 1], self.lab_cls[known],
+                         1.0, self.lab_ko[known])
+        self.ch.log(f'{DS}/labels/cones', mk.scene(mk.entity(t, mk.BASE_FRAME, 'labels',
+                                                             cylinders=cyl)), t)
+        for run in self.runs:
+            if run.kind == 'detect' and 'left' in self.cams:
+                self._detections(run, f, t)
+            elif run.kind == 'depth':
+                self._estimates(run, f, t)
+
+    def _image(self, row: Any, side: str, t: int) -> None:
+        from foxglove import messages as fm
+
+        rel, enc = getattr(row, side), getattr(row, f'{side}_encoding')
+        if not isinstance(rel, str) or not rel:
+            return
+        path = self.ds.file(rel)
+        frame_id = self.cam_frame[side]
+        if path.suffix.lower() in ('.jpg', '.jpeg', '.png'):
+            try:
+                data = path.read_bytes()
+            except OSError as err:
+                raise DatasetError(f'{path}: cannot be read ({err.strerror}); ingest the '
+                                   'source again') from None
+            fmt = 'png' if path.suffix.lower() == '.png' else 'jpeg'
+            msg: Any = fm.CompressedImage(timestamp=mk.stamp(t), frame_id=frame_id, data=data,
+                                          format=fmt)
+            topic = f'{DS}/{side}/image'
+        else:   # raw frames stored as .npy: the array's bytes, no encode
+            arr = self.ds.load_image(int(row.frame), side)
+            if arr is None:
+                return
+            arr = np.ascontiguousarray(arr)
+            encoding = 'mono8' if arr.ndim == 2 else 'bgr8'
+            msg = fm.RawImage(timestamp=mk.stamp(t), frame_id=frame_id, width=arr.shape[1],
+                              height=arr.shape[0], encoding=encoding,
+                              step=int(arr.strides[0]), data=arr.tobytes())
+            topic = f'{DS}/{side}/image_raw'
+            del enc
+        self.ch.log(topic, msg, t)
+        cam = self.cams[side]
+        k = np.asarray(cam.K, float).reshape(3, 3)
+        p = np.hstack([k, np.zeros((3, 1))])
+        cal = fm.CameraCalibration(timestamp=mk.stamp(t), frame_id=frame_id,
+                                   width=int(cam.width), height=int(cam.height),
+                                   distortion_model=str(cam.distortion_model or 'plumb_bob'),
+                                   D=[float(v) for v in np.ravel(cam.D)],
+                                   K=[float(v) for v in k.ravel()],
+                                   R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                                   P=[float(v) for v in p.ravel()])
+        self.ch.log(f'{DS}/{side}/calibration', cal, t)
+
+    def _tf(self, row: Any, t: int) -> None:
+        from foxglove import messages as fm
+
+        pose = [getattr(row, c, math.nan) for c in ('true_x', 'true_y', 'true_yaw')]
+        if not all(math.isfinite(float(v)) for v in pose):
+            pose = [getattr(row, c, math.nan) for c in ('odom_x', 'odom_y', 'odom_yaw')]
+        tfs = []
+        if all(math.isfinite(float(v)) for v in pose):
+            tfs.append(mk.planar_transform(t, mk.MAP_FRAME, mk.BASE_FRAME, *pose))
+        for side, cam in self.cams.items():
+            tfs.append(mk.transform(t, mk.BASE_FRAME, self.cam_frame[side], cam.T_base_cam))
+        if self.lidar is not None:
+            tfs.append(mk.transform(t, mk.BASE_FRAME, self.lidar_frame, self.lidar.T_base_lidar))
+        if tfs:
+            self.ch.log(f'{DS}/tf', fm.FrameTransforms(transforms=tfs), t)
+
+    def _label_boxes(self, rows: np.ndarray, t: int) -> Any:
+        from foxglove import messages as fm
+
+        pts = []
+        for b, k, cls in zip(self.lab_box[rows], self.lab_kp[rows], self.lab_cls[rows]):
+            if np.isfinite(b).all():
+                pts.append(mk.box(*b.tolist(), mk.class_colour(cls), 2.0))
+            if np.isfinite(k).all():
+                pts.append(mk.points_2d(k, mk.WHITE, 3.0))
+        return fm.ImageAnnotations(timestamp=mk.stamp(t), points=pts)
+
+    def _detections(self, run: Run, f: int, t: int) -> None:
+        from foxglove import messages as fm
+
+        at, box, score, cls = run.data['arrays']
+        pts, texts = [], []
+        for i in at.get(f, _NONE):
+            x1, y1, x2, y2 = box[i].tolist()
+            colour = mk.class_colour(cls[i])
+            pts.append(mk.box(x1, y1, x2, y2, colour, 1.0))
+            texts.append(mk.text_2d(x1, y1 - 2, f'{score[i]:.2f}', colour, 11.0))
+        self.ch.log(f'/fsai/{run.name}/boxes', fm.ImageAnnotations(timestamp=mk.stamp(t),
+                                                                   points=pts, texts=texts), t)
+
+    def _estimates(self, run: Run, f: int, t: int) -> None:
+        from foxglove import messages as fm
+
+        for i, tier in enumerate(run.data['tiers']):
+            base = f'/fsai/{run.name}/{_c(tier)}'
+            at, xy, label, err_all = run.data['by_tier'][tier]
+            idx = at.get(f, _NONE)
+            exy, err = xy[idx], err_all[idx]
+            rows = self.label_row(label[idx])
+            has = rows >= 0
+            cls = np.where(has, self.lab_cls[rows], 'unknown')
+            truth = np.where(has[:, None], self.lab_pos[rows], np.nan)
+            ok = np.isfinite(truth).all(axis=1)
+            lines = []
+            if ok.any():
+                lines.append(mk.line_list(np.column_stack([exy[ok], truth[ok]]), mk.WHITE))
+            ent = mk.entity(t, mk.BASE_FRAME, 'estimates', lines=lines,
+                            cylinders=_cylinders(exy[:, 0], exy[:, 1], cls, 0.75))
+            self.ch.log(f'{base}/cones', mk.scene(ent), t)
+            scored = has & np.isfinite(err)
+            if 'left' in self.cams:
+                texts = []
+                for r, e in zip(rows[scored], err[scored]):
+                    x1, y2 = self.lab_box[r, 0], self.lab_box[r, 3]
+                    if np.isfinite(x1) and np.isfinite(y2):
+                        texts.append(mk.text_2d(x1, y2 + 13 * (i + 1), f'{tier} {100 * e:.1f} %',
+                                                mk.error_colour(e), 12.0))
+                self.ch.log(f'{base}/errors', fm.ImageAnnotations(timestamp=mk.stamp(t),
+                                                                  texts=texts), t)
+            good = err[scored]
+            if len(good):
+                self.error_topics[f'{base}/error'] = f'{run.name} {tier}'
+                self.ch.log_json(f'{base}/error', ERROR_SCHEMA, {
+                    'avg_error_pct': round(float(100 * good.mean()), 4),
+                    'max_error_pct': round(float(100 * good.max()), 4), 'n': int(len(good))}, t)
+
+    def history(self, t_until: int) -> None:
+        """SLAM maps over time: each stored step up to ``t_until`` not yet logged."""
+        for run in self.runs:
+            if run.kind != 'slam':
+                continue
+            for v, item in run.data['variants'].items():
+                h = item.get('history')
+                if h is None or not len(h):
+                    continue
+                if '_steps' not in item:
+                    item['_steps'] = list(h.groupby('t_ns', sort=True).indices.items())
+                    item['_next'] = 0
+                steps, k = item['_steps'], item['_next']
+                while k < len(steps) and steps[k][0] <= t_until:
+                    ts, idx = steps[k]
+                    self.ch.log(f'/fsai/{run.name}/{_c(v)}/map', mk.scene(_cones_entity(
+                        int(ts), mk.MAP_FRAME, 'map', h.iloc[idx], knocked=False)), int(ts))
+                    k += 1
+                item['_next'] = k
+
+
+def _c(name: str) -> str:
+    from fsai_tools.foxglove.runs import channel_part
+    return channel_part(name)
+
+
+def _rel_error(est: pd.DataFrame) -> np.ndarray:
+    if 'rel_error' in est:
+        return est['rel_error'].to_numpy(float)
+    if 'range' in est and 'true_range' in est:
+        tr = est['true_range'].to_numpy(float)
+        return np.abs(est['range'].to_numpy(float) - tr) / tr
+    return np.full(len(est), np.nan)
+
+
+def _tier_arrays(g: pd.DataFrame) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray,
+                                          np.ndarray]:
+    """One tier's estimates with a position: rows by frame, (x, y), label id, relative error."""
+    g = g[g[['x', 'y']].notna().all(axis=1)]
+    return (_by_frame(g['frame'].to_numpy()), g[['x', 'y']].to_numpy(float),
+            g['label'].to_numpy(np.int64), _rel_error(g))
+
+
+def _load_sweep(path: Path) -> np.ndarray:
+    """A stored sweep as it is on disk (a structured array)."""
+    from fsai_tools.datasets.decode import ImageSizeError, npy_shape
+
+    try:
+        npy_shape(path)
+        arr = np.load(path)
+    except FileNotFoundError:
+        raise DatasetError(f'{path}: missing; ingest the source again') from None
+    except (ImageSizeError, OSError, ValueError, EOFError) as err:
+        why = ' '.join(str(err).split())[:100]
+        raise DatasetError(f'{path}: not a point cloud array ({why}); ingest the source '
+                           'again') from None
+    if arr.dtype.names is None or not {'x', 'y', 'z'} <= set(arr.dtype.names):
+        raise DatasetError(f'{path}: not a point cloud array (no x, y, z fields); ingest the '
+                           'source again')
+    return arr
+
+
+def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...] = (),
+                    force: bool = False, progress: bool = True,
+                    log: Callable[[str], None] | None = None) -> ExportSummary:
+    """Write ``out`` (MCAP) and ``FILE.layout.json`` beside it from a dataset and run folders.
+
+    Both are refused before any work when they exist (without ``force``) or overlap an input;
+    a run made from another dataset is refused in one line naming both.
+    """
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    from fsai_tools.progress import progress_bar
+
+    start = time.perf_counter()
+    out, lay = Path(out), layout_path(Path(out))
+    inputs = [Path(dataset), *map(Path, runs)]
+    check_output(out, force, inputs, 'file', FoxgloveError)
+    check_output(lay, force, inputs, 'file', FoxgloveError)
+    ds = Dataset(dataset)
+    if not len(ds.frames):
+        raise DatasetError(f'{dataset}: no frames to export')
+    found = find_runs(list(map(Path, runs)))
+    for r in found:
+        check_run(ds.root, r)
+    for r in found:
+        load(r)
+    frames = ds.frames.sort_values(['t_ns', 'frame'], kind='stable')
+    t0 = int(frames['t_ns'].iloc[0])
+    with atomic_output(out, force, inputs, 'file', FoxgloveError) as tmp_mcap, \
+            atomic_output(lay, force, inputs, 'file', FoxgloveError) as tmp_lay:
+        ctx = foxglove.Context()
+        opts = MCAPWriteOptions(compression=MCAPCompression.Lz4, profile='', chunk_size=4 << 20)
+        writer = foxglove.open_mcap(tmp_mcap, allow_overwrite=True, context=ctx,
+                                    writer_options=opts)
+        try:
+            ch = _Channels(ctx)
+            job = _Export(ds, found, ch)
+            job.statics(t0)
+            bar = progress_bar(frames.itertuples(index=False), enabled=progress,
+                               total=len(frames), desc='export foxglove', unit='frame')
+            for row in bar:
+                job.history(int(row.t_ns))
+                job.frame(row)
+            job.history(np.iinfo(np.int64).max)
+        finally:
+            writer.close()
+        img = f'{DS}/left/image' if f'{DS}/left/image' in ch.counts else f'{DS}/left/image_raw'
+        doc = layout(ch.schemas, img, f'{DS}/left/calibration', job.error_topics)
+        tmp_lay.write_text(json.dumps(doc, indent=1) + '\n')
+    summary = ExportSummary(out, lay, len(frames), [f'{r.name} ({r.kind})' for r in found],
+                            dict(ch.counts), time.perf_counter() - start)
+    if log is not None:
+        for line in summary.lines():
+            log(line)
+    return summary
