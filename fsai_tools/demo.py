@@ -111,6 +111,7 @@ def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from _label_table(ds)
     yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
+    yield f'see it in Foxglove: fsai export {data} --format foxglove --out demo.mcap --runs {out}'
 
 
 def _name_final_folder(tmp: Path, out: Path) -> None:

@@ -1,0 +1,134 @@
+"""The Foxglove export of the demo's dataset with every run of the demo, against ``cp -r`` of
+the dataset folder in the same run: wall time (median of the repeats, the two interleaved),
+the export's peak memory (max RSS of its process), and the file read back with every channel
+decoded.
+
+Writes reports/foxglove.json and reports/foxglove.md. Make the demo first, then run:
+    fsai demo --work /tmp/fox-demo-work --out /tmp/fox-demo-out
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/foxglove.py \
+        --dataset /tmp/fox-demo-work/v0.1.0-small_track-seed0/dataset --runs /tmp/fox-demo-out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fsai_tools.datasets.dataset import Dataset  # noqa: E402
+from fsai_tools.foxglove.decode import read_records  # noqa: E402
+from fsai_tools.foxglove.layout import named_topics  # noqa: E402
+
+LIMIT_RATIO = 3.0
+LIMIT_RSS_MB = 1024.0
+
+
+def _size(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob('*') if f.is_file())
+
+
+def _cp(src: Path, tmp: Path) -> float:
+    dst = tmp / 'copy'
+    t = time.perf_counter()
+    subprocess.run(['cp', '-r', str(src), str(dst)], check=True)
+    dt = time.perf_counter() - t
+    shutil.rmtree(dst)
+    return dt
+
+
+def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float]:
+    """Wall time and peak RSS (MB) of one ``fsai export`` process."""
+    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
+    cmd = [sys.executable, '-c',
+           'import resource, sys\n'
+           'from fsai_tools.cli import main\n'
+           'rc = main(sys.argv[1:])\n'
+           'print("maxrss_kb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n'
+           'sys.exit(rc)',
+           'export', str(dataset), '--format', 'foxglove', '--out', str(out), '--runs',
+           str(runs), '--force', '--quiet']
+    t = time.perf_counter()
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    dt = time.perf_counter() - t
+    if res.returncode != 0:
+        raise SystemExit(f'export failed: {res.stderr.strip()}')
+    rss = [ln.split()[1] for ln in res.stdout.splitlines() if ln.startswith('maxrss_kb')]
+    return dt, int(rss[0]) / 1024
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--dataset', type=Path,
+                    default=Path('/tmp/fox-demo-work/v0.1.0-small_track-seed0/dataset'))
+    ap.add_argument('--runs', type=Path, default=Path('/tmp/fox-demo-out'))
+    ap.add_argument('--repeats', type=int, default=3)
+    ap.add_argument('--out', type=Path, default=ROOT / 'reports')
+    args = ap.parse_args()
+    ds = Dataset(args.dataset)
+    with tempfile.TemporaryDirectory(prefix='fox-bench-') as tmp_s:
+        tmp = Path(tmp_s)
+        mcap = tmp / 'demo.mcap'
+        _cp(args.dataset, tmp)                       # warm the page cache for both
+        cp_s, ex_s, rss = [], [], []
+        for _ in range(args.repeats):                # interleaved: the same load on both
+            cp_s.append(_cp(args.dataset, tmp))
+            t, m = _export(args.dataset, args.runs, mcap)
+            ex_s.append(t)
+            rss.append(m)
+        counts: Counter[str] = Counter()
+        for r in read_records(mcap):                 # every message decoded with its schema
+            counts[r.topic] += 1
+        layout = json.loads(mcap.with_name('demo.layout.json').read_text())
+        layout_ok = named_topics(layout) <= set(counts)
+        mcap_mb = mcap.stat().st_size / 2**20
+    cp_med, ex_med = statistics.median(cp_s), statistics.median(ex_s)
+    res = {
+        'dataset': str(args.dataset), 'runs': str(args.runs), 'frames': len(ds.frames),
+        'dataset_mb': round(_size(args.dataset) / 2**20, 1), 'mcap_mb': round(mcap_mb, 1),
+        'channels': len(counts), 'messages': int(sum(counts.values())),
+        'cp_s': [round(x, 3) for x in cp_s], 'export_s': [round(x, 3) for x in ex_s],
+        'cp_median_s': round(cp_med, 3), 'export_median_s': round(ex_med, 3),
+        'ratio': round(ex_med / cp_med, 2), 'limit_ratio': LIMIT_RATIO,
+        'peak_rss_mb': round(max(rss), 1), 'limit_rss_mb': LIMIT_RSS_MB,
+        'layout_names_only_file_channels': layout_ok, 'cpu_count': os.cpu_count(),
+        'load_avg_1min': round(os.getloadavg()[0], 2),
+        'per_channel': dict(sorted(counts.items())),
+    }
+    res['holds'] = bool(res['ratio'] <= LIMIT_RATIO and res['peak_rss_mb'] <= LIMIT_RSS_MB
+                        and layout_ok)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / 'foxglove.json').write_text(json.dumps(res, indent=2) + '\n')
+    lines = ['# Foxglove export of the demo', '',
+             f'Dataset `{res["dataset"]}` ({res["frames"]} frames, {res["dataset_mb"]} MB) with '
+             f'every run of `{res["runs"]}`: {res["channels"]} channels, {res["messages"]} '
+             f'messages, {res["mcap_mb"]} MB of MCAP. Regenerate: `OMP_NUM_THREADS=1 '
+             '.venv/bin/python benchmarks/foxglove.py --dataset DATASET --runs DEMO_OUT`.', '',
+             '| measure | value | must hold |', '|---|---|---|',
+             f'| `cp -r` of the dataset (median of {args.repeats}) | {cp_med:.2f} s | |',
+             f'| export (median of {args.repeats}) | {ex_med:.2f} s | |',
+             f'| export / cp | {res["ratio"]:.2f}x | at most {LIMIT_RATIO:g}x |',
+             f'| peak memory of the export (max RSS) | {res["peak_rss_mb"]:.0f} MB | at most '
+             f'{LIMIT_RSS_MB:.0f} MB |',
+             f'| layout names only channels of the file | {layout_ok} | yes |', '',
+             f'Timings on {res["cpu_count"]} cores with a 1-minute load average of '
+             f'{res["load_avg_1min"]} (a shared machine: ratios, not absolute times, compare). '
+             'Every message was read back with the `mcap` reader and decoded with the schema '
+             'the file carries.', '', '| channel | messages |', '|---|---|']
+    lines += [f'| `{k}` | {v} |' for k, v in res['per_channel'].items()]
+    (args.out / 'foxglove.md').write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines[:14]))
+
+
+if __name__ == '__main__':
+    main()
