@@ -30,13 +30,12 @@ def class_colour(cls: str, alpha: float = 1.0) -> fm.Color:
     return fm.Color(r=r / 255, g=g / 255, b=b / 255, a=alpha)
 
 
-def error_colour(rel_error: float) -> fm.Color:
-    """Green under 5 %, yellow under 10 %, orange under 20 %, red above (Table 1's bins)."""
-    for lim, (r, g, b) in ((0.05, (0.1, 0.85, 0.1)), (0.10, (0.95, 0.85, 0.1)),
-                           (0.20, (1.0, 0.55, 0.0))):
+def error_colour(rel_error: float) -> tuple[float, float, float, float]:
+    """RGBA: green under 5 %, yellow under 10 %, orange under 20 %, red above (Table 1's bins)."""
+    for lim, rgb in ((0.05, (0.1, 0.85, 0.1)), (0.10, (0.95, 0.85, 0.1)), (0.20, (1.0, 0.55, 0.0))):
         if rel_error < lim:
-            return fm.Color(r=r, g=g, b=b, a=1.0)
-    return fm.Color(r=0.95, g=0.1, b=0.1, a=1.0)
+            return (*rgb, 1.0)
+    return (0.95, 0.1, 0.1, 1.0)
 
 
 def yaw_quat(yaw: float) -> fm.Quaternion:

@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fsai_tools.cones import BODY_BGR, LARGE, SMALL
 from fsai_tools.datasets.dataset import Dataset, DatasetError
 from fsai_tools.foxglove import messages as mk
+from fsai_tools.foxglove import wire
 from fsai_tools.foxglove.layout import layout
 from fsai_tools.foxglove.runs import FoxgloveError, Run, check_run, find_runs, load, reference_map
 from fsai_tools.outputs import atomic_output, check_output
@@ -73,6 +75,7 @@ class _Channels:
         self._fc = fc
         self._ctx = context
         self._open: dict[str, Any] = {}
+        self._schemas: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.schemas: dict[str, str] = {}
 
@@ -100,6 +103,24 @@ class _Channels:
         ch.log(json.dumps(data).encode(), log_time=int(t_ns))
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
+    def log_raw(self, topic: str, message: str, data: bytes, t_ns: int) -> None:
+        """A message encoded here (:mod:`~fsai_tools.foxglove.wire`) with the schema of
+        ``foxglove.<message>`` as the SDK carries it."""
+        import foxglove
+
+        ch = self._open.get(topic)
+        if ch is None:
+            if message not in self._schemas:   # the SDK's schema, from an unattached channel
+                scratch = getattr(self._fc, f'{message}Channel')(
+                    f'/schema/{message}', context=foxglove.Context())
+                self._schemas[message] = scratch.schema()
+            ch = foxglove.Channel(topic, schema=self._schemas[message],
+                                  message_encoding='protobuf', context=self._ctx)
+            self._open[topic] = ch
+            self.schemas[topic] = f'foxglove.{message}'
+        ch.log(data, log_time=int(t_ns))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
 
 def _thin(arr: np.ndarray, n: int = MAX_POSES) -> np.ndarray:
     if len(arr) <= n:
@@ -123,33 +144,79 @@ def _by_frame(frames: np.ndarray) -> dict[int, np.ndarray]:
 _NONE = np.zeros(0, np.int64)
 
 
-def _cylinders(x: np.ndarray, y: np.ndarray, cls: np.ndarray, alpha: float = 1.0,
-               knocked: np.ndarray | None = None) -> list[Any]:
-    ko = np.zeros(len(x), bool) if knocked is None else knocked
-    return [mk.cone(a, b, c, alpha, k) for a, b, c, k in zip(x.tolist(), y.tolist(), cls, ko)]
+def _rgba(cls: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+    """Class body colours (n, 4), 0 to 1."""
+    out = np.ones((len(cls), 4))        # white: a class the toolkit does not know
+    if len(cls):
+        names, inv = np.unique(np.asarray(cls, object).astype(str), return_inverse=True)
+        table = np.ones((len(names), 3))
+        for i, name in enumerate(names):
+            if name in BODY_BGR:
+                b, g, r = BODY_BGR[name]
+                table[i] = (r / 255, g / 255, b / 255)
+        out[:, :3] = table[inv.reshape(-1)]
+    out[:, 3] = alpha
+    return out
 
 
-def _cones_entity(t_ns: int, frame_id: str, ident: str, df: pd.DataFrame, alpha: float = 1.0,
-                  knocked: bool = True) -> Any:
-    ko = df['knocked_over'].to_numpy(bool) if knocked and 'knocked_over' in df else None
-    cyl = _cylinders(df['x'].to_numpy(float), df['y'].to_numpy(float),
-                     df['cls'].to_numpy(object), alpha, ko)
-    return mk.entity(t_ns, frame_id, ident, cylinders=cyl)
+def _cones(x: np.ndarray, y: np.ndarray, cls: np.ndarray, alpha: float = 1.0,
+           knocked: np.ndarray | None = None, rgba: np.ndarray | None = None) -> bytes:
+    """Cones of the cone model's size standing at (x, y) (on their side when knocked over)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    cls = np.asarray(cls, object)
+    n = len(x)
+    large = cls == 'large_orange'
+    width = np.where(large, LARGE.base_width, SMALL.base_width)
+    height = np.where(large, LARGE.height, SMALL.height)
+    top = np.where(large, 2 * LARGE.body_top_radius / LARGE.base_width,
+                   2 * SMALL.body_top_radius / SMALL.base_width)
+    ko = np.zeros(n, bool) if knocked is None else np.asarray(knocked, bool)
+    quat = np.zeros((n, 4))
+    quat[:, 3] = 1.0
+    quat[ko] = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+    z = np.where(ko, width / 2, height / 2)
+    return wire.cylinders(x, y, z, np.column_stack([width, width, height]), quat, top,
+                          _rgba(cls, alpha) if rgba is None else rgba)
+
+
+def _scene(t_ns: int, frame_id: str, ident: str, parts: bytes, *more: bytes) -> bytes:
+    """A SceneUpdate of one entity (plus entities already encoded)."""
+    return wire.entity(t_ns, frame_id, ident, frame_id != mk.MAP_FRAME, parts) + b''.join(more)
+
+
+def _map_scene(t_ns: int, ident: str, df: pd.DataFrame) -> bytes:
+    return _scene(t_ns, mk.MAP_FRAME, ident, _cones(df['x'].to_numpy(float),
+                                                   df['y'].to_numpy(float),
+                                                   df['cls'].to_numpy(object)))
+
+
+def _ellipse_xyz(x: float, y: float, cov: np.ndarray, n_sigma: float, n: int = 36) -> np.ndarray:
+    """The n-σ ellipse of a 2x2 covariance as a closed ring of points on the ground."""
+    w, v = np.linalg.eigh(np.asarray(cov, float).reshape(2, 2))
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack([np.cos(a), np.sin(a)], axis=1) * (n_sigma * np.sqrt(np.clip(w, 0, None)))
+    xy = ring @ v.T + [x, y]
+    return np.column_stack([xy, np.full(n, 0.01)])
 
 
 class _Export:
-    """One export: the dataset, its runs, the channels; :meth:`run` writes every message."""
+    """One export: the dataset, its runs, the channels; :meth:`statics`, :meth:`frame` and
+    :meth:`history` log the messages."""
 
     def __init__(self, ds: Dataset, runs: list[Run], channels: _Channels) -> None:
         self.ds, self.runs, self.ch = ds, runs, channels
         rig = ds.rig
-        self.cams = {}
+        self.cams = {}       # the rig's cameras (calibration, mounting)
         for side in ('left', 'right'):
             cam = getattr(rig, side, None) if rig is not None else None
             if cam is not None:
                 self.cams[side] = cam
+        # the sides with images (an image set without a rig has images, not cameras)
+        self.sides = [s for s in ('left', 'right') if not ds.lidar_only and
+                      (ds.frames[s].fillna('').astype(str) != '').any()]
         self.lidar = rig.lidar if rig is not None else None
-        self.cam_frame = {s: (c.frame_id or f'{s}_camera_optical') for s, c in self.cams.items()}
+        self.cam_frame = {s: (getattr(self.cams.get(s), 'frame_id', '') or f'{s}_camera_optical')
+                          for s in ('left', 'right')}
         self.lidar_frame = (self.lidar.frame_id or 'lidar') if self.lidar is not None else 'lidar'
         self.error_topics: dict[str, str] = {}
         lab = ds.labels
@@ -159,6 +226,11 @@ class _Export:
         self.lab_kp = lab[[f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]].to_numpy(float)
         self.lab_pos = lab[['pos_x', 'pos_y']].to_numpy(float)
         self.lab_ko = lab['knocked_over'].to_numpy(bool)
+        # with one more row at the end for "no label" (row -1): unknown class, no truth
+        self.cls_x = np.append(self.lab_cls, 'unknown')
+        self.pos_x = np.vstack([self.lab_pos, [np.nan, np.nan]])
+        self.box_x = np.vstack([self.lab_box, [np.nan] * 4])
+        self.rgba_est = _rgba(self.cls_x, 0.75)
         ids = lab['label'].to_numpy(np.int64)
         self.lab_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, np.int64)
         self.lab_of[ids[ids >= 0]] = np.flatnonzero(ids >= 0)
@@ -186,8 +258,7 @@ class _Export:
         ds = self.ds
         cone_map = ds.map()
         if cone_map is not None and len(cone_map) and cone_map[['x', 'y']].notna().all().all():
-            self.ch.log(f'{DS}/map', mk.scene(_cones_entity(t0, mk.MAP_FRAME, 'map', cone_map,
-                                                            knocked=False)), t0)
+            self.ch.log_raw(f'{DS}/map', 'SceneUpdate', _map_scene(t0, 'map', cone_map), t0)
         odo = ds.odometry
         for src, what in (('truth', 'truth'), ('odom', 'odometry'), ('recorded', 'recorded')):
             sel = odo[odo['source'] == src].sort_values('t_ns') if len(odo) else odo
@@ -207,15 +278,20 @@ class _Export:
                         self.ch.log(f'{base}/{_c(v)}/trajectory',
                                     mk.poses_in_frame(t0, _thin(traj[:, 1:4])), t0)
                     if 'map' in item and len(item['map']):
-                        self.ch.log(f'{base}/{_c(v)}/map_final', mk.scene(_cones_entity(
-                            t0, mk.MAP_FRAME, 'map', item['map'], knocked=False)), t0)
+                        self.ch.log_raw(f'{base}/{_c(v)}/map_final', 'SceneUpdate',
+                                        _map_scene(t0, 'map', item['map']), t0)
             elif run.kind == 'plan':
                 p = run.data['path']
                 xy = p[['x_m', 'y_m']].to_numpy(float)
                 if len(xy):
-                    line = mk.line_strip(xy, mk.speed_colours(p['speed_mps'].to_numpy(float)))
-                    self.ch.log(f'{base}/path', mk.scene(mk.entity(t0, mk.MAP_FRAME, 'path',
-                                                                   lines=[line])), t0)
+                    v = p['speed_mps'].to_numpy(float)
+                    span = float(np.ptp(v))
+                    k = (v - v.min()) / span if span > 0 else np.zeros(len(v))
+                    rgba = np.column_stack([k, np.full(len(k), 0.2), 1 - k, np.ones(len(k))])
+                    xyz = np.column_stack([xy, np.full(len(xy), 0.02)])
+                    line = wire.line(wire.LINE_STRIP, xyz, (1, 1, 1, 1), 0.08, rgba)
+                    self.ch.log_raw(f'{base}/path', 'SceneUpdate',
+                                    _scene(t0, mk.MAP_FRAME, 'path', line), t0)
             elif run.kind == 'control':
                 for ctl, g in run.data['driven'].groupby('controller', sort=False):
                     arr = g[['x_m', 'y_m', 'yaw_rad']].to_numpy(float)
@@ -226,23 +302,25 @@ class _Export:
 
     def _reference(self, topic: str, ref: pd.DataFrame, t0: int) -> None:
         """Reference cones with their 1-σ (solid) and 3-σ (faint) position ellipses."""
-        ent = _cones_entity(t0, mk.MAP_FRAME, 'cones', ref, knocked=False)
         lines = []
         for r in ref.itertuples():
             cov = np.array([[r.cov_xx, r.cov_xy], [r.cov_xy, r.cov_yy]], float)
             if not np.isfinite(cov).all():
                 continue
-            lines.append(mk.ellipse(r.x, r.y, cov, 1.0, mk.class_colour(r.cls)))
-            lines.append(mk.ellipse(r.x, r.y, cov, 3.0, mk.class_colour(r.cls, 0.35)))
-        sig = mk.entity(t0, mk.MAP_FRAME, 'sigma', lines=lines)
-        self.ch.log(topic, mk.scene(ent, sig), t0)
+            rgb = _rgba(np.array([r.cls], object))[0, :3].tolist()
+            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(r.x, r.y, cov, 1.0),
+                                   (*rgb, 1.0), 0.02))
+            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(r.x, r.y, cov, 3.0),
+                                   (*rgb, 0.35), 0.02))
+        sig = wire.entity(t0, mk.MAP_FRAME, 'sigma', False, b''.join(lines))
+        self.ch.log_raw(topic, 'SceneUpdate', _map_scene(t0, 'cones', ref) + sig, t0)
 
     # -- one frame ---------------------------------------------------------------------------
 
     def frame(self, row: Any) -> None:
         f, t = int(row.frame), int(row.t_ns)
         ds = self.ds
-        for side in self.cams:
+        for side in self.sides:
             self._image(row, side, t)
         rel = getattr(row, 'cloud', '')
         if isinstance(rel, str) and rel:
@@ -250,15 +328,16 @@ class _Export:
             self.ch.log(f'{DS}/lidar', mk.point_cloud(sweep, t, self.lidar_frame), t)
         self._tf(row, t)
         rows = self.lab_rows.get(f, _NONE)
-        if 'left' in self.cams:
-            self.ch.log(f'{DS}/labels/boxes', self._label_boxes(rows, t), t)
+        if 'left' in self.sides:
+            self.ch.log_raw(f'{DS}/labels/boxes', 'ImageAnnotations', self._label_boxes(rows, t),
+                            t)
         known = rows[np.isfinite(self.lab_pos[rows]).all(axis=1)]
-        cyl = _cylinders(self.lab_pos[known, 0], self.lab_pos[known, 1], self.lab_cls[known],
-                         1.0, self.lab_ko[known])
-        self.ch.log(f'{DS}/labels/cones', mk.scene(mk.entity(t, mk.BASE_FRAME, 'labels',
-                                                             cylinders=cyl)), t)
+        cyl = _cones(self.lab_pos[known, 0], self.lab_pos[known, 1], self.lab_cls[known], 1.0,
+                     self.lab_ko[known])
+        self.ch.log_raw(f'{DS}/labels/cones', 'SceneUpdate',
+                        _scene(t, mk.BASE_FRAME, 'labels', cyl), t)
         for run in self.runs:
-            if run.kind == 'detect' and 'left' in self.cams:
+            if run.kind == 'detect' and 'left' in self.sides:
                 self._detections(run, f, t)
             elif run.kind == 'depth':
                 self._estimates(run, f, t)
@@ -293,7 +372,9 @@ class _Export:
             topic = f'{DS}/{side}/image_raw'
             del enc
         self.ch.log(topic, msg, t)
-        cam = self.cams[side]
+        cam = self.cams.get(side)
+        if cam is None:
+            return
         k = np.asarray(cam.K, float).reshape(3, 3)
         p = np.hstack([k, np.zeros((3, 1))])
         cal = fm.CameraCalibration(timestamp=mk.stamp(t), frame_id=frame_id,
@@ -321,59 +402,59 @@ class _Export:
         if tfs:
             self.ch.log(f'{DS}/tf', fm.FrameTransforms(transforms=tfs), t)
 
-    def _label_boxes(self, rows: np.ndarray, t: int) -> Any:
-        from foxglove import messages as fm
-
-        pts = []
-        for b, k, cls in zip(self.lab_box[rows], self.lab_kp[rows], self.lab_cls[rows]):
-            if np.isfinite(b).all():
-                pts.append(mk.box(*b.tolist(), mk.class_colour(cls), 2.0))
-            if np.isfinite(k).all():
-                pts.append(mk.points_2d(k, mk.WHITE, 3.0))
-        return fm.ImageAnnotations(timestamp=mk.stamp(t), points=pts)
+    def _label_boxes(self, rows: np.ndarray, t: int) -> bytes:
+        box, kp = self.lab_box[rows], self.lab_kp[rows]
+        bok = np.isfinite(box).all(axis=1)
+        kok = np.isfinite(kp).all(axis=1)
+        pts = wire.boxes(box[bok], _rgba(self.lab_cls[rows][bok]), 2.0) + \
+            wire.keypoints(kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0)
+        return wire.image_annotations(t, pts)
 
     def _detections(self, run: Run, f: int, t: int) -> None:
-        from foxglove import messages as fm
-
         at, box, score, cls = run.data['arrays']
-        pts, texts = [], []
-        for i in at.get(f, _NONE):
-            x1, y1, x2, y2 = box[i].tolist()
-            colour = mk.class_colour(cls[i])
-            pts.append(mk.box(x1, y1, x2, y2, colour, 1.0))
-            texts.append(mk.text_2d(x1, y1 - 2, f'{score[i]:.2f}', colour, 11.0))
-        self.ch.log(f'/fsai/{run.name}/boxes', fm.ImageAnnotations(timestamp=mk.stamp(t),
-                                                                   points=pts, texts=texts), t)
+        idx = at.get(f, _NONE)
+        rgba = _rgba(cls[idx])
+        texts = b''.join(wire.text(b[0], b[1] - 2, f'{sc:.2f}', c, 11.0)
+                         for b, sc, c in zip(box[idx].tolist(), score[idx].tolist(),
+                                             rgba.tolist()))
+        self.ch.log_raw(f'/fsai/{run.name}/boxes', 'ImageAnnotations', wire.image_annotations(
+            t, wire.boxes(box[idx], rgba, 1.0), texts), t)
 
     def _estimates(self, run: Run, f: int, t: int) -> None:
-        from foxglove import messages as fm
-
         for i, tier in enumerate(run.data['tiers']):
             base = f'/fsai/{run.name}/{_c(tier)}'
             at, xy, label, err_all = run.data['by_tier'][tier]
             idx = at.get(f, _NONE)
+            if not len(idx):      # not evaluated here: clear the previous frame's
+                self.ch.log_raw(f'{base}/cones', 'SceneUpdate',
+                                _scene(t, mk.BASE_FRAME, 'estimates', b''), t)
+                if 'left' in self.sides:
+                    self.ch.log_raw(f'{base}/errors', 'ImageAnnotations',
+                                    wire.image_annotations(t), t)
+                continue
             exy, err = xy[idx], err_all[idx]
             rows = self.label_row(label[idx])
             has = rows >= 0
-            cls = np.where(has, self.lab_cls[rows], 'unknown')
-            truth = np.where(has[:, None], self.lab_pos[rows], np.nan)
+            truth = self.pos_x[rows]
             ok = np.isfinite(truth).all(axis=1)
-            lines = []
-            if ok.any():
-                lines.append(mk.line_list(np.column_stack([exy[ok], truth[ok]]), mk.WHITE))
-            ent = mk.entity(t, mk.BASE_FRAME, 'estimates', lines=lines,
-                            cylinders=_cylinders(exy[:, 0], exy[:, 1], cls, 0.75))
-            self.ch.log(f'{base}/cones', mk.scene(ent), t)
+            parts = _cones(exy[:, 0], exy[:, 1], self.cls_x[rows], rgba=self.rgba_est[rows])
+            if ok.any():    # estimate -> the label's true position, 5 cm above the ground
+                seg = np.column_stack([exy[ok], truth[ok]]).reshape(-1, 2)
+                xyz = np.column_stack([seg, np.full(len(seg), 0.05)])
+                parts += wire.line(wire.LINE_LIST, xyz, (1.0, 1.0, 1.0, 1.0), 0.04)
+            self.ch.log_raw(f'{base}/cones', 'SceneUpdate',
+                            _scene(t, mk.BASE_FRAME, 'estimates', parts), t)
             scored = has & np.isfinite(err)
-            if 'left' in self.cams:
+            if 'left' in self.sides:
                 texts = []
-                for r, e in zip(rows[scored], err[scored]):
-                    x1, y2 = self.lab_box[r, 0], self.lab_box[r, 3]
-                    if np.isfinite(x1) and np.isfinite(y2):
-                        texts.append(mk.text_2d(x1, y2 + 13 * (i + 1), f'{tier} {100 * e:.1f} %',
-                                                mk.error_colour(e), 12.0))
-                self.ch.log(f'{base}/errors', fm.ImageAnnotations(timestamp=mk.stamp(t),
-                                                                  texts=texts), t)
+                bx = self.box_x[rows[scored]]
+                for x1, y2, e in zip(bx[:, 0].tolist(), bx[:, 3].tolist(),
+                                     err[scored].tolist()):
+                    if math.isfinite(x1) and math.isfinite(y2):
+                        texts.append(wire.text(x1, y2 + 13 * (i + 1), f'{tier} {100 * e:.1f} %',
+                                               mk.error_colour(e), 12.0))
+                self.ch.log_raw(f'{base}/errors', 'ImageAnnotations',
+                                wire.image_annotations(t, texts=b''.join(texts)), t)
             good = err[scored]
             if len(good):
                 self.error_topics[f'{base}/error'] = f'{run.name} {tier}'
@@ -391,13 +472,19 @@ class _Export:
                 if h is None or not len(h):
                     continue
                 if '_steps' not in item:
-                    item['_steps'] = list(h.groupby('t_ns', sort=True).indices.items())
+                    item['_steps'] = list(_by_frame(h['t_ns'].to_numpy()).items())
+                    cls = h['cls'].to_numpy(object)
+                    item['_arrays'] = (h['x'].to_numpy(float), h['y'].to_numpy(float), cls,
+                                       _rgba(cls))
                     item['_next'] = 0
                 steps, k = item['_steps'], item['_next']
+                hx, hy, hc, hrgba = item['_arrays']
                 while k < len(steps) and steps[k][0] <= t_until:
                     ts, idx = steps[k]
-                    self.ch.log(f'/fsai/{run.name}/{_c(v)}/map', mk.scene(_cones_entity(
-                        int(ts), mk.MAP_FRAME, 'map', h.iloc[idx], knocked=False)), int(ts))
+                    self.ch.log_raw(f'/fsai/{run.name}/{_c(v)}/map', 'SceneUpdate',
+                                    _scene(ts, mk.MAP_FRAME, 'map',
+                                           _cones(hx[idx], hy[idx], hc[idx],
+                                                  rgba=hrgba[idx])), ts)
                     k += 1
                 item['_next'] = k
 
@@ -452,7 +539,7 @@ def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...
     a run made from another dataset is refused in one line naming both.
     """
     import foxglove
-    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+    from foxglove.mcap import MCAPWriteOptions
 
     from fsai_tools.progress import progress_bar
 
@@ -474,7 +561,9 @@ def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...
     with atomic_output(out, force, inputs, 'file', FoxgloveError) as tmp_mcap, \
             atomic_output(lay, force, inputs, 'file', FoxgloveError) as tmp_lay:
         ctx = foxglove.Context()
-        opts = MCAPWriteOptions(compression=MCAPCompression.Lz4, profile='', chunk_size=4 << 20)
+        # uncompressed chunks: JPEG and PNG do not compress, clouds by about 10 % (LZ4 doubled
+        # the time of writing the demo's file for 7 % of its size)
+        opts = MCAPWriteOptions(compression=None, profile='', chunk_size=4 << 20)
         writer = foxglove.open_mcap(tmp_mcap, allow_overwrite=True, context=ctx,
                                     writer_options=opts)
         try:

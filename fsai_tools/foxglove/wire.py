@@ -1,0 +1,199 @@
+"""Protobuf wire encoding of the Foxglove messages the export writes by the thousand (scenes of
+cones, image annotations), vectorised with numpy.
+
+A cone, a box or a point has a fixed size on the wire when every field is written (proto3
+parsers accept explicit zeros), so n of them are one structured array filled column by column
+and written with ``tobytes``: no Python object per cone. Field numbers are those of Foxglove's
+schemas (``foxglove.SceneUpdate``, ``foxglove.ImageAnnotations``), which the file carries; the
+tests decode every message with those schemas.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+# LinePrimitive.Type and PointsAnnotation.Type values
+LINE_STRIP, LINE_LOOP, LINE_LIST = 0, 1, 2
+ANN_POINTS, ANN_LINE_LOOP = 1, 2
+
+
+_SMALL = [bytes((i,)) for i in range(128)]
+
+
+def varint(n: int) -> bytes:
+    """An unsigned varint."""
+    n = int(n)
+    if n < 128:
+        return _SMALL[n]
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def key(field: int, wire_type: int) -> bytes:
+    """A field's key."""
+    return varint(field << 3 | wire_type)
+
+
+def sub(field: int, payload: bytes) -> bytes:
+    """A length-delimited field (a message, a string or bytes)."""
+    return key(field, 2) + varint(len(payload)) + payload
+
+
+def f64(field: int, value: float) -> bytes:
+    """A double field."""
+    return key(field, 1) + struct.pack('<d', float(value))
+
+
+def vint(field: int, value: int) -> bytes:
+    """A varint field (integers, bools, enums)."""
+    return key(field, 0) + varint(int(value))
+
+
+def timestamp(field: int, t_ns: int) -> bytes:
+    """A google.protobuf.Timestamp field from ns since the epoch."""
+    t = int(t_ns)
+    return sub(field, vint(1, t // 1_000_000_000) + vint(2, t % 1_000_000_000))
+
+
+def colour(field: int, rgba: Sequence[float]) -> bytes:
+    """A foxglove.Color field."""
+    return sub(field, b''.join(f64(i + 1, v) for i, v in enumerate(rgba)))
+
+
+class _Record:
+    """A fixed-size repeated field: constant bytes with double slots, as a numpy dtype."""
+
+    def __init__(self, field: int, parts: list[bytes | str]) -> None:
+        body = sum(8 if isinstance(p, str) else len(p) for p in parts)
+        head = key(field, 2) + varint(body)
+        names, offsets, template = [], [], bytearray(head)
+        for p in parts:
+            if isinstance(p, str):
+                names.append(p)
+                offsets.append(len(template))
+                template += bytes(8)
+            else:
+                template += p
+        self.size = len(template)
+        self.template = np.frombuffer(bytes(template), np.uint8)
+        self.dtype = np.dtype({'names': names, 'formats': ['<f8'] * len(names),
+                               'offsets': offsets, 'itemsize': self.size})
+
+    def encode(self, n: int, **columns: np.ndarray | float) -> bytes:
+        """n records with the named doubles set (arrays of n, or one value for all)."""
+        if n == 0:
+            return b''
+        arr = np.empty(n, self.dtype)
+        arr.view(np.uint8).reshape(n, self.size)[:] = self.template
+        for name, values in columns.items():
+            arr[name] = values
+        return arr.tobytes()
+
+
+def _vec(field: int, prefix: str, axes: str) -> list[bytes | str]:
+    parts: list[bytes | str] = [key(field, 2) + varint(9 * len(axes))]
+    for i, a in enumerate(axes):
+        parts += [key(i + 1, 1), f'{prefix}{a}']
+    return parts
+
+
+# SceneEntity.cylinders (10): pose (position, orientation), size, bottom/top scale, colour
+_CYLINDER = _Record(10, [
+    key(1, 2) + varint(2 + 27 + 2 + 36), *_vec(1, 'p', 'xyz'), *_vec(2, 'q', 'xyzw'),
+    *_vec(2, 's', 'xyz'), key(3, 1), 'bottom', key(4, 1), 'top', *_vec(5, 'c', 'rgba')])
+# LinePrimitive.points (5) and .colors (7)
+_POINT3 = _Record(5, [key(1, 1), 'x', key(2, 1), 'y', key(3, 1), 'z'])
+_LINE_COLOUR = _Record(7, [key(1, 1), 'r', key(2, 1), 'g', key(3, 1), 'b', key(4, 1), 'a'])
+# ImageAnnotations.points (2): a box (line loop of 4 points) and the 7 keypoints
+_BOX = _Record(2, [vint(2, ANN_LINE_LOOP)]
+               + [x for i in range(4) for x in (key(3, 2) + varint(18), key(1, 1),
+                                                f'u{i}', key(2, 1), f'v{i}')]
+               + _vec(4, 'c', 'rgba') + [key(7, 1), 'w'])
+_KEYPOINTS = _Record(2, [vint(2, ANN_POINTS)]
+                     + [x for i in range(7) for x in (key(3, 2) + varint(18), key(1, 1),
+                                                      f'u{i}', key(2, 1), f'v{i}')]
+                     + _vec(4, 'c', 'rgba') + _vec(6, 'f', 'rgba') + [key(7, 1), 'w'])
+
+
+def cylinders(x: np.ndarray, y: np.ndarray, z: np.ndarray, size: np.ndarray,
+              quat: np.ndarray, top: np.ndarray, rgba: np.ndarray) -> bytes:
+    """Cylinders (cones) of a SceneEntity: centres (x, y, z), sizes (n, 3), orientations
+    (n, 4: x, y, z, w), top scales and colours (n, 4)."""
+    n = len(x)
+    return _CYLINDER.encode(n, px=x, py=y, pz=z, qx=quat[:, 0], qy=quat[:, 1], qz=quat[:, 2],
+                            qw=quat[:, 3], sx=size[:, 0], sy=size[:, 1], sz=size[:, 2],
+                            bottom=1.0, top=top, cr=rgba[:, 0], cg=rgba[:, 1], cb=rgba[:, 2],
+                            ca=rgba[:, 3])
+
+
+_IDENTITY_POSE = sub(2, sub(1, b'') + sub(2, f64(4, 1.0)))
+
+
+def line(kind: int, xyz: np.ndarray, rgba: Sequence[float], thickness: float,
+         colours: np.ndarray | None = None) -> bytes:
+    """A SceneEntity.lines (11) field: a LinePrimitive through points (n, 3) in metres."""
+    xyz = np.asarray(xyz, float).reshape(-1, 3)
+    body = (vint(1, kind) + _IDENTITY_POSE + f64(3, thickness) + vint(4, 0)
+            + _POINT3.encode(len(xyz), x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2])
+            + colour(6, rgba))
+    if colours is not None and len(colours):
+        c = np.asarray(colours, float)
+        body += _LINE_COLOUR.encode(len(c), r=c[:, 0], g=c[:, 1], b=c[:, 2], a=c[:, 3])
+    return sub(11, body)
+
+
+def entity(t_ns: int, frame_id: str, ident: str, frame_locked: bool, parts: bytes) -> bytes:
+    """A SceneUpdate.entities (2) field holding the primitives' encoded fields."""
+    body = (timestamp(1, t_ns) + sub(2, frame_id.encode()) + sub(3, ident.encode())
+            + vint(5, int(frame_locked)) + parts)
+    return sub(2, body)
+
+
+def boxes(box: np.ndarray, rgba: np.ndarray, thickness: float) -> bytes:
+    """ImageAnnotations.points of boxes (n, 4: x1, y1, x2, y2) as line loops."""
+    b = np.asarray(box, float).reshape(-1, 4)
+    x1, y1, x2, y2 = b.T
+    return _BOX.encode(len(b), u0=x1, v0=y1, u1=x2, v1=y1, u2=x2, v2=y2, u3=x1, v3=y2,
+                       cr=rgba[:, 0], cg=rgba[:, 1], cb=rgba[:, 2], ca=rgba[:, 3], w=thickness)
+
+
+def keypoints(kp: np.ndarray, rgba: Sequence[float], size: float) -> bytes:
+    """ImageAnnotations.points of 7-keypoint sets (n, 14: u0, v0, ... u6, v6) as dots."""
+    k = np.asarray(kp, float).reshape(-1, 14)
+    cols = {f'{a}{i}': k[:, 2 * i + j] for i in range(7) for j, a in enumerate('uv')}
+    c = {f'{p}{ch}': float(v) for p in 'cf' for ch, v in zip('rgba', rgba)}
+    return _KEYPOINTS.encode(len(k), **cols, **c, w=size)
+
+
+_TEXT_BG = colour(6, (0.0, 0.0, 0.0, 0.6))
+_TEXT_POS = struct.Struct('<BBBdBd')        # position: key, length 18, x key, x, y key, y
+_colours: dict[tuple[float, ...], bytes] = {}
+_sizes: dict[float, bytes] = {}
+
+
+def text(u: float, v: float, label: str, rgba: Sequence[float], size: float) -> bytes:
+    """An ImageAnnotations.texts (3) field: a label at a pixel (its bottom-left corner)."""
+    c = tuple(rgba)
+    if c not in _colours:
+        _colours[c] = colour(5, c)
+    if size not in _sizes:
+        _sizes[size] = f64(4, size)
+    lb = label.encode()
+    body = b''.join((_TEXT_POS.pack(0x12, 18, 0x09, u, 0x11, v), b'\x1a', varint(len(lb)), lb,
+                     _sizes[size], _colours[c], _TEXT_BG))
+    return b'\x1a' + varint(len(body)) + body
+
+
+def image_annotations(t_ns: int, points: bytes = b'', texts: bytes = b'') -> bytes:
+    """A foxglove.ImageAnnotations message."""
+    return timestamp(5, t_ns) + points + texts
