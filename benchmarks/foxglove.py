@@ -24,6 +24,8 @@ from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# this file's folder first on the path would shadow the foxglove package with this file
+sys.path[:] = [p for p in sys.path if Path(p or '.').resolve() != Path(__file__).resolve().parent]
 sys.path.insert(0, str(ROOT))
 
 from fsai_tools.datasets.dataset import Dataset  # noqa: E402
@@ -47,8 +49,17 @@ def _cp(src: Path, tmp: Path) -> float:
     return dt
 
 
-def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float]:
-    """Wall time and peak RSS (MB) of one ``fsai export`` process."""
+def _startup() -> float:
+    """Wall time of a Python process that only imports what the export imports."""
+    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
+    t = time.perf_counter()
+    subprocess.run([sys.executable, '-c', 'import fsai_tools.cli, fsai_tools.foxglove.writer, '
+                    'foxglove, pandas, pyarrow.parquet'], env=env, check=True)
+    return time.perf_counter() - t
+
+
+def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float, float]:
+    """Wall time, time inside the export function and peak RSS (MB) of one ``fsai export``."""
     env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
     cmd = [sys.executable, '-c',
            'import resource, sys\n'
@@ -64,7 +75,8 @@ def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float]:
     if res.returncode != 0:
         raise SystemExit(f'export failed: {res.stderr.strip()}')
     rss = [ln.split()[1] for ln in res.stdout.splitlines() if ln.startswith('maxrss_kb')]
-    return dt, int(rss[0]) / 1024
+    inner = [ln for ln in res.stdout.splitlines() if ln.startswith('wrote ')][0]
+    return dt, float(inner.rsplit('(', 1)[1].split()[0]), int(rss[0]) / 1024
 
 
 def main() -> None:
@@ -80,12 +92,14 @@ def main() -> None:
         tmp = Path(tmp_s)
         mcap = tmp / 'demo.mcap'
         _cp(args.dataset, tmp)                       # warm the page cache for both
-        cp_s, ex_s, rss = [], [], []
-        for _ in range(args.repeats):                # interleaved: the same load on both
+        cp_s, ex_s, in_s, st_s, rss = [], [], [], [], []
+        for _ in range(args.repeats):                # interleaved: the same load on all
             cp_s.append(_cp(args.dataset, tmp))
-            t, m = _export(args.dataset, args.runs, mcap)
+            t, inner, m = _export(args.dataset, args.runs, mcap)
             ex_s.append(t)
+            in_s.append(inner)
             rss.append(m)
+            st_s.append(_startup())
         counts: Counter[str] = Counter()
         for r in read_records(mcap):                 # every message decoded with its schema
             counts[r.topic] += 1
@@ -100,6 +114,8 @@ def main() -> None:
         'cp_s': [round(x, 3) for x in cp_s], 'export_s': [round(x, 3) for x in ex_s],
         'cp_median_s': round(cp_med, 3), 'export_median_s': round(ex_med, 3),
         'ratio': round(ex_med / cp_med, 2), 'limit_ratio': LIMIT_RATIO,
+        'startup_median_s': round(statistics.median(st_s), 3),
+        'inside_export_median_s': round(statistics.median(in_s), 3),
         'peak_rss_mb': round(max(rss), 1), 'limit_rss_mb': LIMIT_RSS_MB,
         'layout_names_only_file_channels': layout_ok, 'cpu_count': os.cpu_count(),
         'load_avg_1min': round(os.getloadavg()[0], 2),
@@ -117,6 +133,9 @@ def main() -> None:
              '| measure | value | must hold |', '|---|---|---|',
              f'| `cp -r` of the dataset (median of {args.repeats}) | {cp_med:.2f} s | |',
              f'| export (median of {args.repeats}) | {ex_med:.2f} s | |',
+             f'| of which Python start and imports (median) | {res["startup_median_s"]:.2f} s '
+             '| |',
+             f'| of which inside the export (median) | {res["inside_export_median_s"]:.2f} s | |',
              f'| export / cp | {res["ratio"]:.2f}x | at most {LIMIT_RATIO:g}x |',
              f'| peak memory of the export (max RSS) | {res["peak_rss_mb"]:.0f} MB | at most '
              f'{LIMIT_RSS_MB:.0f} MB |',
@@ -127,7 +146,7 @@ def main() -> None:
              'the file carries.', '', '| channel | messages |', '|---|---|']
     lines += [f'| `{k}` | {v} |' for k, v in res['per_channel'].items()]
     (args.out / 'foxglove.md').write_text('\n'.join(lines) + '\n')
-    print('\n'.join(lines[:14]))
+    print('\n'.join(lines[:16]))
 
 
 if __name__ == '__main__':
