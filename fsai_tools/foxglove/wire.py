@@ -139,17 +139,35 @@ def cylinders(x: np.ndarray, y: np.ndarray, z: np.ndarray, size: np.ndarray,
 _IDENTITY_POSE = sub(2, sub(1, b'') + sub(2, f64(4, 1.0)))
 
 
-def line(kind: int, xyz: np.ndarray, rgba: Sequence[float], thickness: float,
-         colours: np.ndarray | None = None) -> bytes:
-    """A SceneEntity.lines (11) field: a LinePrimitive through points (n, 3) in metres."""
+def points3(xyz: np.ndarray) -> bytes:
+    """LinePrimitive.points (5) of points (n, 3), 29 bytes each."""
     xyz = np.asarray(xyz, float).reshape(-1, 3)
-    body = (vint(1, kind) + _IDENTITY_POSE + f64(3, thickness) + vint(4, 0)
-            + _POINT3.encode(len(xyz), x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2])
+    return _POINT3.encode(len(xyz), x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2])
+
+
+def line_of(kind: int, points: bytes, rgba: Sequence[float], thickness: float,
+            colours: np.ndarray | None = None) -> bytes:
+    """A SceneEntity.lines (11) field: a LinePrimitive of points already encoded."""
+    body = (vint(1, kind) + _IDENTITY_POSE + f64(3, thickness) + vint(4, 0) + points
             + colour(6, rgba))
     if colours is not None and len(colours):
         c = np.asarray(colours, float)
         body += _LINE_COLOUR.encode(len(c), r=c[:, 0], g=c[:, 1], b=c[:, 2], a=c[:, 3])
     return sub(11, body)
+
+
+def line(kind: int, xyz: np.ndarray, rgba: Sequence[float], thickness: float,
+         colours: np.ndarray | None = None) -> bytes:
+    """A SceneEntity.lines (11) field: a LinePrimitive through points (n, 3) in metres."""
+    return line_of(kind, points3(xyz), rgba, thickness, colours)
+
+
+def split(buf: bytes, n: int) -> list[bytes]:
+    """n equal records of an encoded repeated field, one bytes object each."""
+    if n == 0:
+        return []
+    size = len(buf) // n
+    return [buf[i * size:(i + 1) * size] for i in range(n)]
 
 
 def entity(t_ns: int, frame_id: str, ident: str, frame_locked: bool, parts: bytes) -> bytes:

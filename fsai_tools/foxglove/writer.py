@@ -234,15 +234,49 @@ class _Export:
         ids = lab['label'].to_numpy(np.int64)
         self.lab_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, np.int64)
         self.lab_of[ids[ids >= 0]] = np.flatnonzero(ids >= 0)
+        # every label's cone, box and keypoints encoded once (b'' where it has none)
+        known = np.isfinite(self.lab_pos).all(axis=1)
+        self.enc_cone = _per_row(_cones(self.lab_pos[known, 0], self.lab_pos[known, 1],
+                                        self.lab_cls[known], 1.0, self.lab_ko[known]), known)
+        bok = np.isfinite(self.lab_box).all(axis=1)
+        self.enc_box = _per_row(wire.boxes(self.lab_box[bok], _rgba(self.lab_cls[bok]), 2.0), bok)
+        kok = np.isfinite(self.lab_kp).all(axis=1)
+        self.enc_kp = _per_row(wire.keypoints(self.lab_kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0), kok)
         for run in runs:
             if run.kind == 'depth':
-                run.data['by_tier'] = {t: _tier_arrays(g) for t, g in
-                                       run.data['estimates'].groupby('tier', sort=False)}
+                groups = dict(list(run.data['estimates'].groupby('tier', sort=False)))
+                run.data['by_tier'] = {t: self._tier(groups[t], t, i) for i, t in
+                                       enumerate(run.data['tiers'])}
             elif run.kind == 'detect':
                 det = run.data['detections']
                 run.data['arrays'] = (_by_frame(det['frame'].to_numpy()),
                                       det[['x1', 'y1', 'x2', 'y2']].to_numpy(float),
                                       det['score'].to_numpy(float), det['cls'].to_numpy(object))
+
+    def _tier(self, g: pd.DataFrame, tier: str, i: int) -> dict[str, Any]:
+        """One tier's estimates encoded once: per row its cone, its segment to the label's
+        true position and its error text; rows by frame; the relative errors."""
+        g = g[g[['x', 'y']].notna().all(axis=1)]
+        xy = g[['x', 'y']].to_numpy(float)
+        rows = self.label_row(g['label'].to_numpy(np.int64))
+        err = _rel_error(g)
+        truth = self.pos_x[rows]
+        ok = np.isfinite(truth).all(axis=1)
+        seg = np.column_stack([xy[ok], truth[ok]]).reshape(-1, 2)
+        pts = wire.points3(np.column_stack([seg, np.full(len(seg), 0.05)]))
+        segs = _per_row(pts, ok)
+        scored = (rows >= 0) & np.isfinite(err)
+        texts = [b''] * len(g)
+        if 'left' in self.sides:
+            box = self.box_x[rows]
+            for k in np.flatnonzero(scored & np.isfinite(box[:, [0, 3]]).all(axis=1)).tolist():
+                e = float(err[k])
+                texts[k] = wire.text(float(box[k, 0]), float(box[k, 3]) + 13 * (i + 1),
+                                     f'{tier} {100 * e:.1f} %', mk.error_colour(e), 12.0)
+        return {'at': _by_frame(g['frame'].to_numpy()), 'err': np.where(scored, err, np.nan),
+                'cones': _per_row(_cones(xy[:, 0], xy[:, 1], self.cls_x[rows],
+                                         rgba=self.rgba_est[rows]), np.ones(len(g), bool)),
+                'segs': segs, 'texts': texts}
 
     def label_row(self, label: np.ndarray) -> np.ndarray:
         """Row in labels.parquet of each label id (-1 where unknown)."""
@@ -331,9 +365,7 @@ class _Export:
         if 'left' in self.sides:
             self.ch.log_raw(f'{DS}/labels/boxes', 'ImageAnnotations', self._label_boxes(rows, t),
                             t)
-        known = rows[np.isfinite(self.lab_pos[rows]).all(axis=1)]
-        cyl = _cones(self.lab_pos[known, 0], self.lab_pos[known, 1], self.lab_cls[known], 1.0,
-                     self.lab_ko[known])
+        cyl = b''.join([self.enc_cone[i] for i in rows.tolist()])
         self.ch.log_raw(f'{DS}/labels/cones', 'SceneUpdate',
                         _scene(t, mk.BASE_FRAME, 'labels', cyl), t)
         for run in self.runs:
@@ -403,12 +435,9 @@ class _Export:
             self.ch.log(f'{DS}/tf', fm.FrameTransforms(transforms=tfs), t)
 
     def _label_boxes(self, rows: np.ndarray, t: int) -> bytes:
-        box, kp = self.lab_box[rows], self.lab_kp[rows]
-        bok = np.isfinite(box).all(axis=1)
-        kok = np.isfinite(kp).all(axis=1)
-        pts = wire.boxes(box[bok], _rgba(self.lab_cls[rows][bok]), 2.0) + \
-            wire.keypoints(kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0)
-        return wire.image_annotations(t, pts)
+        r = rows.tolist()
+        return wire.image_annotations(t, b''.join([self.enc_box[i] for i in r])
+                                      + b''.join([self.enc_kp[i] for i in r]))
 
     def _detections(self, run: Run, f: int, t: int) -> None:
         at, box, score, cls = run.data['arrays']
@@ -421,41 +450,21 @@ class _Export:
             t, wire.boxes(box[idx], rgba, 1.0), texts), t)
 
     def _estimates(self, run: Run, f: int, t: int) -> None:
-        for i, tier in enumerate(run.data['tiers']):
+        for tier in run.data['tiers']:
             base = f'/fsai/{run.name}/{_c(tier)}'
-            at, xy, label, err_all = run.data['by_tier'][tier]
-            idx = at.get(f, _NONE)
-            if not len(idx):      # not evaluated here: clear the previous frame's
-                self.ch.log_raw(f'{base}/cones', 'SceneUpdate',
-                                _scene(t, mk.BASE_FRAME, 'estimates', b''), t)
-                if 'left' in self.sides:
-                    self.ch.log_raw(f'{base}/errors', 'ImageAnnotations',
-                                    wire.image_annotations(t), t)
-                continue
-            exy, err = xy[idx], err_all[idx]
-            rows = self.label_row(label[idx])
-            has = rows >= 0
-            truth = self.pos_x[rows]
-            ok = np.isfinite(truth).all(axis=1)
-            parts = _cones(exy[:, 0], exy[:, 1], self.cls_x[rows], rgba=self.rgba_est[rows])
-            if ok.any():    # estimate -> the label's true position, 5 cm above the ground
-                seg = np.column_stack([exy[ok], truth[ok]]).reshape(-1, 2)
-                xyz = np.column_stack([seg, np.full(len(seg), 0.05)])
-                parts += wire.line(wire.LINE_LIST, xyz, (1.0, 1.0, 1.0, 1.0), 0.04)
+            m = run.data['by_tier'][tier]
+            idx = m['at'].get(f, _NONE).tolist()
+            parts = b''.join([m['cones'][k] for k in idx])
+            segs = b''.join([m['segs'][k] for k in idx])
+            if segs:     # estimate -> the label's true position, 5 cm above the ground
+                parts += wire.line_of(wire.LINE_LIST, segs, (1.0, 1.0, 1.0, 1.0), 0.04)
             self.ch.log_raw(f'{base}/cones', 'SceneUpdate',
                             _scene(t, mk.BASE_FRAME, 'estimates', parts), t)
-            scored = has & np.isfinite(err)
             if 'left' in self.sides:
-                texts = []
-                bx = self.box_x[rows[scored]]
-                for x1, y2, e in zip(bx[:, 0].tolist(), bx[:, 3].tolist(),
-                                     err[scored].tolist()):
-                    if math.isfinite(x1) and math.isfinite(y2):
-                        texts.append(wire.text(x1, y2 + 13 * (i + 1), f'{tier} {100 * e:.1f} %',
-                                               mk.error_colour(e), 12.0))
-                self.ch.log_raw(f'{base}/errors', 'ImageAnnotations',
-                                wire.image_annotations(t, texts=b''.join(texts)), t)
-            good = err[scored]
+                self.ch.log_raw(f'{base}/errors', 'ImageAnnotations', wire.image_annotations(
+                    t, texts=b''.join([m['texts'][k] for k in idx])), t)
+            err = m['err'][idx] if idx else m['err'][:0]
+            good = err[np.isfinite(err)]
             if len(good):
                 self.error_topics[f'{base}/error'] = f'{run.name} {tier}'
                 self.ch.log_json(f'{base}/error', ERROR_SCHEMA, {
@@ -473,18 +482,18 @@ class _Export:
                     continue
                 if '_steps' not in item:
                     item['_steps'] = list(_by_frame(h['t_ns'].to_numpy()).items())
-                    cls = h['cls'].to_numpy(object)
-                    item['_arrays'] = (h['x'].to_numpy(float), h['y'].to_numpy(float), cls,
-                                       _rgba(cls))
+                    item['_enc'] = _per_row(_cones(h['x'].to_numpy(float),
+                                                   h['y'].to_numpy(float),
+                                                   h['cls'].to_numpy(object)),
+                                            np.ones(len(h), bool))
                     item['_next'] = 0
                 steps, k = item['_steps'], item['_next']
-                hx, hy, hc, hrgba = item['_arrays']
+                enc = item['_enc']
                 while k < len(steps) and steps[k][0] <= t_until:
                     ts, idx = steps[k]
                     self.ch.log_raw(f'/fsai/{run.name}/{_c(v)}/map', 'SceneUpdate',
                                     _scene(ts, mk.MAP_FRAME, 'map',
-                                           _cones(hx[idx], hy[idx], hc[idx],
-                                                  rgba=hrgba[idx])), ts)
+                                           b''.join([enc[i] for i in idx.tolist()])), ts)
                     k += 1
                 item['_next'] = k
 
@@ -503,12 +512,11 @@ def _rel_error(est: pd.DataFrame) -> np.ndarray:
     return np.full(len(est), np.nan)
 
 
-def _tier_arrays(g: pd.DataFrame) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray,
-                                          np.ndarray]:
-    """One tier's estimates with a position: rows by frame, (x, y), label id, relative error."""
-    g = g[g[['x', 'y']].notna().all(axis=1)]
-    return (_by_frame(g['frame'].to_numpy()), g[['x', 'y']].to_numpy(float),
-            g['label'].to_numpy(np.int64), _rel_error(g))
+def _per_row(buf: bytes, mask: np.ndarray) -> list[bytes]:
+    """Records encoded for the rows where mask holds, spread to one bytes object per row
+    (b'' elsewhere)."""
+    recs = iter(wire.split(buf, int(mask.sum())))
+    return [next(recs) if m else b'' for m in mask.tolist()]
 
 
 def _load_sweep(path: Path) -> np.ndarray:
