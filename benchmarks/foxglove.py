@@ -49,16 +49,19 @@ def _cp(src: Path, tmp: Path) -> float:
     return dt
 
 
-def _startup() -> float:
-    """Wall time of a Python process that only imports what the export imports."""
+def _startup() -> tuple[float, float]:
+    """Wall time and max RSS (MB) of a Python process that only imports what the export
+    imports."""
     env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
     t = time.perf_counter()
-    subprocess.run([sys.executable, '-c', 'import fsai_tools.cli, fsai_tools.foxglove.writer, '
-                    'foxglove, pandas, pyarrow.parquet'], env=env, check=True)
-    return time.perf_counter() - t
+    res = subprocess.run([sys.executable, '-c', 'import resource, fsai_tools.cli, '
+                          'fsai_tools.foxglove.writer, foxglove, pandas, pyarrow.parquet; '
+                          'print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)'],
+                         env=env, check=True, capture_output=True, text=True)
+    return time.perf_counter() - t, int(res.stdout.split()[-1]) / 1024
 
 
-def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float, float]:
+def _export(dataset: Path, runs: Path | None, out: Path) -> tuple[float, float, float]:
     """Wall time, time inside the export function and peak RSS (MB) of one ``fsai export``."""
     env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
     cmd = [sys.executable, '-c',
@@ -67,8 +70,8 @@ def _export(dataset: Path, runs: Path, out: Path) -> tuple[float, float, float]:
            'rc = main(sys.argv[1:])\n'
            'print("maxrss_kb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n'
            'sys.exit(rc)',
-           'export', str(dataset), '--format', 'foxglove', '--out', str(out), '--runs',
-           str(runs), '--force', '--quiet']
+           'export', str(dataset), '--format', 'foxglove', '--out', str(out), '--force',
+           '--quiet', *(['--runs', str(runs)] if runs is not None else [])]
     t = time.perf_counter()
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     dt = time.perf_counter() - t
@@ -99,7 +102,9 @@ def main() -> None:
             ex_s.append(t)
             in_s.append(inner)
             rss.append(m)
-            st_s.append(_startup())
+            st_s.append(_startup()[0])
+        rec_s, rec_in, rec_rss = _export(args.dataset, None, tmp / 'recording.mcap')
+        start_rss = _startup()[1]
         counts: Counter[str] = Counter()
         for r in read_records(mcap):                 # every message decoded with its schema
             counts[r.topic] += 1
@@ -116,6 +121,9 @@ def main() -> None:
         'ratio': round(ex_med / cp_med, 2), 'limit_ratio': LIMIT_RATIO,
         'startup_median_s': round(statistics.median(st_s), 3),
         'inside_export_median_s': round(statistics.median(in_s), 3),
+        'startup_rss_mb': round(start_rss, 1),
+        'recording_only': {'export_s': round(rec_s, 3), 'inside_export_s': round(rec_in, 3),
+                           'peak_rss_mb': round(rec_rss, 1)},
         'peak_rss_mb': round(max(rss), 1), 'limit_rss_mb': LIMIT_RSS_MB,
         'layout_names_only_file_channels': layout_ok, 'cpu_count': os.cpu_count(),
         'load_avg_1min': round(os.getloadavg()[0], 2),
@@ -140,6 +148,11 @@ def main() -> None:
              f'| peak memory of the export (max RSS) | {res["peak_rss_mb"]:.0f} MB | at most '
              f'{LIMIT_RSS_MB:.0f} MB |',
              f'| layout names only channels of the file | {layout_ok} | yes |', '',
+             'Memory: the imports alone take '
+             f'{res["startup_rss_mb"]:.0f} MB; the recording without runs exports in '
+             f'{rec_s:.2f} s ({rec_in:.2f} s inside) with a peak of {rec_rss:.0f} MB, for a '
+             'file about the dataset\'s size: frames are streamed, not held. The runs add '
+             'their tables and their messages encoded once up front.', '',
              f'Timings on {res["cpu_count"]} cores with a 1-minute load average of '
              f'{res["load_avg_1min"]} (a shared machine: ratios, not absolute times, compare). '
              'Every message was read back with the `mcap` reader and decoded with the schema '
