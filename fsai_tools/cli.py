@@ -153,11 +153,11 @@ def show(dataset: Path, frames: str | None, out: Path, force: bool) -> None:
 @cli.command()
 @click.argument('args', nargs=-1, required=True, metavar='[FORMAT] DATASET')
 @click.option('--format', 'fmt_opt', type=click.Choice(['yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'foxglove']), help='The format (instead of the FORMAT argument). foxglove: one MCAP file (--out FILE.mcap) and FILE.layout.json beside it.')
-@click.option('--out', required=True, type=click.Path(path_type=Path), help='Folder to create (foxglove: the .mcap file).')
+@click.option('--out', type=click.Path(path_type=Path), help='Folder to create (foxglove: the .mcap file). Required.')
 @click.option('--runs', multiple=True, type=click.Path(path_type=Path), help='foxglove: a run folder of this dataset (detect, eval-depth, eval-slam, plan, eval-control, a reference dataset) or a folder of them; repeat for more.')
 @click.option('--force', is_flag=True, help='Replace an existing folder (foxglove: the file and its layout).')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
-def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, runs: tuple[Path, ...],
+def export(args: tuple[str, ...], fmt_opt: str | None, out: Path | None, runs: tuple[Path, ...],
            force: bool, quiet: bool) -> None:
     """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories,
     MIT RekTNet crops (images/ and rektnet_label.csv), or a Foxglove MCAP with the results of
@@ -171,6 +171,8 @@ def export(args: tuple[str, ...], fmt_opt: str | None, out: Path, runs: tuple[Pa
       fsai export data/run1 --format foxglove --out run1.mcap --runs runs/depth --runs runs/slam
     """
     fmt, dataset = _export_args(args, fmt_opt)
+    if out is None:
+        raise UsageError("Missing option '--out'")
     if fmt == 'foxglove':
         from fsai_tools.foxglove import export_foxglove
         _echo(export_foxglove(dataset, out, list(runs), force, not quiet).lines())
@@ -195,9 +197,12 @@ def _export_args(args: tuple[str, ...], fmt_opt: str | None) -> tuple[str, Path]
             raise UsageError(f'export --format {fmt_opt}: give one DATASET (got {len(args)} '
                              'arguments)')
         return fmt_opt, Path(args[0])
-    if len(args) != 2 or args[0] not in formats:
-        raise UsageError(f'export: give FORMAT DATASET or DATASET --format FORMAT; formats: '
-                         f'{", ".join(formats)}')
+    if not args or args[0] not in formats:
+        shown = repr(args[0]) if args else 'nothing'
+        raise UsageError(f'export: {shown} is not one of {", ".join(map(repr, formats))}; give '
+                         'FORMAT DATASET or DATASET --format FORMAT')
+    if len(args) != 2:
+        raise UsageError(f'export {args[0]}: give one DATASET (got {len(args) - 1})')
     return args[0], Path(args[1])
 
 
