@@ -162,21 +162,23 @@ def show(dataset: Path, frames: str | None, out: Path, force: bool) -> None:
     click.echo(f'wrote {len(paths)} pictures to {out}')
 
 
-EXPORT_FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'kitti')
+EXPORT_FORMATS = ('yolo', 'coco', 'fsoco', 'tum', 'rektnet', 'kitti', 'foxglove')
 
 
 @cli.command()
 @click.argument('args', nargs=-1, required=True, metavar='[FORMAT] DATASET')
-@click.option('--format', 'fmt_opt', type=click.Choice(EXPORT_FORMATS), help='The format (instead of the FORMAT argument): ' + ', '.join(EXPORT_FORMATS) + '.')
-@click.option('--out', type=click.Path(path_type=Path), help='Folder to create (required).')
+@click.option('--format', 'fmt_opt', type=click.Choice(EXPORT_FORMATS), help='The format (instead of the FORMAT argument): ' + ', '.join(EXPORT_FORMATS) + '. foxglove: one MCAP file (--out FILE.mcap) and FILE.layout.json beside it.')
+@click.option('--out', type=click.Path(path_type=Path), help='Folder to create (foxglove: the .mcap file). Required.')
 @click.option('--point-fields', default='x,y,z,intensity', show_default=True, help='--format kitti: the float32 columns written to velodyne/*.bin (x, y, z, intensity, ring, time, return_type).')
-@click.option('--force', is_flag=True, help='Replace an existing folder.')
+@click.option('--runs', multiple=True, type=click.Path(path_type=Path), help='foxglove: a run folder of this dataset (detect, eval-depth, eval-slam, plan, eval-control, a reference dataset) or a folder of them; repeat for more.')
+@click.option('--force', is_flag=True, help='Replace an existing folder (foxglove: the file and its layout).')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def export(args: tuple[str, ...], fmt_opt: str | None, out: Path | None, point_fields: str,
-           force: bool, quiet: bool) -> None:
+           runs: tuple[Path, ...], force: bool, quiet: bool) -> None:
     """Write a dataset as YOLO (ultralytics layout), COCO, FSOCO/Supervisely, TUM trajectories,
-    MIT RekTNet crops (images/ and rektnet_label.csv) or the KITTI 3D-object layout (calib/,
-    image_2/, image_3/, velodyne/, label_2/, poses.txt, times.txt; read back by fsai ingest).
+    MIT RekTNet crops (images/ and rektnet_label.csv), the KITTI 3D-object layout (calib/,
+    image_2/, image_3/, velodyne/, label_2/, poses.txt, times.txt; read back by fsai ingest),
+    or a Foxglove MCAP with the results of run folders.
 
     \b
     Examples:
@@ -184,14 +186,21 @@ def export(args: tuple[str, ...], fmt_opt: str | None, out: Path | None, point_f
       fsai export tum data/run1 --out traj           # odometry.tum, truth.tum
       fsai export rektnet data/run1 --out kp_run1    # crops + rektnet_label.csv (MIT's format)
       fsai export data/run1 --format kitti --out kitti_run1
+      fsai export data/run1 --format foxglove --out run1.mcap --runs runs/depth --runs runs/slam
     """
-    from fsai_tools.datasets.export import export as run_export
-
     fmt, dataset = _export_args(args, fmt_opt)   # the format is checked first, then --out
     if out is None:
         raise UsageError("export: missing option '--out' (the folder to create)")
     if fmt != 'kitti' and point_fields != 'x,y,z,intensity':
         raise UsageError(f'--point-fields: only for --format kitti (not {fmt})')
+    if fmt != 'foxglove' and runs:
+        raise UsageError('--runs is for --format foxglove')
+    if fmt == 'foxglove':
+        from fsai_tools.foxglove import export_foxglove
+        _echo(export_foxglove(dataset, out, list(runs), force, not quiet).lines())
+        return
+    from fsai_tools.datasets.export import export as run_export
+
     writers: dict[str, object] = {}
     if fmt == 'rektnet':      # the crops are cut by the keypoint pipeline
         from fsai_tools.pipelines.keypoints.data import write_mit_csv
