@@ -180,14 +180,16 @@ def test_onnx_export_matches_torch(tmp_path: Path) -> None:
 
 @pytest.fixture(scope='module')
 def trained(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """A short run on 40 fixed crops (20 cones, two jittered crops each)."""
+    """A short run on 4 fixed crops (2 cones, two jittered crops each): 40 steps of 4 crops,
+    about 40 s in fp32 on 2 AVX2 cores (a RekTNet step costs about 0.25 s a crop there; the
+    40-crop, 30-epoch run this was took 5 min)."""
     ds = Dataset(sim_dataset)
     crops = crops_from_dataset(ds, progress=False)
-    idx = np.linspace(0, len(crops) - 1, 20).astype(int)
+    idx = np.linspace(0, len(crops) - 1, 2).astype(int)
     fixed = crops.subset(np.repeat(idx, 2))
     fixed.bounds = jitter_bounds(fixed.bounds, np.random.default_rng(0), 0.15)
     out = tmp_path_factory.mktemp('rektnet') / 'run'
-    cfg = KeypointTrainConfig(epochs=30, batch=8, lr=5e-3, jitter=0.0, augment=False,
+    cfg = KeypointTrainConfig(epochs=40, batch=4, lr=5e-3, jitter=0.0, augment=False,
                               precision='auto', val_max=0, seed=0)
     res = train_rektnet(fixed, fixed, out, cfg, progress=False)
     return {'crops': fixed, 'out': out, 'res': res}
