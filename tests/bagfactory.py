@@ -250,3 +250,23 @@ def _as_dict(obj):
         return {k: _as_dict(getattr(obj, k)) for k in obj.__dataclass_fields__
                 if k != '__msgtype__'}
     return obj
+
+
+def pandar_scan(packets: list[bytes], t0_ns: int, sizes: list[int] | None = None,
+                frame_id: str = 'hesai') -> object:
+    """A pandar_msgs/PandarScan of these UDP payloads (one every 555.6 us from ``t0_ns``;
+    ``sizes`` overrides the packets' declared sizes)."""
+    from fsai_tools.datasets.msgtypes import PANDAR_SCAN
+
+    T = typestore().types
+    pk = []
+    for i, data in enumerate(packets):
+        t = t0_ns + i * 555_600
+        buf = np.zeros(1500, np.uint8)
+        buf[:len(data)] = np.frombuffer(data, np.uint8)
+        pk.append(T['pandar_msgs/msg/PandarPacket'](
+            stamp=T['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9), data=buf,
+            size=(sizes[i] if sizes else len(data))))
+    head = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+        sec=t0_ns // 10**9, nanosec=t0_ns % 10**9), frame_id=frame_id)
+    return T[PANDAR_SCAN](header=head, packets=pk)

@@ -9,12 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bagfactory import pandar_scan
 from scipy.spatial import cKDTree
 
 from fsai_tools.cli import main
 from fsai_tools.datasets.bags import BagSource
 from fsai_tools.datasets.dataset import Dataset
-from fsai_tools.datasets.msgtypes import PANDAR_SCAN, typestore
+from fsai_tools.datasets.msgtypes import PANDAR_SCAN
 from fsai_tools.datasets.packets import HESAI_FRAME, OLD_HESAI_FRAME, VELODYNE_FRAME, make_decoder
 from fsai_tools.datasets.packets import pandar as pd40
 from fsai_tools.datasets.sim.lidar import LidarConfig
@@ -30,21 +31,6 @@ MOUNT = (1.2, 0.3, 0.5, 90.0)            # x, y, z (m), yaw (deg) of the Pandar4
 REAL = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'real-lidar'
 
 
-def _scan(packets: list[bytes], t0_ns: int) -> object:
-    T = typestore().types
-    pk = []
-    for i, data in enumerate(packets):
-        t = t0_ns + i * 555_600
-        buf = np.zeros(1500, np.uint8)
-        buf[:len(data)] = np.frombuffer(data, np.uint8)
-        pk.append(T['pandar_msgs/msg/PandarPacket'](
-            stamp=T['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9), data=buf,
-            size=len(data)))
-    head = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
-        sec=t0_ns // 10**9, nanosec=0), frame_id='hesai_top')
-    return T[PANDAR_SCAN](header=head, packets=pk)
-
-
 def test_crafted_packet_azimuth_0_is_y_and_90_is_x(tmp_path: Path) -> None:
     """One return of a laser without angle corrections: azimuth 0 -> (0, r, 0), 90 -> (r, 0, 0)."""
     el = np.linspace(15.0, -25.0, 40)
@@ -58,7 +44,8 @@ def test_crafted_packet_azimuth_0_is_y_and_90_is_x(tmp_path: Path) -> None:
     dist[0, 0] = dist[1, 0] = dist[2, 0] = r       # blocks at azimuth 0, 90 and 225 deg
     block_az = np.array([0, 9000, 22500] + [100 * k for k in range(7)])
     pkt = pd40.encode_packet(block_az, dist, np.full((10, 40), 50))
-    sweeps = make_decoder(PANDAR_SCAN, '/pandar_packets', csv).feed(_scan([pkt], 10**18), 0)
+    scan = pandar_scan([pkt], 10**18, frame_id='hesai_top')
+    sweeps = make_decoder(PANDAR_SCAN, '/pandar_packets', csv).feed(scan, 0)
     pts = sweeps[0].points
     assert sweeps[0].frame_id == 'hesai_top' and len(pts) == 3
     got = np.stack([pts[k] for k in 'xyz'], axis=1).astype(float)

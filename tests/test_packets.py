@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
+from bagfactory import pandar_scan
 
 from fsai_tools.datasets.bags import BagSource
 from fsai_tools.datasets.dataset import Dataset
@@ -171,22 +172,6 @@ def test_real_pandar40p_ingest_and_stream(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------- Pandar40P writer
 
-def _pandar_scan(packets: list[bytes], t0_ns: int, sizes: list[int] | None = None) -> object:
-    ts = typestore()
-    T = ts.types
-    pk = []
-    for i, data in enumerate(packets):
-        t = t0_ns + i * 555_600
-        buf = np.zeros(1500, np.uint8)
-        buf[:len(data)] = np.frombuffer(data, np.uint8)
-        pk.append(T['pandar_msgs/msg/PandarPacket'](
-            stamp=T['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9), data=buf,
-            size=(sizes[i] if sizes else len(data))))
-    head = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
-        sec=t0_ns // 10**9, nanosec=t0_ns % 10**9), frame_id='hesai')
-    return T[PANDAR_SCAN](header=head, packets=pk)
-
-
 def _synthetic_csv(path: Path) -> Path:
     """An angle-correction CSV of 40 lasers (not the real sensor's: the writer test stands
     alone)."""
@@ -214,7 +199,7 @@ def test_pandar_writer_round_trip(mode: int, tmp_path: Path) -> None:
                               refl[p * 10:(p + 1) * 10], usec=p * 556, return_mode=mode,
                               sequence=p if p % 2 else None) for p in range(n_packets)]
     dec = make_decoder(PANDAR_SCAN, '/p', csv_path)
-    msg = _pandar_scan(raw, 1_700_000_000_000_000_000)
+    msg = pandar_scan(raw, 1_700_000_000_000_000_000)
     sweeps = dec.feed(msg, 0) + dec.finish()
     pts = np.concatenate([s.points for s in sweeps])
     # expected points straight from the layout's definition
@@ -241,7 +226,7 @@ def test_pandar_bad_packets_and_calibrations(tmp_path: Path) -> None:
     csv_path = _synthetic_csv(tmp_path / 'cal.csv')
     ok = pd40.encode_packet(np.arange(10) * 20, np.full((10, 40), 5.0), np.full((10, 40), 9))
     cut = ok[:1000]
-    msg = _pandar_scan([ok, cut + bytes(262), ok], 10**18, sizes=[1262, 1000, 1262])
+    msg = pandar_scan([ok, cut + bytes(262), ok], 10**18, sizes=[1262, 1000, 1262])
     with pytest.raises(PacketError, match=r'packet 1 of 3 is truncated \(1000 of 1262 bytes\)'):
         make_decoder(PANDAR_SCAN, '/p', csv_path).feed(msg, 0)
     dec = make_decoder(PANDAR_SCAN, '/p', csv_path, skip_bad=True)
@@ -249,7 +234,7 @@ def test_pandar_bad_packets_and_calibrations(tmp_path: Path) -> None:
     assert dec.stats.bad_packets == 1 and dec.stats.packets == 2 and len(pts) == 800
     other = bytes([0xEE, 0xFF, 64, 6]) + bytes(1190)          # a Pandar64 packet header
     with pytest.raises(PacketError, match='another model .64 lasers'):
-        make_decoder(PANDAR_SCAN, '/p', csv_path).feed(_pandar_scan([other], 10**18), 0)
+        make_decoder(PANDAR_SCAN, '/p', csv_path).feed(pandar_scan([other], 10**18), 0)
     csv64 = tmp_path / 'Pandar64.csv'
     csv64.write_text('Laser id,Elevation,Azimuth\n' + ''.join(
         f'{i},{15 - i * 0.6:.3f},0\n' for i in range(1, 65)))
