@@ -433,6 +433,53 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
     _write_json(json_path, res, force, inputs)
 
 
+_REF = 'fsai_tools.datasets.reference', 'ReferenceOptions'
+
+
+@cli.command('reference')
+@click.argument('dataset', type=click.Path(path_type=Path))
+@click.option('--out', required=True, type=click.Path(path_type=Path), help='Derived dataset to create (the parent is never changed; its images and clouds are hardlinked).')
+@click.option('--noise', default='auto', show_default=True, help='Odometry noise model: auto (the model\'s defaults, the LiDAR sighting noise fitted on the solve\'s residuals) or a noise.yaml as eval-slam writes (its measurement section is then the sighting noise).')
+@click.option('--min-sightings', type=count(1, 100000), default=default_of(*_REF, 'min_sightings'), show_default=True, help='Cones seen in fewer sweeps are dropped from the map.')
+@click.option('--detector', default=default_of(*_REF, 'detector'), show_default=True, help='YOLOv5 weights (a file or a shipped name) for the colour vote and the label boxes, or none (colour unknown, every box the projected cone model).')
+@click.option('--detector-every', type=count(1, 100000), default=default_of(*_REF, 'detector_every'), show_default=True, help='Run the detector on every n-th camera frame only (its votes colour the map; those frames\' labels take its matching boxes, the others the projected cone model).')
+@click.option('--max-label-range', type=FiniteFloat(0, 200, min_open=True), default=default_of(*_REF, 'max_label_range'), show_default=True, help='Map cones farther from the left camera get no label (m).')
+@click.option('--max-rounds', type=count(1, 100), default=default_of(*_REF, 'max_rounds'), show_default=True, help='Solve and re-associate at most this often (it stops when the association no longer changes).')
+@click.option('--no-gnss', is_flag=True, help='Leave a recorded GNSS fix out of the graph.')
+@click.option('--force', is_flag=True, help='Replace an existing derived dataset (and --json file).')
+@click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write reference.json here too.')
+@click.option('--quiet', is_flag=True, help='No progress bar.')
+def reference(dataset: Path, out: Path, noise: str, min_sightings: int, detector: str,
+              detector_every: int, max_label_range: float, max_rounds: int, no_gnss: bool, force: bool,
+              json_path: Path | None, quiet: bool) -> None:
+    """Truth from the car's own sensors: LiDAR cones and odometry of the whole recording in one
+    GTSAM factor graph, written as a derived dataset that every evaluation command reads.
+
+    \b
+    Writes DATASET_REF with map.csv (sigma as variances), reference_map.parquet, the reference
+    trajectory as the true pose (frames.parquet, odometry.parquet truth rows, with sigmas),
+    labels.parquet (source reference, pos_sigma, box_source), reference.md/.json/.png.
+    \b
+    Examples:
+      fsai reference data/day1 --out data/day1-ref
+      fsai reference data/day1 --out data/day1-ref --noise runs/slam0/noise.yaml --force
+      fsai reference data/sim0 --out data/sim0-ref --detector none --min-sightings 5
+    """
+    from fsai_tools.datasets.reference import ReferenceOptions, run_reference
+    from fsai_tools.datasets.reference_report import markdown
+
+    inputs = [dataset, noise if noise != 'auto' else None]
+    _check_files(force, inputs, [out], json=json_path)
+    res = run_reference(ReferenceOptions(dataset=dataset, out=out, noise=noise,
+                                         min_sightings=min_sightings, detector=detector,
+                                         detector_every=detector_every,
+                                         max_label_range=max_label_range, max_rounds=max_rounds,
+                                         gnss=not no_gnss, force=force, progress=not quiet),
+                        log=click.echo)
+    click.echo(markdown(res).split('![map')[0].rstrip())
+    click.echo(f'derived dataset written to {out}')
+    _write_json(json_path, res, force, inputs)
+
 _LIMITS = 'fsai_tools.pipelines.planning.path', 'SpeedLimits'
 _CTL = 'fsai_tools.evals.control', 'ControlOptions'
 _SENSOR = 'fsai_tools.pipelines.planning.local', 'SensorModel'

@@ -1,0 +1,128 @@
+"""Camera labels from the reference map: each map cone in view projected through the rig
+with the cone model, nearer cones covering farther ones (an id buffer, as the simulator
+labels its renders), the detector's box where one matches the projection, and the colour
+vote over all frames.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from fsai_tools.cones import model_for
+from fsai_tools.geometry import FloatArray, IntArray, box_iou, invert_T, project, transform_points
+from fsai_tools.rig import Camera
+
+MIN_PIXELS = 30          # fewer visible pixels: not labelled (the simulator's threshold)
+MATCH_IOU = 0.5          # a detector box matching the projection this well is the label's box
+CIRCLE = 16
+
+
+@dataclass
+class ProjectedCone:
+    """One map cone as the left camera sees it in one frame."""
+
+    index: int              # row in the map
+    box: FloatArray         # visible pixels' box (x1, y1, x2, y2)
+    full_box: FloatArray    # the whole projected model, unclipped
+    visible_fraction: float
+    truncated: bool
+    range_m: float
+
+
+def _silhouette_points(cls: str, xy: FloatArray) -> FloatArray:
+    """3D points (base_link) whose convex hull is the cone model's outline: the plate's
+    corners at its bottom and top, rings at the body's foot and top."""
+    m = model_for(cls)
+    hw = m.base_width / 2
+    plate = np.array([[dx, dy, z] for dx in (-hw, hw) for dy in (-hw, hw)
+                      for z in (0.0, m.plate_thickness)])
+    a = np.linspace(0, 2 * math.pi, CIRCLE, endpoint=False)
+    rings = [np.column_stack([r * np.cos(a), r * np.sin(a), np.full(CIRCLE, z)])
+             for r, z in ((m.body_base_radius, m.plate_thickness),
+                          (m.body_top_radius, m.body_top_z))]
+    tip = np.array([[0.0, 0.0, m.height]])
+    pts: FloatArray = np.vstack([plate, *rings, tip]) + [xy[0], xy[1], 0.0]
+    return pts
+
+
+def project_cones(cam: Camera, cls: list[str], xy: FloatArray, max_range: float
+                  ) -> list[ProjectedCone]:
+    """The cones (vehicle-frame ground points) in view, far to near drawn into an id buffer;
+    each one's visible box, visible fraction and truncation."""
+    t_cam_base = invert_T(cam.T_base_cam)
+    cam_xy = cam.T_base_cam[:2, 3]
+    rng = np.hypot(xy[:, 0] - cam_xy[0], xy[:, 1] - cam_xy[1]) if len(xy) else np.zeros(0)
+    ids = np.zeros((cam.height, cam.width), np.int32)
+    drawn: dict[int, tuple[FloatArray, IntArray, int]] = {}
+    for i in np.argsort(-rng, kind='stable'):
+        if rng[i] > max_range:
+            continue
+        pc = transform_points(t_cam_base, _silhouette_points(cls[i], xy[i]))
+        if pc[:, 2].min() < 0.2:
+            continue
+        uv, _ = project(cam.K, pc)
+        full = np.array([*uv.min(axis=0), *uv.max(axis=0)])
+        if full[2] < 0 or full[3] < 0 or full[0] >= cam.width or full[1] >= cam.height:
+            continue
+        lo = np.floor(full[:2]).astype(int) - 1
+        hi = np.ceil(full[2:]).astype(int) + 2
+        hull = cv2.convexHull(np.round((uv - lo) * 16).astype(np.int32))
+        mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+        cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, 4)
+        n_full = int(mask.sum())          # the whole outline, also outside the image
+        c0 = np.maximum(lo, 0)
+        c1 = np.minimum(hi, [cam.width, cam.height])
+        sub = mask[c0[1] - lo[1]:c1[1] - lo[1], c0[0] - lo[0]:c1[0] - lo[0]] > 0
+        ids[c0[1]:c1[1], c0[0]:c1[0]][sub] = int(i) + 1
+        drawn[int(i)] = (full, np.array([*c0, *c1]), n_full)
+    out = []
+    for i, (full, crop, n_full) in drawn.items():
+        sel = ids[crop[1]:crop[3], crop[0]:crop[2]] == i + 1
+        n = int(sel.sum())
+        if n < MIN_PIXELS:
+            continue
+        rows = np.nonzero(sel.any(axis=1))[0]
+        cols = np.nonzero(sel.any(axis=0))[0]
+        box = np.array([crop[0] + cols[0], crop[1] + rows[0], crop[0] + cols[-1] + 1,
+                        crop[1] + rows[-1] + 1], float)
+        trunc = bool(full[0] < 0 or full[1] < 0 or full[2] > cam.width - 1
+                     or full[3] > cam.height - 1)
+        out.append(ProjectedCone(i, box, full, min(1.0, n / max(n_full, 1)), trunc,
+                                 float(rng[i])))
+    return out
+
+
+def match_detections(boxes: FloatArray, dets: FloatArray, min_iou: float = MATCH_IOU
+                     ) -> IntArray:
+    """Detector box matched to each projected box (one-to-one, IoU >= ``min_iou``); -1 none."""
+    out = np.full(len(boxes), -1)
+    if not len(boxes) or not len(dets):
+        return out
+    iou = box_iou(boxes, dets)
+    ri, ci = linear_sum_assignment(-iou)
+    for r, c in zip(ri, ci):
+        if iou[r, c] >= min_iou:
+            out[r] = c
+    return out
+
+
+def colour_votes(boxes: FloatArray, dets: FloatArray) -> IntArray:
+    """Per projected box, the detection voting for its colour: among the detections whose
+    box holds the projected box's centre, the one of highest IoU; -1 none."""
+    out = np.full(len(boxes), -1)
+    if not len(boxes) or not len(dets):
+        return out
+    cu = (boxes[:, 0] + boxes[:, 2]) / 2
+    cv = (boxes[:, 1] + boxes[:, 3]) / 2
+    holds = ((dets[None, :, 0] <= cu[:, None]) & (cu[:, None] <= dets[None, :, 2])
+             & (dets[None, :, 1] <= cv[:, None]) & (cv[:, None] <= dets[None, :, 3]))
+    iou = np.where(holds, box_iou(boxes, dets), -1.0)
+    best = np.argmax(iou, axis=1)
+    ok = iou[np.arange(len(boxes)), best] > 0
+    out[ok] = best[ok]
+    return out
