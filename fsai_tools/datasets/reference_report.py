@@ -196,7 +196,8 @@ def markdown(s: dict[str, Any]) -> str:
         if 'labels' in sc:
             ll = sc['labels']
             lines += [f'- labels: {_fmt(ll["present_share"], pct=True)} of '
-                      f'{ll["true_labels_scored"]} true labels present, median box IoU {_fmt(ll["box_iou_median"])}; '
+                      f'{ll["true_labels_scored"]} true labels present, median box IoU '
+                      f'{_fmt(ll["box_iou_median"])}; '
                       f'false {_fmt(ll["false_share"], pct=True)} ({ll["rule"]})']
         lines += ['']
     lines += ['![map and trajectory](reference.png)', '',
