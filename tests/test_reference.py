@@ -1,0 +1,169 @@
+"""fsai reference: the GTSAM batch graph on synthetic data, and the whole command on a
+short simulated run (map error gate, derived dataset layout, refusals)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from fsai_tools.cli import cli, main
+from fsai_tools.geometry import se2_apply, se2_between, se2_compose, world_to_vehicle
+from fsai_tools.pipelines.reference.association import align_2d, changed, renumber
+from fsai_tools.pipelines.reference.solver import ReferenceConfig, solve_reference
+
+
+def _loop(n: int = 240, radius: float = 15.0) -> tuple[np.ndarray, np.ndarray]:
+    """Poses once round a circle and cones either side of it."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    poses = np.column_stack([radius * np.cos(a), radius * np.sin(a), a + np.pi / 2])
+    b = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    cones = np.vstack([np.column_stack([r * np.cos(b), r * np.sin(b)])
+                       for r in (radius - 1.75, radius + 1.75)])
+    return poses, cones
+
+
+def _sightings(poses: np.ndarray, cones: np.ndarray, rng: np.random.Generator,
+               sigma: float = 0.02) -> list[np.ndarray]:
+    out = []
+    for p in poses:
+        v = world_to_vehicle(p, cones)
+        keep = (v[:, 0] > 0) & (np.hypot(v[:, 0], v[:, 1]) < 10)
+        out.append(v[keep] + rng.normal(0, sigma, (int(keep.sum()), 2)))
+    return out
+
+
+def test_align_2d_recovers_a_rigid_motion() -> None:
+    rng = np.random.default_rng(0)
+    src = rng.uniform(-5, 5, (6, 2))
+    t = np.array([0.3, -0.2, 0.1])
+    assert np.allclose(align_2d(src, se2_apply(t, src)), t)
+
+
+def test_batch_graph_closes_the_loop_of_a_drifting_odometry() -> None:
+    """Odometry with a 3 % scale error and a heading bias drifts by metres over the lap;
+    the solved trajectory and map land within centimetres of the truth."""
+    rng = np.random.default_rng(1)
+    poses, cones = _loop()
+    steps = se2_between(poses[:-1], poses[1:])
+    biased = steps * [1.03, 1.03, 1.0] + [0.0, 0.0, 0.002]
+    odo = [poses[0]]
+    for s in biased:
+        odo.append(se2_compose(odo[-1], s))
+    odo = np.array(odo)
+    assert np.linalg.norm(odo[-1, :2] - poses[-1, :2]) > 1.0
+    res = solve_reference(poses[0], biased, 10.0, _sightings(poses, cones, rng),
+                          ReferenceConfig())
+    sol = res.solution
+    ate = np.sqrt(np.mean(np.sum((sol.poses[:, :2] - poses[:, :2]) ** 2, axis=1)))
+    assert ate < 0.05
+    assert len(sol.landmarks) == len(cones)
+    d = np.linalg.norm(sol.landmarks[:, None] - cones[None], axis=2).min(axis=1)
+    assert np.median(d) < 0.03
+    assert res.converged
+    assert np.all(np.isfinite(sol.landmark_cov)) and np.all(sol.landmark_cov[:, 0, 0] > 0)
+
+
+def test_landmarks_seen_too_rarely_are_dropped() -> None:
+    rng = np.random.default_rng(2)
+    poses, cones = _loop(60)
+    sights = _sightings(poses, cones, rng)
+    sights[10] = np.vstack([sights[10], [[4.0, 8.5]]])      # a one-off false cone
+    steps = se2_between(poses[:-1], poses[1:])
+    res = solve_reference(poses[0], steps, 10.0, sights, ReferenceConfig(min_sightings=3))
+    assert res.dropped_landmarks >= 1
+    assert res.assoc.counts().min() >= 3
+
+
+def test_changed_counts_reassigned_sightings() -> None:
+    from fsai_tools.pipelines.reference.association import Association
+
+    a = renumber(Association([np.array([0, 1]), np.array([1, 0])], np.zeros((2, 2))))
+    b = renumber(Association([np.array([0, 1]), np.array([0, 1])], np.zeros((2, 2))))
+    assert changed(a, a) == 0 and changed(a, b) == 2
+
+
+@pytest.fixture(scope='module')
+def referenced(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp('ref') / 'ref'
+    res = CliRunner().invoke(cli, ['reference', str(sim_dataset), '--out', str(out),
+                                   '--detector', 'none', '--quiet'])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_short_case_map_error_gate(referenced: Path) -> None:
+    """The suite's gate: the reference map of the 8 s small_track run within 0.1 m (median)."""
+    rep = json.loads((referenced / 'reference.json').read_text())
+    m = rep['scores']['map']
+    assert m['error_median_m'] is not None and m['error_median_m'] <= 0.1
+    assert m['found_share'] >= 0.9
+    assert rep['scores']['trajectory']['ate_rmse_m'] <= 0.1
+
+
+def test_derived_dataset_layout(referenced: Path, sim_dataset: Path) -> None:
+    from fsai_tools.datasets.dataset import Dataset
+
+    ds = Dataset(referenced)
+    meta = ds.meta
+    assert meta['derived_from'] == str(sim_dataset.resolve())
+    assert meta['reference']['median_map_sigma_m'] > 0
+    # frames shared, not copied
+    rel = ds.frames['left'].iloc[0]
+    assert (referenced / rel).stat().st_ino == (sim_dataset / rel).stat().st_ino
+    lab = ds.labels
+    assert len(lab) and (lab['source'] == 'reference').all()
+    raw = pd.read_parquet(referenced / 'labels.parquet')
+    assert {'pos_sigma', 'box_source'} <= set(raw.columns)
+    assert set(raw['box_source']) == {'projected'}          # --detector none
+    mp = pd.read_parquet(referenced / 'reference_map.parquet')
+    assert list(mp.columns) == ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy',
+                                'n_sightings']
+    assert (mp['n_sightings'] >= 3).all()
+    csv = pd.read_csv(referenced / 'map.csv')
+    assert list(csv.columns) == ['tag', 'x', 'y', 'direction', 'x_variance', 'y_variance',
+                                 'xy_covariance']
+    assert np.allclose(csv['x_variance'], mp['cov_xx'])
+    tr = ds.odometry[ds.odometry['source'] == 'truth']
+    assert len(tr) and tr['var_x'].notna().all()
+    assert ds.frames['ref_sigma_x'].notna().any()
+    assert (referenced / 'reference.md').is_file() and (referenced / 'reference.png').is_file()
+    # the parent still holds its own truth
+    assert (Dataset(sim_dataset).labels['source'] != 'reference').all()
+
+
+def test_fit_curve_runs_on_the_derived_dataset(referenced: Path) -> None:
+    res = CliRunner().invoke(cli, ['fit-curve', str(referenced)])
+    assert res.exit_code == 0, res.output
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_refuses_a_dataset_without_odometry(sim_dataset: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    d = _copy(sim_dataset, tmp_path / 'noodom')
+    odo = pd.read_parquet(d / 'odometry.parquet')
+    odo[odo['source'] != 'odom'].to_parquet(d / 'odometry.parquet', index=False)
+    assert main(['reference', str(d), '--out', str(tmp_path / 'r'), '--quiet']) == 1
+    err = capsys.readouterr().err
+    assert 'odometry' in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / 'r').exists()
+
+
+def test_refuses_a_dataset_without_lidar(sim_dataset: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    d = _copy(sim_dataset, tmp_path / 'nolidar')
+    fr = pd.read_parquet(d / 'frames.parquet')
+    fr['cloud'] = ''
+    fr.to_parquet(d / 'frames.parquet', index=False)
+    assert main(['reference', str(d), '--out', str(tmp_path / 'r'), '--quiet']) == 1
+    err = capsys.readouterr().err
+    assert 'LiDAR' in err and len(err.strip().splitlines()) == 1
