@@ -264,12 +264,25 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
     _check_files(force, [dataset], out=out, plot=plot, json=json_path)
     rep = run_fit_curve(dataset, by_class=by_class)
     _echo(rep.lines())
+    truth = _reference_truth(dataset)
+    if truth is not None:
+        from fsai_tools.datasets.reference_report import truth_line
+        click.echo(truth_line(truth))
     if out is not None:
         write_file(out, rep.curve.save, force, [dataset], '--out')
         click.echo(f'curve written to {out}')
     if plot is not None:
         write_file(plot, lambda tmp: plot_curve(rep, tmp), force, [dataset], '--plot')
-    _write_json(json_path, rep.to_json(), force, [dataset])
+    _write_json(json_path, {**rep.to_json(), **({'truth': truth} if truth else {})}, force,
+                [dataset])
+
+
+def _reference_truth(dataset: Path) -> dict | None:
+    """The reference a derived dataset's truth is (fsai reference), or None."""
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.datasets.reference_report import reference_truth
+
+    return reference_truth(Dataset(dataset).meta)
 
 
 @cli.command('eval-depth')

@@ -31,12 +31,14 @@ def table1_markdown(result: dict[str, Any]) -> str:
              f'{result["n_frames"]} frames; boxes: {result["boxes"]}'
              + (f' (box noise σ {result["box_noise_px"]} px, keypoint noise σ '
                 f'{result["keypoint_noise_px"]} px)' if result['boxes'] == 'gt' else '') + '.',
-             f'Curve: {result["curve"]}.', '',
+             f'Curve: {result["curve"]}.', *_truth_lines(result), '',
              '| Pipeline | Method | Variant | Avg. error (%) | excl. outliers | median | < 5 % | '
              '< 10 % | < 20 % | coverage | < 10 % of all |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
+    derived = _derived(result)
     for r in rows:
-        lines.append(f'| {r["pipeline"]} | {r["method"]} | {r["variant"]} | '
+        mark = ' †' if r['tier'] in derived else ''
+        lines.append(f'| {r["pipeline"]} | {r["method"]} | {r["variant"]}{mark} | '
                      f'{_f(r["avg_error_pct"])} | {_f(r["avg_error_pct_excl_outliers"])} | '
                      f'{_f(r["median_error_pct"])} | {_f(r["pct_lt5"], 1)} | {_f(r["pct_lt10"], 1)} | '
                      f'{_f(r["pct_lt20"], 1)} | {_f(100 * r["coverage"], 1)} % | '
@@ -85,6 +87,16 @@ def table1_markdown(result: dict[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def _truth_lines(result: dict[str, Any]) -> list[str]:
+    from fsai_tools.datasets.reference_report import truth_line
+
+    if not result.get('truth'):
+        return []
+    return [truth_line(result['truth']),
+            '† reference_derived: scored against a reference made from the same LiDAR, not an '
+            'independent measurement.']
+
+
 def table1_latex(result: dict[str, Any]) -> str:
     """Table 1 in booktabs, laid out like the paper's."""
     out = [r'\begin{table*}[t]', r'\centering', r'\begin{tabular}{lllrrrrr}', r'\toprule',
@@ -96,12 +108,16 @@ def table1_latex(result: dict[str, Any]) -> str:
         prev = r['pipeline']
         esc = [str(x).replace('%', r'\%').replace('_', r'\_').replace('^', r'\^{}')
                for x in (pipe, r['method'], r['variant'])]
+        if r['tier'] in _derived(result):
+            esc[2] += r'$^\dagger$'
         out.append(f'{esc[0]} & {esc[1]} & {esc[2]} & {_f(r["avg_error_pct"])} & '
                    f'{_f(r["pct_lt5"])} & {_f(r["pct_lt10"])} & {_f(r["pct_lt20"])} & '
                    f'{_f(100 * r["coverage"], 1)} \\\\')
     out += [r'\bottomrule', r'\end{tabular}',
             r'\caption{Relative error in depth estimation (' + str(result['n_cones'])
-            + r' cones; average with outliers included)}', r'\label{table:1}', r'\end{table*}']
+            + r' cones; average with outliers included' + (
+                r'; truth: a LiDAR reference, $^\dagger$ reference\_derived: scored against a '
+                r'reference made from the same LiDAR' if result.get('truth') else '') + ')}', r'\label{table:1}', r'\end{table*}']
     return '\n'.join(out) + '\n'
 
 
@@ -163,10 +179,18 @@ def depth_figures(out: Path, est: pd.DataFrame) -> None:
     plt.close(fig)
 
 
+def _derived(result: dict[str, Any]) -> set[str]:
+    """Tiers scored against a reference made from their own sensor (fsai reference)."""
+    return set((result.get('truth') or {}).get('reference_derived_tiers', []))
+
+
 def write_table1(out: Path, result: dict[str, Any], est: pd.DataFrame) -> None:
     """table1.md/.tex/.csv/.json, summary.json and the figures into out."""
-    (out / 'table1.json').write_text(json.dumps([r.to_json() for r in result['rows']], indent=2,
-                                                default=float))
+    derived = _derived(result)
+    rows = [r.to_json() for r in result['rows']]
+    if result.get('truth'):
+        rows = [{**r, 'reference_derived': r['tier'] in derived} for r in rows]
+    (out / 'table1.json').write_text(json.dumps(rows, indent=2, default=float))
     meta = {k: v for k, v in result.items() if k != 'rows'}
     (out / 'summary.json').write_text(json.dumps(meta, indent=2, default=float))
     (out / 'table1.md').write_text(table1_markdown(result))
@@ -191,6 +215,11 @@ def slam_markdown(result: dict[str, Any]) -> str:
     lines = ['# SLAM', '', f'Dataset `{result["dataset"]}`, {result["duration_s"]} s; cones: '
              f'{result["cones"]}; measurement latency {result["latency_ms"]} ms, schedule '
              f'{result["schedule"]}.']
+    if result.get('truth'):
+        from fsai_tools.datasets.reference_report import truth_line
+        t = result['truth']
+        lines.append(truth_line(t) + f' ATE differences smaller than the reference\'s pose σ '
+                     f'({t["median_pose_sigma_m"]:.3g} m) cannot be told apart.')
     if result.get('noise'):
         n = result['noise']
         lines.append(f'Observations from the true labels with range σ {n["range_m"]} m, bearing σ '

@@ -167,3 +167,37 @@ def test_refuses_a_dataset_without_lidar(sim_dataset: Path, tmp_path: Path,
     assert main(['reference', str(d), '--out', str(tmp_path / 'r'), '--quiet']) == 1
     err = capsys.readouterr().err
     assert 'LiDAR' in err and len(err.strip().splitlines()) == 1
+
+
+def test_evaluations_say_their_truth_is_the_reference(referenced: Path, tmp_path: Path) -> None:
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth
+    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+
+    run_eval_depth(DepthOptions(referenced, tmp_path / 'depth', tiers=('lidar', 'mono-bbox'),
+                                progress=False, workers=1))
+    rows = {r['tier']: r for r in json.loads((tmp_path / 'depth' / 'table1.json').read_text())}
+    assert rows['lidar']['reference_derived'] is True
+    assert rows['mono-bbox']['reference_derived'] is False
+    md = (tmp_path / 'depth' / 'table1.md').read_text()
+    assert 'LiDAR reference' in md and 'reference_derived' in md
+    assert 'reference' in (tmp_path / 'depth' / 'table1.tex').read_text()
+    res = run_eval_slam(SlamOptions(referenced, tmp_path / 'slam', variants=('ekf-nn',)))
+    assert res['truth']['kind'] == 'lidar-reference'
+    assert 'cannot be told apart' in (tmp_path / 'slam' / 'slam.md').read_text()
+    assert np.isfinite(res['rows'][0]['ate_rmse_m'])
+
+
+def test_eval_detect_leaves_out_frames_whose_boxes_the_detector_drew(referenced: Path,
+                                                                     tmp_path: Path) -> None:
+    from fsai_tools.evals.detect import run_eval_detect
+
+    d = _copy(referenced, tmp_path / 'ref')
+    lab = pd.read_parquet(d / 'labels.parquet')
+    first = int(lab['frame'].min())
+    lab.loc[lab['frame'] == first, 'box_source'] = 'detector'
+    lab.to_parquet(d / 'labels.parquet', index=False)
+    det = lab[['frame', 'cls', 'x1', 'y1', 'x2', 'y2']].assign(score=0.9)
+    frames = sorted(lab['frame'].unique())[:4]
+    res = run_eval_detect(d, det, frames=frames)
+    assert 'projected cone model' in res['reference_boxes']
+    assert res['n_labels'] == int((lab['frame'].isin(frames[1:])).sum())

@@ -263,3 +263,23 @@ def _ellipse(ax: Any, cls: Any, xy: Any, cov: np.ndarray, colour: str) -> None:
     ang = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
     w, h = 2 * FIGURE_SIGMA_SCALE * np.sqrt(vals[::-1])
     ax.add_patch(cls(xy, w, h, angle=ang, fill=False, color=colour, lw=0.6))
+
+
+def reference_truth(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """What an evaluation's report says about a derived dataset's truth (None: not one)."""
+    ref = meta.get('reference')
+    if not isinstance(ref, dict):
+        return None
+    return {'kind': 'lidar-reference', 'derived_from': meta.get('derived_from'),
+            'median_map_sigma_m': ref.get('median_map_sigma_m'),
+            'median_pose_sigma_m': ref.get('median_pose_sigma_m'),
+            'note': 'the truth is a LiDAR reference (fsai reference), not a survey'}
+
+
+def truth_line(truth: dict[str, Any] | None) -> str:
+    """One Markdown line naming the reference and its median sigmas, or ''."""
+    if not truth:
+        return ''
+    return (f'Truth: a LiDAR reference (fsai reference of `{truth["derived_from"]}`), median map '
+            f'σ {_fmt(truth["median_map_sigma_m"], " m")}, median pose σ '
+            f'{_fmt(truth["median_pose_sigma_m"], " m")}.')

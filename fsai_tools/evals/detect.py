@@ -79,7 +79,8 @@ def detections_of(ds: Dataset, detector, frames: list[int] | None = None,
 def summary_lines(res: dict[str, Any]) -> list[str]:
     """What eval-detect prints."""
     c, y = res['coco'], res['yolov5']
-    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections',
+    out = [f'{res["n_labels"]} labels, {res["n_detections"]} detections'
+           + (f' ({res["reference_boxes"]})' if res.get('reference_boxes') else ''),
            f'COCO:   mAP@0.5 {c["map50"]:.4f}  mAP@0.5:0.95 {c["map50_95"]:.4f}',
            f'YOLOv5: mAP@0.5 {y["map50"]:.4f}  mAP@0.5:0.95 {y["map50_95"]:.4f}']
     for k, v in c['per_class'].items():
@@ -126,6 +127,14 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     ds.require_camera('eval-detect')
     lab = ds.labels[ds.labels[['x1', 'y1', 'x2', 'y2']].notna().all(axis=1)].copy()
     frames = sorted(int(f) for f in (ds.frames['frame'] if frames is None else frames))
+    reference_note = None
+    if 'box_source' in lab:
+        # a derived dataset (fsai reference): frames whose boxes the detector drew are not
+        # scored, only those whose every box is the projected cone model
+        drawn = set(lab.loc[lab['box_source'] == 'detector', 'frame'])
+        frames = [f for f in frames if f not in drawn]
+        reference_note = (f'scored only the {len(frames)} frames whose boxes are the projected '
+                          'cone model (fsai reference); frames with detector boxes are left out')
     lab = lab[lab['frame'].isin(frames)]
     det = det[det['frame'].isin(frames)]
     if lab.empty:
@@ -138,6 +147,8 @@ def run_eval_detect(dataset: Path, det: pd.DataFrame, frames: list[int] | None =
     out: dict[str, Any] = {'dataset': str(dataset), 'n_labels': len(lab),
                            'n_detections': len(det), 'coco': coco_map(gt, dt, classes),
                            'yolov5': yolo_map(gt, dt, classes)}
+    if reference_note:
+        out['reference_boxes'] = reference_note
     rig = ds.rig
     # subsets, COCO-style: labels outside ignored, unmatched detections judged on their own
     lab['bad'] = true_bad(lab)

@@ -1,0 +1,183 @@
+"""``fsai reference`` on simulated 60 s recordings whose truth is known: the must-holds of
+its issue, measured, and the time split into segmentation, association and solve.
+
+Tracks and seeds no test uses, the simulator's default odometry bias and sensor noise.
+Each case is simulated and ingested once into ``--work`` (reused), referenced, and (unless
+``--quick``) the evaluations are run twice, against the truth and against the reference:
+fit-curve's held-out error, eval-depth's camera tiers, eval-slam's EKF variants.
+Writes reports/reference.{json,md}.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --quick --cases random:701:1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = ['random:701:1', 'random:702:1', 'FSDS_Training:77']
+CAMERA_TIERS = ('mono-bbox', 'mono-pnp', 'stereo-slender-top1')
+SLAM_VARIANTS = ('ekf-nn', 'ekf-jcbb')
+
+
+def _dataset(case: str, work: Path, duration: float) -> Path:
+    from fsai_tools.datasets.ingest import IngestOptions, ingest
+    from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+
+    track, seed = case.rsplit(':', 1)
+    d = work / case.replace(':', '_')
+    if not (d / 'dataset' / 'dataset.json').is_file():
+        simulate(SimOptions(track=track, out=d / 'bag', seed=int(seed), duration=duration,
+                            laps=10, force=True, progress=False))
+        ingest([d / 'bag'], IngestOptions(out=d / 'dataset', force=True, progress=False))
+    return d
+
+
+def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None) -> dict[str, Any]:
+    from fsai_tools.evals.depth import DepthOptions, run_eval_depth, run_fit_curve
+    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+
+    out: dict[str, Any] = {}
+    fc = {k: run_fit_curve(p).heldout['avg_error_pct'] for k, p in (('truth', parent),
+                                                                   ('reference', ref))}
+    out['fit_curve_heldout_pct'] = fc
+    depth = {}
+    for k, p in (('truth', parent), ('reference', ref)):
+        r = run_eval_depth(DepthOptions(p, d / f'depth-{k}', tiers=CAMERA_TIERS, force=True,
+                                        progress=False, max_frames=quick_frames))
+        depth[k] = {row['tier']: {'avg_error_pct': row['avg_error_pct'],
+                                  'pct_lt10_all': row['pct_lt10_all'], 'n': row['n']}
+                    for row in r['rows']}
+    out['depth'] = depth
+    slam = {}
+    for k, p in (('truth', parent), ('reference', ref)):
+        r = run_eval_slam(SlamOptions(p, d / f'slam-{k}', variants=SLAM_VARIANTS, force=True))
+        slam[k] = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
+    out['slam_ate_m'] = slam
+    return out
+
+
+def _checks(case: dict[str, Any]) -> list[dict[str, Any]]:
+    s = case['reference']['scores']
+    m, t, lab = s['map'], s['trajectory'], s.get('labels', {})
+    ch = [('map error median <= 0.05 m', m['error_median_m'], m['error_median_m'] <= 0.05),
+          ('map error p95 <= 0.15 m', m['error_p95_m'], m['error_p95_m'] <= 0.15),
+          ('cones found >= 95 %', m['found_share'], m['found_share'] >= 0.95),
+          ('spurious <= 2 %', m['spurious_share'], m['spurious_share'] <= 0.02),
+          ('colour accuracy >= 0.97', m['colour_accuracy'], (m['colour_accuracy'] or 0) >= 0.97),
+          ('ATE <= 0.05 m', t['ate_rmse_m'], t['ate_rmse_m'] <= 0.05),
+          ('pose NEES in bounds >= 90 %', t['nees_in_bounds_share'],
+           (t['nees_in_bounds_share'] or 0) >= 0.9),
+          ('labels present >= 90 %', lab.get('present_share'),
+           (lab.get('present_share') or 0) >= 0.9),
+          ('median box IoU >= 0.75', lab.get('box_iou_median'),
+           (lab.get('box_iou_median') or 0) >= 0.75),
+          ('false labels <= 3 %', lab.get('false_share'), (lab.get('false_share') or 1) <= 0.03),
+          ('60 s in <= 60 s', case['reference']['timing_s']['total'],
+           case['reference']['timing_s']['total'] <= 60.0 * case['duration_s'] / 60.0)]
+    if 'ekf_jcbb_ate_m' in case:
+        ch.append(('ATE better than ekf-jcbb', case['ekf_jcbb_ate_m'],
+                   t['ate_rmse_m'] < case['ekf_jcbb_ate_m']))
+    ev = case.get('evals')
+    if ev:
+        fc = ev['fit_curve_heldout_pct']
+        ch.append(('curve held-out within 0.5 points', fc['reference'] - fc['truth'],
+                   abs(fc['reference'] - fc['truth']) <= 0.5))
+        for tier in ev['depth']['truth']:
+            a, b = ev['depth']['truth'][tier], ev['depth']['reference'].get(tier)
+            if b is None:
+                continue
+            d1 = b['avg_error_pct'] - a['avg_error_pct']
+            d2 = b['pct_lt10_all'] - a['pct_lt10_all']
+            ch.append((f'{tier} avg error within 1 point', d1, abs(d1) <= 1.0))
+            ch.append((f'{tier} share < 10 % within 3 points', d2, abs(d2) <= 3.0))
+        for v, ate in ev['slam_ate_m']['truth'].items():
+            r = ev['slam_ate_m']['reference'].get(v)
+            if r is None:
+                continue
+            ch.append((f'{v} ATE within max(0.03 m, 20 %)', r - ate,
+                       abs(r - ate) <= max(0.03, 0.2 * ate)))
+    return [{'check': c, 'value': v, 'ok': bool(ok)} for c, v, ok in ch]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--cases', default=','.join(CASES), help='TRACK:SEED,...')
+    ap.add_argument('--work', type=Path, default=Path('/tmp/fsai-bench-reference'))
+    ap.add_argument('--duration', type=float, default=60.0)
+    ap.add_argument('--quick', action='store_true', help='only fsai reference and ekf-jcbb')
+    ap.add_argument('--depth-frames', type=int, default=None,
+                    help='eval-depth on the first N labelled frames only')
+    ap.add_argument('--out', type=Path, default=ROOT / 'reports' / 'reference')
+    args = ap.parse_args()
+    from fsai_tools.datasets.reference import ReferenceOptions, run_reference
+    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
+
+    cases = []
+    for case in args.cases.split(','):
+        d = _dataset(case, args.work, args.duration)
+        t0 = time.perf_counter()
+        ref = run_reference(ReferenceOptions(d / 'dataset', d / 'ref', force=True,
+                                             progress=False), log=lambda s: None)
+        wall = time.perf_counter() - t0
+        row: dict[str, Any] = {'case': case, 'duration_s': ref['duration_s'],
+                               'wall_s': round(wall, 2), 'reference': ref}
+        jc = run_eval_slam(SlamOptions(d / 'dataset', d / 'slam-jcbb', variants=('ekf-jcbb',),
+                                       force=True))
+        row['ekf_jcbb_ate_m'] = jc['rows'][0]['ate_rmse_m']
+        if not args.quick:
+            row['evals'] = _evals(d / 'dataset', d / 'ref', d, args.depth_frames)
+        row['checks'] = _checks(row)
+        cases.append(row)
+        print(case, json.dumps({c['check']: c['value'] for c in row['checks']}, default=str))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix('.json').write_text(json.dumps(cases, indent=2, default=_num))
+    args.out.with_suffix('.md').write_text(markdown(cases, args))
+
+
+def _num(v: object) -> object:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return str(v)
+
+
+def _f(v: Any) -> str:
+    return 'n/a' if v is None else f'{v:.4g}' if isinstance(v, float) else str(v)
+
+
+def markdown(cases: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """reports/reference.md."""
+    lines = ['# fsai reference: must-holds on simulated recordings', '',
+             f'`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --cases '
+             f'{args.cases}{" --quick" if args.quick else ""}` ({args.duration:.0f} s each, '
+             'simulator defaults; 2-core machine shared with other jobs, so wall times are '
+             'upper bounds).', '']
+    names = [c['case'] for c in cases]
+    lines += ['| check | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
+    checks = list(dict.fromkeys(ch['check'] for c in cases for ch in c['checks']))
+    for name in checks:
+        cells = []
+        for c in cases:
+            hit = [ch for ch in c['checks'] if ch['check'] == name]
+            cells.append(f'{_f(hit[0]["value"])} {"ok" if hit[0]["ok"] else "**missed**"}'
+                         if hit else '')
+        lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    lines += ['', '## Time split (s)', '', '| case | ' + ' | '.join(
+        cases[0]['reference']['timing_s']) + ' |', '|---|' + '---|' * len(
+        cases[0]['reference']['timing_s'])]
+    for c in cases:
+        lines.append(f'| {c["case"]} | ' + ' | '.join(
+            f'{v:.2f}' for v in c['reference']['timing_s'].values()) + ' |')
+    lines += ['', 'ekf-jcbb\'s ATE is eval-slam\'s (--cones gt, noise fitted on the first 20 %, '
+              'scored after it); the reference\'s is over the whole run.', '']
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    main()
