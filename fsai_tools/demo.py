@@ -144,7 +144,9 @@ def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
     yield ''
     yield from md.split('\n## Average error')[0].rstrip().splitlines()
     yield from _checks_lines(depth)
-    evaluations = ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth']
+    from fsai_tools.demo_reference import reference_lines
+    yield from reference_lines(data, tmp, depth)
+    evaluations = ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth', 'reference']
     learned = yield from _learned(ds, data, tmp, depth)
     if learned:
         evaluations += ['detect', 'eval-detect', 'eval-depth --boxes --keypoints']

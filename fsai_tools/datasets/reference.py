@@ -361,6 +361,7 @@ def _link_files(src: Path, dst: Path, rels: list[str]) -> str:
 def run_reference(opts: ReferenceOptions, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Build the derived dataset; returns reference.json's content."""
     start = time.perf_counter()
+    cpu0 = time.process_time()
     check_output(Path(opts.out), opts.force, [opts.dataset], 'dir', DatasetError)
     if opts.min_sightings < 1:
         raise UsageError(f'--min-sightings {opts.min_sightings}: must be at least 1')
@@ -407,6 +408,8 @@ def run_reference(opts: ReferenceOptions, log: Callable[[str], None] = print) ->
         run.timing.write = time.perf_counter() - t0
         run.timing.total = time.perf_counter() - start
         summary['timing_s'] = {k: round(v, 3) for k, v in asdict(run.timing).items()}
+        # the machine may be shared: the process's own CPU time beside the wall time
+        summary['timing_s']['cpu'] = round(time.process_time() - cpu0, 3)
         (tmp / 'dataset.json').write_text(json.dumps(meta, indent=2, default=str))
         write_report(tmp, summary, run.t_ns, run.poses, run.pose_cov, cones, ds)
     return summary

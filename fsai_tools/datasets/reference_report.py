@@ -99,31 +99,48 @@ def _score_labels(ds: Dataset, labels: pd.DataFrame) -> dict[str, Any]:
     assert rig is not None and rig.left is not None
     cam = rig.left.T_base_cam[:2, 3]
     tl = ds.labels[ds.labels[['x1', 'pos_x']].notna().all(axis=1)]
-    tl = tl.assign(r=np.hypot(tl['pos_x'] - cam[0], tl['pos_y'] - cam[1]))
-    rl = labels.assign(r=np.hypot(labels['pos_x'] - cam[0], labels['pos_y'] - cam[1]))
-    want = tl[(tl['r'] <= LABEL_RANGE_M) & ~tl['knocked_over'] & (tl['occluded'] < 0.5)]
-    by_ref = {f: g for f, g in rl.groupby('frame')}
-    by_true = {f: g for f, g in tl.groupby('frame')}
-    present, ious, false, ref_n = 0, [], 0, 0
-    iou_proj = []
-    for f, g in want.groupby('frame'):
-        r = by_ref.get(f)
-        if r is None:
+    t_r = np.hypot(tl['pos_x'].to_numpy(float) - cam[0], tl['pos_y'].to_numpy(float) - cam[1])
+    r_r = np.hypot(labels['pos_x'].to_numpy(float) - cam[0],
+                   labels['pos_y'].to_numpy(float) - cam[1])
+    want = (t_r <= LABEL_RANGE_M) & ~tl['knocked_over'].to_numpy(bool) & (
+        tl['occluded'].fillna(0.0).to_numpy(float) < 0.5)
+    box_cols = ['x1', 'y1', 'x2', 'y2']
+    t_pos, t_box = tl[['pos_x', 'pos_y']].to_numpy(float), tl[box_cols].to_numpy(float)
+    r_pos, r_box = labels[['pos_x', 'pos_y']].to_numpy(float), labels[box_cols].to_numpy(float)
+    r_proj = (labels['box_source'] == 'projected').to_numpy() if 'box_source' in labels \
+        else np.ones(len(labels), bool)
+    t_rows = pd.Series(np.arange(len(tl))).groupby(tl['frame'].to_numpy()).apply(np.asarray)
+    r_rows = pd.Series(np.arange(len(labels))).groupby(labels['frame'].to_numpy()).apply(
+        np.asarray)
+    present, false, ref_n = 0, 0, 0
+    ious: list[float] = []
+    iou_proj: list[float] = []
+    for f, ti in t_rows.items():
+        ri = r_rows.get(f)
+        if ri is None:
             continue
-        m = _match(g, r)
-        present += len(m)
+        m = _match(t_pos[ti], r_pos[ri])
+        wi = want[ti]
         for i, j in m:
-            iou = float(box_iou(g.iloc[i][['x1', 'y1', 'x2', 'y2']].to_numpy(float),
-                                r.iloc[j][['x1', 'y1', 'x2', 'y2']].to_numpy(float))[0, 0])
+            if not wi[i]:
+                continue
+            present += 1
+            iou = float(box_iou(t_box[ti[i]], r_box[ri[j]])[0, 0])
             ious.append(iou)
-            if r.iloc[j]['box_source'] == 'projected':
+            if r_proj[ri[j]]:
                 iou_proj.append(iou)
-    for f, r in rl[rl['r'] <= LABEL_RANGE_M].groupby('frame'):
-        t = by_true.get(f)
-        ref_n += len(r)
-        false += len(r) - (len(_match(t, r)) if t is not None else 0)
-    return {'true_labels_scored': len(want), 'present': present,
-            'present_share': _num(present / max(len(want), 1)),
+        near = r_r[ri] <= LABEL_RANGE_M
+        matched = {j for _, j in m}
+        ref_n += int(near.sum())
+        false += int(sum(1 for j in np.nonzero(near)[0] if j not in matched))
+    for f, ri in r_rows.items():
+        if f not in t_rows.index:
+            near = int((r_r[ri] <= LABEL_RANGE_M).sum())
+            ref_n += near
+            false += near
+    n_want = int(want.sum())
+    return {'true_labels_scored': n_want, 'present': present,
+            'present_share': _num(present / max(n_want, 1)),
             'box_iou_median': _num(float(np.median(ious))) if ious else None,
             'box_iou_median_projected': _num(float(np.median(iou_proj))) if iou_proj else None,
             'reference_labels_within_range': ref_n, 'false': false,
@@ -132,9 +149,7 @@ def _score_labels(ds: Dataset, labels: pd.DataFrame) -> dict[str, Any]:
             f'{LABEL_RANGE_M:.0f} m; matched by vehicle-frame position within {LABEL_MATCH_M} m'}
 
 
-def _match(a: pd.DataFrame, b: pd.DataFrame) -> list[tuple[int, int]]:
-    pa = a[['pos_x', 'pos_y']].to_numpy(float)
-    pb = b[['pos_x', 'pos_y']].to_numpy(float)
+def _match(pa: np.ndarray, pb: np.ndarray) -> list[tuple[int, int]]:
     d = np.linalg.norm(pa[:, None] - pb[None], axis=2)
     ri, ci = linear_sum_assignment(np.where(d <= LABEL_MATCH_M, d, 1e6))
     return [(int(i), int(j)) for i, j in zip(ri, ci) if d[i, j] <= LABEL_MATCH_M]
