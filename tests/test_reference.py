@@ -201,3 +201,31 @@ def test_eval_detect_leaves_out_frames_whose_boxes_the_detector_drew(referenced:
     res = run_eval_detect(d, det, frames=frames)
     assert 'projected cone model' in res['reference_boxes']
     assert res['n_labels'] == int((lab['frame'].isin(frames[1:])).sum())
+
+
+def test_gnss_fixes_enter_as_position_factors() -> None:
+    """A GNSS fix with its covariance pulls a drifting dead-reckoned pose to it."""
+    from fsai_tools.pipelines.reference.graph import (
+        GraphInput,
+        SightingNoise,
+        odometry_sigmas,
+        solve,
+    )
+    from fsai_tools.pipelines.slam.noise import NoiseModel
+
+    n = 50
+    true = np.column_stack([np.arange(n) * 1.0, np.zeros(n), np.zeros(n)])
+    steps = se2_between(true[:-1], true[1:]) * [1.05, 1.0, 1.0]     # 5 % too long
+    sig = odometry_sigmas(NoiseModel(), steps, 10.0)
+    empty = [np.zeros((0, 2))] * n
+    gnss = {i: (true[i, :2], np.eye(2) * 0.02 ** 2) for i in range(0, n, 5)}
+    init = np.cumsum(np.vstack([true[:1], steps]), axis=0)
+    noise = SightingNoise(0.02, 0.0, 0.02)
+    assign = [np.zeros(0, int)] * n
+    free = solve(GraphInput(true[0], steps, sig, empty), assign, init, np.zeros((0, 2)), noise)
+    fixed = solve(GraphInput(true[0], steps, sig, empty, gnss), assign, init, np.zeros((0, 2)),
+                  noise)
+    assert abs(free.poses[-1, 0] - true[-1, 0]) > 2.0
+    # at the last fix (pose 45) within its sigma; after it, 4 steps of 5 % too long
+    assert abs(fixed.poses[45, 0] - true[45, 0]) < 0.05
+    assert abs(fixed.poses[-1, 0] - true[-1, 0]) < 0.25
