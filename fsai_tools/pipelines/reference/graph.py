@@ -137,8 +137,8 @@ def solve(inp: GraphInput, assign: list[IntArray], poses0: FloatArray, landmarks
 
 def residuals(poses: FloatArray, landmarks: FloatArray, sightings: list[FloatArray],
               assign: list[IntArray]) -> tuple[FloatArray, FloatArray]:
-    """Per associated sighting: (range, tangential) residual in metres, and the
-    map-frame distance to its landmark."""
+    """Per associated sighting, in sweep order: (range, tangential) residual in metres, and
+    the map-frame distance to its landmark."""
     rt, dist = [], []
     for i, (xy, a) in enumerate(zip(sightings, assign)):
         ok = a >= 0
@@ -153,3 +153,12 @@ def residuals(poses: FloatArray, landmarks: FloatArray, sightings: list[FloatArr
     if not rt:
         return np.zeros((0, 2)), np.zeros(0)
     return np.concatenate(rt), np.concatenate(dist)
+
+
+def sighting_keys(assign: list[IntArray]) -> tuple[IntArray, IntArray]:
+    """(sweep, landmark) of each associated sighting, in the order of :func:`residuals`."""
+    sw = [np.full(int((a >= 0).sum()), i) for i, a in enumerate(assign)]
+    lm = [a[a >= 0] for a in assign]
+    if not sw:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(sw).astype(int), np.concatenate(lm).astype(int)

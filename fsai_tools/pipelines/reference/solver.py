@@ -24,6 +24,7 @@ from fsai_tools.pipelines.reference.graph import (
     Solution,
     odometry_sigmas,
     residuals,
+    sighting_keys,
     solve,
 )
 from fsai_tools.pipelines.slam.noise import NoiseModel
@@ -31,6 +32,7 @@ from fsai_tools.pipelines.slam.noise import NoiseModel
 MAD = 1.4826
 SIGHTING_FLOOR_M = 0.01       # the least sighting sigma the auto fit gives
 START_SIGHTING_M = 0.05       # the auto fit's first guess
+MAX_INFLATION = 5.0           # the most the sweep-to-sweep correlation scales a sigma
 
 
 @dataclass
@@ -58,12 +60,40 @@ class ReferenceResult:
     seconds: dict[str, float]          # association, solve, marginals
 
 
-def fit_sighting_noise(res_rt: FloatArray) -> SightingNoise:
-    """Robust range and tangential sigmas of the residuals (MAD about zero)."""
+def lag1_correlation(res: FloatArray, sweep: IntArray, landmark: IntArray) -> FloatArray:
+    """Per residual component, the correlation of a landmark's residuals in consecutive
+    sweeps (a cone seen from nearly the same place errs nearly the same way), >= 0."""
+    order = np.lexsort((sweep, landmark))
+    r, s, lm = res[order], sweep[order], landmark[order]
+    pair = (lm[1:] == lm[:-1]) & (s[1:] - s[:-1] == 1)
+    out = np.zeros(res.shape[1])
+    if pair.sum() < 20:
+        return out
+    for k in range(res.shape[1]):
+        a, b = r[:-1, k][pair], r[1:, k][pair]
+        den = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
+        out[k] = max(float(np.sum(a * b)) / den, 0.0) if den > 0 else 0.0
+    return out
+
+
+def fit_sighting_noise(res_rt: FloatArray, sweep: IntArray | None = None,
+                       landmark: IntArray | None = None) -> SightingNoise:
+    """Range and tangential sigmas of the residuals: robust (MAD about zero), inflated for
+    the correlation of consecutive sightings of a cone.
+
+    The graph takes sightings as independent; errors correlated from sweep to sweep (rho at
+    lag 1) carry less information. With an AR(1) model the variance of a mean grows by
+    (1 + rho) / (1 - rho), so each sigma is scaled by its square root (at most
+    :data:`MAX_INFLATION`). Fitted without any truth: only the solve's own residuals.
+    """
     if len(res_rt) < 20:
         return SightingNoise(START_SIGHTING_M, 0.0, START_SIGHTING_M)
     sr = max(MAD * float(np.median(np.abs(res_rt[:, 0]))), SIGHTING_FLOOR_M)
     st = max(MAD * float(np.median(np.abs(res_rt[:, 1]))), SIGHTING_FLOOR_M)
+    if sweep is not None and landmark is not None:
+        rho = np.minimum(lag1_correlation(res_rt, sweep, landmark), 0.99)
+        inf = np.minimum(np.sqrt((1 + rho) / (1 - rho)), MAX_INFLATION)
+        sr, st = sr * float(inf[0]), st * float(inf[1])
     return SightingNoise(sr, 0.0, st)
 
 
@@ -88,7 +118,7 @@ def solve_reference(pose0: FloatArray, steps: FloatArray, hz: float,
         secs['solve'] += time.perf_counter() - t0
         if cfg.sighting_noise is None and rnd == 0:
             rt, _ = residuals(sol.poses, sol.landmarks, sightings, assoc.assign)
-            noise = fit_sighting_noise(rt)
+            noise = fit_sighting_noise(rt, *sighting_keys(assoc.assign))
         t0 = time.perf_counter()
         new = reassociate(sol.poses, sightings, sol.landmarks)
         secs['association'] += time.perf_counter() - t0
