@@ -116,7 +116,7 @@ def main() -> None:
                     help='eval-depth on the first N labelled frames only')
     ap.add_argument('--out', type=Path, default=ROOT / 'reports' / 'reference')
     args = ap.parse_args()
-    from fsai_tools.datasets.reference import ReferenceOptions, run_reference
+    from fsai_tools.evals.reference import ReferenceOptions, run_reference
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
 
     cases = []

@@ -266,7 +266,7 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
     _echo(rep.lines())
     truth = _reference_truth(dataset)
     if truth is not None:
-        from fsai_tools.datasets.reference_report import truth_line
+        from fsai_tools.evals.reference_report import truth_line
         click.echo(truth_line(truth))
     if out is not None:
         write_file(out, rep.curve.save, force, [dataset], '--out')
@@ -280,7 +280,7 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 def _reference_truth(dataset: Path) -> dict | None:
     """The reference a derived dataset's truth is (fsai reference), or None."""
     from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.datasets.reference_report import reference_truth
+    from fsai_tools.evals.reference_report import reference_truth
 
     return reference_truth(Dataset(dataset).meta)
 
@@ -446,7 +446,7 @@ def eval_slam(dataset: Path, out: Path, variants: tuple[str, ...] | None, cones:
     _write_json(json_path, res, force, inputs)
 
 
-_REF = 'fsai_tools.datasets.reference', 'ReferenceOptions'
+_REF = 'fsai_tools.evals.reference', 'ReferenceOptions'
 
 
 @cli.command('reference')
@@ -478,8 +478,8 @@ def reference(dataset: Path, out: Path, noise: str, min_sightings: int, detector
       fsai reference data/day1 --out data/day1-ref --noise runs/slam0/noise.yaml --force
       fsai reference data/sim0 --out data/sim0-ref --detector none --min-sightings 5
     """
-    from fsai_tools.datasets.reference import ReferenceOptions, run_reference
-    from fsai_tools.datasets.reference_report import markdown
+    from fsai_tools.evals.reference import ReferenceOptions, run_reference
+    from fsai_tools.evals.reference_report import markdown
 
     inputs = [dataset, noise if noise != 'auto' else None]
     _check_files(force, inputs, [out], json=json_path)

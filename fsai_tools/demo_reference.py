@@ -14,8 +14,8 @@ def reference_lines(data: Path, tmp: Path, depth: dict[str, Any]) -> Iterator[st
     run mono-bbox on it with the demo's curve; yields the lines the demo prints."""
     import json
 
-    from fsai_tools.datasets.reference import ReferenceOptions, run_reference
     from fsai_tools.evals.depth import DepthOptions, run_eval_depth
+    from fsai_tools.evals.reference import ReferenceOptions, run_reference
 
     t0 = time.perf_counter()
     ref = Path(data).parent / 'reference'

@@ -88,7 +88,7 @@ def table1_markdown(result: dict[str, Any]) -> str:
 
 
 def _truth_lines(result: dict[str, Any]) -> list[str]:
-    from fsai_tools.datasets.reference_report import truth_line
+    from fsai_tools.evals.reference_report import truth_line
 
     if not result.get('truth'):
         return []
@@ -216,7 +216,7 @@ def slam_markdown(result: dict[str, Any]) -> str:
              f'{result["cones"]}; measurement latency {result["latency_ms"]} ms, schedule '
              f'{result["schedule"]}.']
     if result.get('truth'):
-        from fsai_tools.datasets.reference_report import truth_line
+        from fsai_tools.evals.reference_report import truth_line
         t = result['truth']
         lines.append(truth_line(t) + f' ATE differences smaller than the reference\'s pose σ '
                      f'({t["median_pose_sigma_m"]:.3g} m) cannot be told apart.')

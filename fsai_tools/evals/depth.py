@@ -266,7 +266,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
                                        opts.progress, opts.executor, opts.address)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
     result['wall_s'] = round(time.perf_counter() - t_start, 2)
-    from fsai_tools.datasets.reference_report import reference_truth
+    from fsai_tools.evals.reference_report import reference_truth
     truth = reference_truth(ds.meta)
     if truth is not None:
         # LiDAR rows are scored against a reference made from the same LiDAR

@@ -378,7 +378,7 @@ def run_eval_slam(opts: SlamOptions, log=print) -> dict[str, Any]:
               'scored_from_s': round((score_from - odo_t[0]) / 1e9, 3) if score_from else 0.0,
               'bias_states': opts.bias_states, 'noise_model': model.to_json(),
               'rows': [r.to_json() for r in rows]}
-    from fsai_tools.datasets.reference_report import reference_truth
+    from fsai_tools.evals.reference_report import reference_truth
     if reference_truth(ds.meta) is not None:
         result['truth'] = reference_truth(ds.meta)
 

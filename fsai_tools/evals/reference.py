@@ -375,7 +375,7 @@ def run_reference(opts: ReferenceOptions, log: Callable[[str], None] = print) ->
                           'y': run.landmarks[:, 1] if len(run.landmarks) else [],
                           'cov_xx': run.landmark_cov[:, 0, 0], 'cov_xy': run.landmark_cov[:, 0, 1],
                           'cov_yy': run.landmark_cov[:, 1, 1], 'n_sightings': counts})
-    from fsai_tools.datasets.reference_report import score, write_report
+    from fsai_tools.evals.reference_report import score, write_report
 
     summary = _summary(opts, run, cones, colour_stats, labels)
     summary['scores'] = score(ds, run.t_ns, run.poses, run.pose_cov, cones, labels,
