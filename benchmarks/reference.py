@@ -39,7 +39,8 @@ def _dataset(case: str, work: Path, duration: float) -> Path:
     return d
 
 
-def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None) -> dict[str, Any]:
+def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None, tag: str = ''
+           ) -> dict[str, Any]:
     from fsai_tools.evals.depth import DepthOptions, run_eval_depth, run_fit_curve
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
 
@@ -49,7 +50,7 @@ def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None) -> dict[s
     out['fit_curve_heldout_pct'] = fc
     depth = {}
     for k, p in (('truth', parent), ('reference', ref)):
-        r = run_eval_depth(DepthOptions(p, d / f'depth-{k}', tiers=CAMERA_TIERS, force=True,
+        r = run_eval_depth(DepthOptions(p, d / f'depth-{k}{tag}', tiers=CAMERA_TIERS, force=True,
                                         progress=False, max_frames=quick_frames))
         depth[k] = {row['tier']: {'avg_error_pct': row['avg_error_pct'],
                                   'pct_lt10_all': row['pct_lt10_all'], 'n': row['n']}
@@ -57,7 +58,7 @@ def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None) -> dict[s
     out['depth'] = depth
     slam = {}
     for k, p in (('truth', parent), ('reference', ref)):
-        r = run_eval_slam(SlamOptions(p, d / f'slam-{k}', variants=SLAM_VARIANTS, force=True))
+        r = run_eval_slam(SlamOptions(p, d / f'slam-{k}{tag}', variants=SLAM_VARIANTS, force=True))
         slam[k] = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
     out['slam_ate_m'] = slam
     return out
@@ -115,6 +116,7 @@ def main() -> None:
     ap.add_argument('--depth-frames', type=int, default=None,
                     help='eval-depth on the first N labelled frames only')
     ap.add_argument('--out', type=Path, default=ROOT / 'reports' / 'reference')
+    ap.add_argument('--tag', default='', help='suffix of the per-case run folders in --work')
     args = ap.parse_args()
     from fsai_tools.evals.reference import ReferenceOptions, run_reference
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
@@ -123,16 +125,18 @@ def main() -> None:
     for case in args.cases.split(','):
         d = _dataset(case, args.work, args.duration)
         t0 = time.perf_counter()
-        ref = run_reference(ReferenceOptions(d / 'dataset', d / 'ref', force=True,
+        ref = run_reference(ReferenceOptions(d / 'dataset', d / f'ref{args.tag}', force=True,
                                              progress=False), log=lambda s: None)
         wall = time.perf_counter() - t0
         row: dict[str, Any] = {'case': case, 'duration_s': ref['duration_s'],
                                'wall_s': round(wall, 2), 'reference': ref}
-        jc = run_eval_slam(SlamOptions(d / 'dataset', d / 'slam-jcbb', variants=('ekf-jcbb',),
+        jc = run_eval_slam(SlamOptions(d / 'dataset', d / f'slam-jcbb{args.tag}',
+                                       variants=('ekf-jcbb',),
                                        force=True))
         row['ekf_jcbb_ate_m'] = jc['rows'][0]['ate_rmse_m']
         if not args.quick:
-            row['evals'] = _evals(d / 'dataset', d / 'ref', d, args.depth_frames)
+            row['evals'] = _evals(d / 'dataset', d / f'ref{args.tag}', d, args.depth_frames,
+                                  args.tag)
         row['checks'] = _checks(row)
         cases.append(row)
         print(case, json.dumps({c['check']: c['value'] for c in row['checks']}, default=str))
