@@ -80,8 +80,10 @@ def _checks(case: dict[str, Any]) -> list[dict[str, Any]]:
           ('median box IoU >= 0.75', lab.get('box_iou_median'),
            (lab.get('box_iou_median') or 0) >= 0.75),
           ('false labels <= 3 %', lab.get('false_share'), (lab.get('false_share') or 1) <= 0.03),
-          ('60 s in <= 60 s', case['reference']['timing_s']['total'],
-           case['reference']['timing_s']['total'] <= 60.0 * case['duration_s'] / 60.0)]
+          ('60 s in <= 60 s (wall, shared machine)', case['reference']['timing_s']['total'],
+           case['reference']['timing_s']['total'] <= case['duration_s']),
+          ('60 s in <= 60 s (process CPU time)', case['reference']['timing_s']['cpu'],
+           case['reference']['timing_s']['cpu'] <= case['duration_s'])]
     if 'ekf_jcbb_ate_m' in case:
         ch.append(('ATE better than ekf-jcbb', case['ekf_jcbb_ate_m'],
                    t['ate_rmse_m'] < case['ekf_jcbb_ate_m']))
@@ -117,7 +119,17 @@ def main() -> None:
                     help='eval-depth on the first N labelled frames only')
     ap.add_argument('--out', type=Path, default=ROOT / 'reports' / 'reference')
     ap.add_argument('--tag', default='', help='suffix of the per-case run folders in --work')
+    ap.add_argument('--render', type=Path, nargs='+', default=None,
+                    help='only re-render: merge these JSON files of earlier runs into --out')
     args = ap.parse_args()
+    if args.render:
+        cases = [c for p in args.render for c in json.loads(p.read_text())]
+        for c in cases:
+            c['checks'] = _checks(c)
+        args.cases = ','.join(c['case'] for c in cases)
+        args.out.with_suffix('.json').write_text(json.dumps(cases, indent=2, default=_num))
+        args.out.with_suffix('.md').write_text(markdown(cases, args))
+        return
     from fsai_tools.evals.reference import ReferenceOptions, run_reference
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
 
