@@ -295,9 +295,10 @@ def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions
         lab[c] = [r[c] for r in rows] if rows else pd.Series(dtype=float if c == 'pos_sigma'
                                                               else object)
     run.timing.labels = time.perf_counter() - t0
-    stats['votes_per_cone'] = float(np.median(votes.sum(axis=1) > 0)) if m else 0.0
     top = votes.max(axis=1)
     tot = votes.sum(axis=1)
+    stats['vote_weight_per_voted_cone'] = float(np.median(tot[tot > 0])) if (tot > 0).any() \
+        else 0.0
     stats['cones_voted'] = int((tot > 0).sum())
     stats['cones_unknown'] = int((tot == 0).sum())
     stats['median_vote_agreement'] = float(np.median(top[tot > 0] / tot[tot > 0])) \
