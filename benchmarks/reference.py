@@ -20,6 +20,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from fsai_tools.metrics import trajectory
+
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ['random:701:1', 'random:702:1', 'FSDS_Training:77']
 CAMERA_TIERS = ('mono-bbox', 'mono-pnp', 'stereo-slender-top1')
@@ -61,7 +65,25 @@ def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None, tag: str 
         r = run_eval_slam(SlamOptions(p, d / f'slam-{k}{tag}', variants=SLAM_VARIANTS, force=True))
         slam[k] = {row['variant']: row['ate_rmse_m'] for row in r['rows']}
     out['slam_ate_m'] = slam
+    # the same trajectories (eval-slam on the parent) scored against both truths: what the
+    # reference's own error does to a SLAM score, without rerunning the filters
+    same: dict[str, dict[str, float]] = {'truth': {}, 'reference': {}}
+    for k, p in (('truth', parent), ('reference', ref)):
+        t_ref, x_ref = _truth_rows(p)
+        for v in SLAM_VARIANTS:
+            tum = np.loadtxt(d / f'slam-truth{tag}' / f'{v}.tum', ndmin=2)
+            i_ref, i_est = trajectory.associate(t_ref / 1e9, tum[:, 0])
+            same[k][v] = trajectory.stats(trajectory.ape(x_ref[i_ref], tum[i_est, 1:3]))['rmse']
+    out['slam_same_run_ate_m'] = same
     return out
+
+
+def _truth_rows(ds_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import pandas as pd
+
+    odo = pd.read_parquet(ds_path / 'odometry.parquet')
+    tr = odo[odo['source'] == 'truth'].sort_values('t_ns')
+    return tr['t_ns'].to_numpy(), tr[['x', 'y']].to_numpy(float)
 
 
 def _checks(case: dict[str, Any]) -> list[dict[str, Any]]:
@@ -100,12 +122,14 @@ def _checks(case: dict[str, Any]) -> list[dict[str, Any]]:
             d2 = b['pct_lt10_all'] - a['pct_lt10_all']
             ch.append((f'{tier} avg error within 1 point', d1, abs(d1) <= 1.0))
             ch.append((f'{tier} share < 10 % within 3 points', d2, abs(d2) <= 3.0))
-        for v, ate in ev['slam_ate_m']['truth'].items():
-            r = ev['slam_ate_m']['reference'].get(v)
-            if r is None:
-                continue
-            ch.append((f'{v} ATE within max(0.03 m, 20 %)', r - ate,
-                       abs(r - ate) <= max(0.03, 0.2 * ate)))
+        for key, what in (('slam_same_run_ate_m', 'same run scored against both'),
+                          ('slam_ate_m', 'eval-slam rerun on the derived dataset')):
+            for v, ate in ev.get(key, {}).get('truth', {}).items():
+                r = ev[key]['reference'].get(v)
+                if r is None:
+                    continue
+                ch.append((f'{v} ATE within max(0.03 m, 20 %) ({what})', r - ate,
+                           abs(r - ate) <= max(0.03, 0.2 * ate)))
     return [{'check': c, 'value': v, 'ok': bool(ok)} for c, v, ok in ch]
 
 
