@@ -193,11 +193,18 @@ def _f(v: Any) -> str:
 
 def markdown(cases: list[dict[str, Any]], args: argparse.Namespace) -> str:
     """reports/reference.md."""
+    if args.render:
+        how = ('each case run alone (`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py '
+               '--cases CASE --tag=-full --depth-frames 150 --out FILE`, or with `--quick` where '
+               'the evaluations did not run), merged with `--render FILE...`')
+    else:
+        how = (f'`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --cases '
+               f'{args.cases}{" --quick" if args.quick else ""}`')
     lines = ['# fsai reference: must-holds on simulated recordings', '',
-             f'`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --cases '
-             f'{args.cases}{" --quick" if args.quick else ""}` ({args.duration:.0f} s each, '
-             'simulator defaults; 2-core machine shared with other jobs, so wall times are '
-             'upper bounds).', '']
+             f'{how}; {args.duration:.0f} s each, 10 laps allowed, the simulator\'s defaults. '
+             'The machine is a 2-core one shared with other jobs (load 7 to 14 during these '
+             'runs): wall times are upper bounds, the process CPU time is what one idle core '
+             'would take.', '']
     names = [c['case'] for c in cases]
     lines += ['| check | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
     checks = list(dict.fromkeys(ch['check'] for c in cases for ch in c['checks']))
@@ -215,7 +222,16 @@ def markdown(cases: list[dict[str, Any]], args: argparse.Namespace) -> str:
         lines.append(f'| {c["case"]} | ' + ' | '.join(
             f'{v:.2f}' for v in c['reference']['timing_s'].values()) + ' |')
     lines += ['', 'ekf-jcbb\'s ATE is eval-slam\'s (--cones gt, noise fitted on the first 20 %, '
-              'scored after it); the reference\'s is over the whole run.', '']
+              'scored after it); the reference\'s is over the whole run.',
+              'Depth tiers: eval-depth on the parent and on the derived dataset (its own labels '
+              'and boxes), the first 150 labelled frames. mono-pnp cannot run against the '
+              'reference with --keypoints gt: reference labels have no keypoints (a RekTNet '
+              '--keypoints WEIGHTS run would give them).',
+              'SLAM: "same run" scores the trajectories of eval-slam on the parent against both '
+              'truths (the must-hold: what the reference\'s own error does to an ATE); '
+              '"rerun" runs eval-slam on the derived dataset, a different experiment (its '
+              'observations come from the reference labels, its noise model is fitted on the '
+              'reference poses), reported for what a team would see.', '']
     return '\n'.join(lines)
 
 
