@@ -34,7 +34,8 @@ def reference_lines(data: Path, tmp: Path, depth: dict[str, Any]) -> Iterator[st
            f'ATE {100 * (t.get("ate_rmse_m") or float("nan")):.1f} cm against the simulator\'s '
            'truth')
     res = run_eval_depth(DepthOptions(ref, tmp / 'depth-reference', tiers=('mono-bbox',),
-                                      curve=tmp / 'curve.json', force=True, progress=False))
+                                      curve=tmp / 'curve.json', force=True, progress=False,
+                                      workers=1))  # mono-bbox is cheap: no process pool
     on_ref = {r['tier']: r for r in res['rows']}.get('mono-bbox')
     on_truth = {r['tier']: r for r in depth['rows']}.get('mono-bbox')
     if on_ref is not None and on_truth is not None:
