@@ -48,7 +48,8 @@ def test_the_measurement_is_cached_per_cpu_and_isa_limit(tmp_path: Path,
     key = next(iter(cache))
     path.write_text(json.dumps({key: 42.0}))          # a cached value is read, not re-measured
     assert cached_bf16_slowdown() == 42.0
-    monkeypatch.setenv('ONEDNN_MAX_CPU_ISA', 'AVX2')  # another ISA limit is another entry
+    other = 'SSE41' if os.environ.get('ONEDNN_MAX_CPU_ISA') != 'SSE41' else 'AVX2'
+    monkeypatch.setenv('ONEDNN_MAX_CPU_ISA', other)   # another ISA limit is another entry
     cached_bf16_slowdown()
     assert len(json.loads(path.read_text())) == 2
 
