@@ -973,11 +973,12 @@ def run_many_cmd(spec: Path, out: Path, executor: str, address: str | None,
 @click.option('--out', default=Path('reports/demo'), type=click.Path(path_type=Path), show_default=True, help='Reports folder (owned and replaced by the demo).')
 @click.option('--work', default=Path('work/demo'), type=click.Path(path_type=Path), show_default=True, help='Cache for the bag and dataset.')
 @click.option('--seed', type=SEED, default=0, show_default=True, help='Seed of the recording.')
-def demo(out: Path, work: Path, seed: int) -> None:
+@click.option('--profile', is_flag=True, help='Print the wall time of each step (simulate, ingest, each evaluation) at the end.')
+def demo(out: Path, work: Path, seed: int, profile: bool) -> None:
     """The whole job on the bundled default track: record, ingest, evaluate, print the tables."""
     from fsai_tools.demo import run_demo
 
-    for line in run_demo(out, work, seed):
+    for line in run_demo(out, work, seed, profile):
         click.echo(line)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,32 @@ from fsai_tools.overlay import show
 
 DEMO_TRACK = 'small_track'
 DEMO_SECONDS = 30.0
+
+
+class StepTimes:
+    """Wall time of each step of the demo, in the order they ran (``fsai demo --profile``)."""
+
+    def __init__(self) -> None:
+        self.times: list[tuple[str, float]] = []
+
+    @contextmanager
+    def step(self, name: str) -> Iterator[None]:
+        """Time the block as the step ``name``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times.append((name, time.perf_counter() - t0))
+
+    def lines(self, total_s: float) -> list[str]:
+        """A table of the steps, their wall time and share of the whole demo."""
+        out = ['| step | wall s | share |', '|---|---|---|']
+        out += [f'| {n} | {t:.1f} | {100 * t / total_s:.0f} % |' for n, t in self.times]
+        rest = total_s - sum(t for _, t in self.times)
+        out.append(f'| other (imports, tables, rename) | {rest:.1f} | '
+                   f'{100 * rest / total_s:.0f} % |')
+        out.append(f'| total | {total_s:.1f} | 100 % |')
+        return out
 
 
 def _label_table(ds: Dataset) -> list[str]:
@@ -48,7 +75,8 @@ def _checks_lines(depth: dict) -> list[str]:
     return out
 
 
-def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
+def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict, st: StepTimes
+             ) -> Iterator[str]:
     """detect -> RekTNet -> every tier on the frames the ground-truth Table 1 used; yields
     lines, returns whether it ran (it needs the shipped weights)."""
     import pandas as pd
@@ -68,15 +96,18 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
                                                     columns=['frame'])['frame'].unique())
     yield ''
     yield f'detect: shipped {yolo.stem} on the {len(frames)} frames Table 1 evaluated'
-    det = detect(ds, yolo, tmp / 'detect', frames=frames)
-    m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
+    with st.step('detect'):
+        det = detect(ds, yolo, tmp / 'detect', frames=frames)
+    with st.step('eval-detect'):
+        m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
     (tmp / 'detect' / 'metrics.json').write_text(json.dumps(
         {k: v for k, v in m.items() if k != 'pr_curve'}, indent=2, default=float))
     yield (f'eval-detect: mAP@0.5 {m["coco"]["map50"]:.3f}, mAP@0.5:0.95 '
            f'{m["coco"]["map50_95"]:.3f} (COCO) on {m["n_labels"]} labelled cones')
-    learned = run_eval_depth(DepthOptions(data, tmp / 'depth-learned', force=True,
-                                          boxes=str(tmp / 'detect' / 'detections.parquet'),
-                                          keypoints=str(kp)))
+    with st.step('eval-depth --boxes --keypoints'):
+        learned = run_eval_depth(DepthOptions(data, tmp / 'depth-learned', force=True,
+                                              boxes=str(tmp / 'detect' / 'detections.parquet'),
+                                              keypoints=str(kp)))
     md = side_by_side_markdown(depth, learned)
     (tmp / 'table1_gt_vs_learned.md').write_text(md)
     yield ''
@@ -84,33 +115,42 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict) -> Iterator[str]:
     return True
 
 
-def run_demo(out: Path, work: Path, seed: int = 0) -> Iterator[str]:
-    """Run the demo, yielding the lines it prints."""
+def run_demo(out: Path, work: Path, seed: int = 0, profile: bool = False) -> Iterator[str]:
+    """Run the demo, yielding the lines it prints; with ``profile``, a table of each step's
+    wall time at the end."""
     start = time.perf_counter()
+    st = StepTimes()
     check_output(Path(out), True, [work], 'dir', option='--out')
     cache = Path(work) / f'v{__version__}-{DEMO_TRACK}-seed{seed}'
     bag, data = cache / 'bag', cache / 'dataset'
     if not (bag / 'metadata.yaml').exists():
         yield f'simulating {DEMO_SECONDS:.0f} s on {DEMO_TRACK} (seed {seed}) -> {bag}'
-        s = simulate(SimOptions(track=DEMO_TRACK, out=bag, seed=seed, duration=DEMO_SECONDS,
-                                stack_output=True, force=True))
+        with st.step('simulate'):
+            s = simulate(SimOptions(track=DEMO_TRACK, out=bag, seed=seed, duration=DEMO_SECONDS,
+                                    stack_output=True, force=True))
         yield (f'  {s["frames"]} stereo frames, {s["clouds"]} clouds, {s["labels"]} labels, '
                f'{s["knocked_over"]} cones knocked over, {s["displaced"]} displaced')
     else:
         yield f'reusing the cached recording {bag}'
     if not (data / 'dataset.json').exists():
-        report = ingest([bag], IngestOptions(out=data, force=True, progress=True))
+        with st.step('ingest'):
+            report = ingest([bag], IngestOptions(out=data, force=True, progress=True))
         yield from report.lines()
     else:
         yield f'reusing the cached dataset {data}'
     ds = Dataset(data)
     with atomic_output(out, force=True, inputs=[work]) as tmp:
-        yield from _reports(ds, data, tmp)
+        yield from _reports(ds, data, tmp, st)
         _name_final_folder(tmp, Path(out))
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from _label_table(ds)
-    yield f'reports in {out} ({time.perf_counter() - start:.0f} s)'
+    total = time.perf_counter() - start
+    yield f'reports in {out} ({total:.0f} s)'
+    if profile:
+        yield ''
+        yield 'Wall time of each step (--profile):'
+        yield from st.lines(total)
 
 
 def _name_final_folder(tmp: Path, out: Path) -> None:
@@ -122,49 +162,56 @@ def _name_final_folder(tmp: Path, out: Path) -> None:
                 f.write_text(text.replace(str(tmp), str(out)))
 
 
-def _reports(ds: Dataset, data: Path, tmp: Path) -> Iterator[str]:
+def _reports(ds: Dataset, data: Path, tmp: Path, st: StepTimes) -> Iterator[str]:
     """Every evaluation of the demo, written into the reports folder being built."""
     frames = [int(f) for f in ds.frames['frame']]
-    show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
-    export('tum', data, tmp / 'tum', force=True)
+    with st.step('show'):
+        show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
+    with st.step('export tum'):
+        export('tum', data, tmp / 'tum', force=True)
     table = _label_table(ds)
     from fsai_tools.evals.depth import DepthOptions, run_eval_depth, run_fit_curve
     from fsai_tools.report import table1_markdown
 
-    rep = run_fit_curve(data)
-    rep.curve.save(tmp / 'curve.json')
-    from fsai_tools.evals.depth import plot_curve
-    plot_curve(rep, tmp / 'curve.png')
+    with st.step('fit-curve'):
+        rep = run_fit_curve(data)
+        rep.curve.save(tmp / 'curve.json')
+        from fsai_tools.evals.depth import plot_curve
+        plot_curve(rep, tmp / 'curve.png')
     c = rep.curve.small
     yield ''
     yield (f'fit-curve: z = {c.a:.4g} * h^{c.b:.4g} on {c.n} cones ({c.n_rejected} rejected); '
            f'held-out average error {rep.heldout["avg_error_pct"]:.2f} %')
-    depth = run_eval_depth(DepthOptions(data, tmp / 'depth', force=True, progress=True))
+    with st.step('eval-depth'):
+        depth = run_eval_depth(DepthOptions(data, tmp / 'depth', force=True, progress=True))
     md = table1_markdown(depth)
     yield ''
     yield from md.split('\n## Average error')[0].rstrip().splitlines()
     yield from _checks_lines(depth)
     evaluations = ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth']
-    learned = yield from _learned(ds, data, tmp, depth)
+    learned = yield from _learned(ds, data, tmp, depth, st)
     if learned:
         evaluations += ['detect', 'eval-detect', 'eval-depth --boxes --keypoints']
     from fsai_tools.evals.slam import SlamOptions, run_eval_slam
     from fsai_tools.report import slam_markdown
 
-    slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
+    with st.step('eval-slam'):
+        slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
     yield ''
     yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
     from fsai_tools.evals.control import demo_drive
 
     t_drive = time.perf_counter()
-    drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
+    with st.step('plan + eval-control'):
+        drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
     yield ''
     yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
            f'true cones; {time.perf_counter() - t_drive:.1f} s):')
     yield from drive
     from fsai_tools.evals.calib import CalibOptions, run_calib_check
 
-    cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()
+    with st.step('calib-check'):
+        cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()
     cal.pop('corrected_rig')
     (tmp / 'calib.json').write_text(json.dumps(cal, indent=2, default=float))
     yield ''

@@ -234,3 +234,62 @@ def test_static_test_csv(tmp_path: Path) -> None:
     (tmp_path / 'bad.csv').write_text('class,distance\nblue,5\n')
     assert main(['ingest', str(bag), '--out', str(tmp_path / 'x'), '--static',
                  str(tmp_path / 'bad.csv'), '--quiet']) == 1
+
+
+def test_each_sweep_is_written_once_and_frames_refer_to_it(tmp_path: Path) -> None:
+    """15 Hz cameras and a 10 Hz LiDAR: frames out of tolerance keep their nearest sweep as a
+    reference to the one file of that sweep, not a copy; an old dataset with a copy per frame
+    still reads the same."""
+    from bagfactory import Msgs, _jpeg, small_rig
+
+    m, rig = Msgs(False), small_rig()
+    t0 = 1_700_000_000 * 10**9
+    msgs = [('/tf_static', 'tf2_msgs/msg/TFMessage', t0, m.tf_static(t0, rig)),
+            ('/zed/left/camera_info', 'sensor_msgs/msg/CameraInfo', t0,
+             m.info(t0, rig.left.frame_id, rig.left)),
+            ('/zed/right/camera_info', 'sensor_msgs/msg/CameraInfo', t0,
+             m.info(t0, rig.right.frame_id, rig.right, 0.12))]
+    for i in range(30):                         # 2 s of 15 Hz stereo
+        t = t0 + 20_000_000 + i * 66_666_667
+        for side, frame in (('left', rig.left.frame_id), ('right', rig.right.frame_id)):
+            msgs.append((f'/zed/{side}/image_rect_color/compressed',
+                         'sensor_msgs/msg/CompressedImage', t, m.compressed(t, frame, _jpeg(i))))
+    sweeps = []
+    for k in range(20):                         # 2 s of 10 Hz sweeps, each a distinct cloud
+        t = t0 + 23_000_000 + k * 100_000_000
+        pts = scene_points()
+        pts['x'] += k
+        sweeps.append(t)
+        msgs.append(('/velodyne_points', 'sensor_msgs/msg/PointCloud2', t,
+                     m.cloud(t, 'velodyne', pts)))
+    msgs.sort(key=lambda item: item[2])
+    bag = write_bag(tmp_path / 'bag', 'mcap', msgs)
+    out = tmp_path / 'ds'
+    assert main(['ingest', str(bag), '--out', str(out), '--quiet']) == 0
+    ds = Dataset(out)
+    f = ds.frames
+    assert len(f) == 30
+    assert (~f['cloud_in_tolerance']).sum() > 0     # some frames are out of tolerance
+    files = sorted(p.name for p in (out / 'clouds').iterdir())
+    used = set(f['cloud'].replace('', np.nan).dropna()) | set(
+        f['nearest_cloud'].replace('', np.nan).dropna())
+    assert len(files) == len(used) <= len(sweeps)   # one file per sweep used, none per frame
+    assert len(set(f['nearest_cloud'])) == len(used)
+    for r in f.itertuples():                    # each frame's nearest sweep is the right one
+        near = ds.load_cloud(r.frame, nearest=True)
+        t_sweep = r.t_ns + round(r.dt_nearest_cloud_ms * 1e6)
+        k = int(np.argmin(np.abs(np.array(sweeps) - t_sweep)))
+        assert abs(sweeps[k] - t_sweep) < 1000
+        assert np.allclose(near['x'], scene_points()['x'] + k)
+    # a dataset written before: each out-of-tolerance frame with a copy of its nearest sweep
+    old = f.copy()
+    for i, r in enumerate(old.itertuples()):
+        if not r.cloud_in_tolerance:
+            copy = f'clouds/copy{r.frame:06d}.npy'
+            (out / copy).write_bytes((out / r.nearest_cloud).read_bytes())
+            old.loc[i, 'nearest_cloud'] = copy
+    old.to_parquet(out / 'frames.parquet', index=False)
+    again = Dataset(out)
+    for r in f.itertuples():
+        assert np.array_equal(again.load_cloud(r.frame, nearest=True),
+                              ds.load_cloud(r.frame, nearest=True))

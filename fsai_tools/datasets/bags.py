@@ -7,7 +7,7 @@ messages. Recordings cut off mid-write are recovered (see :mod:`recovery`).
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -247,16 +247,28 @@ class BagSource:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str],
+                 fast: Mapping[str, Callable[[memoryview], Any]] | None = None
+                 ) -> Iterator[Message]:
         """Deserialized messages of the given topics, merged in time order.
 
-        A message that fails to deserialize raises :class:`BagError`, or with
-        ``skip_bad`` is skipped and counted.
+        ``fast`` maps a message type to a direct reader of its CDR bytes (see
+        :mod:`fsai_tools.datasets.cdr`) whose result is the message's ``msg``; where it returns
+        None the message is deserialized by rosbags. A message that fails to deserialize
+        raises :class:`BagError`, or with ``skip_bad`` is skipped and counted.
         """
         wanted = set(topics)
+        fast = fast or {}
         streams = [g.raw(wanted) for g in self.groups]
         merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda i: i[0])
         for t_ns, topic, msgtype, raw, ts, is1 in merged:
+            ntype = normalize_type(msgtype)
+            reader = None if is1 else fast.get(ntype)
+            if reader is not None:
+                parsed = reader(memoryview(raw))
+                if parsed is not None:
+                    yield Message(topic, ntype, t_ns, parsed)
+                    continue
             typ = msgtype if msgtype in ts.types else normalize_type(msgtype)
             try:
                 if is1:
@@ -273,4 +285,4 @@ class BagSource:
                             f'({type(err).__name__}: {err}); pass --skip-bad to skip such messages')
                     raise BagError(msg_) from None
                 continue
-            yield Message(topic, normalize_type(msgtype), t_ns, msg)
+            yield Message(topic, ntype, t_ns, msg)

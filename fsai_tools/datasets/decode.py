@@ -5,7 +5,6 @@ Images are decoded only after their header's size is checked (:func:`decode_boun
 
 from __future__ import annotations
 
-import math
 import os
 import struct
 from functools import lru_cache
@@ -14,8 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fsai_tools.datasets.cdr import pose_values
 from fsai_tools.errors import FsaiError
-from fsai_tools.geometry import quat_to_matrix, yaw_of_quat
+from fsai_tools.geometry import quat_to_matrix
 
 # The stored cloud layout: the velodyne XYZIRT layout, packed (22 bytes a point).
 CLOUD_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4'),
@@ -174,13 +174,7 @@ def odometry_row(msg: object) -> dict[str, float]:
 def pose_row(pose: object) -> dict[str, float]:
     """A ``geometry_msgs/Pose`` as a flat row with yaw."""
     p, o = pose.position, pose.orientation
-    q = (o.x, o.y, o.z, o.w)
-    if not all(math.isfinite(v) for v in q) or sum(v * v for v in q) < 1e-18:
-        q = (0.0, 0.0, 0.0, 1.0)
-    nan = math.nan
-    return {'x': p.x, 'y': p.y, 'z': p.z, 'qx': q[0], 'qy': q[1], 'qz': q[2], 'qw': q[3],
-            'yaw': yaw_of_quat(q), 'vx': nan, 'vy': nan, 'wz': nan, 'var_x': nan,
-            'var_y': nan, 'var_yaw': nan}
+    return pose_values(p.x, p.y, p.z, o.x, o.y, o.z, o.w)
 
 
 def transform_matrix(tf: object) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import weakref
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -14,7 +15,7 @@ import pandas as pd
 
 from fsai_tools import cones as cone_defs
 from fsai_tools.progress import progress_bar
-from fsai_tools.datasets import decode
+from fsai_tools.datasets import cdr, decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
 from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels, utc_iso
@@ -94,6 +95,11 @@ class IngestError(FsaiError):
     """Ingest cannot produce a dataset from this input."""
 
 
+def _stamp(msg: Any) -> int:
+    """Header stamp (ns) of a message, as rosbags gives it or as :mod:`cdr` reads it."""
+    return msg.stamp_ns if isinstance(msg, cdr.CompressedBytes) else decode.stamp_ns(msg.header)
+
+
 def _tf_tree(transforms: dict[tuple[str, str], np.ndarray], root: str) -> dict[str, np.ndarray]:
     """T_root_frame for every frame reachable from root through parent->child edges."""
     edges: dict[str, list[tuple[str, np.ndarray]]] = {}
@@ -155,6 +161,7 @@ class _BagIngest:
         self.fixes: list[tuple[int, float, float, float]] = []
         self.imu: list[tuple[int, float]] = []
         self.frames: list[dict[str, Any]] = []
+        self.cloud_files: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
         self.noted: set[str] = set()
         self.writer: DatasetWriter | None = None
 
@@ -202,7 +209,7 @@ class _BagIngest:
             self.report.notes.append(note)
 
     def _image_item(self, side: str, m: Any) -> tuple[str, Any] | None:
-        if m.msgtype == mt.COMPRESSED:
+        if m.msgtype == mt.COMPRESSED:   # a CompressedBytes, or rosbags' message
             size = decode.image_size(m.msg.data)  # from the header: nothing is decoded
             if size is None:
                 self.c[f'bad_{side}_images'] += 1
@@ -225,14 +232,18 @@ class _BagIngest:
 
     def _on_message(self, m: Any, sync: FrameSync) -> None:
         p, msg = self.plan, m.msg
-        if m.topic == p.left:
+        if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
+            if m.topic in (p.odom, p.truth_pose, p.stack_pose):
+                source = {p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
+                self.odom_rows.append({'t_ns': msg.stamp_ns, 'source': source, **msg.row})
+        elif m.topic == p.left:
             item = self._image_item('left', m)
             if item is not None:
-                sync.add_left(decode.stamp_ns(msg.header), item)
+                sync.add_left(_stamp(msg), item)
         elif m.topic == p.right:
             item = self._image_item('right', m)
             if item is not None:
-                sync.add('right', decode.stamp_ns(msg.header), item)
+                sync.add('right', _stamp(msg), item)
         elif m.topic == p.lidar and self.packets is not None:
             for sw in self.packets.feed(msg, m.t_ns):
                 self._on_sweep(sw, sync)
@@ -339,9 +350,7 @@ class _BagIngest:
             row['dt_right_ms'] = f.best['right'][1] / 1e6
             self.c['frames_with_right'] += 1
         if has_cloud:
-            rel = f'clouds/{idx:06d}.npy'
-            writer.save_array(rel, f.best['cloud'][2])
-            row['cloud'] = rel
+            row['cloud'] = self._cloud_file(writer, idx, f.best['cloud'][2])
             row['dt_cloud_ms'] = f.best['cloud'][1] / 1e6
             self.c['frames_with_cloud'] += 1
         # the nearest sweep beyond the tolerance, kept for calib-check (tiers use 'cloud' only)
@@ -349,10 +358,25 @@ class _BagIngest:
         row['nearest_cloud'], row['dt_nearest_cloud_ms'] = row['cloud'], row['dt_cloud_ms']
         far = f.beyond_tolerance('cloud')
         if far is not None:
-            row['nearest_cloud'] = f'clouds/{idx:06d}.npy'
-            writer.save_array(row['nearest_cloud'], far[1])
+            row['nearest_cloud'] = self._cloud_file(writer, idx, far[1])
             row['dt_nearest_cloud_ms'] = far[0] / 1e6
         self.frames.append(row)
+
+    def _cloud_file(self, writer: DatasetWriter, frame: int, pts: np.ndarray) -> str:
+        """The file of a sweep, written once: named after the first frame that uses it; later
+        frames given the same sweep (a camera faster than the LiDAR, or a sweep beyond the
+        tolerance kept as the nearest) refer to that file."""
+        key = id(pts)
+        have = self.cloud_files.get(key)
+        if have is not None and have[0]() is pts:
+            return have[1]
+        rel = f'clouds/{frame:06d}.npy'
+        writer.save_array(rel, pts)
+        self.cloud_files[key] = (weakref.ref(pts), rel)
+        if len(self.cloud_files) > 256:   # sweeps no pending frame can still be given
+            self.cloud_files = {k: v for k, v in self.cloud_files.items() if v[0]() is not None}
+        self.c['cloud_files'] += 1
+        return rel
 
     # ------------------------------------------------------------------ rig
     def _rig(self) -> Rig:
@@ -449,7 +473,7 @@ class _BagIngest:
             with self.source:
                 n = 0
                 start_ns = 0                # the recording's first message (set below)
-                for m in self.source.messages(self.plan.topics()):
+                for m in self.source.messages(self.plan.topics(), cdr.FAST):
                     if n == 0:
                         start_ns = m.t_ns
                     self._on_message(m, sync)

@@ -45,36 +45,45 @@ class TruthBuilder:
         self.unmatched = 0
 
     def from_label_msgs(self, frames: pd.DataFrame, msgs: dict[int, list[Any]]
-                        ) -> list[dict[str, Any]]:
-        """Rows from the simulator's per-frame label messages, keyed by the left stamp."""
+                        ) -> pd.DataFrame:
+        """Rows from the simulator's per-frame label messages, keyed by the left stamp (built
+        column by column: a bag holds thousands of labels)."""
         t = frames['t_ns'].to_numpy()
-        rows = []
+        frame_ids = frames['frame'].to_numpy()
+        labs: list[Any] = []
+        frame_of: list[int] = []
         for stamp, labels in msgs.items():
             i = int(np.searchsorted(t, stamp))
             cand = [j for j in (i - 1, i) if 0 <= j < len(t) and abs(t[j] - stamp) <= 1_000_000]
             if not cand:
                 self.unmatched += 1
                 continue
-            frame = int(frames['frame'].iloc[cand[0]])
-            for lab in labels:
-                bl, br = np.asarray(lab.box_left, float), np.asarray(lab.box_right, float)
-                kp = np.asarray(lab.keypoints_left, float)
-                row = {'frame': frame, 'cls': CLASSES[min(int(lab.cone_class), 4)],
-                       'x1': bl[0], 'y1': bl[1], 'x2': bl[2], 'y2': bl[3],
-                       'rx1': br[0], 'ry1': br[1], 'rx2': br[2], 'ry2': br[3],
-                       'pos_x': lab.position.x, 'pos_y': lab.position.y, 'pos_z': lab.position.z,
-                       'cone_id': int(lab.cone_id), 'visible_fraction': float(lab.visible_fraction),
-                       'knocked_over': bool(lab.knocked_over), 'truncated': bool(lab.truncated),
-                       'occluded': 1.0 - float(lab.visible_fraction),
-                       'displaced': bool(lab.displaced), 'source': 'bag'}
-                for k in range(7):
-                    row[f'kp{k}_u'], row[f'kp{k}_v'] = kp[2 * k], kp[2 * k + 1]
-                rows.append(row)
-        return rows
+            frame_of += [int(frame_ids[cand[0]])] * len(labels)
+            labs += labels
+        if not labs:
+            return pd.DataFrame()
+        bl = np.array([lab.box_left for lab in labs], float).reshape(-1, 4)
+        br = np.array([lab.box_right for lab in labs], float).reshape(-1, 4)
+        kp = np.array([lab.keypoints_left for lab in labs], float).reshape(-1, 14)
+        vis = np.array([lab.visible_fraction for lab in labs], np.float32).astype(float)
+        cols: dict[str, Any] = {
+            'frame': frame_of,
+            'cls': [CLASSES[min(int(lab.cone_class), 4)] for lab in labs],
+            'x1': bl[:, 0], 'y1': bl[:, 1], 'x2': bl[:, 2], 'y2': bl[:, 3],
+            'rx1': br[:, 0], 'ry1': br[:, 1], 'rx2': br[:, 2], 'ry2': br[:, 3],
+            'pos_x': [lab.position.x for lab in labs], 'pos_y': [lab.position.y for lab in labs],
+            'pos_z': [lab.position.z for lab in labs],
+            'cone_id': [int(lab.cone_id) for lab in labs], 'visible_fraction': vis,
+            'knocked_over': [bool(lab.knocked_over) for lab in labs],
+            'truncated': [bool(lab.truncated) for lab in labs], 'occluded': 1.0 - vis,
+            'displaced': [bool(lab.displaced) for lab in labs], 'source': 'bag'}
+        for k in range(7):
+            cols[f'kp{k}_u'], cols[f'kp{k}_v'] = kp[:, 2 * k], kp[:, 2 * k + 1]
+        return pd.DataFrame(cols)
 
     @staticmethod
-    def remap_map_ids(rows: list[dict[str, Any]], frames: pd.DataFrame, cone_map: pd.DataFrame
-                      ) -> pd.DataFrame:
+    def remap_map_ids(rows: list[dict[str, Any]] | pd.DataFrame, frames: pd.DataFrame,
+                      cone_map: pd.DataFrame) -> pd.DataFrame:
         """Give map cones the track ids that the labels carry, by position.
 
         A map from a ConeArrayWithCovariance topic loses the track order; labelled cones
