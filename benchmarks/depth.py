@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+import pandas as pd
 
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.ingest import IngestOptions, ingest
@@ -32,32 +34,109 @@ from fsai_tools.pipelines.depth.registry import DEFAULT_TIERS, build_tiers
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bare_open3d(ds: Dataset, frames: list[int], cfg: LidarConfig) -> float:
-    """The bare calls the lidar tier is built on: RANSAC plane, then DBSCAN."""
-    t = 0.0
-    for f in frames:
-        c = ds.load_cloud(f)
-        start = time.perf_counter()
-        xyz = np.stack([c['x'], c['y'], c['z']], axis=1).astype(float)
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-        _, inl = pc.segment_plane(cfg.ground_threshold, 3, cfg.ransac_iterations)
-        rest = pc.select_by_index(inl, invert=True)
-        np.asarray(rest.cluster_dbscan(cfg.dbscan_eps, cfg.dbscan_min_points))
-        t += time.perf_counter() - start
-    return t / len(frames)
+def bare_open3d_s(cloud: np.ndarray, cfg: LidarConfig, clock=time.perf_counter) -> float:
+    """Seconds of the bare calls the lidar tier is built on: RANSAC plane, then DBSCAN."""
+    start = clock()
+    xyz = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(float)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    _, inl = pc.segment_plane(cfg.ground_threshold, 3, cfg.ransac_iterations)
+    rest = pc.select_by_index(inl, invert=True)
+    np.asarray(rest.cluster_dbscan(cfg.dbscan_eps, cfg.dbscan_min_points))
+    return clock() - start
+
+
+def lidar_against_bare(ds: Dataset, frames: list[int], lab: pd.DataFrame, passes: int = 3,
+                       clock=time.perf_counter) -> tuple[float, float]:
+    """(lidar tier ms, bare Open3D ms) per frame, medians over ``passes``: the two run on
+    each frame one after the other, so that the load of a shared machine hits both alike.
+    ``clock``: wall (perf_counter) or this thread's CPU time (thread_time, which waiting
+    for a core on a loaded machine does not count)."""
+    pose_at = odometry_interpolator(ds.odometry)
+    fr = ds.frames.set_index('frame')
+    cfg = LidarConfig()
+    tier = build_tiers(['lidar'], None)[0]
+    tiers, bares = [], []
+    for _ in range(passes):
+        t_tier = t_bare = 0.0
+        for f in frames:
+            boxes = lab[lab['frame'] == f].assign(box_id=lambda x: x['label'])
+            inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds,
+                             int(fr.loc[f, 'dt_cloud_ms'] * 1e6), pose_at)
+            cloud = inp.cloud   # loaded before timing, as the bare calls get a loaded cloud
+            t_bare += bare_open3d_s(cloud, cfg, clock)
+            t0 = clock()
+            tier.estimate(inp)
+            t_tier += clock() - t0
+        tiers.append(1000 * t_tier / len(frames))
+        bares.append(1000 * t_bare / len(frames))
+    return statistics.median(tiers), statistics.median(bares)
+
+
+def lidar_report(ds: Dataset, dataset: Path | None, n_frames: int) -> None:
+    """The lidar tier against bare Open3D alone, written to reports/depth_lidar.{json,md}."""
+    lab = usable_labels(ds)
+    frames = sorted(lab['frame'].unique())[:n_frames]
+    lidar_ms, bare_ms = lidar_against_bare(ds, frames, lab)
+    lidar_cpu, bare_cpu = lidar_against_bare(ds, frames, lab, clock=time.thread_time)
+    res = {'dataset': str(dataset) if dataset else 'simulated FSDS_Training, seed 0',
+           'frames_timed': len(frames), 'lidar_tier_ms': round(lidar_ms, 2),
+           'bare_open3d_ms': round(bare_ms, 2), 'lidar_over_bare_open3d':
+           round(lidar_ms / bare_ms, 3), 'lidar_tier_cpu_ms': round(lidar_cpu, 2),
+           'bare_open3d_cpu_ms': round(bare_cpu, 2),
+           'lidar_over_bare_open3d_cpu': round(lidar_cpu / bare_cpu, 3), 'goal': '<= 1.5',
+           'cpu': cpu_line(), 'load_average': Path('/proc/loadavg').read_text().split()[:3]}
+    print(json.dumps(res, indent=2))
+    (ROOT / 'reports' / 'depth_lidar.json').write_text(json.dumps(res, indent=2))
+    (ROOT / 'reports' / 'depth_lidar.md').write_text('\n'.join([
+        '# LiDAR tier against bare Open3D', '', f'{len(frames)} frames of {res["dataset"]}; '
+        f'{res["cpu"]}; the two run on each frame one after the other, median of 3 passes.', '',
+        f'- lidar tier {res["lidar_tier_ms"]} ms a frame against Open3D\'s bare segment_plane + '
+        f'cluster_dbscan {res["bare_open3d_ms"]} ms on the same clouds: '
+        f'{res["lidar_over_bare_open3d"]}x wall (goal <= 1.5x)',
+        f'- in CPU time of the thread: {res["lidar_tier_cpu_ms"]} ms against '
+        f'{res["bare_open3d_cpu_ms"]} ms: {res["lidar_over_bare_open3d_cpu"]}x',
+        f'- load average at the time: {" ".join(res["load_average"])}']) + '\n')
+
+
+def cpu_line() -> str:
+    """The CPU, torch's capability on it and the threads, for a report."""
+    import os
+    import platform
+
+    import torch
+
+    name = platform.processor() or platform.machine()
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                name = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f'CPU {name}, {os.cpu_count()} cores, torch capability '
+            f'{torch.backends.cpu.get_cpu_capability()}, OMP_NUM_THREADS='
+            f'{os.environ.get("OMP_NUM_THREADS", "unset")}')
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--frames', type=int, default=80, help='frames for the per-tier timing')
+    ap.add_argument('--lidar-only', action='store_true',
+                    help='only the lidar tier against bare Open3D (reports/depth_lidar.*)')
+    ap.add_argument('--dataset', type=Path, help='--lidar-only: time on this dataset '
+                    '(default: the simulated FSDS_Training run)')
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        simulate(SimOptions(track='FSDS_Training', out=d / 'bag', seed=0, duration=args.seconds,
-                            progress=False))
-        ingest([d / 'bag'], IngestOptions(out=d / 'ds', progress=False))
-        ds = Dataset(d / 'ds')
+        if args.dataset is None:
+            simulate(SimOptions(track='FSDS_Training', out=d / 'bag', seed=0,
+                                duration=args.seconds, progress=False))
+            ingest([d / 'bag'], IngestOptions(out=d / 'ds', progress=False))
+        ds = Dataset(args.dataset or d / 'ds')
+        if args.lidar_only:
+            lidar_report(ds, args.dataset, args.frames)
+            return
         lab = usable_labels(ds)
         pts = lab[~lab['knocked_over'] & ~lab['truncated']]
         curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], ds.rig.left)
@@ -67,26 +146,19 @@ def main() -> None:
         pose_at = odometry_interpolator(ds.odometry)
         fr = ds.frames.set_index('frame')
         per = {n: 0.0 for n in names}
-        lidar_only = 0.0
         n_cones = 0
         for f in frames:
             boxes = lab[lab['frame'] == f].assign(box_id=lambda x: x['label'])
             n_cones += len(boxes)
             dt = fr.loc[f, 'dt_cloud_ms']
-            # the lidar tier alone on a fresh frame (its own clustering included)
-            inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds, int(dt * 1e6), pose_at)
-            inp.cloud  # noqa: B018 - load before timing, as the bare calls get a loaded cloud
-            t0 = time.perf_counter()
-            tiers[0].estimate(inp)
-            lidar_only += time.perf_counter() - t0
             inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds, int(dt * 1e6), pose_at)
             inp.left_gray, inp.right_gray, inp.cloud  # noqa: B018 - decode outside the timing
             for t in tiers:
                 t0 = time.perf_counter()
                 inp.cache[('tier', t.name)] = t.estimate(inp)
                 per[t.name] += time.perf_counter() - t0
-        bare = bare_open3d(ds, frames, LidarConfig())
-        lidar_ms = 1000 * lidar_only / len(frames)
+        lidar_ms, bare_ms = lidar_against_bare(ds, frames, lab)
+        bare = bare_ms / 1000
         stereo_s = (per['stereo-full-top1'] + per['stereo-full-top2'] + per['stereo-slender-top1']
                     + per['stereo-slender-top2'])
         n_frames_all = len(ds.frames)
@@ -98,14 +170,15 @@ def main() -> None:
            'lidar_tier_ms': round(lidar_ms, 2), 'bare_open3d_ms': round(1000 * bare, 2),
            'lidar_over_bare_open3d': round(lidar_ms / (1000 * bare), 3),
            'stereo_cones_per_s_all_four_variants': round(n_cones / stereo_s, 1),
-           'eval_depth_frames': n_frames_all, 'eval_depth_all_tiers_s': round(eval_s, 1),
+           'eval_depth_frames': n_frames_all, 'cpu': cpu_line(),
+           'eval_depth_all_tiers_s': round(eval_s, 1),
            'goals': {'lidar_over_bare_open3d': '<= 1.5', 'stereo_cones_per_s': '>= 200',
                      'eval_depth_600_frames_s': '< 60'}}
     print(json.dumps(res, indent=2))
     (ROOT / 'reports').mkdir(exist_ok=True)
     (ROOT / 'reports' / 'depth.json').write_text(json.dumps(res, indent=2))
     lines = ['# Depth tier speed', '', f'{len(frames)} frames ({n_cones} cones) of a simulated '
-             'FSDS_Training run, HD720 stereo + VLP16, one process on the 2-core machine.', '',
+             'FSDS_Training run, HD720 stereo + VLP16, one process; ' + res['cpu'] + '.', '',
              '| tier | ms per frame |', '|---|---|']
     lines += [f'| {k} | {v} |' for k, v in res['ms_per_frame'].items()]
     lines += ['', f'- lidar tier {res["lidar_tier_ms"]} ms against Open3D\'s bare segment_plane + '

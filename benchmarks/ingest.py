@@ -6,13 +6,22 @@ Writes reports/ingest.json, reports/ingest.md and reports/ingest.png. Run:
 With --packets: LiDAR packets decoded per second (the real VLP16 and Pandar40P recordings of
 ../shared/data/real-lidar, repeated), fsai's decoders against velodyne-decoder's bare call in
 the same run; writes reports/ingest_packets.json and reports/ingest_packets.md.
+
+With --demo: the demo's bag (``fsai demo``'s 30 s of small_track, seed 0; --bag to time a bag
+already recorded) three ways in one run: ``fsai ingest`` as a command against ``cp -r`` of the
+same bag on a warm page cache, ingest in process against a bare rosbags read-and-deserialize
+loop, and the packet ratios of --packets; the CPU (torch's capability) is in the report.
+Writes reports/ingest_demo.json and reports/ingest_demo.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import shutil
+import subprocess
 import statistics
 import sys
 import tempfile
@@ -200,7 +209,8 @@ def packets_report(res: dict) -> None:
     lines = ['# LiDAR packets decoded per second', '',
              f'The real recordings of `../shared/data/real-lidar` (VLP16 dual return, 151 packets '
              f'a sweep; Pandar40P dual return, 360 packets a sweep) repeated {res["copies"]} '
-             f'times; median of {res["repeat"]} runs, all in the same process.', '',
+             f'times; median of {res["repeat"]} runs, all in the same process.'
+             + (f' {res["cpu"]}.' if 'cpu' in res else ''), '',
              '| what | VLP16 packets/s | Pandar40P packets/s |', '|---|---|---|',
              f'| velodyne-decoder, bare `ScanDecoder.decode` on ready packet vectors | '
              f'{v["bare_decode_packets_per_s"]:,} | – |',
@@ -220,13 +230,145 @@ def packets_report(res: dict) -> None:
     print('\n'.join(lines))
 
 
+# ---------------------------------------------------------------------- the demo's bag
+
+def _child_cpu() -> float:
+    """CPU seconds (user + system) of the finished child processes so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _run_timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) of a command."""
+    c0, t0 = _child_cpu(), time.perf_counter()
+    subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0, _child_cpu() - c0
+
+
+def _in_process(fn) -> tuple[float, float]:
+    """(wall s, CPU s of this process, every thread) of a call."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def demo_benchmark(bag: Path | None, repeat: int) -> dict:
+    """cp -r against the fsai ingest command, and ingest in process against the bare loop."""
+    from fsai_tools.demo import DEMO_SECONDS, DEMO_TRACK
+    from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+
+    res: dict = {'cpu': cpu_line(), 'repeat': repeat}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if bag is None:
+            bag = tmp / 'bag'
+            simulate(SimOptions(track=DEMO_TRACK, out=bag, seed=0, duration=DEMO_SECONDS,
+                                stack_output=True, force=True, progress=False))
+        res['bag'] = str(bag)
+        res['bag_mb'] = round(sum(f.stat().st_size for f in bag.rglob('*') if f.is_file())
+                              / 1e6, 1)
+        for f in bag.rglob('*'):                                   # warm the page cache
+            if f.is_file():
+                f.read_bytes()
+        env = {**os.environ, 'PYTHONPATH': str(ROOT)}
+        fsai = [sys.executable, '-m', 'fsai_tools.cli', 'ingest', str(bag), '--out',
+                str(tmp / 'ds_cmd'), '--quiet', '--force']
+        _run_timed(fsai, env)                                      # imports cached, as a user's
+        rows = {'cp': [], 'cmd': [], 'bare': [], 'ours': []}
+        for _ in range(repeat):
+            shutil.rmtree(tmp / 'cp', ignore_errors=True)
+            rows['cp'].append(_run_timed(['cp', '-r', str(bag), str(tmp / 'cp')]))
+            shutil.rmtree(tmp / 'ds_cmd', ignore_errors=True)
+            rows['cmd'].append(_run_timed(fsai, env))
+            rows['bare'].append(_in_process(lambda: plain_loop(bag)))
+            shutil.rmtree(tmp / 'ds', ignore_errors=True)
+            rows['ours'].append(_in_process(
+                lambda: ingest([bag], IngestOptions(out=tmp / 'ds', progress=False))))
+        med = {k: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v))
+               for k, v in rows.items()}
+        clouds = len(list((tmp / 'ds' / 'clouds').iterdir()))
+    res.update({f'{k}_wall_s': round(v[0], 3) for k, v in med.items()})
+    res.update({f'{k}_cpu_s': round(v[1], 3) for k, v in med.items()})
+    res['command_over_cp_wall'] = round(med['cmd'][0] / med['cp'][0], 1)
+    res['command_over_cp_cpu'] = round(med['cmd'][1] / med['cp'][1], 1)
+    res['ingest_over_bare_loop_wall'] = round(med['bare'][0] / med['ours'][0], 3)
+    res['ingest_over_bare_loop_cpu'] = round(med['bare'][1] / med['ours'][1], 3)
+    res['cloud_files'] = clouds
+    res['load_average'] = Path('/proc/loadavg').read_text().split()[:3]
+    return res
+
+
+def demo_report(res: dict, packets: dict | None) -> None:
+    reports = ROOT / 'reports'
+    reports.mkdir(exist_ok=True)
+    (reports / 'ingest_demo.json').write_text(json.dumps({'demo': res, 'packets': packets},
+                                                          indent=2))
+    r = res
+    lines = ['# Ingest of the demo\'s bag', '',
+             f'{r["bag"]} ({r["bag_mb"]} MB, warm page cache); {r["cpu"]}; load average '
+             f'{" ".join(r["load_average"])}; median of {r["repeat"]} rounds, the four run one '
+             'after the other in each round. Ratios in wall time and in CPU time (user + '
+             'system, every thread; what waiting for a core on a loaded machine does not '
+             'inflate).', '',
+             '| what | wall s | CPU s |', '|---|---|---|',
+             f'| `cp -r` of the bag | {r["cp_wall_s"]} | {r["cp_cpu_s"]} |',
+             f'| `fsai ingest BAG --out DS` (a new process: start, imports, ingest) | '
+             f'{r["cmd_wall_s"]} | {r["cmd_cpu_s"]} |',
+             f'| bare rosbags read + deserialize loop, in process | {r["bare_wall_s"]} | '
+             f'{r["bare_cpu_s"]} |',
+             f'| fsai ingest, in process | {r["ours_wall_s"]} | {r["ours_cpu_s"]} |', '',
+             '| ratio | wall | CPU | goal |', '|---|---|---|---|',
+             f'| fsai ingest command / cp -r | {r["command_over_cp_wall"]}x | '
+             f'{r["command_over_cp_cpu"]}x | ≤ 10x |',
+             f'| bare loop / fsai ingest in process (throughput) | '
+             f'{r["ingest_over_bare_loop_wall"]} | {r["ingest_over_bare_loop_cpu"]} | ≥ 0.7 |']
+    if packets is not None:
+        v = packets['velodyne']
+        lines += [f'| fsai Velodyne decoder / velodyne-decoder\'s bare decode call | '
+                  f'{v["ratio_to_bare_decode"]} | – | – |',
+                  f'| fsai Velodyne decoder / a script building packet vectors + decode | '
+                  f'{v["ratio_to_bare_build_and_decode"]} | – | – |']
+    lines += ['', f'The dataset holds {r["cloud_files"]} cloud files (one per sweep).']
+    (reports / 'ingest_demo.md').write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+
+
+def cpu_line() -> str:
+    """The CPU, torch's capability on it and the threads, for a report."""
+    import platform
+
+    import torch
+
+    name = platform.processor() or platform.machine()
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                name = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f'CPU {name}, {os.cpu_count()} cores, torch CPU capability '
+            f'{torch.backends.cpu.get_cpu_capability()}, OMP_NUM_THREADS='
+            f'{os.environ.get("OMP_NUM_THREADS", "unset")}')
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument('--frames', type=int, default=300)
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--packets', action='store_true', help='benchmark LiDAR packet decoding')
     ap.add_argument('--copies', type=int, default=25, help='--packets: recording repeats')
+    ap.add_argument('--demo', action='store_true', help='the demo\'s bag: the command against '
+                    'cp -r, in process against the bare loop, and the packet ratios, in one run')
+    ap.add_argument('--bag', type=Path, help='--demo: this bag instead of recording the demo\'s')
     args = ap.parse_args()
+    if args.demo:
+        res = demo_benchmark(args.bag, max(args.repeat, 3))
+        packets = packets_benchmark(max(args.repeat, 3), args.copies)
+        packets['cpu'] = res['cpu']
+        packets_report(packets)
+        demo_report(res, packets)
+        return
     if args.packets:
         packets_report(packets_benchmark(max(args.repeat, 3), args.copies))
         return

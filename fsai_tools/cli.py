@@ -279,6 +279,7 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
 @click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
+@click.option('--keypoint-backend', type=click.Choice(['auto', 'torch', 'onnx']), default='auto', show_default=True, help='With --keypoints WEIGHTS: auto is onnxruntime where installed (about 3x faster on a CPU; the same keypoints within 1e-4 of the crop), else torch.')
 @click.option('--min-score', type=FiniteFloat(0, 1), default=default_of(*_DEPTH, 'min_score'), show_default=True, help='With --boxes DETECTIONS: drop detections scored below this.')
 @click.option('--box-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'box_noise_px'), show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
 @click.option('--keypoint-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'keypoint_noise_px'), show_default=True, help='Gaussian noise on ground-truth keypoints.')
@@ -290,7 +291,8 @@ def fit_curve_cmd(dataset: Path, out: Path | None, plot: Path | None, by_class: 
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the result (Table 1 rows, checks) as JSON.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def eval_depth(dataset: Path, out: Path, tiers: tuple[str, ...] | None, curve: Path | None,
-               boxes: str, keypoints: str, min_score: float, box_noise_px: float,
+               boxes: str, keypoints: str, keypoint_backend: str, min_score: float,
+               box_noise_px: float,
                keypoint_noise_px: float, seed: int, max_frames: int | None, executor: str,
                address: str | None, force: bool, json_path: Path | None, quiet: bool) -> None:
     """Run every depth tier on every labelled cone and write Table 1.
@@ -320,6 +322,7 @@ def eval_depth(dataset: Path, out: Path, tiers: tuple[str, ...] | None, curve: P
     _check_files(force, inputs, [out], json=json_path)
     res = run_eval_depth(DepthOptions(dataset=dataset, out=out, tiers=tiers or DEFAULT_TIERS,
                                       curve=curve, boxes=boxes, keypoints=keypoints,
+                                      keypoint_backend=keypoint_backend,
                                       box_noise_px=box_noise_px,
                                       keypoint_noise_px=keypoint_noise_px, seed=seed, force=force,
                                       progress=not quiet, max_frames=max_frames,
@@ -334,7 +337,7 @@ def eval_depth(dataset: Path, out: Path, tiers: tuple[str, ...] | None, curve: P
 @click.option('--weights', required=True, type=click.Path(path_type=Path), help='RekTNet weights (fsai train rektnet, or MIT\'s checkpoint), or rektnet-sim for the shipped ones.')
 @click.option('--out', type=click.Path(path_type=Path), help='Folder for metrics.json, keypoints.md, errors.parquet, crops.png, error_by_height.png.')
 @click.option('--min-height', type=FiniteFloat(0, 10000), default=10.0, show_default=True, help='Evaluate boxes at least this many pixels high (MIT skips crops under 10 px).')
-@click.option('--backend', type=click.Choice(['torch', 'onnx']), default='torch', show_default=True, help='onnx: onnxruntime on the exported model (cached in the user cache folder, keyed by the weights\' hash).')
+@click.option('--backend', type=click.Choice(['auto', 'torch', 'onnx']), default='auto', show_default=True, help='onnx: onnxruntime on the exported model (cached in the user cache folder, keyed by the weights\' hash); auto: onnx where onnxruntime is installed, else torch.')
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write the metrics as JSON.')
 @click.option('--force', is_flag=True, help='Replace an existing --out folder (and --json file).')
 @click.option('--quiet', is_flag=True, help='No progress bar.')

@@ -200,12 +200,24 @@ def interpolate_poses(t_query: FloatArray, t: FloatArray, x: FloatArray, y: Floa
     Returns (N, 3) with NaN rows for queries outside the samples or across a gap
     longer than ``max_gap_ns``.
     """
-    out = np.full((len(t_query), 3), np.nan)
     if len(t) == 0:
-        return out
+        return np.full((len(t_query), 3), np.nan)
+    return interpolate_sorted_poses(t_query, *sorted_pose_samples(t, x, y, yaw), max_gap_ns)
+
+
+def sorted_pose_samples(t: FloatArray, x: FloatArray, y: FloatArray, yaw: FloatArray
+                        ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Pose samples in time order with the yaw unwrapped, for
+    :func:`interpolate_sorted_poses` (prepared once for many queries)."""
     order = np.argsort(t, kind='stable')
-    t, x, y = np.asarray(t)[order], np.asarray(x)[order], np.asarray(y)[order]
-    yaw_u = np.unwrap(np.asarray(yaw)[order])
+    return (np.asarray(t)[order], np.asarray(x)[order], np.asarray(y)[order],
+            np.unwrap(np.asarray(yaw)[order]))
+
+
+def interpolate_sorted_poses(t_query: FloatArray, t: FloatArray, x: FloatArray, y: FloatArray,
+                             yaw_u: FloatArray, max_gap_ns: int = 200_000_000) -> FloatArray:
+    """:func:`interpolate_poses` on samples from :func:`sorted_pose_samples` (not empty)."""
+    out = np.full((len(t_query), 3), np.nan)
     tq = np.asarray(t_query)
     idx = np.searchsorted(t, tq)
     lo = np.clip(idx - 1, 0, len(t) - 1)

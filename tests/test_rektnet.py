@@ -178,6 +178,31 @@ def test_onnx_export_matches_torch(tmp_path: Path) -> None:
     assert np.allclose(pts, m(x)[1].detach().numpy(), atol=1e-5)
 
 
+def test_inference_defaults_to_onnxruntime_with_torch_equal_and_selectable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """KeypointModel's default backend is onnxruntime where it is installed; torch stays
+    selectable and gives the same keypoints within BACKEND_TOLERANCE (the shipped weights)."""
+    from fsai_tools.pipelines.keypoints.infer import BACKEND_TOLERANCE, KeypointModel
+    from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
+
+    monkeypatch.setenv('FSAI_CACHE', str(tmp_path / 'cache'))
+    weights = WEIGHTS_DIR / SHIPPED['rektnet-sim']
+    auto, torch_ = KeypointModel(weights), KeypointModel(weights, 'torch')
+    assert auto.backend == 'onnx' and auto._sess is not None and torch_._sess is None
+    assert list((tmp_path / 'cache' / 'onnx').glob('rektnet-*.onnx'))   # exported once, cached
+    rng = np.random.default_rng(7)
+    noise = rng.integers(0, 256, (6, 80, 80, 3), dtype=np.uint8)
+    ims = noise
+    a, b = auto.crops(ims), torch_.crops(ims)
+    assert a.shape == b.shape == (len(ims), 7, 2)
+    assert np.abs(a - b).max() < BACKEND_TOLERANCE
+    boxes = np.array([[100.0, 80.0, 140.0, 140.0], [300.0, 90.0, 320.0, 120.0]])
+    frame = rng.integers(0, 256, (240, 480, 3), dtype=np.uint8)
+    assert np.abs(auto.predict(frame, boxes) - torch_.predict(frame, boxes)).max() < 0.01  # px
+    with pytest.raises(KeypointError, match='choose auto, torch or onnx'):
+        KeypointModel(weights, 'tensorrt')
+
+
 @pytest.fixture(scope='module')
 def trained(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     """A short run on 40 fixed crops (20 cones, two jittered crops each)."""

@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 
 from fsai_tools.cones import CLASSES, model_for, normalize_class
 from fsai_tools.datasets.labels import LabelledImage
@@ -34,6 +33,19 @@ MATCH_IOU = 0.3
 
 class TruthError(FsaiError):
     """Truth input (static CSV, labels) is unusable."""
+
+
+def _nearest(points: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, index) of each query's nearest point: all pairs for a track's few hundred
+    cones (scipy's k-d tree costs more to import than to use here), else the k-d tree."""
+    if len(points) * len(query) > 4_000_000:
+        from scipy.spatial import cKDTree
+
+        dist, idx = cKDTree(points).query(query)
+        return np.asarray(dist), np.asarray(idx)
+    d2 = ((query[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+    idx = d2.argmin(axis=1)
+    return np.sqrt(d2[np.arange(len(query)), idx]), idx
 
 
 class TruthBuilder:
@@ -90,8 +102,6 @@ class TruthBuilder:
         seen from a known true pose recover it. Map cones no label saw take the ids left
         over, so that a cone's row in map.csv is its track id.
         """
-        from scipy.spatial import cKDTree
-
         lab = pd.DataFrame(rows)
         if lab.empty or 'cone_id' not in lab or (lab['cone_id'] < 0).all():
             return cone_map
@@ -101,7 +111,7 @@ class TruthBuilder:
             return cone_map
         world = se2_apply(lab[['true_x', 'true_y', 'true_yaw']].to_numpy(float),
                           lab[['pos_x', 'pos_y']].to_numpy(float))
-        dist, idx = cKDTree(cone_map[['x', 'y']].to_numpy(float)).query(world)
+        dist, idx = _nearest(cone_map[['x', 'y']].to_numpy(float), world)
         votes = pd.DataFrame({'map': idx, 'id': lab['cone_id'].to_numpy(), 'd': dist})
         votes = votes[votes['d'] < 0.25]
         best = votes.groupby('map')['id'].agg(lambda v: v.mode().iloc[0])
@@ -237,6 +247,8 @@ class TruthBuilder:
         if cand is not None and len(cand) and label_boxes:
             lb = np.array([[b['x1'], b['y1'], b['x2'], b['y2']] for b in label_boxes])
             iou = box_iou(proj, lb)
+            from scipy.optimize import linear_sum_assignment  # (1-2 s of imports)
+
             ri, ci = linear_sum_assignment(-iou)
             matched_label = {int(c): int(r) for r, c in zip(ri, ci) if iou[r, c] >= MATCH_IOU}
         used = set(matched_label.values())

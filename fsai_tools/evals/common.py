@@ -10,7 +10,7 @@ import pandas as pd
 
 from fsai_tools.datasets.splits import time_blocks  # noqa: F401 - where it used to live
 from fsai_tools.errors import FsaiError
-from fsai_tools.geometry import interpolate_poses
+from fsai_tools.geometry import interpolate_sorted_poses, sorted_pose_samples
 from fsai_tools.outputs import check_output
 from fsai_tools.outputs import write_atomic as _write_atomic
 
@@ -25,10 +25,10 @@ def odometry_interpolator(odometry: pd.DataFrame, source: str = 'odom') -> Calla
     if not len(sel):
         return None
     sel = sel.sort_values('t_ns')
-    t, x, y, yaw = (sel[c].to_numpy() for c in ('t_ns', 'x', 'y', 'yaw'))
+    samples = sorted_pose_samples(*(sel[c].to_numpy() for c in ('t_ns', 'x', 'y', 'yaw')))
 
     def pose_at(tq: np.ndarray) -> np.ndarray:
-        return interpolate_poses(np.asarray(tq, dtype=np.int64), t, x, y, yaw)
+        return interpolate_sorted_poses(np.asarray(tq, dtype=np.int64), *samples)
 
     return pose_at
 

@@ -164,6 +164,7 @@ class DepthOptions:
     curve: Path | None = None
     boxes: str = 'gt'
     keypoints: str = 'gt'
+    keypoint_backend: str = 'auto'    # RekTNet on onnxruntime where installed, else torch
     box_noise_px: float = 1.0
     keypoint_noise_px: float = 1.0
     seed: int = 0
@@ -261,7 +262,8 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
                             'evaluated frames; lower --min-score or check the detector')
         boxes, detection_counts = match_detections(det, lab)
     if opts.keypoints != 'gt':
-        boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress)
+        boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress,
+                                  opts.keypoint_backend)
     est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
                                        opts.progress, opts.executor, opts.address)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
@@ -395,11 +397,11 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
 
 
 def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
-                      progress: bool = True) -> pd.DataFrame:
+                      progress: bool = True, backend: str = 'auto') -> pd.DataFrame:
     """The boxes with RekTNet's keypoints (image pixels) in place of any they had."""
     from fsai_tools.pipelines.keypoints.infer import KeypointModel
 
-    model = KeypointModel(weights)
+    model = KeypointModel(weights, backend)
     out = boxes.copy()
     kp = np.full((len(out), len(KP_COLS)), np.nan)
     pos = {ix: i for i, ix in enumerate(out.index)}

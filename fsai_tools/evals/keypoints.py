@@ -20,7 +20,7 @@ from fsai_tools.pipelines.keypoints.rektnet import INPUT_SIZE
 
 
 def run_eval_keypoints(dataset: Path, weights: Path, min_height: float = 10.0,
-                       progress: bool = True, backend: str = 'torch'
+                       progress: bool = True, backend: str = 'auto'
                        ) -> tuple[dict[str, Any], pd.DataFrame, Any]:
     """Errors of every evaluable label; returns (metrics, per-label rows, crops)."""
     from fsai_tools.evals.depth import true_bad

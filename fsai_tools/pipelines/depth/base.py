@@ -50,6 +50,7 @@ class BoxRow(NamedTuple):
 
 
 ROW_COLUMNS = list(BoxRow._fields)
+NUM_COLUMNS = ROW_COLUMNS[2:]                              # x1 ... score, all float
 KP_COLS = [c for c in ROW_COLUMNS if c.startswith('kp')]   # kp0_u kp0_v ... kp6_v
 
 #: An 8-bit image, BGR (h, w, 3) or grey (h, w), as the dataset decodes it.
@@ -89,10 +90,14 @@ class FrameInput:
     @cached_property
     def rows(self) -> list[BoxRow]:
         """The boxes as light row objects with the columns tiers read, built once."""
-        n = len(self.boxes)
-        arrays = [self.boxes[c].to_numpy() if c in self.boxes.columns else np.full(n, np.nan)
-                  for c in ROW_COLUMNS]
-        return [BoxRow(*vals) for vals in zip(*arrays)]
+        b = self.boxes
+        if not len(b):
+            return []
+        # the numeric columns in one block (a column at a time costs more than the tiers)
+        nums = b.reindex(columns=NUM_COLUMNS).to_numpy(float, na_value=np.nan)
+        ids = b['box_id'].to_numpy() if 'box_id' in b.columns else np.full(len(b), np.nan)
+        cls = b['cls'].to_numpy() if 'cls' in b.columns else np.full(len(b), np.nan)
+        return [BoxRow(i, c, *vals) for i, c, vals in zip(ids, cls, nums.tolist())]
 
     @cached_property
     def left(self) -> Image | None:

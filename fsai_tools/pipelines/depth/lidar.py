@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import open3d as o3d
 
 from fsai_tools.cones import ConeModel, model_for
@@ -72,6 +73,13 @@ class Clusters:
     z_cam: FloatArray      # (N,) optical depth
 
 
+def cloud_xyz(cloud: np.ndarray) -> FloatArray:
+    """(N, 3) float64 x, y, z of a sweep's structured array."""
+    xyz = np.empty((len(cloud), 3))
+    xyz[:, 0], xyz[:, 1], xyz[:, 2] = cloud['x'], cloud['y'], cloud['z']
+    return xyz
+
+
 def deskew(cloud: np.ndarray, t_base_lidar: FloatArray, stamp_ns: int, ref_ns: int,
            pose_at: Callable[[FloatArray], FloatArray] | None, base: FloatArray | None = None
            ) -> FloatArray:
@@ -80,8 +88,7 @@ def deskew(cloud: np.ndarray, t_base_lidar: FloatArray, stamp_ns: int, ref_ns: i
     ``base`` may give the points already in base_link (at their firing poses).
     """
     if base is None:
-        xyz = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(float)
-        base = transform_points(t_base_lidar, xyz)
+        base = transform_points(t_base_lidar, cloud_xyz(cloud))
     if pose_at is None:
         return base
     times = stamp_ns + np.round(cloud['time'].astype(float) * 1e9).astype(np.int64)
@@ -111,7 +118,7 @@ def refine_plane(xyz: FloatArray, plane: FloatArray, threshold: float
     if n[2] < 0:
         n, d = -n, -d
     prev = None
-    sub = xyz[::4]  # a fixed subsample: enough for a plane, and the same every run
+    sub = np.ascontiguousarray(xyz[::4])  # a fixed subsample: enough, and the same every run
     for _ in range(4):
         inl = np.abs(sub @ n + d) < threshold
         if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
@@ -138,8 +145,10 @@ def segment(xyz: FloatArray, cfg: LidarConfig,
     ground removal (the car moves in the ground plane, so the ground is found on the raw
     sweep and only the rest is moved).
     """
-    keep = xyz[:, 0] * xyz[:, 0] + xyz[:, 1] * xyz[:, 1] < cfg.max_range * cfg.max_range
-    xyz = xyz[keep]
+    x, y = xyz[:, 0], xyz[:, 1]
+    keep = x * x + y * y < cfg.max_range * cfg.max_range
+    if not keep.all():          # (a boolean index copies, even when it keeps everything)
+        xyz = xyz[keep]
     if len(xyz) < 10:
         return _no_clusters(None)
     o3d.utility.random.seed(0)
@@ -198,8 +207,7 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
         stamp = frame.t_ns + (frame.cloud_dt_ns or 0)
         c = frame.cloud
         t_base_lidar = rig.lidar.T_base_lidar
-        raw = transform_points(t_base_lidar,
-                               np.stack([c['x'], c['y'], c['z']], axis=1).astype(float))
+        raw = transform_points(t_base_lidar, cloud_xyz(c))
 
         def motion(idx: IntArray) -> FloatArray:
             return deskew(c[idx], t_base_lidar, stamp, frame.t_ns, frame.odometry,
@@ -262,6 +270,25 @@ def fit_axis(points: FloatArray, cls: str, sensor_xy: FloatArray) -> FloatArray:
     return c
 
 
+def _best_clusters(inside: npt.NDArray[np.bool_], cl: Clusters) -> IntArray:
+    """Per box (a row of ``inside``, its cluster points), the cluster with most points in
+    it, ties to the nearest (mean optical depth of its points in the box; DBSCAN's ids are
+    assigned in thread order, so they must not decide); -1 where no point is in the box."""
+    box, point = np.nonzero(inside)
+    best = np.full(inside.shape[0], -1, int)
+    if not len(box):
+        return best
+    width = int(cl.label.max()) + 1
+    pairs, inv, counts = np.unique(box * width + cl.label[point], return_inverse=True,
+                                   return_counts=True)
+    depth = np.bincount(inv, weights=cl.z_cam[point]) / counts
+    pair_box = pairs // width
+    order = np.lexsort((depth, -counts, pair_box))
+    first = order[np.r_[True, pair_box[order][1:] != pair_box[order][:-1]]]
+    best[pair_box[first]] = pairs[first] % width
+    return best
+
+
 class LidarTier:
     """``lidar`` (mode 'mean') or ``lidar-centroid`` (mode 'centroid')."""
 
@@ -285,20 +312,17 @@ class LidarTier:
         # every box against every cluster point at once
         inside_all = ((u[None, :] >= bx[:, :1]) & (u[None, :] <= bx[:, 2:3])
                       & (v[None, :] >= bx[:, 1:2]) & (v[None, :] <= bx[:, 3:4]) & ok[:, None])
+        best_of = _best_clusters(inside_all, cl)
         for k, row in enumerate(frame.rows):
             box, why = boxes[k]
             if box is None:
                 out.append(Estimate(row.box_id, reason=why))
                 continue
             inside = inside_all[k]
-            if not inside.any():
+            best = best_of[k]
+            if best < 0:
                 out.append(Estimate(row.box_id, reason='no LiDAR points in the box'))
                 continue
-            labs, counts = np.unique(cl.label[inside], return_counts=True)
-            # most points in the box; ties go to the nearest cluster (DBSCAN's ids are
-            # assigned in thread order, so they must not decide)
-            depth = np.array([cl.z_cam[inside & (cl.label == k)].mean() for k in labs])
-            best = labs[np.lexsort((depth, -counts))[0]]
             sel = inside & (cl.label == best)
             pts = cl.xyz[sel]
             if self.mode == 'mean':

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -56,14 +57,31 @@ def crop_errors(model: RekTNet | KeypointModel, crops: CropSet,
     return crop_predictions(model, crops, idx)[2:]
 
 
+BACKENDS = ('auto', 'onnx', 'torch')
+
+#: torch and onnxruntime agree on the keypoints within this (network units, 0..1 of the
+#: 80x80 crop; 1e-4 is 0.008 input pixels), checked by tests/test_rektnet.py.
+BACKEND_TOLERANCE = 1e-4
+
+
+def resolve_backend(backend: str) -> str:
+    """'auto': onnxruntime where it is installed (about 3x faster than torch on a CPU), else
+    torch; 'onnx' and 'torch' as they are."""
+    if backend == 'auto':
+        return 'onnx' if importlib.util.find_spec('onnxruntime') is not None else 'torch'
+    return backend
+
+
 class KeypointModel:
     """RekTNet weights ready for inference on boxes: Conv-BN folded, on torch or onnxruntime
-    (the exported model cached in the user's cache folder, keyed by the weights' hash)."""
+    (the exported model cached in the user's cache folder, keyed by the weights' hash);
+    ``backend`` 'auto' is onnxruntime where it is installed."""
 
-    def __init__(self, weights: Path, backend: str = 'torch') -> None:
+    def __init__(self, weights: Path, backend: str = 'auto') -> None:
         model, meta = load_weights(weights)
         self.model = model.fused()
         self.meta = meta
+        backend = resolve_backend(backend)
         self.backend = backend
         # MIT's crops are the detector's boxes as they are; the toolkit's add MARGIN
         self.margin = float(meta.get('margin', MARGIN if meta.get('arch') == 'rektnet' else 0.0))
@@ -76,7 +94,7 @@ class KeypointModel:
                                              lambda p: export_onnx(self.model, p)))
         elif backend != 'torch':
             from fsai_tools.pipelines.keypoints.checkpoint import KeypointError
-            raise KeypointError(f'backend {backend!r}: choose torch or onnx')
+            raise KeypointError(f'backend {backend!r}: choose auto, torch or onnx')
 
     def crops(self, ims: np.ndarray, batch: int = 128) -> np.ndarray:
         """(n, 7, 2) network coordinates for (n, 80, 80, 3) BGR crops."""
