@@ -6,6 +6,8 @@
 - eval-depth over a 600-frame simulated dataset, all tiers, wall time.
 
     .venv/bin/python benchmarks/depth.py [--seconds 60]
+    .venv/bin/python benchmarks/depth.py --lidar-only [--dataset DATASET]   # reports/depth_lidar.*
+    .venv/bin/python benchmarks/depth.py --rektnet      # torch vs onnxruntime, reports/rektnet_backend.*
 """
 
 from __future__ import annotations
@@ -98,6 +100,41 @@ def lidar_report(ds: Dataset, dataset: Path | None, n_frames: int) -> None:
         f'- load average at the time: {" ".join(res["load_average"])}']) + '\n')
 
 
+def rektnet_backends(n_crops: int = 256, repeat: int = 3) -> None:
+    """RekTNet inference on torch and on onnxruntime (the default where installed), the
+    shipped weights on the same crops one after the other; writes reports/rektnet_backend.*."""
+    from fsai_tools.pipelines.keypoints.infer import BACKEND_TOLERANCE, KeypointModel
+    from fsai_tools.weights import SHIPPED, WEIGHTS_DIR
+
+    weights = WEIGHTS_DIR / SHIPPED['rektnet-sim']
+    models = {b: KeypointModel(weights, b) for b in ('torch', 'onnx')}
+    ims = np.random.default_rng(0).integers(0, 256, (n_crops, 80, 80, 3), dtype=np.uint8)
+    out = {b: m.crops(ims[:8]) for b, m in models.items()}            # warm both
+    t = {b: [] for b in models}
+    for _ in range(repeat):
+        for b, m in models.items():
+            t0 = time.perf_counter()
+            out[b] = m.crops(ims)
+            t[b].append(time.perf_counter() - t0)
+    ms = {b: 1000 * statistics.median(v) / n_crops for b, v in t.items()}
+    diff = float(np.abs(out['torch'] - out['onnx']).max())
+    res = {'crops': n_crops, 'torch_ms_per_crop': round(ms['torch'], 2),
+           'onnx_ms_per_crop': round(ms['onnx'], 2),
+           'torch_over_onnx': round(ms['torch'] / ms['onnx'], 2),
+           'max_abs_diff_network_units': diff, 'tolerance': BACKEND_TOLERANCE,
+           'cpu': cpu_line(), 'load_average': Path('/proc/loadavg').read_text().split()[:3]}
+    print(json.dumps(res, indent=2))
+    (ROOT / 'reports' / 'rektnet_backend.json').write_text(json.dumps(res, indent=2))
+    (ROOT / 'reports' / 'rektnet_backend.md').write_text('\n'.join([
+        '# RekTNet inference: torch against onnxruntime', '',
+        f'Shipped rektnet-sim weights, {n_crops} crops of 80x80, median of {repeat}; '
+        f'{res["cpu"]}; load average {" ".join(res["load_average"])}.', '',
+        f'- torch {res["torch_ms_per_crop"]} ms a crop, onnxruntime {res["onnx_ms_per_crop"]} ms: '
+        f'torch at {res["torch_over_onnx"]}x onnxruntime',
+        f'- largest difference of a keypoint {diff:.1e} (network units, 0..1 of the crop; '
+        f'tolerance {BACKEND_TOLERANCE:g})']) + '\n')
+
+
 def cpu_line() -> str:
     """The CPU, torch's capability on it and the threads, for a report."""
     import os
@@ -126,7 +163,12 @@ def main() -> None:
                     help='only the lidar tier against bare Open3D (reports/depth_lidar.*)')
     ap.add_argument('--dataset', type=Path, help='--lidar-only: time on this dataset '
                     '(default: the simulated FSDS_Training run)')
+    ap.add_argument('--rektnet', action='store_true',
+                    help='only RekTNet inference on torch against onnxruntime')
     args = ap.parse_args()
+    if args.rektnet:
+        rektnet_backends()
+        return
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         if args.dataset is None:
