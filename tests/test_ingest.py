@@ -293,3 +293,34 @@ def test_each_sweep_is_written_once_and_frames_refer_to_it(tmp_path: Path) -> No
     for r in f.itertuples():
         assert np.array_equal(again.load_cloud(r.frame, nearest=True),
                               ds.load_cloud(r.frame, nearest=True))
+
+
+def test_direct_cdr_readers_match_rosbags_and_decline_what_they_are_unsure_of() -> None:
+    """Odometry rows and CompressedImage payloads read from the CDR bytes equal rosbags'
+    deserialization; cut, oversized and big-endian messages return None (rosbags then reads
+    them, and reports its own error)."""
+    from bagfactory import Msgs
+
+    from fsai_tools.datasets import cdr, decode
+    from fsai_tools.datasets.msgtypes import typestore
+
+    ts, m = typestore(), Msgs(False)
+    odom = m.odom(1_700_000_000_123_456_789, 1.5, -2.25, 0.7, frame='odom_frame_name')
+    odom.pose.covariance[[0, 7, 35]] = (0.1, 0.2, 0.3)
+    odom.twist.twist.linear.x, odom.twist.twist.angular.z = 3.0, -0.5
+    raw = bytes(ts.serialize_cdr(odom, 'nav_msgs/msg/Odometry'))
+    got = cdr.odometry(memoryview(raw))
+    assert got is not None and got.stamp_ns == decode.stamp_ns(odom.header)
+    want = decode.odometry_row(ts.deserialize_cdr(raw, 'nav_msgs/msg/Odometry'))
+    assert got.row == pytest.approx(want, nan_ok=True) and got.row['var_yaw'] == 0.3
+    jpg = cv2.imencode('.jpg', np.full((20, 30, 3), 90, np.uint8))[1].ravel()
+    img = m.compressed(1_700_000_000_5, 'zed_left', jpg)
+    raw_img = bytes(ts.serialize_cdr(img, 'sensor_msgs/msg/CompressedImage'))
+    c = cdr.compressed_image(memoryview(raw_img))
+    assert c is not None and c.format == img.format and bytes(c.data) == jpg.tobytes()
+    assert c.stamp_ns == decode.stamp_ns(img.header)
+    for bad in (raw[:-30], raw + bytes(16), raw[:10]):
+        assert cdr.odometry(memoryview(bad)) is None
+    assert cdr.compressed_image(memoryview(raw_img[:-5])) is None
+    big = bytes(ts.serialize_cdr(odom, 'nav_msgs/msg/Odometry', little_endian=False))
+    assert cdr.odometry(memoryview(big)) is None
