@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from fsai_tools.cones import model_for
-from fsai_tools.geometry import BoolArray
+from fsai_tools.geometry import BoolArray, FloatArray
 from fsai_tools.pipelines.depth.base import keypoints_of
 
 EDGE_PX = 2.0
@@ -26,10 +26,16 @@ MIN_ASPECT_H = 0.0       # below this height pixel noise hides the shape
 OVERLAP = 0.1            # share of a box covered by a box whose bottom is lower (nearer)
 
 
-def judge_bad(row: Any, width: int, height: int, boxes: pd.DataFrame | None = None
-              ) -> tuple[bool, str]:
+def box_corners(boxes: pd.DataFrame) -> FloatArray:
+    """(n, 4) x1 y1 x2 y2 of a frame's boxes, for :func:`judge_bad`'s overlap test."""
+    return boxes[['x1', 'y1', 'x2', 'y2']].to_numpy(float)
+
+
+def judge_bad(row: Any, width: int, height: int,
+              boxes: pd.DataFrame | FloatArray | None = None) -> tuple[bool, str]:
     """(is_bad, why) for one box row (a :class:`BoxRow` or a row of ``itertuples()`` with
-    x1 y1 x2 y2, cls and the keypoint columns); ``boxes`` (the frame's boxes) finds overlaps."""
+    x1 y1 x2 y2, cls and the keypoint columns); ``boxes`` (the frame's boxes, or their
+    :func:`box_corners` taken once for all its rows) finds overlaps."""
     x1, y1, x2, y2 = row.x1, row.y1, row.x2, row.y2
     if x1 <= EDGE_PX or y1 <= EDGE_PX or x2 >= width - EDGE_PX or y2 >= height - EDGE_PX:
         return True, 'at the image edge'
@@ -39,7 +45,7 @@ def judge_bad(row: Any, width: int, height: int, boxes: pd.DataFrame | None = No
     if y2 - y1 >= MIN_ASPECT_H and not ASPECT_RANGE[0] <= ratio / expect <= ASPECT_RANGE[1]:
         return True, f'aspect ratio {ratio:.2f} (upright about {expect:.2f})'
     if boxes is not None and len(boxes) > 1:
-        b = boxes[['x1', 'y1', 'x2', 'y2']].to_numpy(float)
+        b = box_corners(boxes) if isinstance(boxes, pd.DataFrame) else boxes
         nearer = b[:, 3] > y2 + 1.0
         if nearer.any():
             ix = np.clip(np.minimum(b[nearer, 2], x2) - np.maximum(b[nearer, 0], x1), 0, None)
@@ -63,4 +69,5 @@ def judge_bad(row: Any, width: int, height: int, boxes: pd.DataFrame | None = No
 
 def judge_all(boxes: pd.DataFrame, width: int, height: int) -> BoolArray:
     """Bad flags for every row."""
-    return np.array([judge_bad(r, width, height, boxes)[0] for r in boxes.itertuples()], bool)
+    corners = box_corners(boxes)
+    return np.array([judge_bad(r, width, height, corners)[0] for r in boxes.itertuples()], bool)

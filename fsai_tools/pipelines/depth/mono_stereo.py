@@ -13,14 +13,16 @@ from fsai_tools.pipelines.depth.base import (
     cached_estimates,
     left_camera,
 )
-from fsai_tools.pipelines.depth.judge import judge_bad
+from fsai_tools.pipelines.depth.judge import box_corners, judge_bad
 
 
 def pick_mono_or_stereo(row: object, frame: FrameInput, mono: Estimate, stereo: Estimate
                         ) -> tuple[Estimate, str, bool]:
     """(estimate, which part, judged bad): stereo for a bad cone it can place, else mono."""
     cam = left_camera(frame.rig)
-    bad, _ = judge_bad(row, cam.width, cam.height, frame.boxes)
+    if 'box_corners' not in frame.cache:    # once a frame, not once a box
+        frame.cache['box_corners'] = box_corners(frame.boxes)
+    bad, _ = judge_bad(row, cam.width, cam.height, frame.cache['box_corners'])
     if bad and stereo.ok:
         return stereo, 'stereo', bad
     return mono, 'mono', bad
