@@ -349,7 +349,7 @@ def _reference_truth(dataset: Path) -> dict | None:
 @click.option('--curve', type=click.Path(path_type=Path), help='Curve JSON from fit-curve (default: fit one on a time block the evaluation does not use).')
 @click.option('--boxes', default='gt', show_default=True, help='gt, or a detections.parquet (or run folder) from fsai detect.')
 @click.option('--keypoints', default='gt', show_default=True, help='gt, or RekTNet weights (fsai train rektnet, MIT\'s checkpoint, or rektnet-sim): keypoints are predicted on every box.')
-@click.option('--keypoint-backend', type=click.Choice(['auto', 'torch', 'onnx']), default='auto', show_default=True, help='With --keypoints WEIGHTS: auto is onnxruntime where installed (about 3x faster on a CPU; the same keypoints within 1e-4 of the crop), else torch.')
+@click.option('--keypoint-backend', type=click.Choice(['auto', 'torch', 'onnx']), default='auto', show_default=True, help='With --keypoints WEIGHTS: auto is onnxruntime where installed (1.7x faster than torch measured on a 2-core AVX2 CPU, reports/rektnet_backend.md; the same keypoints within 1e-4 of the crop), else torch.')
 @click.option('--min-score', type=FiniteFloat(0, 1), default=default_of(*_DEPTH, 'min_score'), show_default=True, help='With --boxes DETECTIONS: drop detections scored below this.')
 @click.option('--box-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'box_noise_px'), show_default=True, help='Gaussian noise on ground-truth box corners, modelling a detector (0 allowed).')
 @click.option('--keypoint-noise-px', type=FiniteFloat(0, 100), default=default_of(*_DEPTH, 'keypoint_noise_px'), show_default=True, help='Gaussian noise on ground-truth keypoints.')

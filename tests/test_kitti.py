@@ -276,13 +276,18 @@ def _calib_differs(root: Path) -> str:
     return 'calib/000002.txt: P2 differ'
 
 
+def _not_text(root: Path) -> str:
+    (root / 'label_2' / '000001.txt').write_bytes(b'Blue \xff\xfe 0 0\n')
+    return 'label_2/000001.txt: cannot be read as text'
+
+
 def _no_calib(root: Path) -> str:
     shutil.rmtree(root / 'calib')
     return 'missing calib/'
 
 
 @pytest.mark.parametrize('damage', [_no_calib, _fourteen, _nan_point, _no_tr, _mismatch,
-                                    _cut_points, _calib_differs])
+                                    _cut_points, _calib_differs, _not_text])
 def test_bad_folders_get_one_line(tmp_path: Path, capsys: pytest.CaptureFixture,
                                   damage: object) -> None:
     root = tmp_path / 'k'
@@ -326,6 +331,26 @@ def test_without_fsai_sidecar_positions_stay_relative_to_the_camera(trip: dict) 
     assert b.rig.lidar.T_base_lidar[2, 3] == pytest.approx(a.rig.lidar.T_base_lidar[2, 3], abs=1e-3)
     assert b.labels['kp0_u'].isna().all()                  # KITTI has no keypoints
     assert any('no fsai/ sidecar' in n for n in b.meta['notes'])
+
+
+def test_export_refuses_a_camera_with_lens_distortion(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture) -> None:
+    """KITTI's P matrices describe undistorted images: a rig with distortion is refused."""
+    root = tmp_path / 'k'
+    _write_third_party(root, 2)
+    assert main(['ingest', str(root), '--out', str(tmp_path / 'ds'), '--quiet']) == 0
+    rig = tmp_path / 'ds' / 'rig.yaml'
+    import yaml
+    data = yaml.safe_load(rig.read_text())
+    data['cameras']['left']['D'] = [0.1, 0.0, 0.0, 0.0, 0.0]
+    rig.chmod(0o644)
+    rig.write_text(yaml.safe_dump(data))
+    capsys.readouterr()
+    rc = main(['export', str(tmp_path / 'ds'), '--format', 'kitti', '--out', str(tmp_path / 'o'),
+               '--quiet'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and 'lens distortion' in err[0], err
+    assert not (tmp_path / 'o').exists()
 
 
 def test_jpeg_images_are_kept_as_they_are(tmp_path: Path) -> None:

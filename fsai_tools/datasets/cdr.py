@@ -59,8 +59,8 @@ def _string_end(buf: memoryview, pos: int) -> int:
     pos = (pos + 3) & ~3
     (n,) = _U32.unpack_from(buf, pos)
     end = pos + 4 + n
-    if n == 0 or end > len(buf):
-        raise ValueError('string past the end')
+    if n == 0 or end > len(buf) or buf[end - 1] != 0:
+        raise ValueError('string past the end or without its NUL')
     return end
 
 

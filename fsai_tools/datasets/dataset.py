@@ -421,6 +421,11 @@ class Dataset:
             why = ' '.join(str(err).split())[:100]
             msg = f'{path}: not a point cloud array ({why}); {_AGAIN}'
             raise DatasetError(msg) from None
+        return self.to_driver_frame(cloud)
+
+    def to_driver_frame(self, cloud: np.ndarray) -> np.ndarray:
+        """A sweep as stored, turned into its driver's frame where the dataset keeps fsai's
+        old Hesai frame (named once on stderr); every reader of stored sweeps goes through it."""
         if self.cloud_frame_note() is not None:
             self.announce_cloud_frame()
             x = cloud['x'].copy()                   # old frame to the Hesai driver frame

@@ -141,10 +141,19 @@ class KittiLabel:
     extra: list[str] = field(default_factory=list)   # a 16th field (score) and beyond
 
 
+def _text(path: Path) -> str:
+    """A KITTI text file's contents; one that cannot be read is refused naming it."""
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        why = getattr(err, 'strerror', None) or type(err).__name__
+        raise KittiError(f'{path}: cannot be read as text ({why})') from None
+
+
 def read_labels(path: Path) -> list[KittiLabel]:
     """A label_2 file; a line with another field count, or non-numbers, is refused."""
     out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(_text(path).splitlines(), 1):
         parts = line.split()
         if not parts:
             continue
@@ -432,12 +441,29 @@ def read_sidecar(root: Path) -> dict[str, Any] | None:
         msg = (f'{path}: not an fsai KITTI sidecar ({SIDECAR_SCHEMA}); delete the fsai/ folder '
                'to ingest the KITTI files alone')
         raise KittiError(msg)
+    try:
+        ok = np.asarray(data['T_rect_base'], float).shape == (4, 4)
+    except (KeyError, TypeError, ValueError):
+        ok = False
+    if not ok:
+        msg = (f'{path}: T_rect_base is missing or not a 4x4 matrix; delete the fsai/ folder to '
+               'ingest the KITTI files alone')
+        raise KittiError(msg)
     return data
+
+
+def _side_table(path: Path, need: tuple[str, ...]) -> pd.DataFrame | None:
+    """A sidecar parquet table with the columns ``need``, or None (unreadable or edited)."""
+    try:
+        table = pd.read_parquet(path)
+    except Exception:  # noqa: BLE001 - pyarrow raises its own types; the file is then not used
+        return None
+    return table if set(need) <= set(table.columns) else None
 
 
 def _numbers_file(path: Path, per_line: int, n: int) -> np.ndarray:
     rows = []
-    for i, line in enumerate(path.read_text().splitlines(), 1):
+    for i, line in enumerate(_text(path).splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -697,15 +723,20 @@ def _poses(root: Path, frames: pd.DataFrame, rig: Rig, t_rect_base: np.ndarray,
     """odometry.parquet and the frames' pose columns: fsai/'s tables, else poses.txt (true
     poses of base_link in the first frame's base_link)."""
     if side is not None and (root / SIDECAR / 'odometry.parquet').is_file():
-        extra = pd.read_parquet(root / SIDECAR / 'frames.parquet')
-        if len(extra) == len(frames) and np.array_equal(extra['t_ns'].to_numpy(),
-                                                        frames['t_ns'].to_numpy()):
+        extra = _side_table(root / SIDECAR / 'frames.parquet',
+                            ('t_ns', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
+                             'true_yaw', 'dt_right_ms', 'dt_cloud_ms'))
+        if extra is not None and len(extra) == len(frames) and np.array_equal(
+                extra['t_ns'].to_numpy(), frames['t_ns'].to_numpy()):
             for col in ('odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y', 'true_yaw'):
                 frames[col] = extra[col].to_numpy(float)
             for col, key in (('dt_right_ms', 'right'), ('dt_cloud_ms', 'cloud')):
                 has = frames[key].fillna('') != ''
                 frames[col] = np.where(has, extra[col].to_numpy(float), np.nan)
-            return pd.read_parquet(root / SIDECAR / 'odometry.parquet')
+            odo = _side_table(root / SIDECAR / 'odometry.parquet', ('t_ns', 'source', 'x', 'y',
+                                                                     'yaw'))
+            if odo is not None:
+                return odo
         report.notes.append(f'{root / SIDECAR / "frames.parquet"}: its frames do not match the '
                             'folder\'s (edited?): not used')
     for k in ('odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y', 'true_yaw'):
@@ -738,9 +769,9 @@ def _apply_sidecar(root: Path, side: dict[str, Any] | None, frames: pd.DataFrame
     path = root / SIDECAR / 'labels.parquet'
     if side is None or not path.is_file():
         return lab
-    extra = pd.read_parquet(path)
-    if len(extra) != len(lab) or not np.array_equal(extra['frame'].to_numpy(),
-                                                    lab['frame'].to_numpy()):
+    extra = _side_table(path, ('frame', 'has_box'))
+    if extra is None or len(extra) != len(lab) or not np.array_equal(
+            extra['frame'].to_numpy(), lab['frame'].to_numpy()):
         report.notes.append(f'{path}: its rows do not match label_2/ (edited?): not used')
         return lab
     lab = lab.copy()
@@ -803,6 +834,12 @@ def export_kitti(ds: Dataset, out: Path, point_fields: tuple[str, ...] = DEFAULT
         msg = (f'{ds.root / "rig.yaml"}: the right camera is turned against the left; KITTI\'s '
                'P3 holds rectified pairs only: rectify the pair first')
         raise KittiError(msg)
+    for side, cam in (('left', rig.left), ('right', rig.right)):
+        if cam is not None and not ds.lidar_only and np.any(np.asarray(cam.D, float) != 0):
+            msg = (f'{ds.root / "rig.yaml"}: the {side} camera has lens distortion '
+                   f'({cam.distortion_model}); KITTI\'s P matrices describe undistorted, '
+                   'rectified images: rectify the images first')
+            raise KittiError(msg)
     calib, t_rect_base = kitti_calib(rig)
     frames = ds.frames.reset_index(drop=True)
     names = [f'{int(f):06d}' for f in frames['frame']]
@@ -918,6 +955,10 @@ def _check_export(ds: Dataset, out: Path, fields: tuple[str, ...], names: list[s
     want = lab[lab['frame'] == fid]
     got = read_labels(out / 'label_2' / f'{names[i]}.txt')
     t_base_rect = invert_T(t_rect_base)
+    if len(got) != len(want):
+        msg = (f'{out}: read back, frame {names[i]} holds {len(got)} labels, the dataset '
+               f'{len(want)}')
+        raise KittiError(msg)
     for r, g in zip(want.itertuples(), got):
         pos = transform_points(t_base_rect, g.location[None, :])[0]
         bad_box = has_left and np.isfinite([r.x1, r.y1, r.x2, r.y2]).all() and np.abs(

@@ -140,15 +140,18 @@ def _pose_at(ds: Dataset, source: str) -> Callable[[np.ndarray], np.ndarray] | N
 
 
 def _gnss(ds: Dataset, t_ns: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]] | None:
-    """Fixes (as truth rows with a reported covariance) of a dataset with a GNSS topic,
-    at the nearest sweep within 50 ms."""
-    topics = ' '.join(str(k).lower() for k in ds.meta.get('topics', {}))
-    if 'gnss' not in topics and 'navsat' not in topics and 'fix' not in topics:
+    """GNSS fixes (odometry rows of source ``gnss``, in the odometry's frame, with a reported
+    covariance > 0) at the nearest sweep within 50 ms.
+
+    Ingest does not write such rows yet: it keeps a NavSatFix as a truth pose in its own
+    local ENU frame and drops its covariance, and neither may enter a graph anchored at the
+    first odometry pose (a derived dataset's truth rows are the reference itself). So today
+    no fix enters the graph; the factor is built and tested on rows made for it."""
+    tr = ds.odometry[ds.odometry['source'] == 'gnss']
+    if 'var_x' not in tr or not len(tr) or ds.meta.get('derived_from'):
         return None
-    tr = ds.odometry[ds.odometry['source'] == 'truth']
-    if 'var_x' not in tr or not len(tr):
-        return None
-    tr = tr[np.isfinite(tr[['x', 'y', 'var_x', 'var_y']].to_numpy(float)).all(axis=1)]
+    ok = np.isfinite(tr[['x', 'y', 'var_x', 'var_y']].to_numpy(float)).all(axis=1)
+    tr = tr[ok & (tr['var_x'].to_numpy(float) > 0) & (tr['var_y'].to_numpy(float) > 0)]
     out = {}
     for row in tr.itertuples():
         i = int(np.argmin(np.abs(t_ns - row.t_ns)))

@@ -358,7 +358,7 @@ class _Export:
             self._image(row, side, t)
         rel = getattr(row, 'cloud', '')
         if isinstance(rel, str) and rel:
-            sweep = _load_sweep(ds.file(rel))
+            sweep = ds.to_driver_frame(_load_sweep(ds.file(rel)))
             self.ch.log(f'{DS}/lidar', mk.point_cloud(sweep, t, self.lidar_frame), t)
         self._tf(row, t)
         rows = self.lab_rows.get(f, _NONE)

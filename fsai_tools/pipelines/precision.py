@@ -53,6 +53,9 @@ class Precision:
         """One line when an explicit bf16 runs emulated (slower than fp32), else None."""
         if self.requested != 'bf16' or self.native_bf16:
             return None
+        if self.chosen == 'fp32':
+            return (f'warning: --precision bf16 on a device without bfloat16 ({self.reason}): '
+                    'training in fp32')
         slow = (f'a training step measured {self.bf16_slowdown:.1f}x the time of fp32 here'
                 if self.bf16_slowdown is not None else 'it is emulated, usually several times '
                 'slower than fp32')
@@ -102,10 +105,11 @@ def _cache_key() -> str:
 def measure_bf16_slowdown(reps: int = 3) -> float:
     """bf16-autocast step time over fp32 step time of a small convolution block on the CPU
     (forward and backward, channels-last as training runs it), the best of ``reps``."""
-    gen = torch.Generator().manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Conv2d(16, 32, 3, padding=1), torch.nn.SiLU(),
-                              torch.nn.Conv2d(32, 32, 3, padding=1))
-    x = torch.rand(4, 16, 48, 48, generator=gen)
+    with torch.random.fork_rng():           # the caller's random stream is left as it was
+        torch.manual_seed(0)
+        net = torch.nn.Sequential(torch.nn.Conv2d(16, 32, 3, padding=1), torch.nn.SiLU(),
+                                  torch.nn.Conv2d(32, 32, 3, padding=1))
+        x = torch.rand(4, 16, 48, 48)
 
     def step(bf16: bool) -> float:
         xi = x.contiguous(memory_format=torch.channels_last) if bf16 else x
@@ -118,9 +122,8 @@ def measure_bf16_slowdown(reps: int = 3) -> float:
             best = min(best, time.perf_counter() - t0)
         return best
 
-    with torch.random.fork_rng():
-        fp32 = step(False)
-        bf16 = step(True)
+    fp32 = step(False)
+    bf16 = step(True)
     return bf16 / fp32
 
 
@@ -152,7 +155,8 @@ def choose_precision(requested: str, device: str = 'cpu') -> Precision:
     if device.startswith('cuda'):
         native = bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
         why = 'CUDA device with bf16' if native else 'CUDA device without bf16'
-        chosen = requested if requested != 'auto' else ('bf16' if native else 'fp32')
+        # autocast to bf16 fails outright on a GPU without it: fp32 there, with the warning
+        chosen = 'bf16' if native and requested != 'fp32' else 'fp32'
         return Precision(requested, chosen, why, native, None)
     native, why = cpu_native_bf16()
     if requested == 'fp32':

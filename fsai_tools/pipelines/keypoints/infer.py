@@ -65,8 +65,8 @@ BACKEND_TOLERANCE = 1e-4
 
 
 def resolve_backend(backend: str) -> str:
-    """'auto': onnxruntime where it is installed (about 3x faster than torch on a CPU), else
-    torch; 'onnx' and 'torch' as they are."""
+    """'auto': onnxruntime where it is installed (1.7x faster than torch, measured on a
+    2-core AVX2 CPU), else torch; 'onnx' and 'torch' as they are."""
     if backend == 'auto':
         return 'onnx' if importlib.util.find_spec('onnxruntime') is not None else 'torch'
     return backend
