@@ -137,22 +137,9 @@ def rektnet_backends(n_crops: int = 256, repeat: int = 3) -> None:
 
 def cpu_line() -> str:
     """The CPU, torch's capability on it and the threads, for a report."""
-    import os
-    import platform
+    from fsai_tools.pipelines.precision import cpu_line as line
 
-    import torch
-
-    name = platform.processor() or platform.machine()
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                name = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f'CPU {name}, {os.cpu_count()} cores, torch capability '
-            f'{torch.backends.cpu.get_cpu_capability()}, OMP_NUM_THREADS='
-            f'{os.environ.get("OMP_NUM_THREADS", "unset")}')
+    return line()
 
 
 def main() -> None:

@@ -418,21 +418,9 @@ def demo_report(res: dict, packets: dict | None) -> None:
 
 def cpu_line() -> str:
     """The CPU, torch's capability on it and the threads, for a report."""
-    import platform
+    from fsai_tools.pipelines.precision import cpu_line as line
 
-    import torch
-
-    name = platform.processor() or platform.machine()
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                name = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f'CPU {name}, {os.cpu_count()} cores, torch CPU capability '
-            f'{torch.backends.cpu.get_cpu_capability()}, OMP_NUM_THREADS='
-            f'{os.environ.get("OMP_NUM_THREADS", "unset")}')
+    return line()
 
 
 def main() -> None:

@@ -88,18 +88,28 @@ def _cache_path() -> Path:
     return Path(base) / 'fsai-tools' / 'precision.json'
 
 
-def _cache_key() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), else what platform knows."""
     model = platform.processor() or platform.machine()
     try:
         for line in Path('/proc/cpuinfo').read_text().splitlines():
             if line.startswith('model name'):
-                model = line.split(':', 1)[1].strip()
-                break
+                return line.split(':', 1)[1].strip()
     except OSError:
         pass
+    return model
+
+
+def cpu_line() -> str:
+    """The CPU, torch's capability on it and the threads, for a benchmark's report."""
+    return (f'CPU {cpu_model()}, {os.cpu_count()} cores, torch CPU capability '
+            f'{cpu_capability()}, OMP_NUM_THREADS={os.environ.get("OMP_NUM_THREADS", "unset")}')
+
+
+def _cache_key() -> str:
     env = ','.join(f'{k}={os.environ.get(k, "")}'
                    for k in ('ATEN_CPU_CAPABILITY', 'ONEDNN_MAX_CPU_ISA'))
-    return f'{model}|torch {torch.__version__}|{cpu_capability()}|{env}'
+    return f'{cpu_model()}|torch {torch.__version__}|{cpu_capability()}|{env}'
 
 
 def measure_bf16_slowdown(reps: int = 3) -> float:
