@@ -566,8 +566,10 @@ def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...
         load(r)
     frames = ds.frames.sort_values(['t_ns', 'frame'], kind='stable')
     t0 = int(frames['t_ns'].iloc[0])
-    with atomic_output(out, force, inputs, 'file', FoxgloveError) as tmp_mcap, \
-            atomic_output(lay, force, inputs, 'file', FoxgloveError) as tmp_lay:
+    # the layout's context is the outer one: the MCAP is renamed into place first, so a
+    # failure between the two renames never leaves a layout without its file
+    with atomic_output(lay, force, inputs, 'file', FoxgloveError) as tmp_lay, \
+            atomic_output(out, force, inputs, 'file', FoxgloveError) as tmp_mcap:
         ctx = foxglove.Context()
         # uncompressed chunks: JPEG and PNG do not compress, clouds by about 10 % (LZ4 doubled
         # the time of writing the demo's file for 7 % of its size)
