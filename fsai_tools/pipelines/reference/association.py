@@ -83,18 +83,28 @@ def track(pose0: FloatArray, steps: FloatArray, sightings: list[FloatArray]
             pose = _correct(pose, xy, lms)
         world = se2_apply(pose, xy) if len(xy) else np.zeros((0, 2))
         a = greedy_match(world, lms, ASSOC_GATE)
-        for o in range(len(xy)):
-            if a[o] < 0:
-                a[o] = len(sums)
-                sums.append(world[o].copy())
-                cnt.append(1)
-            else:
-                sums[a[o]] = sums[a[o]] + world[o]
-                cnt[a[o]] += 1
+        _add_sightings(a, world, sums, cnt)
         poses[i] = pose
         assign.append(a)
     lms = np.array([s / c for s, c in zip(sums, cnt)]).reshape(-1, 2)
     return poses, Association(assign, lms)
+
+
+def _add_sightings(a: IntArray, world: FloatArray, sums: list[FloatArray],
+                   cnt: list[int]) -> None:
+    """Each sighting into its landmark's running sum (a landmark not yet seen restarts at
+    it); an unmatched one (``a < 0``) starts a new landmark and gets its id in ``a``."""
+    for o in range(len(world)):
+        if a[o] < 0:
+            a[o] = len(sums)
+            sums.append(world[o].copy())
+            cnt.append(1)
+        elif cnt[a[o]] == 0:
+            sums[a[o]] = world[o].copy()
+            cnt[a[o]] = 1
+        else:
+            sums[a[o]] = sums[a[o]] + world[o]
+            cnt[a[o]] += 1
 
 
 def _correct(pose: FloatArray, xy: FloatArray, lms: FloatArray) -> FloatArray:
@@ -131,17 +141,7 @@ def reassociate(poses: FloatArray, sightings: list[FloatArray], landmarks: Float
         world = se2_apply(poses[i], xy) if len(xy) else np.zeros((0, 2))
         cur = np.array([s / max(c, 1) for s, c in zip(sums, cnt)]).reshape(-1, 2)
         a = greedy_match(world, cur, ASSOC_GATE)
-        for o in range(len(xy)):
-            if a[o] < 0:
-                a[o] = len(sums)
-                sums.append(world[o].copy())
-                cnt.append(1)
-            elif cnt[a[o]] == 0:
-                sums[a[o]] = world[o].copy()
-                cnt[a[o]] = 1
-            else:
-                sums[a[o]] = sums[a[o]] + world[o]
-                cnt[a[o]] += 1
+        _add_sightings(a, world, sums, cnt)
         assign.append(a)
     # initial values of the kept landmarks: the solved position, else the sightings' mean
     pos = [lms[j] if j < len(lms) else sums[j] / cnt[j] for j in range(len(sums))]
