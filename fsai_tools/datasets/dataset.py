@@ -408,10 +408,21 @@ class Dataset:
         rel = row.iloc[0][col] if not row.empty else ''
         if not isinstance(rel, str) or not rel:
             return None
+        return self.read_sweep(rel)
+
+    def read_sweep(self, rel: str, as_stored: bool = False) -> np.ndarray:
+        """The sweep file ``rel`` (a frame's ``cloud`` path) in its driver's frame: as
+        :data:`SWEEP_DTYPE`, or with ``as_stored`` in the dtype it was stored with (its bytes
+        unchanged where no frame turn applies)."""
         path = self.file(rel)
         try:
             npy_shape(path)
-            cloud = as_sweep(np.load(path))
+            cloud = np.load(path)
+            if as_stored and (cloud.dtype.names is None
+                              or not {'x', 'y', 'z'} <= set(cloud.dtype.names)):
+                raise ValueError('no x, y, z fields')
+            if not as_stored:
+                cloud = as_sweep(cloud)
         except ImageSizeError as err:
             raise DatasetError(f'{err}; {_AGAIN}') from None
         except FileNotFoundError:

@@ -358,7 +358,7 @@ class _Export:
             self._image(row, side, t)
         rel = getattr(row, 'cloud', '')
         if isinstance(rel, str) and rel:
-            sweep = ds.to_driver_frame(_load_sweep(ds.file(rel)))
+            sweep = ds.read_sweep(rel, as_stored=True)
             self.ch.log(f'{DS}/lidar', mk.point_cloud(sweep, t, self.lidar_frame), t)
         self._tf(row, t)
         rows = self.lab_rows.get(f, _NONE)
@@ -517,25 +517,6 @@ def _per_row(buf: bytes, mask: np.ndarray) -> list[bytes]:
     (b'' elsewhere)."""
     recs = iter(wire.split(buf, int(mask.sum())))
     return [next(recs) if m else b'' for m in mask.tolist()]
-
-
-def _load_sweep(path: Path) -> np.ndarray:
-    """A stored sweep as it is on disk (a structured array)."""
-    from fsai_tools.datasets.decode import ImageSizeError, npy_shape
-
-    try:
-        npy_shape(path)
-        arr = np.load(path)
-    except FileNotFoundError:
-        raise DatasetError(f'{path}: missing; ingest the source again') from None
-    except (ImageSizeError, OSError, ValueError, EOFError) as err:
-        why = ' '.join(str(err).split())[:100]
-        raise DatasetError(f'{path}: not a point cloud array ({why}); ingest the source '
-                           'again') from None
-    if arr.dtype.names is None or not {'x', 'y', 'z'} <= set(arr.dtype.names):
-        raise DatasetError(f'{path}: not a point cloud array (no x, y, z fields); ingest the '
-                           'source again')
-    return arr
 
 
 def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...] = (),
