@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fsai_tools.geometry import FloatArray, IntArray, se2_apply, se2_compose, wrap_angle
+from fsai_tools.metrics.trajectory import umeyama_2d
 
 TRACK_GATES = (1.0, 0.5, 0.3)   # m: the tracker's scan-to-map alignment, coarse to fine
 ASSOC_GATE = 0.5                # m: a sighting this close to a landmark is that landmark
@@ -51,14 +52,10 @@ def greedy_match(obs: FloatArray, lms: FloatArray, gate: float) -> IntArray:
 
 
 def align_2d(src: FloatArray, dst: FloatArray) -> FloatArray:
-    """The SE(2) pose (x, y, yaw) that maps points ``src`` onto ``dst`` best (least squares)."""
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - cs, dst - cd
-    yaw = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]),
-                           np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
-    c, s = np.cos(yaw), np.sin(yaw)
-    t = cd - np.array([c * cs[0] - s * cs[1], s * cs[0] + c * cs[1]])
-    return np.array([t[0], t[1], yaw])
+    """The SE(2) pose (x, y, yaw) that maps points ``src`` onto ``dst`` best (least squares:
+    :func:`~fsai_tools.metrics.trajectory.umeyama_2d` as a pose)."""
+    r, t = umeyama_2d(src, dst)
+    return np.array([t[0], t[1], float(np.arctan2(r[1, 0], r[0, 0]))])
 
 
 def track(pose0: FloatArray, steps: FloatArray, sightings: list[FloatArray]
