@@ -296,9 +296,7 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
 def tier_needs(name: str) -> set[str]:
     """The sensors a tier reads, its parts' included: 'right' (stereo), 'lidar'."""
     s = spec(name)
-    own = ({'right'} if name.startswith('stereo-') else set()) | (
-        {'lidar'} if name in ('lidar', 'lidar-centroid') else set())
-    return own.union(*(tier_needs(p) for p in s.combines))
+    return set(s.sensors).union(*(tier_needs(p) for p in s.combines))
 
 
 def missing_sensors(ds: Dataset) -> dict[str, str]:

@@ -46,6 +46,7 @@ class TierSpec:
     needs_curve: bool = False         # the monocular curve (fit-curve) is required
     combines: tuple[str, ...] = ()    # a fusion's parts, in the order the factory takes them
     uses_lidar: bool = False          # a LiDAR tier (the "LiDAR leads in range" check)
+    sensors: tuple[str, ...] = ()     # what it reads itself beyond the left camera: right, lidar
     needs_recorded: bool = False      # reads the car's recorded cones
     default: bool = True              # in eval-depth's default set
 
@@ -100,18 +101,20 @@ _FULL, _SLENDER = 'Full bounding box SIFT', 'Slender bounding box SIFT'
 
 REGISTRY: dict[str, TierSpec] = {s.name: s for s in (
     TierSpec('lidar', *_LIDAR_CAMERA, 'Mean depth of points in box', _lidar('mean'),
-             uses_lidar=True),
+             uses_lidar=True, sensors=('lidar',)),
     TierSpec('lidar-centroid', *_LIDAR_CAMERA, 'Cluster centre, radius-corrected',
-             _lidar('centroid'), uses_lidar=True),
+             _lidar('centroid'), uses_lidar=True, sensors=('lidar',)),
     TierSpec('mono-bbox', 'Mono-vision', 'Depth using BB height', 'z = a*h^b', _mono_bbox,
              needs_curve=True),
     TierSpec('mono-pnp', 'Mono-vision', 'Perspective n Point', '7 keypoints', _mono_pnp),
-    TierSpec('stereo-full-top1', 'Stereo-vision', _FULL, 'Top 1 keypoint', _stereo('full', 1)),
-    TierSpec('stereo-full-top2', 'Stereo-vision', _FULL, 'Top 2 keypoints', _stereo('full', 2)),
+    TierSpec('stereo-full-top1', 'Stereo-vision', _FULL, 'Top 1 keypoint', _stereo('full', 1),
+             sensors=('right',)),
+    TierSpec('stereo-full-top2', 'Stereo-vision', _FULL, 'Top 2 keypoints', _stereo('full', 2),
+             sensors=('right',)),
     TierSpec('stereo-slender-top1', 'Stereo-vision', _SLENDER, 'Top 1 keypoint',
-             _stereo('slender', 1)),
+             _stereo('slender', 1), sensors=('right',)),
     TierSpec('stereo-slender-top2', 'Stereo-vision', _SLENDER, 'Top 2 keypoints',
-             _stereo('slender', 2)),
+             _stereo('slender', 2), sensors=('right',)),
     TierSpec('mono-stereo', 'Mono - Stereo Fusion',
              'Depth using BB height and Stereo pipeline for bad cones',
              'z = a*h^b + slender top 1', _mono_stereo, needs_curve=True,
