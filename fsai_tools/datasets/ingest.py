@@ -235,11 +235,7 @@ class _BagIngest:
 
     def _on_message(self, m: Any, sync: FrameSync) -> None:
         p, msg = self.plan, m.msg
-        if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
-            if m.topic in (p.odom, p.truth_pose, p.stack_pose):
-                source = {p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
-                self.odom_rows.append({'t_ns': msg.stamp_ns, 'source': source, **msg.row})
-        elif m.topic == p.left:
+        if m.topic == p.left:
             item = self._image_item('left', m)
             if item is not None:
                 sync.add_left(_stamp(msg), item)
@@ -272,12 +268,14 @@ class _BagIngest:
                     decode.transform_matrix(tr.transform)
         elif m.topic in (p.odom, p.truth_pose, p.stack_pose):
             source = {p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
-            if m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
+            if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
+                t, row = msg.stamp_ns, msg.row
+            elif m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
                 pose = msg.pose.pose if m.msgtype == mt.POSE_COV_STAMPED else msg.pose
-                row = decode.pose_row(pose)
+                t, row = decode.stamp_ns(msg.header), decode.pose_row(pose)
             else:
-                row = decode.odometry_row(msg)
-            self.odom_rows.append({'t_ns': decode.stamp_ns(msg.header), 'source': source, **row})
+                t, row = decode.stamp_ns(msg.header), decode.odometry_row(msg)
+            self.odom_rows.append({'t_ns': t, 'source': source, **row})
         elif m.topic == p.labels:
             self.label_msgs[decode.stamp_ns(msg.header)] = list(msg.labels)
         elif m.topic == p.truth_map:
