@@ -204,6 +204,10 @@ def write_table1(out: Path, result: dict[str, Any], est: pd.DataFrame) -> None:
     depth_figures(out, est)
 
 
+# matplotlib colours of the cone classes in every map figure
+CLASS_COLOURS = {'blue': 'tab:blue', 'yellow': 'gold', 'orange': 'tab:orange',
+                 'large_orange': 'tab:red', 'unknown': 'grey'}
+
 SLAM_COLUMNS = [('variant', 'variant'), ('ate_rmse_m', 'ATE (m)'), ('ate_rmse_aligned_m', 'ATE aligned'),
                 ('rpe_rmse_m', 'RPE 1 m'), ('map_rmse_m', 'map RMSE'), ('n_landmarks', 'landmarks'),
                 ('n_true_cones', 'true'), ('n_missed', 'missed'), ('n_duplicates', 'dup.'),
@@ -294,8 +298,7 @@ def slam_figures(out: Path, runs: dict[str, Any], truth_t: np.ndarray, truth: np
     from fsai_tools.metrics.mapping import map_scores
 
     fig, ax = plt.subplots(figsize=(8, 8))
-    colours = {'blue': 'tab:blue', 'yellow': 'gold', 'orange': 'tab:orange',
-               'large_orange': 'tab:red', 'unknown': 'grey'}
+    colours = CLASS_COLOURS
     for c, g in cone_map.groupby('cls'):
         ax.scatter(g['x'], g['y'], s=25, c=colours.get(c, 'grey'), edgecolors='k', lw=0.3,
                    zorder=2)

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.geometry import box_iou, interpolate_poses, wrap_angle
@@ -119,7 +118,7 @@ def _score_labels(ds: Dataset, labels: pd.DataFrame) -> dict[str, Any]:
         ri = r_rows.get(f)
         if ri is None:
             continue
-        m = _match(t_pos[ti], r_pos[ri])
+        m = mapping.assign(t_pos[ti], r_pos[ri], LABEL_MATCH_M).items()
         wi = want[ti]
         for i, j in m:
             if not wi[i]:
@@ -147,12 +146,6 @@ def _score_labels(ds: Dataset, labels: pd.DataFrame) -> dict[str, Any]:
             'false_share': _num(false / max(ref_n, 1)),
             'range_m': LABEL_RANGE_M, 'rule': 'true labels upright, < 50 % occluded, within '
             f'{LABEL_RANGE_M:.0f} m; matched by vehicle-frame position within {LABEL_MATCH_M} m'}
-
-
-def _match(pa: np.ndarray, pb: np.ndarray) -> list[tuple[int, int]]:
-    d = np.linalg.norm(pa[:, None] - pb[None], axis=2)
-    ri, ci = linear_sum_assignment(np.where(d <= LABEL_MATCH_M, d, 1e6))
-    return [(int(i), int(j)) for i, j in zip(ri, ci) if d[i, j] <= LABEL_MATCH_M]
 
 
 def _fmt(v: Any, unit: str = '', pct: bool = False) -> str:
@@ -246,8 +239,8 @@ def figure(path: Path, poses: np.ndarray, pose_cov: np.ndarray, cones: pd.DataFr
     import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse
 
-    colours = {'blue': 'tab:blue', 'yellow': 'gold', 'orange': 'tab:orange',
-               'large_orange': 'darkorange', 'unknown': 'grey'}
+    from fsai_tools.report import CLASS_COLOURS as colours
+
     fig, ax = plt.subplots(figsize=(8, 8))
     if true_map is not None and len(true_map):
         ax.scatter(true_map['x'], true_map['y'], s=30, facecolors='none', edgecolors='k',
