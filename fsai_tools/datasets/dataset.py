@@ -22,41 +22,15 @@ from fsai_tools import __version__
 from fsai_tools.datasets.decode import (ImageSizeError, as_sweep, check_size, decode_bounded,
                                         npy_shape, to_bgr)
 from fsai_tools.datasets.paths import contained
-from fsai_tools.errors import FsaiError
+from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS, KP_COLS,  # noqa: F401
+                                        LABEL_COLUMNS, LABEL_KINDS, ODOM_COLUMNS, ODOM_KINDS,
+                                        READABLE_VERSIONS, DatasetError, check_kinds, open_meta,
+                                        read_json)
 from fsai_tools.outputs import AtomicOutput
 from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
 SCHEMA_VERSION = 2        # 2: decoded sweeps carry return_type; frames_from (LiDAR-only)
-READABLE_VERSIONS = (1, 2)
-_AGAIN = 'the dataset is damaged: ingest its source again'
-KP_COLS = [f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]
-LABEL_COLUMNS = {
-    'frame': 'int64', 'label': 'int64', 'cls': 'object', 'x1': 'float64', 'y1': 'float64',
-    'x2': 'float64', 'y2': 'float64', 'rx1': 'float64', 'ry1': 'float64', 'rx2': 'float64',
-    'ry2': 'float64', **{c: 'float64' for c in KP_COLS}, 'pos_x': 'float64', 'pos_y': 'float64',
-    'pos_z': 'float64', 'cone_id': 'int64', 'visible_fraction': 'float64',
-    'knocked_over': 'bool', 'truncated': 'bool', 'occluded': 'float64', 'displaced': 'bool',
-    'source': 'object',
-}
-FRAME_COLUMNS = ['frame', 't_ns', 'left', 'left_encoding', 'right', 'right_encoding', 'cloud',
-                 'dt_right_ms', 'dt_cloud_ms', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
-                 'true_yaw', 'cloud_in_tolerance', 'nearest_cloud', 'dt_nearest_cloud_ms']
-ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz',
-                'var_x', 'var_y', 'var_yaw']
-
-
-class DatasetError(FsaiError):
-    """A dataset is missing, incomplete or of another schema."""
-
-
-# The column kinds a table must have: i integer, f number (integer or float), b bool, O any
-FRAME_KINDS = {'frame': 'i', 't_ns': 'i', 'left': 'O', 'left_encoding': 'O', 'right': 'O',
-               'right_encoding': 'O', 'cloud': 'O', 'dt_right_ms': 'f', 'dt_cloud_ms': 'f'}
-LABEL_KINDS = {c: {'int64': 'i', 'float64': 'f', 'bool': 'b', 'object': 'O'}[t]
-               for c, t in LABEL_COLUMNS.items()}
-ODOM_KINDS = {'t_ns': 'i', 'source': 'O', 'x': 'f', 'y': 'f', 'yaw': 'f'}
-_KIND_OK = {'i': 'iu', 'f': 'iuf', 'b': 'b', 'O': 'OSUiufb'}
-_KIND_NAME = {'i': 'integers', 'f': 'numbers', 'b': 'booleans', 'O': 'values'}
+_AGAIN = AGAIN
 
 
 def read_table(path: Path, kinds: dict[str, str] | None = None,
@@ -78,28 +52,8 @@ def read_table(path: Path, kinds: dict[str, str] | None = None,
         why = ' '.join(str(err).split())[:120]
         msg = f'{path}: not a readable parquet table ({why}); {hint}'
         raise DatasetError(msg) from None
-    for col, kind in (kinds or {}).items():
-        if col not in df.columns:
-            msg = f'{path}: no column {col!r}; {hint}'
-            raise DatasetError(msg)
-        if len(df) and df[col].dtype.kind not in _KIND_OK[kind]:
-            msg = (f'{path}: column {col!r} holds {df[col].dtype}, not {_KIND_NAME[kind]}; '
-                   f'{hint}')
-            raise DatasetError(msg)
+    check_kinds(path, {c: df[c].dtype for c in df.columns}, len(df), kinds or {}, hint)
     return df
-
-
-def read_json(path: Path, hint: str = 'write it again with fsai') -> Any:
-    """A JSON file; unreadable or invalid JSON is a one-line error naming it."""
-    path = Path(path)
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        msg = f'{path}: missing; {hint}'
-        raise DatasetError(msg) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        msg = f'{path}: not valid JSON ({err}); {hint}'
-        raise DatasetError(msg) from None
 
 
 def empty_labels() -> pd.DataFrame:
@@ -229,24 +183,7 @@ class Dataset:
 
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
-        meta_path = self.root / 'dataset.json'
-        if not meta_path.is_file():
-            msg = f'{self.root}: not a dataset (no dataset.json); create one with fsai ingest'
-            raise DatasetError(msg)
-        self.meta = read_json(meta_path, 'ingest the source again')
-        if not isinstance(self.meta, dict):
-            msg = f'{meta_path}: not a dataset description (a JSON object); ingest it again'
-            raise DatasetError(msg)
-        version = self.meta.get('schema_version')
-        if version not in READABLE_VERSIONS:
-            msg = (f'{meta_path}: schema_version {version!r}, this fsai reads '
-                   f'{", ".join(map(str, READABLE_VERSIONS))}; '
-                   're-run fsai ingest with this version')
-            raise DatasetError(msg)
-        for name in ('frames.parquet', 'labels.parquet', 'odometry.parquet'):
-            if not (self.root / name).is_file():
-                msg = f'{self.root / name}: missing; the dataset is incomplete, ingest it again'
-                raise DatasetError(msg)
+        self.meta = open_meta(self.root)
         self.frames = read_table(self.root / 'frames.parquet', FRAME_KINDS, _AGAIN)
         self._labels: pd.DataFrame | None = None
         self._odometry: pd.DataFrame | None = None

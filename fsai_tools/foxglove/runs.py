@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -20,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from fsai_tools.datasets.dataset import DatasetError, read_table
+from fsai_tools.datasets.tables import DatasetError, read_columns
 from fsai_tools.errors import FsaiError, UsageError
+from fsai_tools.foxglove import csvs
 
 KINDS = ('detect', 'depth', 'slam', 'plan', 'control', 'reference')
 _MARKERS = (('depth', 'estimates.parquet'), ('slam', 'slam.json'),
@@ -215,31 +214,18 @@ def _hint(run: Run) -> str:
     return f'write the run again with {cmd}'
 
 
-def _table(run: Run, name: str, kinds: dict[str, str]) -> pd.DataFrame:
+Columns = dict[str, np.ndarray]
+
+
+def _table(run: Run, name: str, kinds: dict[str, str]) -> Columns:
     try:
-        return read_table(run.path / name, kinds, _hint(run))
+        return read_columns(run.path / name, kinds, _hint(run))
     except DatasetError as err:
         raise FoxgloveError(str(err)) from None
 
 
-def _csv(run: Run, name: str, columns: list[str]) -> pd.DataFrame:
-    path = run.path / name
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError:
-        raise FoxgloveError(f'{path}: missing; {_hint(run)}') from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
-        why = ' '.join(str(err).split())[:100]
-        raise FoxgloveError(f'{path}: not a readable CSV ({why}); {_hint(run)}') from None
-    missing = [c for c in columns if c not in df]
-    if missing:
-        raise FoxgloveError(f'{path}: no column {missing[0]!r}; {_hint(run)}')
-    num = df[[c for c in columns if c != 'controller']].apply(pd.to_numeric, errors='coerce')
-    if num.isna().any().any():
-        raise FoxgloveError(f'{path}: a non-numeric value in {", ".join(num.columns)}; '
-                            f'{_hint(run)}')
-    df[num.columns] = num
-    return df
+def _csv(run: Run, name: str, numeric: list[str], text: tuple[str, ...] = ()) -> Columns:
+    return csvs.read_columns(run.path / name, numeric, FoxgloveError, _hint(run), text)
 
 
 def read_tum(path: Path) -> np.ndarray:
@@ -263,7 +249,7 @@ def read_tum(path: Path) -> np.ndarray:
 
 
 def load(run: Run) -> Run:
-    """Read the tables the writer needs into ``run.data``."""
+    """Read the tables the writer needs into ``run.data`` (numpy columns)."""
     p, k, d = run.path, run.kind, run.data
     if k == 'detect':
         d['detections'] = _table(run, 'detections.parquet',
@@ -273,7 +259,7 @@ def load(run: Run) -> Run:
         est = _table(run, 'estimates.parquet', {'frame': 'i', 'label': 'i', 'tier': 'O',
                                                  'x': 'f', 'y': 'f'})
         d['estimates'] = est
-        d['tiers'] = list(dict.fromkeys(str(t) for t in est['tier']))
+        d['tiers'] = list(dict.fromkeys(str(t) for t in est['tier'].tolist()))
     elif k == 'slam':
         rows = _json(p / 'slam.json')
         if not isinstance(rows, list):
@@ -285,11 +271,7 @@ def load(run: Run) -> Run:
                 continue
             item: dict[str, Any] = {'trajectory': read_tum(p / f'{v}.tum')}
             if (p / f'{v}_map.csv').is_file():
-                from fsai_tools.datasets.mapcsv import MapError, read_map
-                try:
-                    item['map'] = read_map(p / f'{v}_map.csv')
-                except MapError as err:
-                    raise FoxgloveError(str(err)) from None
+                item['map'] = csvs.read_cone_map(p / f'{v}_map.csv', FoxgloveError)
             hist = p / f'{v}_map_history.parquet'
             if hist.is_file():
                 item['history'] = _table(run, hist.name, {'t_ns': 'i', 'landmark': 'i',
@@ -299,43 +281,37 @@ def load(run: Run) -> Run:
     elif k == 'plan':
         d['path'] = _csv(run, 'path.csv', ['x_m', 'y_m', 'speed_mps'])
     elif k == 'control':
+        cols = ['t_s', 'x_m', 'y_m', 'yaw_rad']
         if (p / 'driven.csv').is_file():
-            d['driven'] = _csv(run, 'driven.csv', ['controller', 't_s', 'x_m', 'y_m', 'yaw_rad'])
+            d['driven'] = _csv(run, 'driven.csv', cols, ('controller',))
         else:
-            d['driven'] = pd.DataFrame(columns=['controller', 't_s', 'x_m', 'y_m', 'yaw_rad'])
+            d['driven'] = {c: np.zeros(0, object if c == 'controller' else float)
+                           for c in ['controller', *cols]}
     else:
         d['reference'] = reference_map(p)
     return run
 
 
-def reference_map(ds: Path) -> pd.DataFrame:
+def reference_map(ds: Path) -> Columns:
     """A derived dataset's reference map: cls, x, y, cov_xx, cov_xy, cov_yy (and n_sightings),
     from reference_map.parquet, else from map.csv's variance columns."""
     pq = ds / 'reference_map.parquet'
     if pq.is_file():
         try:
-            df = read_table(pq, {'x': 'f', 'y': 'f', 'cov_xx': 'f', 'cov_xy': 'f', 'cov_yy': 'f'},
-                            'make it again with fsai reference')
+            df = read_columns(pq, {'x': 'f', 'y': 'f', 'cov_xx': 'f', 'cov_xy': 'f',
+                                   'cov_yy': 'f'}, 'make it again with fsai reference')
         except DatasetError as err:
             raise FoxgloveError(str(err)) from None
-        cls = df['class'] if 'class' in df else df.get('cls', pd.Series(['unknown'] * len(df)))
-        out = pd.DataFrame({'cls': [str(c) for c in cls], 'x': df['x'], 'y': df['y'],
-                            'cov_xx': df['cov_xx'], 'cov_xy': df['cov_xy'],
-                            'cov_yy': df['cov_yy']})
-        out['n_sightings'] = df['n_sightings'] if 'n_sightings' in df else -1
+        n = len(df['x'])
+        cls = df.get('class', df.get('cls', np.full(n, 'unknown', object)))
+        out = {'cls': np.asarray([str(c) for c in cls.tolist()], object),
+               **{c: np.asarray(df[c], float) for c in ('x', 'y', 'cov_xx', 'cov_xy', 'cov_yy')}}
+        out['n_sightings'] = df['n_sightings'] if 'n_sightings' in df else np.full(n, -1)
         return out
     mp = ds / 'map.csv'
     if not mp.is_file():
         raise FoxgloveError(f'{ds}: a reference dataset with neither reference_map.parquet nor '
                             'map.csv; make it again with fsai reference')
-    from fsai_tools.datasets.mapcsv import MapError, read_map
-    try:
-        cones = read_map(mp)
-        raw = pd.read_csv(mp)
-    except (MapError, pd.errors.ParserError) as err:
-        raise FoxgloveError(str(err)) from None
-    raw = raw[~raw['tag'].astype(str).str.strip().str.lower().isin(('car_start', 'midpoint'))]
-    var = [raw[c].to_numpy(float) if c in raw else np.full(len(raw), math.nan)
-           for c in ('x_variance', 'xy_covariance', 'y_variance')]
-    return pd.DataFrame({'cls': cones['cls'], 'x': cones['x'], 'y': cones['y'], 'cov_xx': var[0],
-                         'cov_xy': var[1], 'cov_yy': var[2], 'n_sightings': -1})
+    out = csvs.read_cone_map(mp, FoxgloveError, variances=True)
+    out['n_sightings'] = np.full(len(out['x']), -1)
+    return out

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 
@@ -59,6 +60,12 @@ def vint(field: int, value: int) -> bytes:
     return key(field, 0) + varint(int(value))
 
 
+def fixed32(field: int, value: int) -> bytes:
+    """A fixed32 field (Foxglove's sizes, strides and offsets)."""
+    return key(field, 5) + struct.pack('<I', int(value))
+
+
+@lru_cache(maxsize=4096)
 def timestamp(field: int, t_ns: int) -> bytes:
     """A google.protobuf.Timestamp field from ns since the epoch."""
     t = int(t_ns)
@@ -71,25 +78,30 @@ def colour(field: int, rgba: Sequence[float]) -> bytes:
 
 
 class _Record:
-    """A fixed-size repeated field: constant bytes with double slots, as a numpy dtype."""
+    """A fixed-size repeated field: constant bytes with slots, as a numpy dtype. A slot is a
+    double (its name) or a run of bytes (its name and length)."""
 
-    def __init__(self, field: int, parts: list[bytes | str]) -> None:
-        body = sum(8 if isinstance(p, str) else len(p) for p in parts)
+    def __init__(self, field: int, parts: Sequence[bytes | str | tuple[str, int]]) -> None:
+        body = sum(8 if isinstance(p, str) else p[1] if isinstance(p, tuple) else len(p)
+                   for p in parts)
         head = key(field, 2) + varint(body)
-        names, offsets, template = [], [], bytearray(head)
+        names, formats, offsets, template = [], [], [], bytearray(head)
         for p in parts:
-            if isinstance(p, str):
-                names.append(p)
+            if isinstance(p, (str, tuple)):
+                name, fmt, size = (p, '<f8', 8) if isinstance(p, str) else (p[0], f'S{p[1]}',
+                                                                            p[1])
+                names.append(name)
+                formats.append(fmt)
                 offsets.append(len(template))
-                template += bytes(8)
+                template += bytes(size)
             else:
                 template += p
         self.size = len(template)
         self.template = np.frombuffer(bytes(template), np.uint8)
-        self.dtype = np.dtype({'names': names, 'formats': ['<f8'] * len(names),
+        self.dtype = np.dtype({'names': names, 'formats': formats,
                                'offsets': offsets, 'itemsize': self.size})
 
-    def encode(self, n: int, **columns: np.ndarray | float) -> bytes:
+    def encode(self, n: int, **columns: np.ndarray | float | bytes) -> bytes:
         """n records with the named doubles set (arrays of n, or one value for all)."""
         if n == 0:
             return b''
@@ -170,11 +182,15 @@ def split(buf: bytes, n: int) -> list[bytes]:
     return [buf[i * size:(i + 1) * size] for i in range(n)]
 
 
+@lru_cache(maxsize=256)
+def _entity_head(frame_id: str, ident: str, frame_locked: bool) -> bytes:
+    return sub(2, frame_id.encode()) + sub(3, ident.encode()) + vint(5, int(frame_locked))
+
+
 def entity(t_ns: int, frame_id: str, ident: str, frame_locked: bool, parts: bytes) -> bytes:
     """A SceneUpdate.entities (2) field holding the primitives' encoded fields."""
-    body = (timestamp(1, t_ns) + sub(2, frame_id.encode()) + sub(3, ident.encode())
-            + vint(5, int(frame_locked)) + parts)
-    return sub(2, body)
+    body = timestamp(1, t_ns) + _entity_head(frame_id, ident, frame_locked) + parts
+    return b'\x12' + varint(len(body)) + body
 
 
 def boxes(box: np.ndarray, rgba: np.ndarray, thickness: float) -> bytes:
@@ -194,24 +210,119 @@ def keypoints(kp: np.ndarray, rgba: Sequence[float], size: float) -> bytes:
 
 
 _TEXT_BG = colour(6, (0.0, 0.0, 0.0, 0.6))
-_TEXT_POS = struct.Struct('<BBBdBd')        # position: key, length 18, x key, x, y key, y
-_colours: dict[tuple[float, ...], bytes] = {}
-_sizes: dict[float, bytes] = {}
+@lru_cache(maxsize=64)
+def _text_record(length: int) -> _Record:
+    """ImageAnnotations.texts (3) with a label of ``length`` bytes."""
+    return _Record(3, [key(2, 2) + varint(18), key(1, 1), 'u', key(2, 1), 'v',
+                       b'\x1a' + varint(length), ('label', length), key(4, 1), 'size',
+                       *_vec(5, 'c', 'rgba'), _TEXT_BG])
 
 
-def text(u: float, v: float, label: str, rgba: Sequence[float], size: float) -> bytes:
-    """An ImageAnnotations.texts (3) field: a label at a pixel (its bottom-left corner)."""
-    c = tuple(rgba)
-    if c not in _colours:
-        _colours[c] = colour(5, c)
-    if size not in _sizes:
-        _sizes[size] = f64(4, size)
-    lb = label.encode()
-    body = b''.join((_TEXT_POS.pack(0x12, 18, 0x09, u, 0x11, v), b'\x1a', varint(len(lb)), lb,
-                     _sizes[size], _colours[c], _TEXT_BG))
-    return b'\x1a' + varint(len(body)) + body
+def texts(u: np.ndarray, v: np.ndarray, labels: Sequence[str], rgba: np.ndarray,
+          size: float) -> list[bytes]:
+    """ImageAnnotations.texts (3) fields, one bytes object per label: each at its pixel
+    (bottom-left corner) in its colour (n, 4), encoded by label length with numpy."""
+    enc = [s.encode() for s in labels]
+    n = len(enc)
+    out = [b''] * n
+    if not n:
+        return out
+    lengths = np.fromiter((len(b) for b in enc), np.int64, n)
+    u, v, rgba = np.asarray(u, float), np.asarray(v, float), np.asarray(rgba, float)
+    for length in np.unique(lengths).tolist():
+        rows = np.flatnonzero(lengths == length)
+        rec = _text_record(length)
+        buf = rec.encode(len(rows), u=u[rows], v=v[rows], size=size, cr=rgba[rows, 0],
+                         cg=rgba[rows, 1], cb=rgba[rows, 2], ca=rgba[rows, 3],
+                         label=np.array([enc[k] for k in rows.tolist()], f'S{length}'))
+        for k, piece in zip(rows.tolist(), split(buf, len(rows))):
+            out[k] = piece
+    return out
 
 
 def image_annotations(t_ns: int, points: bytes = b'', texts: bytes = b'') -> bytes:
     """A foxglove.ImageAnnotations message."""
     return timestamp(5, t_ns) + points + texts
+
+
+# -- the recording's messages: images, calibration, clouds, transforms, trajectories ----------
+
+def string(field: int, value: str) -> bytes:
+    """A string field."""
+    return sub(field, value.encode())
+
+
+def doubles(field: int, values: Sequence[float]) -> bytes:
+    """A packed repeated double field."""
+    v = np.asarray(values, '<f8').ravel()
+    return sub(field, v.tobytes())
+
+
+def bytes_head(field: int, length: int) -> bytes:
+    """The key and length of a bytes field whose ``length`` bytes follow (written apart)."""
+    return key(field, 2) + varint(length)
+
+
+def compressed_image_head(t_ns: int, frame_id: str, fmt: str, length: int) -> bytes:
+    """A foxglove.CompressedImage up to its data (field 2), whose bytes follow."""
+    return timestamp(1, t_ns) + string(4, frame_id) + string(3, fmt) + bytes_head(2, length)
+
+
+def raw_image(t_ns: int, frame_id: str, width: int, height: int, encoding: str, step: int,
+              data: bytes) -> bytes:
+    """A foxglove.RawImage."""
+    return (timestamp(1, t_ns) + string(7, frame_id) + fixed32(2, width) + fixed32(3, height)
+            + string(4, encoding) + fixed32(5, step) + sub(6, data))
+
+
+def calibration_body(frame_id: str, width: int, height: int, model: str, d: Sequence[float],
+                     k: Sequence[float], r: Sequence[float], p: Sequence[float]) -> bytes:
+    """A foxglove.CameraCalibration without its timestamp (prepend ``timestamp(1, t)``)."""
+    return (string(9, frame_id) + fixed32(2, width) + fixed32(3, height) + string(4, model)
+            + doubles(5, d) + doubles(6, k) + doubles(7, r) + doubles(8, p))
+
+
+def vector3(field: int, x: float, y: float, z: float) -> bytes:
+    """A foxglove.Vector3 field."""
+    return sub(field, f64(1, x) + f64(2, y) + f64(3, z))
+
+
+def quaternion(field: int, x: float, y: float, z: float, w: float) -> bytes:
+    """A foxglove.Quaternion field."""
+    return sub(field, f64(1, x) + f64(2, y) + f64(3, z) + f64(4, w))
+
+
+def frame_transform(t_ns: int, parent: str, child: str, translation: Sequence[float],
+                    rotation: Sequence[float]) -> bytes:
+    """A FrameTransforms.transforms (1) field: ``parent`` to ``child`` (rotation x, y, z, w)."""
+    return sub(1, timestamp(1, t_ns) + string(2, parent) + string(3, child)
+               + vector3(4, *translation) + quaternion(5, *rotation))
+
+
+_POSE = _Record(3, [*_vec(1, 'p', 'xyz'), *_vec(2, 'q', 'xyzw')])    # PosesInFrame.poses
+
+
+def poses_in_frame(t_ns: int, frame_id: str, xy_yaw: np.ndarray) -> bytes:
+    """A foxglove.PosesInFrame of planar poses (n, 3: x, y, yaw) on the ground."""
+    a = np.asarray(xy_yaw, float).reshape(-1, 3)
+    half = a[:, 2] / 2
+    poses = _POSE.encode(len(a), px=a[:, 0], py=a[:, 1], pz=0.0, qx=0.0, qy=0.0,
+                         qz=np.sin(half), qw=np.cos(half))
+    return timestamp(1, t_ns) + string(2, frame_id) + poses
+
+
+# PackedElementFieldNumericType of numpy kinds and sizes (64-bit integers have none)
+NUMERIC = {'u1': 1, 'i1': 2, 'u2': 3, 'i2': 4, 'u4': 5, 'i4': 6, 'f4': 7, 'f8': 8}
+
+
+def point_cloud_head(t_ns: int, frame_id: str, dtype: np.dtype, length: int) -> bytes:
+    """A foxglove.PointCloud up to its data (field 6), whose ``length`` bytes follow: points
+    of a structured dtype, its little-endian numeric fields named with their offsets."""
+    fields = b''
+    for name, (dt, offset, *_rest) in (dtype.fields or {}).items():
+        code = NUMERIC.get(f'{dt.kind}{dt.itemsize}')
+        if code is not None and dt.byteorder in ('<', '=', '|'):
+            fields += sub(5, string(1, name) + fixed32(2, int(offset)) + vint(3, code))
+    pose = sub(3, vector3(1, 0.0, 0.0, 0.0) + quaternion(2, 0.0, 0.0, 0.0, 1.0))
+    return (timestamp(1, t_ns) + string(2, frame_id) + pose + fixed32(4, int(dtype.itemsize))
+            + fields + bytes_head(6, length))

@@ -11,21 +11,33 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from fsai_tools.cones import BODY_BGR, LARGE, SMALL
-from fsai_tools.datasets.dataset import Dataset, DatasetError
+from fsai_tools.datasets.tables import DatasetError
 from fsai_tools.foxglove import messages as mk
 from fsai_tools.foxglove import wire
 from fsai_tools.foxglove.layout import layout
-from fsai_tools.foxglove.runs import FoxgloveError, Run, check_run, find_runs, load, reference_map
+from fsai_tools.foxglove.mcapfile import McapWriter, Piece
+from fsai_tools.foxglove.runs import (
+    Columns,
+    FoxgloveError,
+    Run,
+    channel_part,
+    check_run,
+    find_runs,
+    load,
+    reference_map,
+)
+from fsai_tools.foxglove.schemas import schema
+from fsai_tools.foxglove.source import Source
 from fsai_tools.outputs import atomic_output, check_output
 
 DS = '/fsai/dataset'
@@ -67,59 +79,43 @@ def layout_path(out: Path) -> Path:
 
 
 class _Channels:
-    """Channels created on first use, with a message count per topic."""
+    """Channels created on first use in the MCAP file, with a message count per topic."""
 
-    def __init__(self, context: Any) -> None:
-        import foxglove.channels as fc
-
-        self._fc = fc
-        self._ctx = context
-        self._open: dict[str, Any] = {}
-        self._schemas: dict[str, Any] = {}
+    def __init__(self, writer: McapWriter) -> None:
+        self._w = writer
+        self._open: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self.schemas: dict[str, str] = {}
 
-    def log(self, topic: str, msg: Any, t_ns: int) -> None:
-        ch = self._open.get(topic)
-        if ch is None:
-            name = type(msg).__name__
-            ch = getattr(self._fc, f'{name}Channel')(topic, context=self._ctx)
-            self._open[topic] = ch
-            self.schemas[topic] = f'foxglove.{name}'
-        ch.log(msg, log_time=int(t_ns))
-        self.counts[topic] = self.counts.get(topic, 0) + 1
+    def _channel(self, topic: str, name: str, encoding: str, data: bytes,
+                 message_encoding: str) -> int:
+        sid = self._schema_ids.get(name)
+        if sid is None:
+            sid = self._schema_ids[name] = self._w.schema(name, encoding, data)
+        cid = self._open[topic] = self._w.channel(topic, sid, message_encoding)
+        self.schemas[topic] = name
+        self.counts[topic] = 0
+        return cid
 
-    def log_json(self, topic: str, schema: dict[str, Any], data: dict[str, Any],
+    def log(self, topic: str, message: str, t_ns: int, *pieces: Piece) -> None:
+        """A protobuf message (its encoded pieces) with the schema of ``foxglove.<message>``."""
+        cid = self._open.get(topic)
+        if cid is None:
+            cid = self._channel(topic, f'foxglove.{message}', 'protobuf', schema(message),
+                                'protobuf')
+        self._w.message(cid, t_ns, pieces)
+        self.counts[topic] += 1
+
+    def log_json(self, topic: str, json_schema: dict[str, Any], data: dict[str, Any],
                  t_ns: int) -> None:
-        import foxglove
-
-        ch = self._open.get(topic)
-        if ch is None:
-            sch = foxglove.Schema(name=str(schema['title']), encoding='jsonschema',
-                                  data=json.dumps(schema).encode())
-            ch = foxglove.Channel(topic, schema=sch, message_encoding='json', context=self._ctx)
-            self._open[topic] = ch
-            self.schemas[topic] = str(schema['title'])
-        ch.log(json.dumps(data).encode(), log_time=int(t_ns))
-        self.counts[topic] = self.counts.get(topic, 0) + 1
-
-    def log_raw(self, topic: str, message: str, data: bytes, t_ns: int) -> None:
-        """A message encoded here (:mod:`~fsai_tools.foxglove.wire`) with the schema of
-        ``foxglove.<message>`` as the SDK carries it."""
-        import foxglove
-
-        ch = self._open.get(topic)
-        if ch is None:
-            if message not in self._schemas:   # the SDK's schema, from an unattached channel
-                scratch = getattr(self._fc, f'{message}Channel')(
-                    f'/schema/{message}', context=foxglove.Context())
-                self._schemas[message] = scratch.schema()
-            ch = foxglove.Channel(topic, schema=self._schemas[message],
-                                  message_encoding='protobuf', context=self._ctx)
-            self._open[topic] = ch
-            self.schemas[topic] = f'foxglove.{message}'
-        ch.log(data, log_time=int(t_ns))
-        self.counts[topic] = self.counts.get(topic, 0) + 1
+        """A JSON message with its JSON schema."""
+        cid = self._open.get(topic)
+        if cid is None:
+            cid = self._channel(topic, str(json_schema['title']), 'jsonschema',
+                                json.dumps(json_schema).encode(), 'json')
+        self._w.message(cid, t_ns, (json.dumps(data).encode(),))
+        self.counts[topic] += 1
 
 
 def _thin(arr: np.ndarray, n: int = MAX_POSES) -> np.ndarray:
@@ -184,10 +180,8 @@ def _scene(t_ns: int, frame_id: str, ident: str, parts: bytes, *more: bytes) -> 
     return wire.entity(t_ns, frame_id, ident, frame_id != mk.MAP_FRAME, parts) + b''.join(more)
 
 
-def _map_scene(t_ns: int, ident: str, df: pd.DataFrame) -> bytes:
-    return _scene(t_ns, mk.MAP_FRAME, ident, _cones(df['x'].to_numpy(float),
-                                                   df['y'].to_numpy(float),
-                                                   df['cls'].to_numpy(object)))
+def _map_scene(t_ns: int, ident: str, cones: Columns) -> bytes:
+    return _scene(t_ns, mk.MAP_FRAME, ident, _cones(cones['x'], cones['y'], cones['cls']))
 
 
 def _ellipse_xyz(x: float, y: float, cov: np.ndarray, n_sigma: float, n: int = 36) -> np.ndarray:
@@ -199,11 +193,15 @@ def _ellipse_xyz(x: float, y: float, cov: np.ndarray, n_sigma: float, n: int = 3
     return np.column_stack([xy, np.full(n, 0.01)])
 
 
+def _text(v: Any) -> str:
+    return v if isinstance(v, str) else ''
+
+
 class _Export:
     """One export: the dataset, its runs, the channels; :meth:`statics`, :meth:`frame` and
     :meth:`history` log the messages."""
 
-    def __init__(self, ds: Dataset, runs: list[Run], channels: _Channels) -> None:
+    def __init__(self, ds: Source, runs: list[Run], channels: _Channels) -> None:
         self.ds, self.runs, self.ch = ds, runs, channels
         rig = ds.rig
         self.cams = {}       # the rig's cameras (calibration, mounting)
@@ -211,27 +209,35 @@ class _Export:
             cam = getattr(rig, side, None) if rig is not None else None
             if cam is not None:
                 self.cams[side] = cam
+        fr = ds.frames
         # the sides with images (an image set without a rig has images, not cameras)
         self.sides = [s for s in ('left', 'right') if not ds.lidar_only and
-                      (ds.frames[s].fillna('').astype(str) != '').any()]
+                      any(_text(v) for v in fr[s].tolist())]
         self.lidar = rig.lidar if rig is not None else None
         self.cam_frame = {s: (getattr(self.cams.get(s), 'frame_id', '') or f'{s}_camera_optical')
                           for s in ('left', 'right')}
         self.lidar_frame = (self.lidar.frame_id or 'lidar') if self.lidar is not None else 'lidar'
+        self.calibration = {s: self._calibration(c) for s, c in self.cams.items()}
+        self.mounts = [(self.cam_frame[s], mk.rigid(c.T_base_cam)) for s, c in self.cams.items()]
+        if self.lidar is not None:
+            self.mounts.append((self.lidar_frame, mk.rigid(self.lidar.T_base_lidar)))
         self.error_topics: dict[str, str] = {}
         lab = ds.labels
-        self.lab_rows = _by_frame(lab['frame'].to_numpy())
-        self.lab_cls = lab['cls'].to_numpy(object)
-        self.lab_box = lab[['x1', 'y1', 'x2', 'y2']].to_numpy(float)
-        self.lab_kp = lab[[f'kp{i}_{a}' for i in range(7) for a in ('u', 'v')]].to_numpy(float)
-        self.lab_pos = lab[['pos_x', 'pos_y']].to_numpy(float)
-        self.lab_ko = lab['knocked_over'].to_numpy(bool)
+        self.lab_rows = _by_frame(lab['frame'])
+        self.lab_cls = np.asarray(lab['cls'], object)
+        self.lab_box = np.column_stack([np.asarray(lab[c], float)
+                                        for c in ('x1', 'y1', 'x2', 'y2')]).reshape(-1, 4)
+        self.lab_kp = np.column_stack([np.asarray(lab[f'kp{i}_{a}'], float) for i in range(7)
+                                       for a in ('u', 'v')]).reshape(-1, 14)
+        self.lab_pos = np.column_stack([np.asarray(lab['pos_x'], float),
+                                        np.asarray(lab['pos_y'], float)]).reshape(-1, 2)
+        self.lab_ko = np.asarray([bool(v) for v in lab['knocked_over'].tolist()], bool)
         # with one more row at the end for "no label" (row -1): unknown class, no truth
         self.cls_x = np.append(self.lab_cls, 'unknown')
         self.pos_x = np.vstack([self.lab_pos, [np.nan, np.nan]])
         self.box_x = np.vstack([self.lab_box, [np.nan] * 4])
         self.rgba_est = _rgba(self.cls_x, 0.75)
-        ids = lab['label'].to_numpy(np.int64)
+        ids = np.asarray(lab['label'], np.int64)
         self.lab_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, np.int64)
         self.lab_of[ids[ids >= 0]] = np.flatnonzero(ids >= 0)
         # every label's cone, box and keypoints encoded once (b'' where it has none)
@@ -244,21 +250,45 @@ class _Export:
         self.enc_kp = _per_row(wire.keypoints(self.lab_kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0), kok)
         for run in runs:
             if run.kind == 'depth':
-                groups = dict(list(run.data['estimates'].groupby('tier', sort=False)))
-                run.data['by_tier'] = {t: self._tier(groups[t], t, i) for i, t in
-                                       enumerate(run.data['tiers'])}
+                est = run.data['estimates']
+                tier_of = np.asarray(est['tier'], object).astype(str)
+                run.data['by_tier'] = {}
+                for i, t in enumerate(run.data['tiers']):
+                    rows = np.flatnonzero(tier_of == t)
+                    run.data['by_tier'][t] = self._tier({c: np.asarray(v)[rows]
+                                                         for c, v in est.items()}, t, i)
             elif run.kind == 'detect':
                 det = run.data['detections']
-                run.data['arrays'] = (_by_frame(det['frame'].to_numpy()),
-                                      det[['x1', 'y1', 'x2', 'y2']].to_numpy(float),
-                                      det['score'].to_numpy(float), det['cls'].to_numpy(object))
+                box = np.column_stack([np.asarray(det[c], float)
+                                       for c in ('x1', 'y1', 'x2', 'y2')]).reshape(-1, 4)
+                rgba = _rgba(np.asarray(det['cls'], object))
+                ok = np.ones(len(box), bool)
+                score = np.asarray(det['score'], float)
+                run.data['arrays'] = (_by_frame(det['frame']),
+                                      _per_row(wire.boxes(box, rgba, 1.0), ok),
+                                      wire.texts(box[:, 0], box[:, 1] - 2,
+                                                 [f'{sc:.2f}' for sc in score.tolist()],
+                                                 rgba, 11.0))
 
-    def _tier(self, g: pd.DataFrame, tier: str, i: int) -> dict[str, Any]:
+    @staticmethod
+    def _calibration(cam: Any) -> bytes:
+        k = np.asarray(cam.K, float).reshape(3, 3)
+        p = np.hstack([k, np.zeros((3, 1))])
+        return wire.calibration_body(
+            cam.frame_id or '', int(cam.width), int(cam.height),
+            str(cam.distortion_model or 'plumb_bob'), np.ravel(cam.D).tolist(),
+            k.ravel().tolist(), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], p.ravel().tolist())
+
+    def _tier(self, g: Columns, tier: str, i: int) -> dict[str, Any]:
         """One tier's estimates encoded once: per row its cone, its segment to the label's
         true position and its error text; rows by frame; the relative errors."""
-        g = g[g[['x', 'y']].notna().all(axis=1)]
-        xy = g[['x', 'y']].to_numpy(float)
-        rows = self.label_row(g['label'].to_numpy(np.int64))
+        xy = np.column_stack([np.asarray(g['x'], float), np.asarray(g['y'], float)])
+        keep = np.isfinite(xy).all(axis=1)
+        g = {c: np.asarray(v)[keep] for c, v in g.items()}
+        xy = xy[keep]
+        n = len(xy)
+        rows = self.label_row(np.asarray(g['label'], float).astype(np.int64)
+                              if n else np.zeros(0, np.int64))
         err = _rel_error(g)
         truth = self.pos_x[rows]
         ok = np.isfinite(truth).all(axis=1)
@@ -266,16 +296,19 @@ class _Export:
         pts = wire.points3(np.column_stack([seg, np.full(len(seg), 0.05)]))
         segs = _per_row(pts, ok)
         scored = (rows >= 0) & np.isfinite(err)
-        texts = [b''] * len(g)
+        texts = [b''] * n
         if 'left' in self.sides:
             box = self.box_x[rows]
-            for k in np.flatnonzero(scored & np.isfinite(box[:, [0, 3]]).all(axis=1)).tolist():
-                e = float(err[k])
-                texts[k] = wire.text(float(box[k, 0]), float(box[k, 3]) + 13 * (i + 1),
-                                     f'{tier} {100 * e:.1f} %', mk.error_colour(e), 12.0)
-        return {'at': _by_frame(g['frame'].to_numpy()), 'err': np.where(scored, err, np.nan),
+            sel = np.flatnonzero(scored & np.isfinite(box[:, [0, 3]]).all(axis=1))
+            e = err[sel]
+            enc = wire.texts(box[sel, 0], box[sel, 3] + 13 * (i + 1),
+                             [f'{tier} {100 * x:.1f} %' for x in e.tolist()],
+                             mk.error_colours(e), 12.0)
+            for k, b in zip(sel.tolist(), enc):
+                texts[k] = b
+        return {'at': _by_frame(g['frame']), 'err': np.where(scored, err, np.nan),
                 'cones': _per_row(_cones(xy[:, 0], xy[:, 1], self.cls_x[rows],
-                                         rgba=self.rgba_est[rows]), np.ones(len(g), bool)),
+                                         rgba=self.rgba_est[rows]), np.ones(n, bool)),
                 'segs': segs, 'texts': texts}
 
     def label_row(self, label: np.ndarray) -> np.ndarray:
@@ -288,19 +321,25 @@ class _Export:
 
     # -- whole-recording items, logged once at the first frame's time ----------------------
 
+    def _poses(self, topic: str, t0: int, xy_yaw: np.ndarray) -> None:
+        self.ch.log(topic, 'PosesInFrame', t0, wire.poses_in_frame(t0, mk.MAP_FRAME,
+                                                                   _thin(xy_yaw)))
+
     def statics(self, t0: int) -> None:
         ds = self.ds
-        cone_map = ds.map()
-        if cone_map is not None and len(cone_map) and cone_map[['x', 'y']].notna().all().all():
-            self.ch.log_raw(f'{DS}/map', 'SceneUpdate', _map_scene(t0, 'map', cone_map), t0)
+        cone_map = ds.cone_map()
+        if cone_map is not None and len(cone_map['x']) and np.isfinite(
+                np.column_stack([cone_map['x'], cone_map['y']])).all():
+            self.ch.log(f'{DS}/map', 'SceneUpdate', t0, _map_scene(t0, 'map', cone_map))
         odo = ds.odometry
-        for src, what in (('truth', 'truth'), ('odom', 'odometry'), ('recorded', 'recorded')):
-            sel = odo[odo['source'] == src].sort_values('t_ns') if len(odo) else odo
-            sel = sel[np.isfinite(sel[['x', 'y', 'yaw']].to_numpy(float)).all(axis=1)] \
-                if len(sel) else sel
+        src = np.asarray(odo['source'], object)
+        pose = np.column_stack([np.asarray(odo[c], float) for c in ('x', 'y', 'yaw')])
+        for name, what in (('truth', 'truth'), ('odom', 'odometry'), ('recorded', 'recorded')):
+            sel = np.flatnonzero(src == name)
+            sel = sel[np.argsort(np.asarray(odo['t_ns'])[sel], kind='stable')]
+            sel = sel[np.isfinite(pose[sel]).all(axis=1)]
             if len(sel):
-                self.ch.log(f'{DS}/{what}', mk.poses_in_frame(
-                    t0, _thin(sel[['x', 'y', 'yaw']].to_numpy(float))), t0)
+                self._poses(f'{DS}/{what}', t0, pose[sel])
         if 'reference' in ds.meta:
             self._reference(f'{DS}/reference_map', reference_map(ds.root), t0)
         for run in self.runs:
@@ -309,161 +348,137 @@ class _Export:
                 for v, item in run.data['variants'].items():
                     traj = item['trajectory']
                     if len(traj):
-                        self.ch.log(f'{base}/{_c(v)}/trajectory',
-                                    mk.poses_in_frame(t0, _thin(traj[:, 1:4])), t0)
-                    if 'map' in item and len(item['map']):
-                        self.ch.log_raw(f'{base}/{_c(v)}/map_final', 'SceneUpdate',
-                                        _map_scene(t0, 'map', item['map']), t0)
+                        self._poses(f'{base}/{_c(v)}/trajectory', t0, traj[:, 1:4])
+                    if 'map' in item and len(item['map']['x']):
+                        self.ch.log(f'{base}/{_c(v)}/map_final', 'SceneUpdate', t0,
+                                    _map_scene(t0, 'map', item['map']))
             elif run.kind == 'plan':
                 p = run.data['path']
-                xy = p[['x_m', 'y_m']].to_numpy(float)
+                xy = np.column_stack([p['x_m'], p['y_m']])
                 if len(xy):
-                    v = p['speed_mps'].to_numpy(float)
+                    v = p['speed_mps']
                     span = float(np.ptp(v))
                     k = (v - v.min()) / span if span > 0 else np.zeros(len(v))
                     rgba = np.column_stack([k, np.full(len(k), 0.2), 1 - k, np.ones(len(k))])
                     xyz = np.column_stack([xy, np.full(len(xy), 0.02)])
                     line = wire.line(wire.LINE_STRIP, xyz, (1, 1, 1, 1), 0.08, rgba)
-                    self.ch.log_raw(f'{base}/path', 'SceneUpdate',
-                                    _scene(t0, mk.MAP_FRAME, 'path', line), t0)
+                    self.ch.log(f'{base}/path', 'SceneUpdate', t0,
+                                _scene(t0, mk.MAP_FRAME, 'path', line))
             elif run.kind == 'control':
-                for ctl, g in run.data['driven'].groupby('controller', sort=False):
-                    arr = g[['x_m', 'y_m', 'yaw_rad']].to_numpy(float)
-                    self.ch.log(f'{base}/{_c(str(ctl))}/driven',
-                                mk.poses_in_frame(t0, _thin(arr)), t0)
+                d = run.data['driven']
+                ctl = np.asarray(d['controller'], object).astype(str)
+                arr = np.column_stack([d['x_m'], d['y_m'], d['yaw_rad']])
+                for name in dict.fromkeys(ctl.tolist()):
+                    self._poses(f'{base}/{_c(name)}/driven', t0, arr[ctl == name])
             elif run.kind == 'reference':
                 self._reference(f'{base}/reference_map', run.data['reference'], t0)
 
-    def _reference(self, topic: str, ref: pd.DataFrame, t0: int) -> None:
+    def _reference(self, topic: str, ref: Columns, t0: int) -> None:
         """Reference cones with their 1-σ (solid) and 3-σ (faint) position ellipses."""
         lines = []
-        for r in ref.itertuples():
-            cov = np.array([[r.cov_xx, r.cov_xy], [r.cov_xy, r.cov_yy]], float)
+        rgb_all = _rgba(ref['cls'])[:, :3].tolist()
+        for k in range(len(ref['x'])):
+            cxy = float(ref['cov_xy'][k])
+            cov = np.array([[ref['cov_xx'][k], cxy], [cxy, ref['cov_yy'][k]]], float)
             if not np.isfinite(cov).all():
                 continue
-            rgb = _rgba(np.array([r.cls], object))[0, :3].tolist()
-            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(r.x, r.y, cov, 1.0),
+            x, y, rgb = float(ref['x'][k]), float(ref['y'][k]), rgb_all[k]
+            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(x, y, cov, 1.0),
                                    (*rgb, 1.0), 0.02))
-            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(r.x, r.y, cov, 3.0),
+            lines.append(wire.line(wire.LINE_LOOP, _ellipse_xyz(x, y, cov, 3.0),
                                    (*rgb, 0.35), 0.02))
         sig = wire.entity(t0, mk.MAP_FRAME, 'sigma', False, b''.join(lines))
-        self.ch.log_raw(topic, 'SceneUpdate', _map_scene(t0, 'cones', ref) + sig, t0)
+        self.ch.log(topic, 'SceneUpdate', t0, _map_scene(t0, 'cones', ref) + sig)
 
     # -- one frame ---------------------------------------------------------------------------
 
-    def frame(self, row: Any) -> None:
-        f, t = int(row.frame), int(row.t_ns)
-        ds = self.ds
+    def frame(self, row: dict[str, Any]) -> None:
+        f, t = int(row['frame']), int(row['t_ns'])
+        ds, ch = self.ds, self.ch
         for side in self.sides:
             self._image(row, side, t)
-        rel = getattr(row, 'cloud', '')
-        if isinstance(rel, str) and rel:
-            sweep = ds.read_sweep(rel, as_stored=True)
-            self.ch.log(f'{DS}/lidar', mk.point_cloud(sweep, t, self.lidar_frame), t)
+        rel = _text(row.get('cloud'))
+        if rel:
+            dtype, data = ds.sweep(rel)
+            n = len(data) if isinstance(data, bytes) else data.length
+            ch.log(f'{DS}/lidar', 'PointCloud', t,
+                   wire.point_cloud_head(t, self.lidar_frame, dtype, n), data)
         self._tf(row, t)
-        rows = self.lab_rows.get(f, _NONE)
+        rows = self.lab_rows.get(f, _NONE).tolist()
         if 'left' in self.sides:
-            self.ch.log_raw(f'{DS}/labels/boxes', 'ImageAnnotations', self._label_boxes(rows, t),
-                            t)
-        cyl = b''.join([self.enc_cone[i] for i in rows.tolist()])
-        self.ch.log_raw(f'{DS}/labels/cones', 'SceneUpdate',
-                        _scene(t, mk.BASE_FRAME, 'labels', cyl), t)
+            ch.log(f'{DS}/labels/boxes', 'ImageAnnotations', t, wire.image_annotations(
+                t, b''.join([self.enc_box[i] for i in rows])
+                + b''.join([self.enc_kp[i] for i in rows])))
+        cyl = b''.join([self.enc_cone[i] for i in rows])
+        ch.log(f'{DS}/labels/cones', 'SceneUpdate', t, _scene(t, mk.BASE_FRAME, 'labels', cyl))
         for run in self.runs:
             if run.kind == 'detect' and 'left' in self.sides:
                 self._detections(run, f, t)
             elif run.kind == 'depth':
                 self._estimates(run, f, t)
 
-    def _image(self, row: Any, side: str, t: int) -> None:
-        from foxglove import messages as fm
-
-        rel, enc = getattr(row, side), getattr(row, f'{side}_encoding')
-        if not isinstance(rel, str) or not rel:
+    def _image(self, row: dict[str, Any], side: str, t: int) -> None:
+        rel = _text(row.get(side))
+        if not rel:
             return
-        path = self.ds.file(rel)
         frame_id = self.cam_frame[side]
-        if path.suffix.lower() in ('.jpg', '.jpeg', '.png'):
-            try:
-                data = path.read_bytes()
-            except OSError as err:
-                raise DatasetError(f'{path}: cannot be read ({err.strerror}); ingest the '
-                                   'source again') from None
-            fmt = 'png' if path.suffix.lower() == '.png' else 'jpeg'
-            msg: Any = fm.CompressedImage(timestamp=mk.stamp(t), frame_id=frame_id, data=data,
-                                          format=fmt)
-            topic = f'{DS}/{side}/image'
+        ext = os.path.splitext(rel)[1].lower()
+        if ext in ('.jpg', '.jpeg', '.png'):
+            data = self.ds.image(rel)
+            fmt = 'png' if ext == '.png' else 'jpeg'
+            self.ch.log(f'{DS}/{side}/image', 'CompressedImage', t,
+                        wire.compressed_image_head(t, frame_id, fmt, data.length), data)
         else:   # raw frames stored as .npy: the array's bytes, no encode
-            arr = self.ds.load_image(int(row.frame), side)
+            arr = self.ds.raw_image(int(row['frame']), side)
             if arr is None:
                 return
             arr = np.ascontiguousarray(arr)
-            encoding = 'mono8' if arr.ndim == 2 else 'bgr8'
-            msg = fm.RawImage(timestamp=mk.stamp(t), frame_id=frame_id, width=arr.shape[1],
-                              height=arr.shape[0], encoding=encoding,
-                              step=int(arr.strides[0]), data=arr.tobytes())
-            topic = f'{DS}/{side}/image_raw'
-            del enc
-        self.ch.log(topic, msg, t)
-        cam = self.cams.get(side)
-        if cam is None:
-            return
-        k = np.asarray(cam.K, float).reshape(3, 3)
-        p = np.hstack([k, np.zeros((3, 1))])
-        cal = fm.CameraCalibration(timestamp=mk.stamp(t), frame_id=frame_id,
-                                   width=int(cam.width), height=int(cam.height),
-                                   distortion_model=str(cam.distortion_model or 'plumb_bob'),
-                                   D=[float(v) for v in np.ravel(cam.D)],
-                                   K=[float(v) for v in k.ravel()],
-                                   R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                                   P=[float(v) for v in p.ravel()])
-        self.ch.log(f'{DS}/{side}/calibration', cal, t)
+            self.ch.log(f'{DS}/{side}/image_raw', 'RawImage', t, wire.raw_image(
+                t, frame_id, arr.shape[1], arr.shape[0], 'mono8' if arr.ndim == 2 else 'bgr8',
+                int(arr.strides[0]), arr.tobytes()))
+        if side in self.calibration:
+            self.ch.log(f'{DS}/{side}/calibration', 'CameraCalibration', t,
+                        wire.timestamp(1, t), self.calibration[side])
 
-    def _tf(self, row: Any, t: int) -> None:
-        from foxglove import messages as fm
-
-        pose = [getattr(row, c, math.nan) for c in ('true_x', 'true_y', 'true_yaw')]
-        if not all(math.isfinite(float(v)) for v in pose):
-            pose = [getattr(row, c, math.nan) for c in ('odom_x', 'odom_y', 'odom_yaw')]
+    def _tf(self, row: dict[str, Any], t: int) -> None:
+        pose = [row.get(c, math.nan) for c in ('true_x', 'true_y', 'true_yaw')]
+        if not all(_finite(v) for v in pose):
+            pose = [row.get(c, math.nan) for c in ('odom_x', 'odom_y', 'odom_yaw')]
         tfs = []
-        if all(math.isfinite(float(v)) for v in pose):
-            tfs.append(mk.planar_transform(t, mk.MAP_FRAME, mk.BASE_FRAME, *pose))
-        for side, cam in self.cams.items():
-            tfs.append(mk.transform(t, mk.BASE_FRAME, self.cam_frame[side], cam.T_base_cam))
-        if self.lidar is not None:
-            tfs.append(mk.transform(t, mk.BASE_FRAME, self.lidar_frame, self.lidar.T_base_lidar))
+        if all(_finite(v) for v in pose):
+            x, y, yaw = (float(v) for v in pose)
+            tfs.append(wire.frame_transform(t, mk.MAP_FRAME, mk.BASE_FRAME, (x, y, 0.0),
+                                            mk.yaw_quat(yaw)))
+        for child, (tr, q) in self.mounts:
+            tfs.append(wire.frame_transform(t, mk.BASE_FRAME, child, tr, q))
         if tfs:
-            self.ch.log(f'{DS}/tf', fm.FrameTransforms(transforms=tfs), t)
-
-    def _label_boxes(self, rows: np.ndarray, t: int) -> bytes:
-        r = rows.tolist()
-        return wire.image_annotations(t, b''.join([self.enc_box[i] for i in r])
-                                      + b''.join([self.enc_kp[i] for i in r]))
+            self.ch.log(f'{DS}/tf', 'FrameTransforms', t, b''.join(tfs))
 
     def _detections(self, run: Run, f: int, t: int) -> None:
-        at, box, score, cls = run.data['arrays']
-        idx = at.get(f, _NONE)
-        rgba = _rgba(cls[idx])
-        texts = b''.join(wire.text(b[0], b[1] - 2, f'{sc:.2f}', c, 11.0)
-                         for b, sc, c in zip(box[idx].tolist(), score[idx].tolist(),
-                                             rgba.tolist()))
-        self.ch.log_raw(f'/fsai/{run.name}/boxes', 'ImageAnnotations', wire.image_annotations(
-            t, wire.boxes(box[idx], rgba, 1.0), texts), t)
+        at, boxes, texts = run.data['arrays']
+        idx = at.get(f, _NONE).tolist()
+        self.ch.log(f'/fsai/{run.name}/boxes', 'ImageAnnotations', t, wire.image_annotations(
+            t, b''.join([boxes[k] for k in idx]), b''.join([texts[k] for k in idx])))
 
     def _estimates(self, run: Run, f: int, t: int) -> None:
+        left = 'left' in self.sides
         for tier in run.data['tiers']:
             base = f'/fsai/{run.name}/{_c(tier)}'
             m = run.data['by_tier'][tier]
-            idx = m['at'].get(f, _NONE).tolist()
+            at = m['at'].get(f)
+            idx = at.tolist() if at is not None else []
             parts = b''.join([m['cones'][k] for k in idx])
             segs = b''.join([m['segs'][k] for k in idx])
             if segs:     # estimate -> the label's true position, 5 cm above the ground
                 parts += wire.line_of(wire.LINE_LIST, segs, (1.0, 1.0, 1.0, 1.0), 0.04)
-            self.ch.log_raw(f'{base}/cones', 'SceneUpdate',
-                            _scene(t, mk.BASE_FRAME, 'estimates', parts), t)
-            if 'left' in self.sides:
-                self.ch.log_raw(f'{base}/errors', 'ImageAnnotations', wire.image_annotations(
-                    t, texts=b''.join([m['texts'][k] for k in idx])), t)
-            err = m['err'][idx] if idx else m['err'][:0]
+            self.ch.log(f'{base}/cones', 'SceneUpdate', t,
+                        _scene(t, mk.BASE_FRAME, 'estimates', parts))
+            if left:
+                self.ch.log(f'{base}/errors', 'ImageAnnotations', t, wire.image_annotations(
+                    t, texts=b''.join([m['texts'][k] for k in idx])))
+            if not idx:
+                continue
+            err = m['err'][at]
             good = err[np.isfinite(err)]
             if len(good):
                 self.error_topics[f'{base}/error'] = f'{run.name} {tier}'
@@ -478,38 +493,42 @@ class _Export:
                 continue
             for v, item in run.data['variants'].items():
                 h = item.get('history')
-                if h is None or not len(h):
+                if h is None or not len(h['t_ns']):
                     continue
                 if '_steps' not in item:
-                    item['_steps'] = list(_by_frame(h['t_ns'].to_numpy()).items())
-                    item['_enc'] = _per_row(_cones(h['x'].to_numpy(float),
-                                                   h['y'].to_numpy(float),
-                                                   h['cls'].to_numpy(object)),
-                                            np.ones(len(h), bool))
+                    item['_steps'] = list(_by_frame(h['t_ns']).items())
+                    item['_enc'] = _per_row(_cones(h['x'], h['y'], h['cls']),
+                                            np.ones(len(h['x']), bool))
                     item['_next'] = 0
+                    item['_topic'] = f'/fsai/{run.name}/{_c(v)}/map'
                 steps, k = item['_steps'], item['_next']
                 enc = item['_enc']
                 while k < len(steps) and steps[k][0] <= t_until:
                     ts, idx = steps[k]
-                    self.ch.log_raw(f'/fsai/{run.name}/{_c(v)}/map', 'SceneUpdate',
-                                    _scene(ts, mk.MAP_FRAME, 'map',
-                                           b''.join([enc[i] for i in idx.tolist()])), ts)
+                    self.ch.log(item['_topic'], 'SceneUpdate', ts, _scene(
+                        ts, mk.MAP_FRAME, 'map', b''.join([enc[i] for i in idx.tolist()])))
                     k += 1
                 item['_next'] = k
 
 
+def _finite(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
 def _c(name: str) -> str:
-    from fsai_tools.foxglove.runs import channel_part
     return channel_part(name)
 
 
-def _rel_error(est: pd.DataFrame) -> np.ndarray:
+def _rel_error(est: Columns) -> np.ndarray:
     if 'rel_error' in est:
-        return est['rel_error'].to_numpy(float)
+        return np.asarray(est['rel_error'], float)
     if 'range' in est and 'true_range' in est:
-        tr = est['true_range'].to_numpy(float)
-        return np.abs(est['range'].to_numpy(float) - tr) / tr
-    return np.full(len(est), np.nan)
+        tr = np.asarray(est['true_range'], float)
+        return np.abs(np.asarray(est['range'], float) - tr) / tr
+    return np.full(len(est['x']), np.nan)
 
 
 def _per_row(buf: bytes, mask: np.ndarray) -> list[bytes]:
@@ -517,6 +536,15 @@ def _per_row(buf: bytes, mask: np.ndarray) -> list[bytes]:
     (b'' elsewhere)."""
     recs = iter(wire.split(buf, int(mask.sum())))
     return [next(recs) if m else b'' for m in mask.tolist()]
+
+
+def _rows(frames: Columns) -> Iterator[dict[str, Any]]:
+    """The frames in time order (then by frame number), one dict of Python values each."""
+    order = np.lexsort((np.asarray(frames['frame']), np.asarray(frames['t_ns'])))
+    names = list(frames)
+    cols = [np.asarray(frames[c])[order].tolist() for c in names]
+    for values in zip(*cols):
+        yield dict(zip(names, values))
 
 
 def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...] = (),
@@ -527,44 +555,39 @@ def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...
     Both are refused before any work when they exist (without ``force``) or overlap an input;
     a run made from another dataset is refused in one line naming both.
     """
-    import foxglove
-    from foxglove.mcap import MCAPWriteOptions
-
-    from fsai_tools.progress import progress_bar
-
     start = time.perf_counter()
     out, lay = Path(out), layout_path(Path(out))
     inputs = [Path(dataset), *map(Path, runs)]
     check_output(out, force, inputs, 'file', FoxgloveError)
     check_output(lay, force, inputs, 'file', FoxgloveError)
-    ds = Dataset(dataset)
-    if not len(ds.frames):
+    ds = Source(dataset)
+    n_frames = len(ds.frames['frame'])
+    if not n_frames:
         raise DatasetError(f'{dataset}: no frames to export')
     found = find_runs(list(map(Path, runs)))
     for r in found:
         check_run(ds.root, r)
     for r in found:
         load(r)
-    frames = ds.frames.sort_values(['t_ns', 'frame'], kind='stable')
-    t0 = int(frames['t_ns'].iloc[0])
+    t0 = int(np.min(ds.frames['t_ns']))
     # the layout's context is the outer one: the MCAP is renamed into place first, so a
     # failure between the two renames never leaves a layout without its file
     with atomic_output(lay, force, inputs, 'file', FoxgloveError) as tmp_lay, \
             atomic_output(out, force, inputs, 'file', FoxgloveError) as tmp_mcap:
-        ctx = foxglove.Context()
         # uncompressed chunks: JPEG and PNG do not compress, clouds by about 10 % (LZ4 doubled
         # the time of writing the demo's file for 7 % of its size)
-        opts = MCAPWriteOptions(compression=None, profile='', chunk_size=4 << 20)
-        writer = foxglove.open_mcap(tmp_mcap, allow_overwrite=True, context=ctx,
-                                    writer_options=opts)
+        writer = McapWriter(tmp_mcap)
         try:
-            ch = _Channels(ctx)
+            ch = _Channels(writer)
             job = _Export(ds, found, ch)
             job.statics(t0)
-            bar = progress_bar(frames.itertuples(index=False), enabled=progress,
-                               total=len(frames), desc='export foxglove', unit='frame')
-            for row in bar:
-                job.history(int(row.t_ns))
+            frames: Iterable[dict[str, Any]] = _rows(ds.frames)
+            if progress:
+                from fsai_tools.progress import progress_bar
+                frames = progress_bar(frames, enabled=progress, total=n_frames,
+                                      desc='export foxglove', unit='frame')
+            for row in frames:
+                job.history(int(row['t_ns']))
                 job.frame(row)
             job.history(np.iinfo(np.int64).max)
         finally:
@@ -572,7 +595,7 @@ def export_foxglove(dataset: Path, out: Path, runs: list[Path] | tuple[Path, ...
         img = f'{DS}/left/image' if f'{DS}/left/image' in ch.counts else f'{DS}/left/image_raw'
         doc = layout(ch.schemas, img, f'{DS}/left/calibration', job.error_topics)
         tmp_lay.write_text(json.dumps(doc, indent=1) + '\n')
-    summary = ExportSummary(out, lay, len(frames), [f'{r.name} ({r.kind})' for r in found],
+    summary = ExportSummary(out, lay, n_frames, [f'{r.name} ({r.kind})' for r in found],
                             dict(ch.counts), time.perf_counter() - start)
     if log is not None:
         for line in summary.lines():
