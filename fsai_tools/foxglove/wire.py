@@ -219,25 +219,31 @@ def _text_record(length: int) -> _Record:
 
 
 def texts(u: np.ndarray, v: np.ndarray, labels: Sequence[str], rgba: np.ndarray,
-          size: float) -> list[bytes]:
-    """ImageAnnotations.texts (3) fields, one bytes object per label: each at its pixel
-    (bottom-left corner) in its colour (n, 4), encoded by label length with numpy."""
+          size: float) -> tuple[bytes, np.ndarray]:
+    """ImageAnnotations.texts (3) fields of labels at pixels (u, v) (their bottom-left
+    corners) in colours (n, 4), concatenated in row order, and each one's size in bytes;
+    encoded with numpy, one pass per label length."""
     enc = [s.encode() for s in labels]
     n = len(enc)
-    out = [b''] * n
     if not n:
-        return out
+        return b'', np.zeros(0, np.int64)
     lengths = np.fromiter((len(b) for b in enc), np.int64, n)
     u, v, rgba = np.asarray(u, float), np.asarray(v, float), np.asarray(rgba, float)
-    for length in np.unique(lengths).tolist():
+    uniq = np.unique(lengths).tolist()
+    rec_size = {length: _text_record(length).size for length in uniq}
+    sizes = np.array([rec_size[int(x)] for x in lengths.tolist()], np.int64) \
+        if len(uniq) > 1 else np.full(n, rec_size[uniq[0]], np.int64)
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    out = np.empty(int(start[-1]), np.uint8)
+    for length in uniq:
         rows = np.flatnonzero(lengths == length)
         rec = _text_record(length)
         buf = rec.encode(len(rows), u=u[rows], v=v[rows], size=size, cr=rgba[rows, 0],
                          cg=rgba[rows, 1], cb=rgba[rows, 2], ca=rgba[rows, 3],
                          label=np.array([enc[k] for k in rows.tolist()], f'S{length}'))
-        for k, piece in zip(rows.tolist(), split(buf, len(rows))):
-            out[k] = piece
-    return out
+        out[start[rows][:, None] + np.arange(rec.size)] = np.frombuffer(
+            buf, np.uint8).reshape(len(rows), rec.size)
+    return out.tobytes(), sizes
 
 
 def image_annotations(t_ns: int, points: bytes = b'', texts: bytes = b'') -> bytes:

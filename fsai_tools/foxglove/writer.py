@@ -107,14 +107,13 @@ class _Channels:
         self._w.message(cid, t_ns, pieces)
         self.counts[topic] += 1
 
-    def log_json(self, topic: str, json_schema: dict[str, Any], data: dict[str, Any],
-                 t_ns: int) -> None:
-        """A JSON message with its JSON schema."""
+    def log_json(self, topic: str, json_schema: dict[str, Any], data: bytes, t_ns: int) -> None:
+        """A JSON message (its encoded bytes) with its JSON schema."""
         cid = self._open.get(topic)
         if cid is None:
             cid = self._channel(topic, str(json_schema['title']), 'jsonschema',
                                 json.dumps(json_schema).encode(), 'json')
-        self._w.message(cid, t_ns, (json.dumps(data).encode(),))
+        self._w.message(cid, t_ns, (data,))
         self.counts[topic] += 1
 
 
@@ -123,21 +122,6 @@ def _thin(arr: np.ndarray, n: int = MAX_POSES) -> np.ndarray:
         return arr
     idx = np.unique(np.linspace(0, len(arr) - 1, n).round().astype(int))
     return arr[idx]
-
-
-def _by_frame(frames: np.ndarray) -> dict[int, np.ndarray]:
-    """Row indices of each frame number (in row order)."""
-    frames = np.asarray(frames, np.int64)
-    if not len(frames):
-        return {}
-    order = np.argsort(frames, kind='stable')
-    f = frames[order]
-    uniq, start = np.unique(f, return_index=True)
-    end = np.r_[start[1:], len(f)]
-    return {int(u): order[a:b] for u, a, b in zip(uniq, start, end)}
-
-
-_NONE = np.zeros(0, np.int64)
 
 
 def _rgba(cls: np.ndarray, alpha: float = 1.0) -> np.ndarray:
@@ -223,7 +207,6 @@ class _Export:
             self.mounts.append((self.lidar_frame, mk.rigid(self.lidar.T_base_lidar)))
         self.error_topics: dict[str, str] = {}
         lab = ds.labels
-        self.lab_rows = _by_frame(lab['frame'])
         self.lab_cls = np.asarray(lab['cls'], object)
         self.lab_box = np.column_stack([np.asarray(lab[c], float)
                                         for c in ('x1', 'y1', 'x2', 'y2')]).reshape(-1, 4)
@@ -240,35 +223,39 @@ class _Export:
         ids = np.asarray(lab['label'], np.int64)
         self.lab_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, np.int64)
         self.lab_of[ids[ids >= 0]] = np.flatnonzero(ids >= 0)
-        # every label's cone, box and keypoints encoded once (b'' where it has none)
-        known = np.isfinite(self.lab_pos).all(axis=1)
-        self.enc_cone = _per_row(_cones(self.lab_pos[known, 0], self.lab_pos[known, 1],
-                                        self.lab_cls[known], 1.0, self.lab_ko[known]), known)
-        bok = np.isfinite(self.lab_box).all(axis=1)
-        self.enc_box = _per_row(wire.boxes(self.lab_box[bok], _rgba(self.lab_cls[bok]), 2.0), bok)
-        kok = np.isfinite(self.lab_kp).all(axis=1)
-        self.enc_kp = _per_row(wire.keypoints(self.lab_kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0), kok)
+        # every frame's label cones, boxes and keypoints encoded once, one slice each
+        order, ranges = _group(lab['frame'])
+        cls, pos, box, kp = (self.lab_cls[order], self.lab_pos[order], self.lab_box[order],
+                             self.lab_kp[order])
+        known = np.isfinite(pos).all(axis=1)
+        self.lab_cones = _slices(_cones(pos[known, 0], pos[known, 1], cls[known], 1.0,
+                                        self.lab_ko[order][known]), known, ranges)
+        bok = np.isfinite(box).all(axis=1)
+        self.lab_boxes = _slices(wire.boxes(box[bok], _rgba(cls[bok]), 2.0), bok, ranges)
+        kok = np.isfinite(kp).all(axis=1)
+        self.lab_kps = _slices(wire.keypoints(kp[kok], (1.0, 1.0, 1.0, 1.0), 3.0), kok, ranges)
         for run in runs:
             if run.kind == 'depth':
                 est = run.data['estimates']
                 tier_of = np.asarray(est['tier'], object).astype(str)
                 run.data['by_tier'] = {}
+                run.data['topics'] = [(t, f'/fsai/{run.name}/{_c(t)}') for t in run.data['tiers']]
                 for i, t in enumerate(run.data['tiers']):
                     rows = np.flatnonzero(tier_of == t)
                     run.data['by_tier'][t] = self._tier({c: np.asarray(v)[rows]
                                                          for c, v in est.items()}, t, i)
             elif run.kind == 'detect':
                 det = run.data['detections']
-                box = np.column_stack([np.asarray(det[c], float)
+                order, ranges = _group(det['frame'])
+                box = np.column_stack([np.asarray(det[c], float)[order]
                                        for c in ('x1', 'y1', 'x2', 'y2')]).reshape(-1, 4)
-                rgba = _rgba(np.asarray(det['cls'], object))
-                ok = np.ones(len(box), bool)
-                score = np.asarray(det['score'], float)
-                run.data['arrays'] = (_by_frame(det['frame']),
-                                      _per_row(wire.boxes(box, rgba, 1.0), ok),
-                                      wire.texts(box[:, 0], box[:, 1] - 2,
-                                                 [f'{sc:.2f}' for sc in score.tolist()],
-                                                 rgba, 11.0))
+                rgba = _rgba(np.asarray(det['cls'], object)[order])
+                score = np.asarray(det['score'], float)[order]
+                every = np.ones(len(box), bool)
+                buf, sizes = wire.texts(box[:, 0], box[:, 1] - 2,
+                                        [f'{sc:.2f}' for sc in score.tolist()], rgba, 11.0)
+                run.data['arrays'] = (_slices(wire.boxes(box, rgba, 1.0), every, ranges),
+                                      _slices(buf, sizes, ranges))
 
     @staticmethod
     def _calibration(cam: Any) -> bytes:
@@ -280,12 +267,15 @@ class _Export:
             k.ravel().tolist(), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], p.ravel().tolist())
 
     def _tier(self, g: Columns, tier: str, i: int) -> dict[str, Any]:
-        """One tier's estimates encoded once: per row its cone, its segment to the label's
-        true position and its error text; rows by frame; the relative errors."""
+        """One tier's estimates encoded once, per frame one slice each: its cones, their
+        segments to the labels' true positions, their error texts; and the frame's error
+        (JSON)."""
         xy = np.column_stack([np.asarray(g['x'], float), np.asarray(g['y'], float)])
-        keep = np.isfinite(xy).all(axis=1)
-        g = {c: np.asarray(v)[keep] for c, v in g.items()}
-        xy = xy[keep]
+        keep = np.flatnonzero(np.isfinite(xy).all(axis=1))
+        order, ranges = _group(np.asarray(g['frame'])[keep])
+        rows_kept = keep[order]
+        g = {c: np.asarray(v)[rows_kept] for c, v in g.items()}
+        xy = xy[rows_kept]
         n = len(xy)
         rows = self.label_row(np.asarray(g['label'], float).astype(np.int64)
                               if n else np.zeros(0, np.int64))
@@ -294,22 +284,28 @@ class _Export:
         ok = np.isfinite(truth).all(axis=1)
         seg = np.column_stack([xy[ok], truth[ok]]).reshape(-1, 2)
         pts = wire.points3(np.column_stack([seg, np.full(len(seg), 0.05)]))
-        segs = _per_row(pts, ok)
         scored = (rows >= 0) & np.isfinite(err)
-        texts = [b''] * n
+        texts: dict[int, bytes] = {}
         if 'left' in self.sides:
             box = self.box_x[rows]
             sel = np.flatnonzero(scored & np.isfinite(box[:, [0, 3]]).all(axis=1))
             e = err[sel]
-            enc = wire.texts(box[sel, 0], box[sel, 3] + 13 * (i + 1),
-                             [f'{tier} {100 * x:.1f} %' for x in e.tolist()],
-                             mk.error_colours(e), 12.0)
-            for k, b in zip(sel.tolist(), enc):
-                texts[k] = b
-        return {'at': _by_frame(g['frame']), 'err': np.where(scored, err, np.nan),
-                'cones': _per_row(_cones(xy[:, 0], xy[:, 1], self.cls_x[rows],
-                                         rgba=self.rgba_est[rows]), np.ones(n, bool)),
-                'segs': segs, 'texts': texts}
+            buf, sizes = wire.texts(box[sel, 0], box[sel, 3] + 13 * (i + 1),
+                                    [f'{tier} {100 * x:.1f} %' for x in e.tolist()],
+                                    mk.error_colours(e), 12.0)
+            every = np.zeros(n, np.int64)
+            every[sel] = sizes
+            texts = _slices(buf, every, ranges)
+        errors = {}
+        for f, (a, b) in ranges.items():
+            good = err[a:b][scored[a:b]]
+            if len(good):
+                errors[f] = json.dumps({'avg_error_pct': round(float(100 * good.mean()), 4),
+                                        'max_error_pct': round(float(100 * good.max()), 4),
+                                        'n': int(len(good))}).encode()
+        return {'cones': _slices(_cones(xy[:, 0], xy[:, 1], self.cls_x[rows],
+                                        rgba=self.rgba_est[rows]), np.ones(n, bool), ranges),
+                'segs': _slices(pts, ok, ranges), 'texts': texts, 'errors': errors}
 
     def label_row(self, label: np.ndarray) -> np.ndarray:
         """Row in labels.parquet of each label id (-1 where unknown)."""
@@ -404,13 +400,11 @@ class _Export:
             ch.log(f'{DS}/lidar', 'PointCloud', t,
                    wire.point_cloud_head(t, self.lidar_frame, dtype, n), data)
         self._tf(row, t)
-        rows = self.lab_rows.get(f, _NONE).tolist()
         if 'left' in self.sides:
             ch.log(f'{DS}/labels/boxes', 'ImageAnnotations', t, wire.image_annotations(
-                t, b''.join([self.enc_box[i] for i in rows])
-                + b''.join([self.enc_kp[i] for i in rows])))
-        cyl = b''.join([self.enc_cone[i] for i in rows])
-        ch.log(f'{DS}/labels/cones', 'SceneUpdate', t, _scene(t, mk.BASE_FRAME, 'labels', cyl))
+                t, self.lab_boxes.get(f, b'') + self.lab_kps.get(f, b'')))
+        ch.log(f'{DS}/labels/cones', 'SceneUpdate', t,
+               _scene(t, mk.BASE_FRAME, 'labels', self.lab_cones.get(f, b'')))
         for run in self.runs:
             if run.kind == 'detect' and 'left' in self.sides:
                 self._detections(run, f, t)
@@ -455,36 +449,26 @@ class _Export:
             self.ch.log(f'{DS}/tf', 'FrameTransforms', t, b''.join(tfs))
 
     def _detections(self, run: Run, f: int, t: int) -> None:
-        at, boxes, texts = run.data['arrays']
-        idx = at.get(f, _NONE).tolist()
+        boxes, texts = run.data['arrays']
         self.ch.log(f'/fsai/{run.name}/boxes', 'ImageAnnotations', t, wire.image_annotations(
-            t, b''.join([boxes[k] for k in idx]), b''.join([texts[k] for k in idx])))
+            t, boxes.get(f, b''), texts.get(f, b'')))
 
     def _estimates(self, run: Run, f: int, t: int) -> None:
-        left = 'left' in self.sides
-        for tier in run.data['tiers']:
-            base = f'/fsai/{run.name}/{_c(tier)}'
+        left, log = 'left' in self.sides, self.ch.log
+        for tier, base in run.data['topics']:
             m = run.data['by_tier'][tier]
-            at = m['at'].get(f)
-            idx = at.tolist() if at is not None else []
-            parts = b''.join([m['cones'][k] for k in idx])
-            segs = b''.join([m['segs'][k] for k in idx])
+            parts = m['cones'].get(f, b'')
+            segs = m['segs'].get(f)
             if segs:     # estimate -> the label's true position, 5 cm above the ground
                 parts += wire.line_of(wire.LINE_LIST, segs, (1.0, 1.0, 1.0, 1.0), 0.04)
-            self.ch.log(f'{base}/cones', 'SceneUpdate', t,
-                        _scene(t, mk.BASE_FRAME, 'estimates', parts))
+            log(f'{base}/cones', 'SceneUpdate', t, _scene(t, mk.BASE_FRAME, 'estimates', parts))
             if left:
-                self.ch.log(f'{base}/errors', 'ImageAnnotations', t, wire.image_annotations(
-                    t, texts=b''.join([m['texts'][k] for k in idx])))
-            if not idx:
-                continue
-            err = m['err'][at]
-            good = err[np.isfinite(err)]
-            if len(good):
+                log(f'{base}/errors', 'ImageAnnotations', t,
+                    wire.image_annotations(t, texts=m['texts'].get(f, b'')))
+            error = m['errors'].get(f)
+            if error is not None:
                 self.error_topics[f'{base}/error'] = f'{run.name} {tier}'
-                self.ch.log_json(f'{base}/error', ERROR_SCHEMA, {
-                    'avg_error_pct': round(float(100 * good.mean()), 4),
-                    'max_error_pct': round(float(100 * good.max()), 4), 'n': int(len(good))}, t)
+                self.ch.log_json(f'{base}/error', ERROR_SCHEMA, error, t)
 
     def history(self, t_until: int) -> None:
         """SLAM maps over time: each stored step up to ``t_until`` not yet logged."""
@@ -496,17 +480,19 @@ class _Export:
                 if h is None or not len(h['t_ns']):
                     continue
                 if '_steps' not in item:
-                    item['_steps'] = list(_by_frame(h['t_ns']).items())
-                    item['_enc'] = _per_row(_cones(h['x'], h['y'], h['cls']),
-                                            np.ones(len(h['x']), bool))
+                    order, ranges = _group(h['t_ns'])
+                    every = np.ones(len(order), bool)
+                    maps = _slices(_cones(np.asarray(h['x'], float)[order],
+                                          np.asarray(h['y'], float)[order],
+                                          np.asarray(h['cls'], object)[order]), every, ranges)
+                    item['_steps'] = sorted(maps.items())
                     item['_next'] = 0
                     item['_topic'] = f'/fsai/{run.name}/{_c(v)}/map'
                 steps, k = item['_steps'], item['_next']
-                enc = item['_enc']
                 while k < len(steps) and steps[k][0] <= t_until:
-                    ts, idx = steps[k]
-                    self.ch.log(item['_topic'], 'SceneUpdate', ts, _scene(
-                        ts, mk.MAP_FRAME, 'map', b''.join([enc[i] for i in idx.tolist()])))
+                    ts, cones = steps[k]
+                    self.ch.log(item['_topic'], 'SceneUpdate', ts,
+                                _scene(ts, mk.MAP_FRAME, 'map', cones))
                     k += 1
                 item['_next'] = k
 
@@ -531,11 +517,33 @@ def _rel_error(est: Columns) -> np.ndarray:
     return np.full(len(est['x']), np.nan)
 
 
-def _per_row(buf: bytes, mask: np.ndarray) -> list[bytes]:
-    """Records encoded for the rows where mask holds, spread to one bytes object per row
-    (b'' elsewhere)."""
-    recs = iter(wire.split(buf, int(mask.sum())))
-    return [next(recs) if m else b'' for m in mask.tolist()]
+def _group(keys: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[int, int]]]:
+    """The rows in order of their key (stable), and each key's range of rows in that order."""
+    keys = np.asarray(keys, np.int64)
+    order = np.argsort(keys, kind='stable')
+    if not len(keys):
+        return order, {}
+    uniq, start = np.unique(keys[order], return_index=True)
+    end = np.r_[start[1:], len(keys)]
+    return order, {int(u): (int(a), int(b)) for u, a, b in zip(uniq.tolist(), start.tolist(),
+                                                             end.tolist())}
+
+
+def _slices(buf: bytes, rows: np.ndarray, ranges: dict[int, tuple[int, int]]) -> dict[int, bytes]:
+    """Each key's records as one slice of ``buf``, the records of the rows in order: ``rows``
+    is a mask (rows with one record of equal size) or each row's size in bytes."""
+    rows = np.asarray(rows)
+    if rows.dtype == bool:
+        n = int(rows.sum())
+        sizes = rows * (len(buf) // n if n else 0)
+    else:
+        sizes = rows
+    off = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    out = {}
+    for key, (a, b) in ranges.items():
+        if off[b] > off[a]:
+            out[key] = buf[off[a]:off[b]]
+    return out
 
 
 def _rows(frames: Columns) -> Iterator[dict[str, Any]]:
