@@ -1,11 +1,16 @@
 """The Foxglove export of the demo's dataset with every run of the demo, against ``cp -r`` of
-the dataset folder in the same run: wall time (median of the repeats, the two interleaved),
-the export's peak memory (max RSS of its process), and the file read back with every channel
-decoded.
+the dataset folder in the same run: wall time (median of the repeats, cp, the export and the
+recording alone interleaved), the export's peak memory (max RSS of its process), what a
+compressed file would cost, and the file read back with every channel decoded.
+
+Both start warm and write fresh: the dataset is in the page cache, Python's bytecode is
+cached (in a temporary PYTHONPYCACHEPREFIX, as an installed package has it, even where
+PYTHONDONTWRITEBYTECODE is set), and the previous copy or MCAP is removed before each run.
 
 Writes reports/foxglove.json and reports/foxglove.md. Make the demo first, then run:
     fsai demo --work /tmp/fox-demo-work --out /tmp/fox-demo-out
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/foxglove.py \
+    ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 OMP_NUM_THREADS=1 \
+        .venv/bin/python benchmarks/foxglove.py \
         --dataset /tmp/fox-demo-work/v0.1.0-small_track-seed0/dataset --runs /tmp/fox-demo-out
 """
 
@@ -49,29 +54,43 @@ def _cp(src: Path, tmp: Path) -> float:
     return dt
 
 
-def _startup() -> tuple[float, float]:
+def _env(pycache: Path) -> dict[str, str]:
+    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1',
+           'PYTHONPYCACHEPREFIX': str(pycache)}
+    env.pop('PYTHONDONTWRITEBYTECODE', None)
+    return env
+
+
+# what the export imports: the CLI, the writer, pyarrow's parquet and CSV readers, the rig
+IMPORTS = ('fsai_tools.cli, fsai_tools.foxglove.writer, pyarrow.parquet, pyarrow.csv, '
+           'fsai_tools.rig')
+
+
+def _startup(pycache: Path) -> tuple[float, float]:
     """Wall time and max RSS (MB) of a Python process that only imports what the export
     imports."""
-    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
     t = time.perf_counter()
-    res = subprocess.run([sys.executable, '-c', 'import resource, fsai_tools.cli, '
-                          'fsai_tools.foxglove.writer, foxglove, pandas, pyarrow.parquet; '
+    res = subprocess.run([sys.executable, '-c', f'import resource, {IMPORTS}; '
                           'print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)'],
-                         env=env, check=True, capture_output=True, text=True)
+                         env=_env(pycache), check=True, capture_output=True, text=True)
     return time.perf_counter() - t, int(res.stdout.split()[-1]) / 1024
 
 
-def _export(dataset: Path, runs: Path | None, out: Path) -> tuple[float, float, float]:
-    """Wall time, time inside the export function and peak RSS (MB) of one ``fsai export``."""
-    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'OMP_NUM_THREADS': '1'}
+def _export(dataset: Path, runs: Path | None, out: Path,
+            pycache: Path) -> tuple[float, float, float]:
+    """Wall time, time inside the export function and peak RSS (MB) of one ``fsai export``
+    into a fresh file."""
+    env = _env(pycache)
+    for old in (out, out.with_suffix('.layout.json')):
+        old.unlink(missing_ok=True)
     cmd = [sys.executable, '-c',
            'import resource, sys\n'
            'from fsai_tools.cli import main\n'
            'rc = main(sys.argv[1:])\n'
            'print("maxrss_kb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n'
            'sys.exit(rc)',
-           'export', str(dataset), '--format', 'foxglove', '--out', str(out), '--force',
-           '--quiet', *(['--runs', str(runs)] if runs is not None else [])]
+           'export', str(dataset), '--format', 'foxglove', '--out', str(out), '--quiet',
+           *(['--runs', str(runs)] if runs is not None else [])]
     t = time.perf_counter()
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     dt = time.perf_counter() - t
@@ -82,35 +101,62 @@ def _export(dataset: Path, runs: Path | None, out: Path) -> tuple[float, float, 
     return dt, float(inner.rsplit('(', 1)[1].split()[0]), int(rss[0]) / 1024
 
 
+def _compression(mcap: Path) -> dict[str, dict[str, float]]:
+    """What compressing the file's bytes in 4 MiB chunks would cost: seconds and size ratio
+    for LZ4 (fastest level) and zstd level 1 (what an MCAP writer's chunk compression does)."""
+    import lz4.frame
+
+    try:
+        from compression import zstd
+    except ImportError:
+        from backports import zstd
+    data = mcap.read_bytes()
+    chunks = [data[i:i + (4 << 20)] for i in range(0, len(data), 4 << 20)]
+    out = {}
+    for name, fn in (('lz4', lambda b: lz4.frame.compress(b, compression_level=0)),
+                     ('zstd-1', lambda b: zstd.compress(b, level=1))):
+        t = time.perf_counter()
+        size = sum(len(fn(c)) for c in chunks)
+        out[name] = {'seconds': round(time.perf_counter() - t, 3),
+                     'size_ratio': round(size / len(data), 3)}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--dataset', type=Path,
                     default=Path('/tmp/fox-demo-work/v0.1.0-small_track-seed0/dataset'))
     ap.add_argument('--runs', type=Path, default=Path('/tmp/fox-demo-out'))
-    ap.add_argument('--repeats', type=int, default=3)
+    ap.add_argument('--repeats', type=int, default=5)
     ap.add_argument('--out', type=Path, default=ROOT / 'reports')
     args = ap.parse_args()
     ds = Dataset(args.dataset)
     with tempfile.TemporaryDirectory(prefix='fox-bench-') as tmp_s:
         tmp = Path(tmp_s)
         mcap = tmp / 'demo.mcap'
+        pyc = tmp / 'pycache'
         _cp(args.dataset, tmp)                       # warm the page cache for both
-        cp_s, ex_s, in_s, st_s, rss = [], [], [], [], []
+        _export(args.dataset, args.runs, mcap, pyc)  # and the bytecode cache
+        cp_s, ex_s, in_s, st_s, rss, rec = [], [], [], [], [], []
         for _ in range(args.repeats):                # interleaved: the same load on all
             cp_s.append(_cp(args.dataset, tmp))
-            t, inner, m = _export(args.dataset, args.runs, mcap)
+            t, inner, m = _export(args.dataset, args.runs, mcap, pyc)
             ex_s.append(t)
             in_s.append(inner)
             rss.append(m)
-            st_s.append(_startup()[0])
-        rec_s, rec_in, rec_rss = _export(args.dataset, None, tmp / 'recording.mcap')
-        start_rss = _startup()[1]
+            st_s.append(_startup(pyc)[0])
+            rec.append(_export(args.dataset, None, tmp / 'recording.mcap', pyc))
+        rec_s = statistics.median(r[0] for r in rec)
+        rec_in = statistics.median(r[1] for r in rec)
+        rec_rss = max(r[2] for r in rec)
+        start_rss = _startup(pyc)[1]
         counts: Counter[str] = Counter()
         for r in read_records(mcap):                 # every message decoded with its schema
             counts[r.topic] += 1
         layout = json.loads(mcap.with_name('demo.layout.json').read_text())
         layout_ok = named_topics(layout) <= set(counts)
         mcap_mb = mcap.stat().st_size / 2**20
+        packed = _compression(mcap)
     cp_med, ex_med = statistics.median(cp_s), statistics.median(ex_s)
     res = {
         'dataset': str(args.dataset), 'runs': str(args.runs), 'frames': len(ds.frames),
@@ -122,8 +168,13 @@ def main() -> None:
         'startup_median_s': round(statistics.median(st_s), 3),
         'inside_export_median_s': round(statistics.median(in_s), 3),
         'startup_rss_mb': round(start_rss, 1),
-        'recording_only': {'export_s': round(rec_s, 3), 'inside_export_s': round(rec_in, 3),
-                           'peak_rss_mb': round(rec_rss, 1)},
+        'recording_only': {'export_median_s': round(rec_s, 3),
+                           'inside_export_median_s': round(rec_in, 3),
+                           'ratio': round(rec_s / cp_med, 2), 'peak_rss_mb': round(rec_rss, 1),
+                           'export_s': [round(r[0], 3) for r in rec]},
+        'compression': packed,
+        'env': {k: os.environ.get(k, '') for k in ('ATEN_CPU_CAPABILITY', 'ONEDNN_MAX_CPU_ISA',
+                                                   'OMP_NUM_THREADS')},
         'peak_rss_mb': round(max(rss), 1), 'limit_rss_mb': LIMIT_RSS_MB,
         'layout_names_only_file_channels': layout_ok, 'cpu_count': os.cpu_count(),
         'load_avg_1min': round(os.getloadavg()[0], 2),
@@ -147,19 +198,23 @@ def main() -> None:
              f'| export / cp | {res["ratio"]:.2f}x | at most {LIMIT_RATIO:g}x |',
              f'| peak memory of the export (max RSS) | {res["peak_rss_mb"]:.0f} MB | at most '
              f'{LIMIT_RSS_MB:.0f} MB |',
-             f'| layout names only channels of the file | {layout_ok} | yes |', '',
+             f'| layout names only channels of the file | {layout_ok} | yes |',
+             f'| the recording alone (no runs), median | {rec_s:.2f} s ({rec_s / cp_med:.2f}x '
+             f'cp; {rec_in:.2f} s inside), peak {rec_rss:.0f} MB | |', '',
              'Memory: the imports alone take '
-             f'{res["startup_rss_mb"]:.0f} MB; the recording without runs exports in '
-             f'{rec_s:.2f} s ({rec_in:.2f} s inside) with a peak of {rec_rss:.0f} MB, for a '
-             'file about the dataset\'s size: frames are streamed, not held. The runs add '
-             'their tables and their messages encoded once up front.', '',
+             f'{res["startup_rss_mb"]:.0f} MB; frames are streamed, not held: the runs add '
+             'their tables and their encoded records.', '',
+             'Compression (not used): the file\'s bytes in 4 MiB chunks would take '
+             + ', '.join(f'{k} {v["seconds"]:.2f} s for {100 * v["size_ratio"]:.0f} % of '
+                         'the size' for k, v in packed.items())
+             + ' (JPEG images do not compress).', '',
              f'Timings on {res["cpu_count"]} cores with a 1-minute load average of '
              f'{res["load_avg_1min"]} (a shared machine: ratios, not absolute times, compare). '
              'Every message was read back with the `mcap` reader and decoded with the schema '
              'the file carries.', '', '| channel | messages |', '|---|---|']
     lines += [f'| `{k}` | {v} |' for k, v in res['per_channel'].items()]
     (args.out / 'foxglove.md').write_text('\n'.join(lines) + '\n')
-    print('\n'.join(lines[:16]))
+    print('\n'.join(lines[:20]))
 
 
 if __name__ == '__main__':

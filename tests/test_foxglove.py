@@ -270,3 +270,102 @@ def test_refusals(sim_dataset: Path, runs: Path,
                  str(tmp_path / 'z.mcap')]) == 2
     assert main(['export', 'yolo', str(sim_dataset), '--out', str(tmp_path / 'z'),
                  '--runs', str(runs)]) == 2
+
+
+def test_the_export_starts_without_pandas_cv2_torch_or_the_sdk(
+        sim_dataset: Path, tmp_path: Path) -> None:
+    """The export's own process imports none of the heavy modules (its start-up is most of
+    what it costs beside copying the files)."""
+    import subprocess
+    import sys
+
+    code = ('import sys\nfrom fsai_tools.cli import main\n'
+            f'rc = main(["export", {str(sim_dataset)!r}, "--format", "foxglove", "--out", '
+            f'{str(tmp_path / "x.mcap")!r}, "--quiet"])\n'
+            'heavy = {"pandas", "cv2", "torch", "scipy", "foxglove", "mcap"} & set(sys.modules)\n'
+            'print(rc, sorted(heavy))')
+    env = {**os.environ, 'PYTHONPATH': str(Path(__file__).resolve().parents[1])}
+    res = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         check=True)
+    assert res.stdout.split('\n')[-2] == '0 []', res.stdout + res.stderr
+    assert len(list(read_records(tmp_path / 'x.mcap'))) > 0
+
+
+def test_stored_schemas_are_the_sdks() -> None:
+    from fsai_tools.foxglove import schemas
+
+    for name in schemas.NAMES:
+        assert schemas.schema(name) == schemas.from_sdk(name), name
+
+
+def test_mcap_writer_chunks_indexes_and_file_ranges(tmp_path: Path) -> None:
+    """Messages of bytes and of file ranges over many small chunks, read back in log-time
+    order through the chunk indexes and in file order, with the summary's statistics."""
+    from mcap.reader import make_reader
+
+    from fsai_tools.foxglove.mcapfile import FileRange, McapWriter
+
+    blob = tmp_path / 'blob.bin'
+    payload = np.random.default_rng(7).integers(0, 256, 50_000, np.uint8).tobytes()
+    blob.write_bytes(payload)
+    w = McapWriter(tmp_path / 'x.mcap', chunk_size=5_000)
+    sid = w.schema('fsai.Test', 'jsonschema', b'{}')
+    a, b = w.channel('/a', sid, 'json'), w.channel('/b', sid, 'json')
+    want: dict[str, list[tuple[int, bytes]]] = {'/a': [], '/b': []}
+    for k in range(40):
+        t = 1_000 + 10 * (39 - k)             # written out of time order
+        w.message(a, t, [f'{{"k": {k}}}'.encode()])
+        want['/a'].append((t, f'{{"k": {k}}}'.encode()))
+        off = 1000 * k
+        w.message(b, t + 1, [b'<', FileRange(blob, off, 1000), b'>'])
+        want['/b'].append((t + 1, b'<' + payload[off:off + 1000] + b'>'))
+    w.close()
+    with open(tmp_path / 'x.mcap', 'rb') as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 80
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 3
+        assert summary.statistics.message_start_time == 1000
+        assert summary.statistics.message_end_time == 1391
+        got: dict[str, list[tuple[int, bytes]]] = {'/a': [], '/b': []}
+        times = []
+        for _, channel, msg in reader.iter_messages(log_time_order=True):
+            got[channel.topic].append((msg.log_time, msg.data))
+            times.append(msg.log_time)
+        assert times == sorted(times)
+    for topic in want:
+        assert sorted(got[topic]) == sorted(want[topic])
+
+
+def test_columns_read_as_pandas_reads_them(tmp_path: Path) -> None:
+    """tables.read_columns (pyarrow alone) gives the values and kinds read_table gives:
+    integers with nulls as floats with NaN, strings and booleans with nulls as objects."""
+    from fsai_tools.datasets.dataset import DatasetError, read_table
+    from fsai_tools.datasets.tables import read_columns
+
+    df = pd.DataFrame({'i': [1, 2, 3], 'f': [0.5, np.nan, 2.0], 's': ['a', None, 'c'],
+                       'b': [True, False, True], 'u8': np.array([1, 2, 250], np.uint8)})
+    df['n'] = pd.array([1, None, 3], dtype='Int64')
+    df['bn'] = pd.array([True, None, False], dtype='boolean')
+    df.to_parquet(tmp_path / 't.parquet', index=False, row_group_size=2)    # two chunks
+    cols = read_columns(tmp_path / 't.parquet', {'i': 'i', 'f': 'f', 'b': 'b'})
+    ref = read_table(tmp_path / 't.parquet')
+    def plain(v: list[object]) -> list[object]:
+        return [None if isinstance(x, float) and x != x else x for x in v]
+
+    assert cols['bn'].tolist() == [True, None, False]   # nullable booleans: objects (None)
+    for c in df.columns.drop('bn'):
+        assert cols[c].dtype.kind == ref[c].to_numpy().dtype.kind, c
+        want = ref[c].to_numpy()
+        if want.dtype.kind == 'f':
+            np.testing.assert_array_equal(cols[c], want.astype(float))
+        else:
+            assert plain(want.tolist()) == plain(cols[c].tolist()), c
+        if c == 's':
+            assert cols[c][1] != cols[c][1]                    # a null string: NaN
+    with pytest.raises(DatasetError, match="column 's' holds object, not numbers"):
+        read_columns(tmp_path / 't.parquet', {'s': 'f'})
+    (tmp_path / 'cut.parquet').write_bytes((tmp_path / 't.parquet').read_bytes()[:100])
+    with pytest.raises(DatasetError, match='not a readable parquet table'):
+        read_columns(tmp_path / 'cut.parquet')

@@ -127,7 +127,10 @@ def to_numpy(col: Any) -> np.ndarray:
     numeric = pa.types.is_integer(kind) or pa.types.is_floating(kind)
     if not (numeric or pa.types.is_boolean(kind)) or (
             pa.types.is_boolean(kind) and col.null_count):
-        return np.asarray(col.to_pylist(), object)
+        values = col.to_pylist()
+        if col.null_count and not pa.types.is_boolean(kind):     # as pandas: NaN
+            values = [np.nan if v is None else v for v in values]
+        return np.asarray(values, object)
     parts = [_primitive(c, pa.types.is_boolean(kind)) for c in col.chunks]
     if not parts:
         return np.zeros(0, bool if pa.types.is_boolean(kind) else _dtype(kind))

@@ -126,7 +126,8 @@ class Source:
 
     def raw_image(self, frame: int, side: str) -> np.ndarray | None:
         """A frame's image stored as .npy (BGR or mono), through the dataset's reader."""
-        return self._full().load_image(frame, side)
+        img: np.ndarray | None = self._full().load_image(frame, side)
+        return img
 
     def _turned(self, rel: str) -> np.ndarray:
         arr: np.ndarray = self._full().read_sweep(rel, as_stored=True)

@@ -233,16 +233,20 @@ def texts(u: np.ndarray, v: np.ndarray, labels: Sequence[str], rgba: np.ndarray,
     rec_size = {length: _text_record(length).size for length in uniq}
     sizes = np.array([rec_size[int(x)] for x in lengths.tolist()], np.int64) \
         if len(uniq) > 1 else np.full(n, rec_size[uniq[0]], np.int64)
-    start = np.concatenate([[0], np.cumsum(sizes)])
-    out = np.empty(int(start[-1]), np.uint8)
+    # each length's records in one pass, then gathered back into row order
+    order = np.argsort(lengths, kind='stable')
+    parts = []
     for length in uniq:
         rows = np.flatnonzero(lengths == length)
         rec = _text_record(length)
-        buf = rec.encode(len(rows), u=u[rows], v=v[rows], size=size, cr=rgba[rows, 0],
-                         cg=rgba[rows, 1], cb=rgba[rows, 2], ca=rgba[rows, 3],
-                         label=np.array([enc[k] for k in rows.tolist()], f'S{length}'))
-        out[start[rows][:, None] + np.arange(rec.size)] = np.frombuffer(
-            buf, np.uint8).reshape(len(rows), rec.size)
+        parts.append(rec.encode(len(rows), u=u[rows], v=v[rows], size=size, cr=rgba[rows, 0],
+                                cg=rgba[rows, 1], cb=rgba[rows, 2], ca=rgba[rows, 3],
+                                label=np.array([enc[k] for k in rows.tolist()], f'S{length}')))
+    src = np.frombuffer(b''.join(parts), np.uint8)
+    src_start = np.empty(n, np.int64)
+    src_start[order] = np.concatenate([[0], np.cumsum(sizes[order])[:-1]])
+    out_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    out = src[np.repeat(src_start - out_start, sizes) + np.arange(len(src))]
     return out.tobytes(), sizes
 
 

@@ -121,7 +121,8 @@ def _thin(arr: np.ndarray, n: int = MAX_POSES) -> np.ndarray:
     if len(arr) <= n:
         return arr
     idx = np.unique(np.linspace(0, len(arr) - 1, n).round().astype(int))
-    return arr[idx]
+    out: np.ndarray = arr[idx]
+    return out
 
 
 def _rgba(cls: np.ndarray, alpha: float = 1.0) -> np.ndarray:
@@ -237,11 +238,14 @@ class _Export:
         for run in runs:
             if run.kind == 'depth':
                 est = run.data['estimates']
-                tier_of = np.asarray(est['tier'], object).astype(str)
+                names, tier_of = np.unique(np.asarray(est['tier'], object).astype(str),
+                                           return_inverse=True)
+                order, ranges = _group(tier_of.reshape(-1))
+                rows_of = {str(names[k]): order[a:b] for k, (a, b) in ranges.items()}
                 run.data['by_tier'] = {}
                 run.data['topics'] = [(t, f'/fsai/{run.name}/{_c(t)}') for t in run.data['tiers']]
                 for i, t in enumerate(run.data['tiers']):
-                    rows = np.flatnonzero(tier_of == t)
+                    rows = rows_of[t]
                     run.data['by_tier'][t] = self._tier({c: np.asarray(v)[rows]
                                                          for c, v in est.items()}, t, i)
             elif run.kind == 'detect':
@@ -513,7 +517,8 @@ def _rel_error(est: Columns) -> np.ndarray:
         return np.asarray(est['rel_error'], float)
     if 'range' in est and 'true_range' in est:
         tr = np.asarray(est['true_range'], float)
-        return np.abs(np.asarray(est['range'], float) - tr) / tr
+        rel: np.ndarray = np.abs(np.asarray(est['range'], float) - tr) / tr
+        return rel
     return np.full(len(est['x']), np.nan)
 
 
