@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from fsai_tools.errors import FsaiError
+
 MAGIC = b'\x89MCAP0\r\n'
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
 OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS = 0x06, 0x07, 0x08, 0x0B
@@ -25,6 +27,10 @@ _REC = struct.Struct('<BQ')                        # opcode, record length
 _MSG = struct.Struct('<BQHIQQ')                    # message: header and its fixed fields
 _CHUNK = struct.Struct('<BQQQQII')                 # chunk up to compression '' (length 0)
 _U64 = struct.Struct('<Q')
+
+
+class InputChanged(FsaiError):
+    """A file being copied into the MCAP was removed or cut while it was written."""
 
 
 @dataclass(frozen=True)
@@ -85,24 +91,29 @@ class McapWriter:
 
     def _copy(self, piece: FileRange) -> None:
         self._flush()
-        with open(piece.path, 'rb') as fh:
-            src, off, left = fh.fileno(), piece.offset, piece.length
-            while left:
-                try:
-                    n = os.copy_file_range(src, self._fd, left, off)
-                except OSError:     # another file system: through a buffer
-                    n = 0
-                if n == 0:
-                    data = os.pread(src, min(left, 1 << 24), off)
-                    if not data:
-                        raise OSError(f'{piece.path}: shorter than its {piece.length} bytes')
-                    self._write(data)
-                    self._flush()
-                    n = len(data)
-                else:
-                    self._pos += n
-                off += n
-                left -= n
+        try:
+            with open(piece.path, 'rb') as fh:
+                src, off, left = fh.fileno(), piece.offset, piece.length
+                while left:
+                    try:
+                        n = os.copy_file_range(src, self._fd, left, off)
+                    except OSError:     # another file system: through a buffer
+                        n = 0
+                    if n == 0:
+                        data = os.pread(src, min(left, 1 << 24), off)
+                        if not data:
+                            raise OSError(f'{left} bytes short')
+                        self._write(data)
+                        self._flush()
+                        n = len(data)
+                    else:
+                        self._pos += n
+                    off += n
+                    left -= n
+        except OSError as err:
+            why = err.strerror or str(err)
+            raise InputChanged(f'{piece.path}: cannot be copied into the MCAP ({why}); was it '
+                               'changed or removed while the export ran? Export again') from None
 
     # -- records -----------------------------------------------------------------------------
 
