@@ -187,8 +187,9 @@ def main() -> None:
     lines = ['# Foxglove export of the demo', '',
              f'Dataset `{res["dataset"]}` ({res["frames"]} frames, {res["dataset_mb"]} MB) with '
              f'every run of `{res["runs"]}`: {res["channels"]} channels, {res["messages"]} '
-             f'messages, {res["mcap_mb"]} MB of MCAP. Regenerate: `OMP_NUM_THREADS=1 '
-             '.venv/bin/python benchmarks/foxglove.py --dataset DATASET --runs DEMO_OUT`.', '',
+             f'messages, {res["mcap_mb"]} MB of MCAP. Regenerate: `ATEN_CPU_CAPABILITY=avx2 '
+             'ONEDNN_MAX_CPU_ISA=AVX2 OMP_NUM_THREADS=1 .venv/bin/python benchmarks/foxglove.py '
+             '--dataset DATASET --runs DEMO_OUT`.', '',
              '| measure | value | must hold |', '|---|---|---|',
              f'| `cp -r` of the dataset (median of {args.repeats}) | {cp_med:.2f} s | |',
              f'| export (median of {args.repeats}) | {ex_med:.2f} s | |',
