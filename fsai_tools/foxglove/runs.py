@@ -259,8 +259,7 @@ def load(run: Run) -> Run:
         est = _table(run, 'estimates.parquet', {'frame': 'i', 'label': 'i', 'tier': 'O',
                                                  'x': 'f', 'y': 'f'})
         d['estimates'] = est
-        names, first = np.unique(np.asarray(est['tier'], object).astype(str), return_index=True)
-        d['tiers'] = [str(names[k]) for k in np.argsort(first)]     # in order of appearance
+        d['tiers'] = list(dict.fromkeys(str(t) for t in est['tier'].tolist()))
     elif k == 'slam':
         rows = _json(p / 'slam.json')
         if not isinstance(rows, list):

@@ -129,13 +129,12 @@ def _rgba(cls: np.ndarray, alpha: float = 1.0) -> np.ndarray:
     """Class body colours (n, 4), 0 to 1."""
     out = np.ones((len(cls), 4))        # white: a class the toolkit does not know
     if len(cls):
-        names, inv = np.unique(np.asarray(cls, object).astype(str), return_inverse=True)
-        table = np.ones((len(names), 3))
-        for i, name in enumerate(names):
+        names = [str(c) for c in cls.tolist()]
+        arr = np.asarray(names, object)
+        for name in dict.fromkeys(names):
             if name in BODY_BGR:
                 b, g, r = BODY_BGR[name]
-                table[i] = (r / 255, g / 255, b / 255)
-        out[:, :3] = table[inv.reshape(-1)]
+                out[arr == name, :3] = (r / 255, g / 255, b / 255)
     out[:, 3] = alpha
     return out
 
@@ -238,10 +237,10 @@ class _Export:
         for run in runs:
             if run.kind == 'depth':
                 est = run.data['estimates']
-                names, tier_of = np.unique(np.asarray(est['tier'], object).astype(str),
-                                           return_inverse=True)
-                order, ranges = _group(tier_of.reshape(-1))
-                rows_of = {str(names[k]): order[a:b] for k, (a, b) in ranges.items()}
+                code = {t: k for k, t in enumerate(run.data['tiers'])}
+                order, ranges = _group(np.array([code[str(t)] for t in est['tier'].tolist()],
+                                                np.int64))
+                rows_of = {run.data['tiers'][k]: order[a:b] for k, (a, b) in ranges.items()}
                 run.data['by_tier'] = {}
                 run.data['topics'] = [(t, f'/fsai/{run.name}/{_c(t)}') for t in run.data['tiers']]
                 for i, t in enumerate(run.data['tiers']):
