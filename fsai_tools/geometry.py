@@ -104,8 +104,12 @@ def invert_T(t: FloatArray) -> FloatArray:
 
 def transform_points(t: FloatArray, pts: FloatArray) -> FloatArray:
     """Apply a 4x4 transform to an (N, 3) array of points."""
-    pts = np.asarray(pts, dtype=float)
-    return pts @ t[:3, :3].T + t[:3, 3]
+    out: FloatArray = np.asarray(pts, dtype=float) @ t[:3, :3].T
+    if out.ndim != 2:
+        return out + t[:3, 3]
+    for j in range(3):      # a column at a time: (N, 3) + (3,) broadcasts 3 values N times
+        out[:, j] += t[j, 3]
+    return out
 
 
 def project(k: FloatArray, pts_cam: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -218,19 +222,22 @@ def sorted_pose_samples(t: FloatArray, x: FloatArray, y: FloatArray, yaw: FloatA
 def interpolate_sorted_poses(t_query: FloatArray, t: FloatArray, x: FloatArray, y: FloatArray,
                              yaw_u: FloatArray, max_gap_ns: int = 200_000_000) -> FloatArray:
     """:func:`interpolate_poses` on samples from :func:`sorted_pose_samples` (not empty)."""
-    out = np.full((len(t_query), 3), np.nan)
+    out = np.empty((len(t_query), 3))
     tq = np.asarray(t_query)
-    idx = np.searchsorted(t, tq)
-    lo = np.clip(idx - 1, 0, len(t) - 1)
-    hi = np.clip(idx, 0, len(t) - 1)
-    exact = t[hi] == tq
-    lo = np.where(exact, hi, lo)
-    valid = (tq >= t[0]) & (tq <= t[-1]) & ((t[hi] - t[lo]) <= max_gap_ns)
-    span = (t[hi] - t[lo]).astype(float)
-    w = np.where(span > 0, (tq - t[lo]) / np.where(span > 0, span, 1.0), 0.0)
-    out[:, 0] = x[lo] + w * (x[hi] - x[lo])
-    out[:, 1] = y[lo] + w * (y[hi] - y[lo])
-    out[:, 2] = wrap_angle(yaw_u[lo] + w * (yaw_u[hi] - yaw_u[lo]))
+    idx = np.searchsorted(t, tq)            # 0 ... len(t)
+    hi = np.minimum(idx, len(t) - 1)
+    t_hi = t[hi]
+    lo = np.where(t_hi == tq, hi, np.maximum(idx - 1, 0))
+    t_lo = t[lo]
+    gap = t_hi - t_lo
+    valid = (tq >= t[0]) & (tq <= t[-1]) & (gap <= max_gap_ns)
+    span = gap.astype(float)
+    pos = span > 0
+    w = np.where(pos, (tq - t_lo) / np.where(pos, span, 1.0), 0.0)
+    x_lo, y_lo, yaw_lo = x[lo], y[lo], yaw_u[lo]
+    out[:, 0] = x_lo + w * (x[hi] - x_lo)
+    out[:, 1] = y_lo + w * (y[hi] - y_lo)
+    out[:, 2] = wrap_angle(yaw_lo + w * (yaw_u[hi] - yaw_lo))
     out[~valid] = np.nan
     return out
 

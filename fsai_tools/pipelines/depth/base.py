@@ -49,6 +49,14 @@ class BoxRow(NamedTuple):
     score: float
 
 
+class BoxCorners(NamedTuple):
+    """The boxes' ids, classes and corners as arrays, for tiers that read no other column."""
+
+    box_id: npt.NDArray[Any]   # (N,) as in the boxes' box_id column
+    cls: npt.NDArray[Any]      # (N,) class names
+    xyxy: FloatArray           # (N, 4) x1 y1 x2 y2, NaN where unknown
+
+
 ROW_COLUMNS = list(BoxRow._fields)
 NUM_COLUMNS = ROW_COLUMNS[2:]                              # x1 ... score, all float
 KP_COLS = [c for c in ROW_COLUMNS if c.startswith('kp')]   # kp0_u kp0_v ... kp6_v
@@ -98,6 +106,23 @@ class FrameInput:
         ids = b['box_id'].to_numpy() if 'box_id' in b.columns else np.full(len(b), np.nan)
         cls = b['cls'].to_numpy() if 'cls' in b.columns else np.full(len(b), np.nan)
         return [BoxRow(i, c, *vals) for i, c, vals in zip(ids, cls, nums.tolist())]
+
+    @cached_property
+    def corners(self) -> BoxCorners:
+        """The boxes' ids, classes and corners, read once: four columns instead of the
+        twenty-one numeric ones of :attr:`rows` (pandas costs ~20 us a column)."""
+        b = self.boxes
+        n = len(b)
+        ids = b['box_id'].to_numpy() if 'box_id' in b.columns else np.full(n, np.nan)
+        cls = b['cls'].to_numpy() if 'cls' in b.columns else np.full(n, np.nan)
+        xyxy = np.full((n, 4), np.nan)
+        for j, c in enumerate(('x1', 'y1', 'x2', 'y2')):
+            if c in b.columns:
+                col = b[c]
+                # na_value costs a NaN scan (~40 us); a numpy float column has NaN already
+                plain = isinstance(col.dtype, np.dtype) and col.dtype.kind in 'fiub'
+                xyxy[:, j] = col.to_numpy(float) if plain else col.to_numpy(float, na_value=np.nan)
+        return BoxCorners(ids, cls, xyxy)
 
     @cached_property
     def left(self) -> Image | None:
@@ -195,7 +220,8 @@ def require_rectified(rig: Rig, source: str) -> None:
 
 
 def check_box(row: Any, width: int, height: int) -> tuple[FloatArray | None, str]:
-    """The box clipped to the image, or None and why it is unusable."""
+    """The box clipped to the image, or None and why it is unusable (one row; a frame's
+    boxes at once: :func:`check_boxes`, the same rules)."""
     box = np.array([row.x1, row.y1, row.x2, row.y2], float)
     if not np.isfinite(box).all():
         return None, 'no box'
@@ -205,6 +231,26 @@ def check_box(row: Any, width: int, height: int) -> tuple[FloatArray | None, str
     if clipped[2] - clipped[0] < 1 or clipped[3] - clipped[1] < 1:
         return None, 'box outside the image'
     return clipped, ''
+
+
+def check_boxes(xyxy: FloatArray, width: int, height: int) -> tuple[FloatArray, list[str]]:
+    """:func:`check_box` on (N, 4) boxes at once: the boxes clipped to the image, and per
+    box '' or why it is unusable (its row then NaN)."""
+    box = np.asarray(xyxy, float).reshape(-1, 4)
+    clipped = np.empty_like(box)
+    np.maximum(box[:, :2], 0.0, out=clipped[:, :2])
+    np.minimum(box[:, 2], width, out=clipped[:, 2])
+    np.minimum(box[:, 3], height, out=clipped[:, 3])
+    with np.errstate(invalid='ignore'):     # inf - inf: 'no box' decides first
+        size = box[:, 2:] - box[:, :2]
+        code = np.where((clipped[:, 2:] - clipped[:, :2] < 1).any(axis=1), 3, 0)
+    code[(size <= 0).any(axis=1)] = 2
+    code[~np.isfinite(box).all(axis=1)] = 1
+    clipped[code > 0] = np.nan
+    return clipped, [_BOX_REASONS[k] for k in code.tolist()]
+
+
+_BOX_REASONS = ('', 'no box', 'zero-size box', 'box outside the image')
 
 
 def keypoints_of(row: Any) -> FloatArray | None:

@@ -30,7 +30,7 @@ from fsai_tools.geometry import (
 from fsai_tools.pipelines.depth.base import (
     Estimate,
     FrameInput,
-    check_box,
+    check_boxes,
     left_camera,
     rig_lidar,
 )
@@ -81,17 +81,22 @@ def cloud_xyz(cloud: np.ndarray) -> FloatArray:
 
 
 def deskew(cloud: np.ndarray, t_base_lidar: FloatArray, stamp_ns: int, ref_ns: int,
-           pose_at: Callable[[FloatArray], FloatArray] | None, base: FloatArray | None = None
-           ) -> FloatArray:
+           pose_at: Callable[[FloatArray], FloatArray] | None, base: FloatArray | None = None,
+           index: IntArray | None = None) -> FloatArray:
     """Points in base_link at ``ref_ns``, each moved by the odometry since its firing time.
 
-    ``base`` may give the points already in base_link (at their firing poses).
+    ``base`` may give the points already in base_link (at their firing poses); ``index``
+    picks the points to move (rows of ``cloud`` and ``base``) without copying the sweep's
+    other fields.
     """
     if base is None:
-        base = transform_points(t_base_lidar, cloud_xyz(cloud))
+        base = transform_points(t_base_lidar, cloud_xyz(cloud if index is None else cloud[index]))
+    elif index is not None:
+        base = base[index]
     if pose_at is None:
         return base
-    times = stamp_ns + np.round(cloud['time'].astype(float) * 1e9).astype(np.int64)
+    time_s = cloud['time'] if index is None else cloud['time'][index]
+    times = stamp_ns + np.round(time_s.astype(float) * 1e9).astype(np.int64)
     poses = pose_at(np.append(times, ref_ns))
     if not np.isfinite(poses).all():
         return base
@@ -118,16 +123,18 @@ def refine_plane(xyz: FloatArray, plane: FloatArray, threshold: float
     if n[2] < 0:
         n, d = -n, -d
     prev = None
-    sub = np.ascontiguousarray(xyz[::4])  # a fixed subsample: enough, and the same every run
+    # a fixed subsample (enough, and the same every run), one row per coordinate so that
+    # the inliers' mean and scatter are sums along contiguous rows
+    sub = xyz[::4].T.copy()
     for _ in range(4):
-        inl = np.abs(sub @ n + d) < threshold
-        if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
+        inl = np.abs(n @ sub + d) < threshold
+        if np.count_nonzero(inl) < 3 or (prev is not None and np.array_equal(inl, prev)):
             break
         prev = inl
-        pts = sub[inl]
-        c = pts.mean(axis=0)
-        cov = (pts - c).T @ (pts - c)
-        _, vecs = np.linalg.eigh(cov)      # smallest eigenvalue first: the normal
+        pts = np.compress(inl, sub, axis=1)    # C-ordered (sub[:, inl] is not)
+        c = pts.mean(axis=1)
+        pts -= c[:, None]
+        _, vecs = np.linalg.eigh(pts @ pts.T)   # smallest eigenvalue first: the normal
         n = vecs[:, 0] if vecs[2, 0] >= 0 else -vecs[:, 0]
         d = -float(n @ c)
     return n, float(d)
@@ -147,7 +154,8 @@ def segment(xyz: FloatArray, cfg: LidarConfig,
     """
     x, y = xyz[:, 0], xyz[:, 1]
     keep = x * x + y * y < cfg.max_range * cfg.max_range
-    if not keep.all():          # (a boolean index copies, even when it keeps everything)
+    kept_all = bool(keep.all())
+    if not kept_all:            # (a boolean index copies, even when it keeps everything)
         xyz = xyz[keep]
     if len(xyz) < 10:
         return _no_clusters(None)
@@ -158,7 +166,7 @@ def segment(xyz: FloatArray, cfg: LidarConfig,
     ground = (normal, offset)
     height = xyz @ normal + offset
     mask = (height > cfg.ground_threshold) & (height < cfg.max_point_height)
-    index = np.nonzero(keep)[0][mask]
+    index = np.flatnonzero(mask) if kept_all else np.flatnonzero(keep)[mask]
     rest = xyz[mask] if motion is None else motion(index)
     h_rest = height[mask]
     if len(rest) == 0:
@@ -210,16 +218,16 @@ def clusters_for(frame: FrameInput, cfg: LidarConfig) -> Clusters | str:
         raw = transform_points(t_base_lidar, cloud_xyz(c))
 
         def motion(idx: IntArray) -> FloatArray:
-            return deskew(c[idx], t_base_lidar, stamp, frame.t_ns, frame.odometry,
-                          base=raw[idx])
+            return deskew(c, t_base_lidar, stamp, frame.t_ns, frame.odometry, base=raw,
+                          index=idx)
 
         seg = segment(raw, cfg, motion if cfg.deskew and frame.odometry else None)
-        pts, lab = seg.points, seg.labels
         left = left_camera(rig)
-        cam = transform_points(invert_T(left.T_base_cam), pts)
-        uv, _ = project(left.K, cam)
+        cam = transform_points(invert_T(left.T_base_cam), seg.points)
         front = cam[:, 2] > 0.5
-        out = Clusters(pts[front], lab[front], uv[front], cam[front, 2])
+        cam = cam[front]
+        uv, _ = project(left.K, cam)
+        out = Clusters(seg.points[front], seg.labels[front], uv, cam[:, 2].copy())
     frame.cache[key] = out
     return out
 
@@ -300,38 +308,35 @@ class LidarTier:
     def estimate(self, frame: FrameInput) -> list[Estimate]:
         """Per box: the cluster with most points inside it."""
         cl = clusters_for(frame, self.cfg)
-        rig = frame.rig
-        out = []
+        boxes = frame.corners
         if isinstance(cl, str):
-            return [Estimate(row.box_id, reason=cl) for row in frame.rows]
+            return [Estimate(i, reason=cl) for i in boxes.box_id]
+        rig = frame.rig
         left = left_camera(rig)
-        boxes = [check_box(row, left.width, left.height) for row in frame.rows]
-        ok = np.array([b is not None for b, _ in boxes], bool)
-        bx = np.array([b if b is not None else np.zeros(4) for b, _ in boxes]).reshape(-1, 4)
+        bx, why = check_boxes(boxes.xyxy, left.width, left.height)
         u, v = cl.uv[:, 0], cl.uv[:, 1]
-        # every box against every cluster point at once
+        # every box against every cluster point at once (an unusable box, NaN, holds none)
         inside_all = ((u[None, :] >= bx[:, :1]) & (u[None, :] <= bx[:, 2:3])
-                      & (v[None, :] >= bx[:, 1:2]) & (v[None, :] <= bx[:, 3:4]) & ok[:, None])
+                      & (v[None, :] >= bx[:, 1:2]) & (v[None, :] <= bx[:, 3:4]))
         best_of = _best_clusters(inside_all, cl)
-        for k, row in enumerate(frame.rows):
-            box, why = boxes[k]
-            if box is None:
-                out.append(Estimate(row.box_id, reason=why))
-                continue
-            inside = inside_all[k]
+        # each box's points of its cluster, box after box, in the clusters' order
+        box_of, point = np.nonzero(inside_all & (cl.label[None, :] == best_of[:, None]))
+        bounds = np.searchsorted(box_of, np.arange(len(bx) + 1))
+        xyz, z_cam = cl.xyz[point], cl.z_cam[point]
+        sensor_xy = rig_lidar(rig).T_base_lidar[:2, 3]
+        out = []
+        for k, box_id in enumerate(boxes.box_id):
             best = best_of[k]
-            if best < 0:
-                out.append(Estimate(row.box_id, reason='no LiDAR points in the box'))
+            if why[k] or best < 0:
+                out.append(Estimate(box_id, reason=why[k] or 'no LiDAR points in the box'))
                 continue
-            sel = inside & (cl.label == best)
-            pts = cl.xyz[sel]
-            if self.mode == 'mean':
-                xy = pts[:, :2].mean(axis=0)
-                z = float(cl.z_cam[sel].mean())
+            s, e = bounds[k], bounds[k + 1]
+            if self.mode == 'mean':     # the means (add.reduce / n is what .mean() runs)
+                xy = np.add.reduce(xyz[s:e, :2], axis=0) / (e - s)
+                z = float(np.add.reduce(z_cam[s:e]) / (e - s))
             else:
-                whole = cl.xyz[cl.label == best]
-                xy = fit_axis(whole, row.cls, rig_lidar(rig).T_base_lidar[:2, 3])
+                xy = fit_axis(cl.xyz[cl.label == best], boxes.cls[k], sensor_xy)
                 z = float(optical_depth(left.T_base_cam, np.array([[xy[0], xy[1], 0.0]]))[0])
-            out.append(Estimate(row.box_id, float(xy[0]), float(xy[1]), z,
-                                extra={'lidar_points': int(sel.sum())}))
+            out.append(Estimate(box_id, float(xy[0]), float(xy[1]), z,
+                                extra={'lidar_points': int(e - s)}))
         return out
