@@ -50,10 +50,9 @@ class BoxRow(NamedTuple):
 
 
 class BoxCorners(NamedTuple):
-    """The boxes' ids, classes and corners as arrays, for tiers that read no other column."""
+    """The boxes' ids and corners as arrays, for tiers that read no other column."""
 
     box_id: npt.NDArray[Any]   # (N,) as in the boxes' box_id column
-    cls: npt.NDArray[Any]      # (N,) class names
     xyxy: FloatArray           # (N, 4) x1 y1 x2 y2, NaN where unknown
 
 
@@ -109,12 +108,11 @@ class FrameInput:
 
     @cached_property
     def corners(self) -> BoxCorners:
-        """The boxes' ids, classes and corners, read once: four columns instead of the
-        twenty-one numeric ones of :attr:`rows` (pandas costs ~20 us a column)."""
+        """The boxes' ids and corners, read once: five columns instead of the twenty-three
+        of :attr:`rows` (pandas costs ~20 us a column)."""
         b = self.boxes
         n = len(b)
         ids = b['box_id'].to_numpy() if 'box_id' in b.columns else np.full(n, np.nan)
-        cls = b['cls'].to_numpy() if 'cls' in b.columns else np.full(n, np.nan)
         xyxy = np.full((n, 4), np.nan)
         for j, c in enumerate(('x1', 'y1', 'x2', 'y2')):
             if c in b.columns:
@@ -122,7 +120,13 @@ class FrameInput:
                 # na_value costs a NaN scan (~40 us); a numpy float column has NaN already
                 plain = isinstance(col.dtype, np.dtype) and col.dtype.kind in 'fiub'
                 xyxy[:, j] = col.to_numpy(float) if plain else col.to_numpy(float, na_value=np.nan)
-        return BoxCorners(ids, cls, xyxy)
+        return BoxCorners(ids, xyxy)
+
+    @cached_property
+    def box_classes(self) -> npt.NDArray[Any]:
+        """The boxes' class names (NaN where the boxes have none), as :attr:`rows` has them."""
+        b = self.boxes
+        return b['cls'].to_numpy() if 'cls' in b.columns else np.full(len(b), np.nan)
 
     @cached_property
     def left(self) -> Image | None:

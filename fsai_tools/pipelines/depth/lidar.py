@@ -173,27 +173,23 @@ def segment(xyz: FloatArray, cfg: LidarConfig,
         return _no_clusters(ground)
     labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest)).cluster_dbscan(
         cfg.dbscan_eps, cfg.dbscan_min_points))
-    ok = labels >= 0
-    rest, labels, h_rest, index = rest[ok], labels[ok], h_rest[ok], index[ok]
-    if not len(labels):
+    n = int(labels.max()) + 1
+    if n <= 0:
         return _no_clusters(ground)
-    # per-cluster extremes by sorting once (ufunc.at is slow)
+    # per-cluster extremes by sorting once (ufunc.at is slow); noise (-1) sorts first
     order = np.argsort(labels, kind='stable')
+    order = order[np.count_nonzero(labels < 0):]
     lab_s = labels[order]
-    starts = np.concatenate([[0], np.nonzero(np.diff(lab_s))[0] + 1])
-    ids = lab_s[starts]
-    n = labels.max() + 1
-    hmax = np.full(n, -np.inf)
-    hmax[ids] = np.maximum.reduceat(h_rest[order], starts)
-    xy = rest[order, :2]
-    lo = np.full((n, 2), np.inf)
-    hi = np.full((n, 2), -np.inf)
-    lo[ids] = np.minimum.reduceat(xy, starts, axis=0)
-    hi[ids] = np.maximum.reduceat(xy, starts, axis=0)
-    width = np.hypot(*(hi - lo).T)
-    good = (hmax <= cfg.max_cluster_height) & (width <= cfg.max_cluster_width)
+    starts = np.flatnonzero(np.diff(lab_s, prepend=-1))
+    vals = np.column_stack([h_rest, rest[:, :2]])[order]      # height, x, y
+    top = np.maximum.reduceat(vals, starts, axis=0)
+    low = np.minimum.reduceat(vals[:, 1:], starts, axis=0)
+    width = np.hypot(top[:, 1] - low[:, 0], top[:, 2] - low[:, 1])
+    good_run = (top[:, 0] <= cfg.max_cluster_height) & (width <= cfg.max_cluster_width)
     if cfg.min_cluster_points > 1:
-        good &= np.bincount(labels, minlength=n) >= cfg.min_cluster_points
+        good_run &= np.diff(starts, append=len(order)) >= cfg.min_cluster_points
+    good = np.zeros(n + 1, bool)          # the last entry stands for noise's -1
+    good[lab_s[starts]] = good_run
     sel = good[labels]
     return Segmentation(rest[sel], labels[sel], index[sel], ground)
 
@@ -325,17 +321,18 @@ class LidarTier:
         xyz, z_cam = cl.xyz[point], cl.z_cam[point]
         sensor_xy = rig_lidar(rig).T_base_lidar[:2, 3]
         out = []
+        best_l, bounds_l = best_of.tolist(), bounds.tolist()
         for k, box_id in enumerate(boxes.box_id):
-            best = best_of[k]
+            best = best_l[k]
             if why[k] or best < 0:
                 out.append(Estimate(box_id, reason=why[k] or 'no LiDAR points in the box'))
                 continue
-            s, e = bounds[k], bounds[k + 1]
+            s, e = bounds_l[k], bounds_l[k + 1]
             if self.mode == 'mean':     # the means (add.reduce / n is what .mean() runs)
                 xy = np.add.reduce(xyz[s:e, :2], axis=0) / (e - s)
                 z = float(np.add.reduce(z_cam[s:e]) / (e - s))
             else:
-                xy = fit_axis(cl.xyz[cl.label == best], boxes.cls[k], sensor_xy)
+                xy = fit_axis(cl.xyz[cl.label == best], frame.box_classes[k], sensor_xy)
                 z = float(optical_depth(left.T_base_cam, np.array([[xy[0], xy[1], 0.0]]))[0])
             out.append(Estimate(box_id, float(xy[0]), float(xy[1]), z,
                                 extra={'lidar_points': int(e - s)}))
