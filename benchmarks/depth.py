@@ -6,7 +6,7 @@
 - eval-depth over a 600-frame simulated dataset, all tiers, wall time.
 
     .venv/bin/python benchmarks/depth.py [--seconds 60]
-    .venv/bin/python benchmarks/depth.py --lidar-only [--dataset DATASET]   # reports/depth_lidar.*
+    .venv/bin/python benchmarks/depth.py --lidar-only [--dataset DATASET ...]  # reports/depth_lidar.*
     .venv/bin/python benchmarks/depth.py --rektnet      # torch vs onnxruntime, reports/rektnet_backend.*
 """
 
@@ -48,18 +48,21 @@ def bare_open3d_s(cloud: np.ndarray, cfg: LidarConfig, clock=time.perf_counter) 
 
 
 def lidar_against_bare(ds: Dataset, frames: list[int], lab: pd.DataFrame, passes: int = 3,
-                       clock=time.perf_counter) -> tuple[float, float]:
-    """(lidar tier ms, bare Open3D ms) per frame, medians over ``passes``: the two run on
-    each frame one after the other, so that the load of a shared machine hits both alike.
-    ``clock``: wall (perf_counter) or this thread's CPU time (thread_time, which waiting
-    for a core on a loaded machine does not count)."""
+                       clock=time.perf_counter) -> tuple[float, float, float]:
+    """(lidar tier ms, bare Open3D ms, the tier's reading of its boxes ms) per frame,
+    medians over ``passes``: the two run on each frame one after the other, so that the
+    load of a shared machine hits both alike. ``clock``: wall (perf_counter) or this
+    thread's CPU time (thread_time, which waiting for a core on a loaded machine does not
+    count). The tier's time includes reading the boxes (x1..y2, box_id of the frame's
+    DataFrame, as fresh as eval-depth's); the third figure times that read alone on a
+    second copy of the frame's boxes, outside the tier's time."""
     pose_at = odometry_interpolator(ds.odometry)
     fr = ds.frames.set_index('frame')
     cfg = LidarConfig()
     tier = build_tiers(['lidar'], None)[0]
-    tiers, bares = [], []
+    tiers, bares, reads = [], [], []
     for _ in range(passes):
-        t_tier = t_bare = 0.0
+        t_tier = t_bare = t_read = 0.0
         for f in frames:
             boxes = lab[lab['frame'] == f].assign(box_id=lambda x: x['label'])
             inp = FrameInput(int(f), int(fr.loc[f, 't_ns']), ds.rig, boxes, ds,
@@ -69,35 +72,57 @@ def lidar_against_bare(ds: Dataset, frames: list[int], lab: pd.DataFrame, passes
             t0 = clock()
             tier.estimate(inp)
             t_tier += clock() - t0
+            again = FrameInput(int(f), 0, ds.rig, lab[lab['frame'] == f].assign(
+                box_id=lambda x: x['label']))
+            t0 = clock()
+            again.corners  # noqa: B018 - the read alone
+            t_read += clock() - t0
         tiers.append(1000 * t_tier / len(frames))
         bares.append(1000 * t_bare / len(frames))
-    return statistics.median(tiers), statistics.median(bares)
+        reads.append(1000 * t_read / len(frames))
+    return statistics.median(tiers), statistics.median(bares), statistics.median(reads)
 
 
-def lidar_report(ds: Dataset, dataset: Path | None, n_frames: int) -> None:
-    """The lidar tier against bare Open3D alone, written to reports/depth_lidar.{json,md}."""
-    lab = usable_labels(ds)
-    frames = sorted(lab['frame'].unique())[:n_frames]
-    lidar_ms, bare_ms = lidar_against_bare(ds, frames, lab)
-    lidar_cpu, bare_cpu = lidar_against_bare(ds, frames, lab, clock=time.thread_time)
-    res = {'dataset': str(dataset) if dataset else 'simulated FSDS_Training, seed 0',
-           'frames_timed': len(frames), 'lidar_tier_ms': round(lidar_ms, 2),
-           'bare_open3d_ms': round(bare_ms, 2), 'lidar_over_bare_open3d':
-           round(lidar_ms / bare_ms, 3), 'lidar_tier_cpu_ms': round(lidar_cpu, 2),
-           'bare_open3d_cpu_ms': round(bare_cpu, 2),
-           'lidar_over_bare_open3d_cpu': round(lidar_cpu / bare_cpu, 3), 'goal': '<= 1.5',
-           'cpu': cpu_line(), 'load_average': Path('/proc/loadavg').read_text().split()[:3]}
+def lidar_report(datasets: list[tuple[Dataset, str]], n_frames: int) -> None:
+    """The lidar tier against bare Open3D alone on each dataset, written to
+    reports/depth_lidar.{json,md}."""
+    runs = []
+    for ds, name in datasets:
+        lab = usable_labels(ds)
+        frames = sorted(lab['frame'].unique())[:n_frames]
+        lidar_ms, bare_ms, read_ms = lidar_against_bare(ds, frames, lab)
+        lidar_cpu, bare_cpu, read_cpu = lidar_against_bare(ds, frames, lab, clock=time.thread_time)
+        runs.append({'dataset': name, 'frames_timed': len(frames),
+                     'points_per_sweep': round(float(np.mean([len(ds.load_cloud(f))
+                                                              for f in frames]))),
+                     'lidar_tier_ms': round(lidar_ms, 2), 'bare_open3d_ms': round(bare_ms, 2),
+                     'lidar_over_bare_open3d': round(lidar_ms / bare_ms, 3),
+                     'lidar_tier_cpu_ms': round(lidar_cpu, 2),
+                     'bare_open3d_cpu_ms': round(bare_cpu, 2),
+                     'lidar_over_bare_open3d_cpu': round(lidar_cpu / bare_cpu, 3),
+                     'reading_boxes_cpu_ms': round(read_cpu, 2),
+                     'lidar_over_bare_open3d_cpu_boxes_read_apart':
+                         round((lidar_cpu - read_cpu) / bare_cpu, 3),
+                     'load_average': Path('/proc/loadavg').read_text().split()[:3]})
+    res = {'runs': runs, 'goal': '<= 1.5', 'cpu': cpu_line()}
     print(json.dumps(res, indent=2))
     (ROOT / 'reports' / 'depth_lidar.json').write_text(json.dumps(res, indent=2))
-    (ROOT / 'reports' / 'depth_lidar.md').write_text('\n'.join([
-        '# LiDAR tier against bare Open3D', '', f'{len(frames)} frames of {res["dataset"]}; '
-        f'{res["cpu"]}; the two run on each frame one after the other, median of 3 passes.', '',
-        f'- lidar tier {res["lidar_tier_ms"]} ms a frame against Open3D\'s bare segment_plane + '
-        f'cluster_dbscan {res["bare_open3d_ms"]} ms on the same clouds: '
-        f'{res["lidar_over_bare_open3d"]}x wall (goal <= 1.5x)',
-        f'- in CPU time of the thread: {res["lidar_tier_cpu_ms"]} ms against '
-        f'{res["bare_open3d_cpu_ms"]} ms: {res["lidar_over_bare_open3d_cpu"]}x',
-        f'- load average at the time: {" ".join(res["load_average"])}']) + '\n')
+    lines = ['# LiDAR tier against bare Open3D', '',
+             f'{res["cpu"]}; on each frame the bare calls and then the tier (a fresh frame: its '
+             'boxes read, its own ground removal, deskew and clustering), median of 3 passes.', '']
+    for r in runs:
+        lines += [f'## {r["dataset"]}', '',
+                  f'{r["frames_timed"]} frames, {r["points_per_sweep"]} points a sweep; load '
+                  f'average {" ".join(r["load_average"])}.', '',
+                  f'- lidar tier {r["lidar_tier_ms"]} ms a frame against Open3D\'s bare '
+                  f'segment_plane + cluster_dbscan {r["bare_open3d_ms"]} ms on the same clouds: '
+                  f'{r["lidar_over_bare_open3d"]}x wall (goal <= 1.5x)',
+                  f'- in CPU time of the thread: {r["lidar_tier_cpu_ms"]} ms against '
+                  f'{r["bare_open3d_cpu_ms"]} ms: {r["lidar_over_bare_open3d_cpu"]}x',
+                  f'- of the tier\'s CPU time, reading its boxes (five columns of the frame\'s '
+                  f'DataFrame) takes {r["reading_boxes_cpu_ms"]} ms; without it '
+                  f'{r["lidar_over_bare_open3d_cpu_boxes_read_apart"]}x', '']
+    (ROOT / 'reports' / 'depth_lidar.md').write_text('\n'.join(lines))
 
 
 def rektnet_backends(n_crops: int = 256, repeat: int = 3) -> None:
@@ -148,8 +173,9 @@ def main() -> None:
     ap.add_argument('--frames', type=int, default=80, help='frames for the per-tier timing')
     ap.add_argument('--lidar-only', action='store_true',
                     help='only the lidar tier against bare Open3D (reports/depth_lidar.*)')
-    ap.add_argument('--dataset', type=Path, help='--lidar-only: time on this dataset '
-                    '(default: the simulated FSDS_Training run)')
+    ap.add_argument('--dataset', type=Path, action='append',
+                    help='--lidar-only: time on this dataset, repeatable (default: the '
+                    'simulated FSDS_Training run)')
     ap.add_argument('--rektnet', action='store_true',
                     help='only RekTNet inference on torch against onnxruntime')
     args = ap.parse_args()
@@ -162,10 +188,11 @@ def main() -> None:
             simulate(SimOptions(track='FSDS_Training', out=d / 'bag', seed=0,
                                 duration=args.seconds, progress=False))
             ingest([d / 'bag'], IngestOptions(out=d / 'ds', progress=False))
-        ds = Dataset(args.dataset or d / 'ds')
         if args.lidar_only:
-            lidar_report(ds, args.dataset, args.frames)
+            lidar_report([(Dataset(p), str(p)) for p in args.dataset] if args.dataset else
+                         [(Dataset(d / 'ds'), 'simulated FSDS_Training, seed 0')], args.frames)
             return
+        ds = Dataset(args.dataset[0] if args.dataset else d / 'ds')
         lab = usable_labels(ds)
         pts = lab[~lab['knocked_over'] & ~lab['truncated']]
         curve, _ = fit_curve(pts['y2'] - pts['y1'], pts['true_z'], pts['cls'], ds.rig.left)
@@ -186,7 +213,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 inp.cache[('tier', t.name)] = t.estimate(inp)
                 per[t.name] += time.perf_counter() - t0
-        lidar_ms, bare_ms = lidar_against_bare(ds, frames, lab)
+        lidar_ms, bare_ms, _ = lidar_against_bare(ds, frames, lab)
         bare = bare_ms / 1000
         stereo_s = (per['stereo-full-top1'] + per['stereo-full-top2'] + per['stereo-slender-top1']
                     + per['stereo-slender-top2'])
