@@ -283,9 +283,12 @@ def _best_clusters(inside: npt.NDArray[np.bool_], cl: Clusters) -> IntArray:
     if not len(box):
         return best
     width = int(cl.label.max()) + 1
-    pairs, inv, counts = np.unique(box * width + cl.label[point], return_inverse=True,
-                                   return_counts=True)
-    depth = np.bincount(inv, weights=cl.z_cam[point]) / counts
+    key = box * width + cl.label[point]          # (box, cluster) pairs, counted densely
+    size = inside.shape[0] * width
+    all_counts = np.bincount(key, minlength=size)
+    pairs = np.flatnonzero(all_counts)
+    counts = all_counts[pairs]
+    depth = np.bincount(key, weights=cl.z_cam[point], minlength=size)[pairs] / counts
     pair_box = pairs // width
     order = np.lexsort((depth, -counts, pair_box))
     first = order[np.r_[True, pair_box[order][1:] != pair_box[order][:-1]]]
