@@ -35,7 +35,7 @@ class TopicInfo:
     count: int
 
 
-@dataclass
+@dataclass(slots=True)
 class Message:
     """One deserialized message."""
 
@@ -73,6 +73,22 @@ def _storage_files(path: Path) -> list[Path]:
     return [path]
 
 
+class _LazyTypestore:
+    """The toolkit's typestore, built only if rosbags asks for it (a bag without message
+    definitions): building it costs more than reading a small bag."""
+
+    def __init__(self, ros1: bool) -> None:
+        self.ros1 = ros1
+
+    def __bool__(self) -> bool:
+        return True
+
+    @property
+    def fielddefs(self) -> Any:
+        """The store's field definitions, as rosbags' AnyReader reads them."""
+        return typestore(self.ros1).fielddefs
+
+
 class _Group:
     """One AnyReader over bags of the same ROS version, or recovery scans of them."""
 
@@ -84,12 +100,13 @@ class _Group:
         self.scans: list[recovery.Recovered] = []
         self.topics: dict[str, TopicInfo] = {}
         self._typestores: dict[str, Any] = {}
+        self._index: list[tuple[int, int, memoryview, int]] | None = None
         damaged = self._damaged()
         if damaged:
             self._recover(None)
             return
         try:
-            self.reader = AnyReader(paths, default_typestore=typestore(ros1))
+            self.reader = AnyReader(paths, default_typestore=_LazyTypestore(ros1))
             self.reader.open()
         except Exception as err:  # noqa: BLE001 - any failure to open: try the recovery scan
             self.reader = None
@@ -105,8 +122,20 @@ class _Group:
 
     def _damaged(self) -> list[Path]:
         """Files of the group with a damaged chunk or record in the middle (these are read by
-        the recovery scan, which skips and counts the damage, instead of rosbags)."""
-        damaged = [f for f in self._files() if f.suffix in ('.mcap', '.bag') and f.is_file()
+        the recovery scan, which skips and counts the damage, instead of rosbags).
+
+        A rosbag2 folder of one MCAP file is checked by :func:`recovery.index_mcap`, whose
+        pass also finds where every message lies: :meth:`raw` then reads them from there
+        instead of reading the file a second time through rosbags."""
+        files = self._files()
+        if (not self.ros1 and len(self.paths) == 1 and self.paths[0].is_dir()
+                and len(files) == 1 and files[0].suffix == '.mcap' and files[0].is_file()):
+            rec, self._index = recovery.index_mcap(files[0])
+            if rec.damaged:
+                self._index = None
+                return files
+            return []
+        damaged = [f for f in files if f.suffix in ('.mcap', '.bag') and f.is_file()
                    and recovery.check(f).damaged]
         other = [f for f in self._files() if f.suffix not in ('.mcap', '.bag')]
         if damaged and other:
@@ -176,11 +205,66 @@ class _Group:
             self._typestores[conn.topic] = ts
         return ts
 
+    def _indexed(self, conns: list[Any]) -> list[tuple[int, Any, memoryview]] | None:
+        """The messages of ``conns`` from the pass of :meth:`_damaged`, in the order rosbags
+        gives them, or None where rosbags must read the file itself.
+
+        rosbags reads a chunk's messages within the chunk index's time range sorted by
+        time, and merges the chunks by (time, chunk offset): a stable sort by time of the
+        messages in file order. Its channel-to-topic matching is taken as it is.
+        """
+        index, self._index = self._index, None
+        if index is None or self.reader is None:
+            return None
+        readers = getattr(self.reader, 'readers', [])
+        dir_reader = getattr(readers[0], 'storage', None) if len(readers) == 1 else None
+        storages = getattr(dir_reader, 'storages', [])
+        meta = getattr(dir_reader, 'metadata', None)
+        if len(storages) != 1 or meta is None or meta.compression_mode not in (None, ''):
+            return None
+        storage = storages[0]
+        chunks = {c.chunk_start_offset: c for c in getattr(storage, 'chunks', [])}
+        if not chunks or any(c.compression for c in chunks.values()):
+            return None
+        connmap: dict[int, Any] = {}
+        for x in storage.connections:                  # rosbags' DirectoryReader.messages
+            conn = next((y for y in conns
+                         if y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext
+                         and (not x.digest or not y.digest or y.digest == x.digest)), None)
+            if conn is not None:
+                connmap[x.id] = conn
+        keep: dict[int, tuple[int, int] | None] = {}
+        out: list[tuple[int, Any, memoryview]] = []
+        ordered, last = True, -1
+        for cid, t_ns, raw, at in index:
+            conn = connmap.get(cid)
+            if conn is None:
+                continue
+            span = keep.get(at, ())
+            if span == ():
+                c = chunks.get(at)
+                span = keep[at] = None if c is None or not any(
+                    c.channel_count.get(k, 0) for k in connmap) else (
+                    c.message_start_time, c.message_end_time + 1)
+            if span is None or not span[0] <= t_ns < span[1]:
+                continue
+            ordered = ordered and t_ns >= last
+            last = t_ns
+            out.append((t_ns, conn, raw))
+        if not ordered:
+            out.sort(key=lambda m: m[0])
+        return out
+
     def raw(self, topics: set[str]) -> Iterator[tuple[int, str, str, Any, Any, bool]]:
         """Yield (t_ns, topic, msgtype, raw, typestore, is_ros1) in time order."""
         if self.reader is not None:
             conns = [c for c in self.reader.connections if c.topic in topics]
             ts = self.reader.typestore
+            indexed = self._indexed(conns)
+            if indexed is not None:
+                for t_ns, conn, raw in indexed:
+                    yield t_ns, conn.topic, conn.msgtype, raw, ts, False
+                return
             try:
                 for conn, t_ns, raw in self.reader.messages(connections=conns):
                     yield t_ns, conn.topic, conn.msgtype, raw, ts, self.ros1
@@ -261,8 +345,11 @@ class BagSource:
         fast = fast or {}
         streams = [g.raw(wanted) for g in self.groups]
         merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda i: i[0])
+        types: dict[str, str] = {}
         for t_ns, topic, msgtype, raw, ts, is1 in merged:
-            ntype = normalize_type(msgtype)
+            ntype = types.get(msgtype)
+            if ntype is None:
+                ntype = types[msgtype] = normalize_type(msgtype)
             reader = None if is1 else fast.get(ntype)
             if reader is not None:
                 parsed = reader(memoryview(raw))

@@ -177,8 +177,8 @@ class DatasetWriter:
         self._submit(shutil.copyfile, src, self.tmp / rel)
 
     def save_array(self, rel: str, arr: np.ndarray) -> None:
-        """np.save an array in the background."""
-        self._submit(np.save, self.tmp / rel, arr)
+        """np.save an array in the background (the same bytes, in one write)."""
+        self._submit(_save_npy, self.tmp / rel, arr)
 
     def flush(self) -> None:
         """Wait for every background write; re-raise the first failure."""
@@ -451,9 +451,44 @@ class Dataset:
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
 
 
+def _write_all(path: Path, parts: list[Any]) -> None:
+    """Create ``path`` and write the buffers into it, in one system call where it can."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    try:
+        views = [memoryview(p).cast('B') for p in parts]
+        left = sum(len(v) for v in views)
+        while left:
+            done = os.writev(fd, views)
+            left -= done
+            while views and done >= len(views[0]):
+                done -= len(views[0])
+                views.pop(0)
+            if views and done:
+                views[0] = views[0][done:]
+    finally:
+        os.close(fd)
+
+
 def _write_buffer(path: Path, data: object) -> None:
-    with path.open('wb') as fh:
-        fh.write(memoryview(np.ascontiguousarray(data, dtype=np.uint8)))
+    if not isinstance(data, (bytes, memoryview)) or (
+            isinstance(data, memoryview) and not data.c_contiguous):
+        data = np.ascontiguousarray(data, dtype=np.uint8)
+    _write_all(path, [data])
+
+
+def _save_npy(path: Path, arr: np.ndarray) -> None:
+    """What ``np.save(path, arr)`` writes (format 1.0 header, C order), in one write."""
+    import io
+
+    head = io.BytesIO()
+    try:
+        if arr.dtype.hasobject or not arr.flags.c_contiguous:
+            raise ValueError('np.save writes it its own way')
+        np.lib.format.write_array_header_1_0(head, np.lib.format.header_data_from_array_1_0(arr))
+    except ValueError:             # (a header beyond format 1.0 too)
+        np.save(path, arr)
+        return
+    _write_all(path, [head.getbuffer(), arr.reshape(-1).view(np.uint8) if arr.size else b''])
 
 
 def read_image(path: Path, encoding: str, expect: tuple[int, int] | None = None) -> np.ndarray:

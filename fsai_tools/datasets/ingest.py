@@ -167,6 +167,7 @@ class _BagIngest:
         self.cloud_files: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
         self.noted: set[str] = set()
         self.writer: DatasetWriter | None = None
+        self.pose_sources = self._pose_sources()
 
     def _lidar_only_plan(self, sources: list[Path]) -> None:
         """A frame per LiDAR sweep: camera topics are not used."""
@@ -233,7 +234,39 @@ class _BagIngest:
             return None
         return enc, arr
 
+    def _pose_sources(self) -> dict[str, str]:
+        """Pose topics to their odometry source, where no earlier branch of
+        :meth:`_on_message` takes the topic (the bulk of a bag's messages: tried first)."""
+        p = self.plan
+        before = {p.left, p.right, p.lidar, p.left_info, p.right_info, p.tf_static}
+        out: dict[str, str] = {}
+        for topic, source in ((p.odom, 'odom'), (p.truth_pose, 'truth'),
+                              (p.stack_pose, 'recorded')):   # a later role wins, as before
+            if topic is not None and topic not in before:
+                out[topic] = source
+        return out
+
+    def _on_pose(self, m: Any) -> None:
+        """An odometry, pose or true-pose message: one row of the odometry table."""
+        p, msg = self.plan, m.msg
+        source = self.pose_sources.get(m.topic) or {
+            p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
+        if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
+            row = msg.row
+            row['t_ns'], row['source'] = msg.stamp_ns, source
+            self.odom_rows.append(row)
+            return
+        if m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
+            pose = msg.pose.pose if m.msgtype == mt.POSE_COV_STAMPED else msg.pose
+            t, row = decode.stamp_ns(msg.header), decode.pose_row(pose)
+        else:
+            t, row = decode.stamp_ns(msg.header), decode.odometry_row(msg)
+        self.odom_rows.append({'t_ns': t, 'source': source, **row})
+
     def _on_message(self, m: Any, sync: FrameSync) -> None:
+        if m.topic in self.pose_sources:
+            self._on_pose(m)
+            return
         p, msg = self.plan, m.msg
         if m.topic == p.left:
             item = self._image_item('left', m)
@@ -267,15 +300,7 @@ class _BagIngest:
                 self.tf[(tr.header.frame_id.lstrip('/'), tr.child_frame_id.lstrip('/'))] = \
                     decode.transform_matrix(tr.transform)
         elif m.topic in (p.odom, p.truth_pose, p.stack_pose):
-            source = {p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
-            if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
-                t, row = msg.stamp_ns, msg.row
-            elif m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
-                pose = msg.pose.pose if m.msgtype == mt.POSE_COV_STAMPED else msg.pose
-                t, row = decode.stamp_ns(msg.header), decode.pose_row(pose)
-            else:
-                t, row = decode.stamp_ns(msg.header), decode.odometry_row(msg)
-            self.odom_rows.append({'t_ns': t, 'source': source, **row})
+            self._on_pose(m)
         elif m.topic == p.labels:
             self.label_msgs[decode.stamp_ns(msg.header)] = list(msg.labels)
         elif m.topic == p.truth_map:

@@ -253,8 +253,10 @@ def _mcap_summary(buf: Any, rec: Recovered, schemas: dict[int, tuple[str, str]])
 
 
 def _mcap_records(buf: Any, start: int, stop: int, ops: frozenset[int], rec: Recovered,
-                  closed: bool, where: str) -> Iterator[tuple[int, int, int, bool]]:
+                  closed: bool, where: str, base: int = 0) -> Iterator[tuple[int, int, int, bool]]:
     """(opcode, body start, body end, partial) of the records of buf[start:stop].
+
+    Damage is reported at its byte offset from ``base`` (a chunk's records read in place).
 
     A record that does not parse is counted and skipped up to the next one that does. In an
     open-ended run (a cut-off file's data section) a record running past the end is the cut:
@@ -278,21 +280,32 @@ def _mcap_records(buf: Any, start: int, stop: int, ops: frozenset[int], rec: Rec
             return
         nxt = _mcap_resync(buf, pos + 1, stop, ops, rec, strict)
         lost = (nxt if nxt is not None else stop) - pos
-        rec.hurt(f'{where} record at byte {pos}: not a valid record, {lost} bytes skipped',
-                 chunk=False)
+        rec.hurt(f'{where} record at byte {pos - base}: not a valid record, {lost} bytes '
+                 'skipped', chunk=False)
         if nxt is None:
             return
         pos = nxt
 
 
-def _mcap_chunk(buf: Any, s: int, e: int, partial: bool, rec: Recovered) -> bytes | None:
-    """The records of a chunk, CRC-checked where the file has CRCs; None when damaged."""
+def _mcap_chunk(buf: Any, s: int, e: int, partial: bool, rec: Recovered
+                ) -> tuple[Any, int, int] | None:
+    """(buffer, start, end) of a chunk's records, CRC-checked where the file has CRCs; None
+    when damaged. An uncompressed chunk's records are read where they lie in ``buf``."""
     _, _, usize, crc = struct.unpack_from('<QQQI', buf, s)
     comp, q = _mcap_str(buf, s + 28)
     q += 8
     data = buf[q:e] if partial else memoryview(buf)[q:e]
     if partial:
-        return _decompress_partial(comp or 'none', bytes(data))
+        out = _decompress_partial(comp or 'none', bytes(data))
+        return out, 0, len(out)
+    if comp in ('', 'none'):
+        if len(data) != usize and usize >= 0:
+            rec.hurt(f'chunk at byte {s - 9}: does not decompress ({comp or "none"})', chunk=True)
+            return None
+        if crc and zlib.crc32(data) != crc:
+            rec.hurt(f'chunk at byte {s - 9}: CRC mismatch', chunk=True)
+            return None
+        return buf, q, e
     out = _decompress_full(comp, data, usize)
     if out is None:
         rec.hurt(f'chunk at byte {s - 9}: does not decompress ({comp or "none"})', chunk=True)
@@ -300,7 +313,7 @@ def _mcap_chunk(buf: Any, s: int, e: int, partial: bool, rec: Recovered) -> byte
     if crc and zlib.crc32(out) != crc:
         rec.hurt(f'chunk at byte {s - 9}: CRC mismatch', chunk=True)
         return None
-    return out
+    return out, 0, len(out)
 
 
 def scan_mcap(path: Path, rec: Recovered, keep: bool = True) -> Iterator[tuple[int, int, bytes]]:
@@ -311,31 +324,73 @@ def scan_mcap(path: Path, rec: Recovered, keep: bool = True) -> Iterator[tuple[i
     completely before the cut are still returned; damaged chunks and records are skipped and
     counted in ``rec``. With ``keep`` False the message bytes are not copied (``b''``).
     """
+    for cid, log_time, data, _ in _scan_mcap(path, rec, 'bytes' if keep else 'none'):
+        yield cid, log_time, data
+
+
+def index_mcap(path: Path) -> tuple[Recovered, list[tuple[int, int, memoryview, int]] | None]:
+    """One pass over an MCAP file: what :func:`check` finds, and where every message lies.
+
+    The list holds (channel id, log time ns, the message's bytes as a view of the mapped
+    file, its chunk's byte offset) in file order; it is None when the file has a compressed
+    chunk (its messages would have to be held decompressed) or messages outside chunks.
+    Nothing is copied: the views keep the mapping open until they are dropped.
+    """
+    rec = Recovered(Path(path))
+    items: list[tuple[int, int, Any, int]] | None = []
+    for item in _scan_mcap(Path(path), rec, 'view'):
+        if items is not None:
+            if item[2] is None:
+                items = None
+            else:
+                items.append(item)
+    return rec, items
+
+
+def _scan_mcap(path: Path, rec: Recovered, keep: str) -> Iterator[tuple[int, int, Any, int]]:
+    """(channel id, log time, data, chunk offset or -1) of every complete message.
+
+    ``keep``: 'bytes' copies each message, 'none' gives b'', 'view' a memoryview of the mapped
+    file for messages of uncompressed chunks and None for the others.
+    """
     buf = _map(path)
     if bytes(buf[:8]) != MCAP_MAGIC:
         rec.note = 'not an MCAP file (bad magic)'
         return
+    view = memoryview(buf) if keep == 'view' else None
     schemas: dict[int, tuple[str, str]] = {}
     data_end = _mcap_summary(buf, rec, schemas)
     closed = data_end is not None
     stop = data_end if closed else len(buf)
+    unpack = struct.Struct('<HIQ').unpack_from
     for op, s, e, partial in _mcap_records(buf, 8, stop, _MCAP_TOP, rec, closed, 'data'):
         if op in (0x03, 0x04):
             _mcap_meta(buf, op, s, rec, schemas)
         elif op == 0x05:
-            cid, _, log_time = struct.unpack_from('<HIQ', buf, s)
-            yield cid, log_time, bytes(buf[s + 22:e]) if keep else b''
+            cid, _, log_time = unpack(buf, s)
+            data = (bytes(buf[s + 22:e]) if keep == 'bytes' else b'' if keep == 'none'
+                    else None)
+            yield cid, log_time, data, -1
         elif op == 0x06:
-            inner = _mcap_chunk(buf, s, e, partial, rec)
-            if inner is None:
+            got = _mcap_chunk(buf, s, e, partial, rec)
+            if got is None:
                 continue
-            for iop, a, b, _ in _mcap_records(inner, 0, len(inner), _MCAP_INNER, rec,
-                                              not partial, f'chunk at byte {s - 9}:'):
+            inner, i0, i1 = got
+            where = f'chunk at byte {s - 9}:'
+            in_file = inner is buf
+            for iop, a, b, _ in _mcap_records(inner, i0, i1, _MCAP_INNER, rec, not partial,
+                                              where, base=i0):
                 if iop in (0x03, 0x04):
                     _mcap_meta(inner, iop, a, rec, schemas)
                 else:
-                    cid, _, log_time = struct.unpack_from('<HIQ', inner, a)
-                    yield cid, log_time, inner[a + 22:b] if keep else b''
+                    cid, _, log_time = unpack(inner, a)
+                    if keep == 'bytes':
+                        data = bytes(inner[a + 22:b])
+                    elif keep == 'none':
+                        data = b''
+                    else:
+                        data = view[a + 22:b] if in_file and view is not None else None
+                    yield cid, log_time, data, s - 9
         elif op == 0x0F:
             break
     rec.complete = closed
