@@ -13,10 +13,9 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from fsai_tools import __version__
 from fsai_tools.datasets.decode import (ImageSizeError, as_sweep, check_size, decode_bounded,
@@ -41,8 +40,15 @@ LABEL_COLUMNS = {
 FRAME_COLUMNS = ['frame', 't_ns', 'left', 'left_encoding', 'right', 'right_encoding', 'cloud',
                  'dt_right_ms', 'dt_cloud_ms', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
                  'true_yaw', 'cloud_in_tolerance', 'nearest_cloud', 'dt_nearest_cloud_ms']
+FRAME_STRINGS = {c: 'str' for c in ('left', 'left_encoding', 'right', 'right_encoding', 'cloud',
+                                     'nearest_cloud')}
+LABEL_STRINGS = {'cls': 'object', 'source': 'object'}
 ODOM_COLUMNS = ['t_ns', 'source', 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz',
                 'var_x', 'var_y', 'var_yaw']
+
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 class DatasetError(FsaiError):
@@ -66,6 +72,7 @@ def read_table(path: Path, kinds: dict[str, str] | None = None,
     ``kinds`` maps each required column to its kind (i, f, b or O); ``hint`` says what
     to do about a bad file.
     """
+    import pandas as pd
     import pyarrow as pa
 
     path = Path(path)
@@ -104,11 +111,15 @@ def read_json(path: Path, hint: str = 'write it again with fsai') -> Any:
 
 def empty_labels() -> pd.DataFrame:
     """An empty labels table with the schema's columns and types."""
+    import pandas as pd
+
     return pd.DataFrame({c: pd.Series(dtype=t) for c, t in LABEL_COLUMNS.items()})
 
 
 def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
     """Fill missing label columns with their defaults and fix the types."""
+    import pandas as pd
+
     if isinstance(rows, pd.DataFrame) and list(rows.columns) == list(LABEL_COLUMNS) and all(
             str(rows[c].dtype) == t for c, t in LABEL_COLUMNS.items()):
         return rows
@@ -121,6 +132,26 @@ def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
     if len(df):
         df['label'] = np.arange(len(df))
     return df.astype(LABEL_COLUMNS)
+
+
+def label_columns(cols: dict[str, Any]) -> dict[str, Any]:
+    """:func:`normalize_labels` on a dict of columns (equal lengths; a str fills its
+    column), without pandas: every schema column, in order, of its type."""
+    n = max((len(v) for v in cols.values() if not isinstance(v, str)), default=0)
+    defaults = {'int64': -1, 'float64': np.nan, 'bool': False, 'object': ''}
+    out: dict[str, Any] = {}
+    for col, typ in LABEL_COLUMNS.items():
+        v = cols.get(col, defaults[typ])
+        if typ == 'object':
+            out[col] = [v] * n if isinstance(v, str) else [x if isinstance(x, str) else None
+                                                            for x in v]
+        elif np.ndim(v) == 0:
+            out[col] = np.full(n, v, dtype=typ)
+        else:
+            out[col] = np.asarray(v).astype(typ)
+    if n:
+        out['label'] = np.arange(n, dtype=np.int64)
+    return out
 
 
 @dataclass
@@ -189,15 +220,33 @@ class DatasetWriter:
         """Absolute path of a file inside the dataset being written."""
         return self.tmp / rel
 
-    def commit(self, meta: dict[str, Any], frames: pd.DataFrame, labels: pd.DataFrame,
-               odometry: pd.DataFrame, rig: Rig | None) -> Path:
-        """Write the tables and dataset.json, then rename into place."""
+    def commit(self, meta: dict[str, Any], frames: Any, labels: Any, odometry: Any,
+               rig: Rig | None) -> Path:
+        """Write the tables and dataset.json, then rename into place.
+
+        A table is a DataFrame, or a dict of columns (see :mod:`tables`) holding every
+        column of the schema (labels as :func:`label_columns` gives them), written without
+        pandas to the same bytes.
+        """
+        from fsai_tools.datasets import tables
+
         self.flush()
-        frames = frames.reindex(columns=FRAME_COLUMNS)
-        frames.to_parquet(self.tmp / 'frames.parquet', index=False)
-        normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
-        odometry.reindex(columns=ODOM_COLUMNS).to_parquet(self.tmp / 'odometry.parquet',
-                                                          index=False)
+        if isinstance(frames, dict):
+            tables.write_parquet(self.tmp / 'frames.parquet',
+                                 {c: frames[c] for c in FRAME_COLUMNS}, FRAME_STRINGS)
+        else:
+            frames = frames.reindex(columns=FRAME_COLUMNS)
+            frames.to_parquet(self.tmp / 'frames.parquet', index=False)
+        if isinstance(labels, dict):
+            tables.write_parquet(self.tmp / 'labels.parquet', labels, LABEL_STRINGS)
+        else:
+            normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
+        if isinstance(odometry, dict):
+            tables.write_parquet(self.tmp / 'odometry.parquet',
+                                 {c: odometry[c] for c in ODOM_COLUMNS}, {'source': tables.STR})
+        else:
+            odometry.reindex(columns=ODOM_COLUMNS).to_parquet(self.tmp / 'odometry.parquet',
+                                                              index=False)
         if rig is not None:
             save_rig(rig, self.tmp / 'rig.yaml')
         # No clock time: the same input and options give the same bytes.

@@ -10,7 +10,6 @@ import struct
 from functools import lru_cache
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from fsai_tools.datasets.cdr import pose_values
@@ -291,14 +290,14 @@ def check_size(w: int, h: int, where: str) -> None:
 
 def decode_bounded(data: bytes | memoryview | np.ndarray, where: str,
                    expect: tuple[int, int] | None = None,
-                   flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+                   flags: int = -1) -> np.ndarray:
     """Decode a JPEG, PNG or BMP payload after checking its header's size.
 
     Args:
         data: the encoded bytes.
         where: the file or topic named in a refusal.
         expect: (width, height) the image must have (the rig's camera, its annotation).
-        flags: cv2.imdecode flags.
+        flags: cv2.imdecode flags (default -1, cv2.IMREAD_UNCHANGED).
 
     Raises:
         ImageSizeError: no readable header, over the pixel limit, another size than
@@ -313,6 +312,8 @@ def decode_bounded(data: bytes | memoryview | np.ndarray, where: str,
     if expect is not None and (w, h) != tuple(expect):
         msg = f'{where}: {w}x{h} pixels, but {expect[0]}x{expect[1]} expected'
         raise ImageSizeError(msg)
+    import cv2  # (a third of a second to import: not paid by ingest, which decodes nothing)
+
     img = cv2.imdecode(np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray)
                        else data.ravel(), flags)
     if img is None:

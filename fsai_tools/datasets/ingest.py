@@ -9,16 +9,16 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
-import pandas as pd
 
 from fsai_tools import cones as cone_defs
 from fsai_tools.progress import progress_bar
 from fsai_tools.datasets import cdr, decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
-from fsai_tools.datasets.dataset import DatasetWriter, normalize_labels, utc_iso
+from fsai_tools.datasets.dataset import (FRAME_COLUMNS, ODOM_COLUMNS, DatasetWriter, label_columns,
+                                         normalize_labels, utc_iso)
+from fsai_tools.datasets.tables import lexsort_rows
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
 from fsai_tools.datasets.mapcsv import read_map, write_map
 from fsai_tools.datasets.packets import PACKET_TYPES, frame_of, make_decoder
@@ -31,6 +31,9 @@ from fsai_tools.geometry import geodetic_to_enu, interpolate_poses, yaw_of_quat
 from fsai_tools.rig import (Lidar, Rig, RigError, baseline_from_info, camera_from_info,
                             default_rig, load_rig)
 from fsai_tools.geometry import make_T
+
+# frames.parquet's columns as a frame's row holds them (a camera frame), before the poses
+_ROW_COLUMNS = [c for c in FRAME_COLUMNS if not c.startswith(('odom_', 'true_'))]
 
 @dataclass
 class IngestOptions:
@@ -529,15 +532,16 @@ class _BagIngest:
                        f'{self.plan.lidar if self.lidar_frames else self.plan.left}')
                 raise IngestError(msg)
             rig = self._rig()
-            frames = pd.DataFrame(self.frames)
+            frames = self._frame_table()
             odom = self._odometry()
             self._frame_poses(frames, odom)
             labels = self._labels(frames, rig, writer)
             self._stack_outputs(frames, writer)
-            self.c['frames'] = len(frames)
-            self.c['labels'] = len(labels)
-            self.c['odometry'] = int((odom['source'] == 'odom').sum()) if len(odom) else 0
-            self.c['truth_poses'] = int((odom['source'] == 'truth').sum()) if len(odom) else 0
+            self.c['frames'] = len(frames['frame'])
+            self.c['labels'] = len(labels['label'])
+            sources = np.asarray(odom['source'], dtype=object)
+            self.c['odometry'] = int((sources == 'odom').sum())
+            self.c['truth_poses'] = int((sources == 'truth').sum())
             self.c['recovered_files'] = len(self.source.stats.recovered)
             self.c['bad_messages_skipped'] = self.source.stats.bad_messages
             self.c['skipped_damaged_chunks'] = self.source.stats.damaged_chunks
@@ -555,7 +559,21 @@ class _BagIngest:
             writer.commit(meta, frames, labels, odom, rig)
         return self.report
 
-    def _odometry(self) -> pd.DataFrame:
+    def _frame_table(self) -> Any:
+        """The frames as columns (a camera frame's rows hold every column), else a table."""
+        if all(len(r) == len(_ROW_COLUMNS) for r in self.frames) and all(
+                c in self.frames[0] for c in _ROW_COLUMNS):
+            cols: dict[str, Any] = {}
+            for c in _ROW_COLUMNS:
+                vals = [r[c] for r in self.frames]
+                cols[c] = vals if isinstance(vals[0], str) else np.array(vals)
+            return cols
+        import pandas as pd
+
+        return pd.DataFrame(self.frames)
+
+    def _odometry(self) -> Any:
+        """The odometry rows as columns sorted by source and time (a table when empty)."""
         rows = list(self.odom_rows)
         if self.fixes:
             fx = np.array(self.fixes, dtype=float)
@@ -573,28 +591,40 @@ class _BagIngest:
             for i in range(len(fx)):
                 rows.append({'t_ns': int(fx[i, 0]), 'source': 'truth', 'x': enu[i, 0],
                              'y': enu[i, 1], 'z': enu[i, 2], 'yaw': yaw[i]})
-        df = pd.DataFrame(rows)
-        if df.empty:
-            return pd.DataFrame(columns=['t_ns', 'source'])
-        return df.sort_values(['source', 't_ns'], kind='stable').reset_index(drop=True)
+        if not rows:
+            import pandas as pd
 
-    def _frame_poses(self, frames: pd.DataFrame, odom: pd.DataFrame) -> None:
+            return pd.DataFrame(columns=['t_ns', 'source'])
+        nan = np.nan
+        cols: dict[str, Any] = {'t_ns': np.array([r['t_ns'] for r in rows], dtype=np.int64),
+                                'source': np.array([r['source'] for r in rows], dtype=object)}
+        for c in ODOM_COLUMNS[2:]:
+            cols[c] = np.array([r.get(c, nan) for r in rows], dtype=float)
+        order = lexsort_rows([cols['source'], cols['t_ns']])
+        out = {c: v[order] for c, v in cols.items()}
+        out['source'] = out['source'].tolist()
+        return out
+
+    def _frame_poses(self, frames: Any, odom: Any) -> None:
+        src_col = np.asarray(odom['source'], dtype=object) if len(odom['source']) else None
         for src, prefix in (('odom', 'odom'), ('truth', 'true')):
-            sel = odom[odom['source'] == src] if len(odom) else odom
-            poses = interpolate_poses(frames['t_ns'].to_numpy(), sel['t_ns'].to_numpy() if len(sel)
-                                      else np.array([]), *(sel[k].to_numpy() if len(sel)
-                                                           else np.array([])
-                                                           for k in ('x', 'y', 'yaw')))
+            sel = src_col == src if src_col is not None else None
+            t, x, y, yaw = (np.asarray(odom[k])[sel] if sel is not None else np.array([])
+                            for k in ('t_ns', 'x', 'y', 'yaw'))
+            poses = interpolate_poses(np.asarray(frames['t_ns']), t, x, y, yaw)
             frames[f'{prefix}_x'], frames[f'{prefix}_y'], frames[f'{prefix}_yaw'] = poses.T
 
-    def _labels(self, frames: pd.DataFrame, rig: Rig, writer: DatasetWriter) -> pd.DataFrame:
+    def _labels(self, frames: Any, rig: Rig, writer: DatasetWriter) -> Any:
         builder = TruthBuilder(rig, self.opts.label_range_m)
         self.truth_sources: list[str] = []
         if self.label_msgs:
             self.truth_sources.append(f'labels topic {self.plan.labels}')
-            rows = builder.from_label_msgs(frames, self.label_msgs)
+            rows: Any = builder.label_columns(frames, self.label_msgs) or []
             self.c['skipped_label_msgs_without_frame'] = builder.unmatched
         else:
+            import pandas as pd
+
+            table = frames if not isinstance(frames, dict) else pd.DataFrame(frames)
             cone_map = self._map()
             if cone_map is not None:
                 write_map(writer.path('map.csv'), cone_map)
@@ -610,16 +640,21 @@ class _BagIngest:
                 self.truth_sources.append('map + true pose')
             elif self.truth_cones:
                 self.truth_sources.append(f'visible cones topic {self.plan.truth_cones}')
-            rows = builder.from_positions(frames, cone_map, static, self.truth_cones, boxes)
+            if isinstance(cone_map, dict):
+                cone_map = pd.DataFrame(cone_map)
+            rows = builder.from_positions(table, cone_map, static, self.truth_cones, boxes)
             self.c['skipped_label_files_without_frame'] = builder.unmatched
         if self.label_msgs and (self.map_rows is not None or self.opts.map_csv is not None):
             cone_map = self._map()
             if self.opts.map_csv is None:
                 cone_map = builder.remap_map_ids(rows, frames, cone_map)
             write_map(writer.path('map.csv'), cone_map)
+        if isinstance(rows, dict):
+            return label_columns(rows)
         return normalize_labels(rows)  # commit keeps an already normal table as it is
 
-    def _map(self) -> pd.DataFrame | None:
+    def _map(self) -> Any:
+        """The cone map: --map's table, or the map topic's cones as columns; None."""
         if self.opts.map_csv is not None:
             cone_map = read_map(self.opts.map_csv)
             if 'lat' in cone_map:
@@ -631,35 +666,49 @@ class _BagIngest:
                 cone_map['x'], cone_map['y'] = enu[:, 0], enu[:, 1]
             return cone_map
         if self.map_rows is not None:
-            return pd.DataFrame({'cone_id': np.arange(len(self.map_rows)),
-                                 'cls': [r[0] for r in self.map_rows],
-                                 'x': [r[1] for r in self.map_rows],
-                                 'y': [r[2] for r in self.map_rows]})
+            return {'cone_id': np.arange(len(self.map_rows)),
+                    'cls': [r[0] for r in self.map_rows],
+                    'x': np.array([r[1] for r in self.map_rows], dtype=float),
+                    'y': np.array([r[2] for r in self.map_rows], dtype=float)}
         return None
 
-    def _stack_outputs(self, frames: pd.DataFrame, writer: DatasetWriter) -> None:
+    def _stack_outputs(self, frames: Any, writer: DatasetWriter) -> None:
+        from fsai_tools.datasets import tables
+
         if self.stack_rows:
-            df = pd.DataFrame(self.stack_rows)
-            t = frames['t_ns'].to_numpy()
-            idx = np.clip(np.searchsorted(t, df['t_ns'].to_numpy()), 1, len(t) - 1) if len(t) > 1 \
-                else np.zeros(len(df), int)
+            rows = self.stack_rows
+            df: dict[str, Any] = {
+                't_ns': np.array([r['t_ns'] for r in rows], dtype=np.int64),
+                'topic': [r['topic'] for r in rows], 'cls': [r['cls'] for r in rows],
+                'x': np.array([r['x'] for r in rows], dtype=float),
+                'y': np.array([r['y'] for r in rows], dtype=float),
+                'frame_id': [r['frame_id'] for r in rows]}
+            t = np.asarray(frames['t_ns'])
+            idx = np.clip(np.searchsorted(t, df['t_ns']), 1, len(t) - 1) if len(t) > 1 \
+                else np.zeros(len(rows), int)
             if len(t) > 1:
-                prev_closer = np.abs(t[idx - 1] - df['t_ns'].to_numpy()) < np.abs(
-                    t[idx] - df['t_ns'].to_numpy())
+                prev_closer = np.abs(t[idx - 1] - df['t_ns']) < np.abs(t[idx] - df['t_ns'])
                 idx = np.where(prev_closer, idx - 1, idx)
-            df['frame'] = frames['frame'].to_numpy()[idx]
-            df['dt_ms'] = (df['t_ns'].to_numpy() - t[idx]) / 1e6
-            df.to_parquet(writer.path('recorded_cones.parquet'), index=False)
-            self.c['recorded_cones'] = len(df)
+            df['frame'] = np.asarray(frames['frame'])[idx].astype(np.int64)
+            df['dt_ms'] = (df['t_ns'] - t[idx]) / 1e6
+            tables.write_parquet(writer.path('recorded_cones.parquet'), df,
+                                 {'topic': tables.STR, 'cls': tables.STR,
+                                  'frame_id': tables.STR})
+            self.c['recorded_cones'] = len(rows)
         if self.stack_map:
-            write_map(writer.path('recorded_map.csv'), pd.DataFrame(
-                self.stack_map, columns=['cls', 'x', 'y']))
+            m = self.stack_map
+            write_map(writer.path('recorded_map.csv'), {
+                'cls': [r[0] for r in m], 'x': np.array([r[1] for r in m], dtype=float),
+                'y': np.array([r[2] for r in m], dtype=float)})
             self.c['recorded_map_cones'] = len(self.stack_map)
 
 
 # ---------------------------------------------------------------------- image sets
 
 def _image_set(source: Path, opts: IngestOptions) -> IngestReport:
+    import cv2
+    import pandas as pd
+
     report = IngestReport(opts.out)
     recs: list[LabelledImage] = read_labels(source, follow_symlinks=opts.follow_symlinks)
     rig = load_rig(opts.rig) if opts.rig else None

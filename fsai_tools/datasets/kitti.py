@@ -25,11 +25,9 @@ import math
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
-import pandas as pd
 import yaml
 
 from fsai_tools.cones import CLASSES, FSOCO_NAMES, model_for, normalize_class
@@ -46,6 +44,9 @@ from fsai_tools.errors import FsaiError, UsageError
 from fsai_tools.geometry import R_OPTICAL_BODY, invert_T, make_T, transform_points
 from fsai_tools.progress import progress_bar
 from fsai_tools.rig import Camera, Lidar, Rig
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 SIDECAR = 'fsai'
 SIDECAR_SCHEMA = 'fsai-kitti/1'
@@ -454,6 +455,8 @@ def read_sidecar(root: Path) -> dict[str, Any] | None:
 
 def _side_table(path: Path, need: tuple[str, ...]) -> pd.DataFrame | None:
     """A sidecar parquet table with the columns ``need``, or None (unreadable or edited)."""
+    import pandas as pd
+
     try:
         table = pd.read_parquet(path)
     except Exception:  # noqa: BLE001 - pyarrow raises its own types; the file is then not used
@@ -492,6 +495,8 @@ class KittiOptions:
 
 def ingest_kitti(source: Path, opts: Any, kopts: KittiOptions) -> Any:
     """A KITTI folder into a dataset (``opts``: :class:`datasets.ingest.IngestOptions`)."""
+    import pandas as pd
+
     from fsai_tools.datasets.ingest import IngestReport
     from fsai_tools.datasets.truth import TruthBuilder
 
@@ -722,6 +727,8 @@ def _poses(root: Path, frames: pd.DataFrame, rig: Rig, t_rect_base: np.ndarray,
            side: dict[str, Any] | None, report: Any) -> pd.DataFrame:
     """odometry.parquet and the frames' pose columns: fsai/'s tables, else poses.txt (true
     poses of base_link in the first frame's base_link)."""
+    import pandas as pd
+
     if side is not None and (root / SIDECAR / 'odometry.parquet').is_file():
         extra = _side_table(root / SIDECAR / 'frames.parquet',
                             ('t_ns', 'odom_x', 'odom_y', 'odom_yaw', 'true_x', 'true_y',
@@ -881,6 +888,8 @@ def export_kitti(ds: Dataset, out: Path, point_fields: tuple[str, ...] = DEFAULT
 
 
 def _export_image(ds: Dataset, row: Any, side: str, dest: Path, name: str) -> None:
+    import cv2
+
     src = ds.file(getattr(row, side))
     if src.suffix == '.png':
         shutil.copyfile(src, dest / f'{name}.png')

@@ -8,9 +8,9 @@ the cone rows (``car_start`` and ``midpoint`` rows are not cones).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from fsai_tools.cones import EUFS_TAGS, normalize_class
 from fsai_tools.errors import FsaiError
@@ -19,12 +19,18 @@ EUFS_COLUMNS = ['tag', 'x', 'y', 'direction', 'x_variance', 'y_variance', 'xy_co
 NON_CONE_TAGS = {'car_start', 'midpoint'}
 
 
+if TYPE_CHECKING:
+    import pandas as pd
+
+
 class MapError(FsaiError):
     """A cone map file is unusable."""
 
 
 def read_map(path: Path | str) -> pd.DataFrame:
     """Read a cone map; returns columns cone_id, cls, x, y (plus lat/lon when given)."""
+    import pandas as pd
+
     path = Path(path)
     if not path.is_file():
         msg = f'{path}: map file not found'
@@ -81,14 +87,29 @@ def read_map(path: Path | str) -> pd.DataFrame:
     return out
 
 
-def write_map(path: Path | str, cones: pd.DataFrame) -> None:
-    """Write cones (columns cls, x, y, optional x_variance...) as an EUFS track CSV."""
-    df = pd.DataFrame({
-        'tag': [EUFS_TAGS[c] for c in cones['cls']],
-        'x': np.round(cones['x'].astype(float), 4), 'y': np.round(cones['y'].astype(float), 4),
-        'direction': 0,
-        'x_variance': cones['x_variance'] if 'x_variance' in cones else 0.01,
-        'y_variance': cones['y_variance'] if 'y_variance' in cones else 0.01,
-        'xy_covariance': cones['xy_covariance'] if 'xy_covariance' in cones else 0.0,
-    })
-    df.to_csv(path, index=False)
+def _csv_cell(v: Any) -> str:
+    """A value as pandas' ``to_csv`` writes it (NaN empty, floats in their shortest form)."""
+    if isinstance(v, (float, np.floating)):
+        return '' if v != v else repr(float(v))
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return str(v)
+
+
+def write_map(path: Path | str, cones: Any) -> None:
+    """Write cones (columns cls, x, y, optional x_variance...; a table or a dict of columns)
+    as an EUFS track CSV, the bytes ``pandas.DataFrame.to_csv(index=False)`` wrote."""
+    n = len(cones['cls'])
+
+    def col(name: str, default: float) -> list[Any]:
+        return list(np.asarray(cones[name])) if name in cones else [default] * n
+
+    cols = [[EUFS_TAGS[c] for c in cones['cls']],
+            list(np.round(np.asarray(cones['x'], dtype=float), 4)),
+            list(np.round(np.asarray(cones['y'], dtype=float), 4)), [0] * n,
+            col('x_variance', 0.01), col('y_variance', 0.01), col('xy_covariance', 0.0)]
+    lines = [','.join(EUFS_COLUMNS)]
+    lines += [','.join(_csv_cell(c[i]) for c in cols) for i in range(n)]
+    Path(path).write_text('\n'.join(lines) + '\n')

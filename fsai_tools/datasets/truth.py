@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from fsai_tools.cones import CLASSES, model_for, normalize_class
 from fsai_tools.datasets.labels import LabelledImage
@@ -28,7 +27,20 @@ from fsai_tools.geometry import (
 )
 from fsai_tools.rig import Rig
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 MATCH_IOU = 0.3
+
+
+def _columns_of(rows: Any) -> dict[str, Any]:
+    """Label rows (a list of dicts), a table or a column dict, as columns."""
+    if isinstance(rows, dict):
+        return rows
+    if isinstance(rows, list):
+        keys = {k for r in rows for k in r}
+        return {k: [r.get(k, np.nan) for r in rows] for k in keys}
+    return {k: rows[k].to_numpy() for k in rows.columns}
 
 
 class TruthError(FsaiError):
@@ -56,12 +68,19 @@ class TruthBuilder:
         self.max_range = max_range_m
         self.unmatched = 0
 
-    def from_label_msgs(self, frames: pd.DataFrame, msgs: dict[int, list[Any]]
-                        ) -> pd.DataFrame:
-        """Rows from the simulator's per-frame label messages, keyed by the left stamp (built
-        column by column: a bag holds thousands of labels)."""
-        t = frames['t_ns'].to_numpy()
-        frame_ids = frames['frame'].to_numpy()
+    def from_label_msgs(self, frames: Any, msgs: dict[int, list[Any]]) -> pd.DataFrame:
+        """Rows from the simulator's per-frame label messages, keyed by the left stamp."""
+        import pandas as pd
+
+        cols = self.label_columns(frames, msgs)
+        return pd.DataFrame(cols) if cols is not None else pd.DataFrame()
+
+    def label_columns(self, frames: Any, msgs: dict[int, list[Any]]
+                      ) -> dict[str, Any] | None:
+        """:meth:`from_label_msgs` as columns (built column by column: a bag holds thousands
+        of labels), or None when no label has a frame; ``frames`` has columns t_ns, frame."""
+        t = np.asarray(frames['t_ns'])
+        frame_ids = np.asarray(frames['frame'])
         labs: list[Any] = []
         frame_of: list[int] = []
         for stamp, labels in msgs.items():
@@ -73,7 +92,7 @@ class TruthBuilder:
             frame_of += [int(frame_ids[cand[0]])] * len(labels)
             labs += labels
         if not labs:
-            return pd.DataFrame()
+            return None
         bl = np.array([lab.box_left for lab in labs], float).reshape(-1, 4)
         br = np.array([lab.box_right for lab in labs], float).reshape(-1, 4)
         kp = np.array([lab.keypoints_left for lab in labs], float).reshape(-1, 14)
@@ -91,43 +110,65 @@ class TruthBuilder:
             'displaced': [bool(lab.displaced) for lab in labs], 'source': 'bag'}
         for k in range(7):
             cols[f'kp{k}_u'], cols[f'kp{k}_v'] = kp[:, 2 * k], kp[:, 2 * k + 1]
-        return pd.DataFrame(cols)
+        return cols
 
     @staticmethod
-    def remap_map_ids(rows: list[dict[str, Any]] | pd.DataFrame, frames: pd.DataFrame,
-                      cone_map: pd.DataFrame) -> pd.DataFrame:
+    def remap_map_ids(rows: Any, frames: Any, cone_map: Any) -> Any:
         """Give map cones the track ids that the labels carry, by position.
 
         A map from a ConeArrayWithCovariance topic loses the track order; labelled cones
         seen from a known true pose recover it. Map cones no label saw take the ids left
-        over, so that a cone's row in map.csv is its track id.
+        over, so that a cone's row in map.csv is its track id. ``rows`` (label rows or
+        columns), ``frames`` and ``cone_map`` (columns cone_id, cls, x, y) are tables or
+        column dicts; the map comes back as it was given, or reordered the same way.
         """
-        lab = pd.DataFrame(rows)
-        if lab.empty or 'cone_id' not in lab or (lab['cone_id'] < 0).all():
+        lab = _columns_of(rows)
+        if not lab or 'cone_id' not in lab:
             return cone_map
-        pose = frames.set_index('frame')[['true_x', 'true_y', 'true_yaw']]
-        lab = lab.join(pose, on='frame').dropna(subset=['true_x', 'pos_x'])
-        if lab.empty:
+        ids = np.asarray(lab['cone_id'])
+        if len(ids) == 0 or (ids < 0).all():
             return cone_map
-        world = se2_apply(lab[['true_x', 'true_y', 'true_yaw']].to_numpy(float),
-                          lab[['pos_x', 'pos_y']].to_numpy(float))
-        dist, idx = _nearest(cone_map[['x', 'y']].to_numpy(float), world)
-        votes = pd.DataFrame({'map': idx, 'id': lab['cone_id'].to_numpy(), 'd': dist})
-        votes = votes[votes['d'] < 0.25]
-        best = votes.groupby('map')['id'].agg(lambda v: v.mode().iloc[0])
-        out = cone_map.copy()
+        fr = np.asarray(frames['frame'])
+        pose = np.full((int(fr.max(initial=-1)) + 1, 3), np.nan)
+        pose[fr] = np.column_stack([np.asarray(frames[k], float)
+                                    for k in ('true_x', 'true_y', 'true_yaw')])
+        lf = np.asarray(lab['frame'])
+        known = (lf >= 0) & (lf < len(pose))
+        lp = np.full((len(lf), 3), np.nan)
+        lp[known] = pose[lf[known]]
+        pos = np.column_stack([np.asarray(lab['pos_x'], float), np.asarray(lab['pos_y'], float)])
+        keep = ~np.isnan(lp[:, 0]) & ~np.isnan(pos[:, 0])
+        if not keep.any():
+            return cone_map
+        world = se2_apply(lp[keep], pos[keep])
+        xy = np.column_stack([np.asarray(cone_map['x'], float), np.asarray(cone_map['y'], float)])
+        dist, idx = _nearest(xy, world)
+        near = dist < 0.25
+        best: dict[int, int] = {}
+        for m in np.unique(idx[near]):       # the most frequent id, the smallest on a tie
+            vals, counts = np.unique(ids[keep][near][idx[near] == m], return_counts=True)
+            best[int(m)] = int(vals[np.argmax(counts)])
+        n = len(xy)
         # cones no label saw take the ids no label used, so that row index == track id
-        used = {int(v) for v in best.to_numpy()}
-        free = iter(i for i in range(max(len(out), max(used, default=-1) + 1)) if i not in used)
-        out['cone_id'] = [int(best[i]) if i in best.index else next(free) for i in range(len(out))]
-        out = out.sort_values('cone_id', kind='stable').reset_index(drop=True)
-        if not np.array_equal(out['cone_id'].to_numpy(), np.arange(len(out))):
+        used = set(best.values())
+        free = iter(i for i in range(max(n, max(used, default=-1) + 1)) if i not in used)
+        new_ids = np.array([best[i] if i in best else next(free) for i in range(n)], np.int64)
+        order = np.argsort(new_ids, kind='stable')
+        if not np.array_equal(new_ids[order], np.arange(n)):
             return cone_map  # ids out of the map's range: keep the topic's order
-        return out
+        if isinstance(cone_map, dict):
+            out = {k: np.asarray(v)[order] for k, v in cone_map.items()}
+            out['cone_id'] = new_ids[order]
+            return out
+        out = cone_map.copy()
+        out['cone_id'] = new_ids
+        return out.sort_values('cone_id', kind='stable').reset_index(drop=True)
 
     @staticmethod
     def read_static(path: Path) -> pd.DataFrame:
         """A static-test CSV: class plus x, y (vehicle frame, m) or range_m, bearing_deg."""
+        import pandas as pd
+
         try:
             df = pd.read_csv(path)
         except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
@@ -216,6 +257,8 @@ class TruthBuilder:
     def _candidates(self, fr: pd.Series, cone_map: pd.DataFrame | None,
                     static: pd.DataFrame | None, truth_cones: list[Any], tc_t: np.ndarray
                     ) -> pd.DataFrame | None:
+        import pandas as pd
+
         if cone_map is not None:
             pose = (fr['true_x'], fr['true_y'], fr['true_yaw'])
             if not np.all(np.isfinite(pose)):
