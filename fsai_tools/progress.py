@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 
 def on_terminal() -> bool:
@@ -24,5 +25,7 @@ def on_terminal() -> bool:
 def progress_bar(iterable: Iterable[Any] | None = None, *, enabled: bool = True,
              **kwargs: Any) -> tqdm:
     """A tqdm bar (``leave=False``) that is drawn only when enabled and on a terminal."""
+    from tqdm import tqdm  # (imported on use: a tenth of a second for a short command)
+
     kwargs.setdefault('leave', False)
     return tqdm(iterable, disable=not (enabled and on_terminal()), **kwargs)

@@ -167,6 +167,7 @@ class DatasetWriter:
     inputs: tuple[Path, ...] = ()
     tmp: Path = field(init=False)
     max_pending: int = 48
+    background: bool = True     # False: each write done when asked (no thread hand-offs)
     _job: AtomicOutput = field(init=False, repr=False)
     _pool: ThreadPoolExecutor = field(init=False, repr=False)
     _pending: deque[Future] = field(init=False, repr=False)
@@ -192,7 +193,10 @@ class DatasetWriter:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._job.discard()
 
-    def _submit(self, fn: object, *args: object) -> None:
+    def _submit(self, fn: Any, *args: object) -> None:
+        if not self.background:
+            fn(*args)
+            return
         while len(self._pending) >= self.max_pending:
             self._pending.popleft().result()
         self._pending.append(self._pool.submit(fn, *args))

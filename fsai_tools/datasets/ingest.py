@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from fsai_tools import cones as cone_defs
-from fsai_tools.progress import progress_bar
+from fsai_tools.progress import on_terminal, progress_bar
 from fsai_tools.datasets import cdr, decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
@@ -500,9 +500,13 @@ class _BagIngest:
             raise UsageError(msg)
         total = sum(self.source.topics[t].count for t in self.plan.topics())
         sync = FrameSync(int(opts.tolerance_ms * 1e6))
-        with DatasetWriter(opts.out, force=opts.force, inputs=opts.inputs()) as writer:
+        # Files are written as frames complete: a writer thread's hand-offs cost more CPU
+        # than the writes it would overlap (the bag's bytes are already mapped, not read).
+        with DatasetWriter(opts.out, force=opts.force, inputs=opts.inputs(),
+                           background=False) as writer:
             self.writer = writer
-            bar = progress_bar(total=total, unit='msg', desc='ingest', enabled=opts.progress)
+            bar = (progress_bar(total=total, unit='msg', desc='ingest')
+                   if opts.progress and on_terminal() else None)   # (no tqdm import unseen)
             with self.source:
                 n = 0
                 start_ns = 0                # the recording's first message (set below)
@@ -514,13 +518,14 @@ class _BagIngest:
                         for f in sync.release(m.t_ns):
                             self._finish_frame(writer, f)
                     n += 1
-                    if n % 64 == 0:
+                    if n % 64 == 0 and bar is not None:
                         bar.update(64)
                 for sw in self.packets.finish() if self.packets is not None else []:
                     self._on_sweep(sw, sync)
                 for f in sync.release(None):
                     self._finish_frame(writer, f)
-            bar.close()
+            if bar is not None:
+                bar.close()
             if self.packets is not None:
                 self.c['packets_decoded'] = self.packets.stats.packets
                 self.c['bad_packets_skipped'] = self.packets.stats.bad_packets
