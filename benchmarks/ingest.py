@@ -336,7 +336,13 @@ def _in_process(fn) -> tuple[float, float]:
 
 
 def demo_benchmark(bag: Path | None, repeat: int) -> dict:
-    """cp -r against the fsai ingest command, and ingest in process against the bare loop."""
+    """cp -r against the fsai ingest command, and ingest in process against the bare loop.
+
+    The command runs as a user's would after its first run: Python's bytecode cache on
+    (written to a temporary PYTHONPYCACHEPREFIX, whatever PYTHONDONTWRITEBYTECODE says here).
+    Where its time goes: a bare ``python -c pass`` start, and a process that only imports
+    what the command imports (start-up); the rest is the work.
+    """
     from fsai_tools.datasets.sim.simulate import SimOptions, simulate
     from fsai_tools.demo import DEMO_SECONDS, DEMO_TRACK
 
@@ -353,16 +359,22 @@ def demo_benchmark(bag: Path | None, repeat: int) -> dict:
         for f in bag.rglob('*'):                                   # warm the page cache
             if f.is_file():
                 f.read_bytes()
-        env = {**os.environ, 'PYTHONPATH': str(ROOT)}
+        env = {k: v for k, v in os.environ.items() if k != 'PYTHONDONTWRITEBYTECODE'}
+        env.update(PYTHONPATH=str(ROOT), PYTHONPYCACHEPREFIX=str(tmp / 'pycache'))
         fsai = [sys.executable, '-m', 'fsai_tools.cli', 'ingest', str(bag), '--out',
                 str(tmp / 'ds_cmd'), '--quiet', '--force']
+        start = [sys.executable, '-c', 'pass']
+        imports = [sys.executable, '-c', 'import fsai_tools.cli, fsai_tools.datasets.ingest']
         _run_timed(fsai, env)                                      # imports cached, as a user's
-        rows = {'cp': [], 'cmd': [], 'bare': [], 'ours': []}
+        rows: dict[str, list] = {'cp': [], 'cmd': [], 'bare': [], 'ours': [], 'start': [],
+                                 'imports': []}
         for _ in range(repeat):
             shutil.rmtree(tmp / 'cp', ignore_errors=True)
             rows['cp'].append(_run_timed(['cp', '-r', str(bag), str(tmp / 'cp')]))
             shutil.rmtree(tmp / 'ds_cmd', ignore_errors=True)
             rows['cmd'].append(_run_timed(fsai, env))
+            rows['start'].append(_run_timed(start, env))
+            rows['imports'].append(_run_timed(imports, env))
             rows['bare'].append(_in_process(lambda: plain_loop(bag)))
             shutil.rmtree(tmp / 'ds', ignore_errors=True)
             rows['ours'].append(_in_process(
@@ -376,42 +388,54 @@ def demo_benchmark(bag: Path | None, repeat: int) -> dict:
     res['command_over_cp_cpu'] = round(med['cmd'][1] / med['cp'][1], 1)
     res['ingest_over_bare_loop_wall'] = round(med['bare'][0] / med['ours'][0], 3)
     res['ingest_over_bare_loop_cpu'] = round(med['bare'][1] / med['ours'][1], 3)
+    res['command_startup_share_wall'] = round(med['imports'][0] / med['cmd'][0], 2)
     res['cloud_files'] = clouds
     res['load_average'] = Path('/proc/loadavg').read_text().split()[:3]
     return res
 
 
-def demo_report(res: dict, packets: dict | None) -> None:
+def _demo_lines(r: dict) -> list[str]:
+    return [f'{r["bag"]} ({r["bag_mb"]} MB, warm page cache); load average '
+            f'{" ".join(r["load_average"])}; median of {r["repeat"]} rounds.', '',
+            '| what | wall s | CPU s |', '|---|---|---|',
+            f'| `cp -r` of the bag | {r["cp_wall_s"]} | {r["cp_cpu_s"]} |',
+            f'| `fsai ingest BAG --out DS` (a new process: start, imports, ingest) | '
+            f'{r["cmd_wall_s"]} | {r["cmd_cpu_s"]} |',
+            f'| of which start-up: a process importing what the command imports | '
+            f'{r["imports_wall_s"]} | {r["imports_cpu_s"]} |',
+            f'| (`python -c pass`) | {r["start_wall_s"]} | {r["start_cpu_s"]} |',
+            f'| bare rosbags read + deserialize loop, in process | {r["bare_wall_s"]} | '
+            f'{r["bare_cpu_s"]} |',
+            f'| fsai ingest, in process | {r["ours_wall_s"]} | {r["ours_cpu_s"]} |', '',
+            '| ratio | wall | CPU | goal |', '|---|---|---|---|',
+            f'| fsai ingest command / cp -r | {r["command_over_cp_wall"]}x | '
+            f'{r["command_over_cp_cpu"]}x | ≤ 10x |',
+            f'| bare loop / fsai ingest in process (throughput) | '
+            f'{r["ingest_over_bare_loop_wall"]} | {r["ingest_over_bare_loop_cpu"]} | ≥ 0.7 |',
+            '', f'The dataset holds {r["cloud_files"]} cloud files (one per sweep); start-up '
+            f'is {round(100 * r["command_startup_share_wall"])} % of the command\'s wall time.']
+
+
+def demo_report(runs: list[dict], packets: dict | None) -> None:
     reports = ROOT / 'reports'
     reports.mkdir(exist_ok=True)
-    (reports / 'ingest_demo.json').write_text(json.dumps({'demo': res, 'packets': packets},
-                                                          indent=2))
-    r = res
+    (reports / 'ingest_demo.json').write_text(json.dumps(
+        {'demo': runs[0], 'more_bags': runs[1:], 'packets': packets}, indent=2))
     lines = ['# Ingest of the demo\'s bag', '',
-             f'{r["bag"]} ({r["bag_mb"]} MB, warm page cache); {r["cpu"]}; load average '
-             f'{" ".join(r["load_average"])}; median of {r["repeat"]} rounds, the four run one '
-             'after the other in each round. Ratios in wall time and in CPU time (user + '
-             'system, every thread; what waiting for a core on a loaded machine does not '
-             'inflate).', '',
-             '| what | wall s | CPU s |', '|---|---|---|',
-             f'| `cp -r` of the bag | {r["cp_wall_s"]} | {r["cp_cpu_s"]} |',
-             f'| `fsai ingest BAG --out DS` (a new process: start, imports, ingest) | '
-             f'{r["cmd_wall_s"]} | {r["cmd_cpu_s"]} |',
-             f'| bare rosbags read + deserialize loop, in process | {r["bare_wall_s"]} | '
-             f'{r["bare_cpu_s"]} |',
-             f'| fsai ingest, in process | {r["ours_wall_s"]} | {r["ours_cpu_s"]} |', '',
-             '| ratio | wall | CPU | goal |', '|---|---|---|---|',
-             f'| fsai ingest command / cp -r | {r["command_over_cp_wall"]}x | '
-             f'{r["command_over_cp_cpu"]}x | ≤ 10x |',
-             f'| bare loop / fsai ingest in process (throughput) | '
-             f'{r["ingest_over_bare_loop_wall"]} | {r["ingest_over_bare_loop_cpu"]} | ≥ 0.7 |']
+             f'{runs[0]["cpu"]}. In each round `cp -r`, the command, its start-up alone, the '
+             'bare loop and the ingest in process run one after the other. Ratios in wall '
+             'time and in CPU time (user + system, every thread; what waiting for a core on a '
+             'loaded machine does not inflate). The command runs with Python\'s bytecode '
+             'cache, as after a user\'s first run.', '']
+    for i, r in enumerate(runs):
+        lines += ([] if i == 0 else ['', '## Another bag', '']) + _demo_lines(r)
     if packets is not None:
         v = packets['velodyne']
-        lines += [f'| fsai Velodyne decoder / velodyne-decoder\'s bare decode call | '
-                  f'{v["ratio_to_bare_decode"]} | – | – |',
+        lines += ['', '| LiDAR packets | ratio |', '|---|---|',
+                  f'| fsai Velodyne decoder / velodyne-decoder\'s bare decode call | '
+                  f'{v["ratio_to_bare_decode"]} |',
                   f'| fsai Velodyne decoder / a script building packet vectors + decode | '
-                  f'{v["ratio_to_bare_build_and_decode"]} | – | – |']
-    lines += ['', f'The dataset holds {r["cloud_files"]} cloud files (one per sweep).']
+                  f'{v["ratio_to_bare_build_and_decode"]} |']
     (reports / 'ingest_demo.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
 
@@ -433,16 +457,18 @@ def main() -> None:
     ap.add_argument('--demo', action='store_true', help='the demo\'s bag: the command against '
                     'cp -r, in process against the bare loop, and the packet ratios, in one run')
     ap.add_argument('--bag', type=Path, help='--demo: this bag instead of recording the demo\'s')
+    ap.add_argument('--also', type=Path, action='append', default=[],
+                    help='--demo: time this bag the same way too (repeatable)')
     args = ap.parse_args()
     if args.kitti:
         kitti_report(kitti_benchmark(args.frames, max(args.repeat, 3)))
         return
     if args.demo:
-        res = demo_benchmark(args.bag, max(args.repeat, 3))
+        runs = [demo_benchmark(b, max(args.repeat, 3)) for b in [args.bag, *args.also]]
         packets = packets_benchmark(max(args.repeat, 3), args.copies)
-        packets['cpu'] = res['cpu']
+        packets['cpu'] = runs[0]['cpu']
         packets_report(packets)
-        demo_report(res, packets)
+        demo_report(runs, packets)
         return
     if args.packets:
         packets_report(packets_benchmark(max(args.repeat, 3), args.copies))

@@ -23,15 +23,27 @@ _STAMP = struct.Struct('<iI')
 _POSE = struct.Struct('<7d')
 _D = struct.Struct('<d')
 _TWIST = struct.Struct('<6d')
+_ODOM_TAIL = struct.Struct('<49d')    # pose 7, its covariance 36, twist 6
 _NAN = math.nan
+
+
+# odometry.parquet's value columns, in order: what a pose row holds besides t_ns and source
+ODOM_VALUES = ('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw', 'yaw', 'vx', 'vy', 'wz', 'var_x', 'var_y',
+               'var_yaw')
 
 
 @dataclass(slots=True)
 class OdometryRow:
-    """A ``nav_msgs/Odometry`` as ingest keeps it: header stamp and the flat pose row."""
+    """A ``nav_msgs/Odometry`` as ingest keeps it: header stamp and the row's values
+    (:data:`ODOM_VALUES`)."""
 
     stamp_ns: int
-    row: dict[str, float]
+    values: tuple[float, ...]
+
+    @property
+    def row(self) -> dict[str, float]:
+        """The flat pose row, as :func:`decode.odometry_row` gives it."""
+        return dict(zip(ODOM_VALUES, self.values))
 
 
 @dataclass(slots=True)
@@ -93,16 +105,15 @@ def odometry(raw: memoryview) -> OdometryRow | None:
         end = pos + 85 * 8       # pose 7, covariance 36, twist 6, covariance 36 doubles
         if not _whole(buf, end):
             return None
-        row = pose_values(*_POSE.unpack_from(buf, pos))
-        cov = pos + 56
-        tw = _TWIST.unpack_from(buf, cov + 288)
+        v = _ODOM_TAIL.unpack_from(buf, pos)
     except (struct.error, ValueError):
         return None
-    row['vx'], row['vy'], row['wz'] = tw[0], tw[1], tw[5]
-    row['var_x'] = _D.unpack_from(buf, cov)[0]
-    row['var_y'] = _D.unpack_from(buf, cov + 7 * 8)[0]
-    row['var_yaw'] = _D.unpack_from(buf, cov + 35 * 8)[0]
-    return OdometryRow(t, row)
+    q = v[3:7]
+    if not all(math.isfinite(c) for c in q) or q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + \
+            q[3] * q[3] < 1e-18:
+        q = (0.0, 0.0, 0.0, 1.0)
+    return OdometryRow(t, (v[0], v[1], v[2], *q, yaw_of_quat(q), v[43], v[44], v[48], v[7],
+                           v[14], v[42]))
 
 
 def compressed_image(raw: memoryview) -> CompressedBytes | None:

@@ -16,7 +16,7 @@ from fsai_tools.progress import on_terminal, progress_bar
 from fsai_tools.datasets import cdr, decode
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.datasets.bags import BagError, BagSource
-from fsai_tools.datasets.dataset import (FRAME_COLUMNS, ODOM_COLUMNS, DatasetWriter, label_columns,
+from fsai_tools.datasets.dataset import (FRAME_COLUMNS, DatasetWriter, label_columns,
                                          normalize_labels, utc_iso)
 from fsai_tools.datasets.tables import lexsort_rows
 from fsai_tools.datasets.labels import IMAGE_SUFFIXES, LabelledImage, read_labels
@@ -158,7 +158,7 @@ class _BagIngest:
         self.tf: dict[tuple[str, str], np.ndarray] = {}
         self.cloud_frame = ''
         self.sizes: dict[str, tuple[int, int]] = {}
-        self.odom_rows: list[dict[str, Any]] = []
+        self.odom_rows: list[tuple[int, str, tuple[float, ...]]] = []  # t_ns, source, values
         self.label_msgs: dict[int, list[Any]] = {}
         self.truth_cones: list[tuple[int, list[tuple[str, float, float]]]] = []
         self.map_rows: list[tuple[str, float, float]] | None = None
@@ -255,16 +255,14 @@ class _BagIngest:
         source = self.pose_sources.get(m.topic) or {
             p.odom: 'odom', p.truth_pose: 'truth', p.stack_pose: 'recorded'}[m.topic]
         if isinstance(msg, cdr.OdometryRow):    # read directly from its bytes
-            row = msg.row
-            row['t_ns'], row['source'] = msg.stamp_ns, source
-            self.odom_rows.append(row)
+            self.odom_rows.append((msg.stamp_ns, source, msg.values))
             return
         if m.msgtype in (mt.POSE_STAMPED, mt.POSE_COV_STAMPED):
             pose = msg.pose.pose if m.msgtype == mt.POSE_COV_STAMPED else msg.pose
             t, row = decode.stamp_ns(msg.header), decode.pose_row(pose)
         else:
             t, row = decode.stamp_ns(msg.header), decode.odometry_row(msg)
-        self.odom_rows.append({'t_ns': t, 'source': source, **row})
+        self.odom_rows.append((t, source, tuple(row.get(c, np.nan) for c in cdr.ODOM_VALUES)))
 
     def _on_message(self, m: Any, sync: FrameSync) -> None:
         if m.topic in self.pose_sources:
@@ -593,21 +591,21 @@ class _BagIngest:
                 yaw = np.full(len(fx), np.nan)
                 self.report.notes.append('NavSatFix without an orientation source: true heading '
                                          'unknown')
+            nan = np.nan
             for i in range(len(fx)):
-                rows.append({'t_ns': int(fx[i, 0]), 'source': 'truth', 'x': enu[i, 0],
-                             'y': enu[i, 1], 'z': enu[i, 2], 'yaw': yaw[i]})
+                rows.append((int(fx[i, 0]), 'truth', (enu[i, 0], enu[i, 1], enu[i, 2], nan, nan,
+                                                      nan, nan, yaw[i], *(nan,) * 6)))
         if not rows:
             import pandas as pd
 
             return pd.DataFrame(columns=['t_ns', 'source'])
-        nan = np.nan
-        cols: dict[str, Any] = {'t_ns': np.array([r['t_ns'] for r in rows], dtype=np.int64),
-                                'source': np.array([r['source'] for r in rows], dtype=object)}
-        for c in ODOM_COLUMNS[2:]:
-            cols[c] = np.array([r.get(c, nan) for r in rows], dtype=float)
-        order = lexsort_rows([cols['source'], cols['t_ns']])
-        out = {c: v[order] for c, v in cols.items()}
-        out['source'] = out['source'].tolist()
+        t_ns = np.array([r[0] for r in rows], dtype=np.int64)
+        source = np.array([r[1] for r in rows], dtype=object)
+        values = np.array([r[2] for r in rows], dtype=float).reshape(len(rows), -1)
+        order = lexsort_rows([source, t_ns])
+        out: dict[str, Any] = {'t_ns': t_ns[order], 'source': source[order].tolist()}
+        for i, c in enumerate(cdr.ODOM_VALUES):
+            out[c] = np.ascontiguousarray(values[order, i])
         return out
 
     def _frame_poses(self, frames: Any, odom: Any) -> None:
