@@ -319,6 +319,13 @@ class BagSource:
                 else:
                     have.count += info.count
 
+    def typestores(self) -> list[Any] | None:
+        """The typestore each recording's messages are deserialized with (from their own
+        definitions); None where one is read by the recovery scan (a store per topic)."""
+        if any(g.reader is None for g in self.groups):
+            return None
+        return [g.reader.typestore for g in self.groups]
+
     def close(self) -> None:
         """Close the underlying readers."""
         for g in self.groups:

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from fsai_tools.datasets import msgtypes as mt
 from fsai_tools.geometry import yaw_of_quat
 
@@ -134,6 +136,102 @@ def compressed_image(raw: memoryview) -> CompressedBytes | None:
     if not _whole(buf, start + n):
         return None
     return CompressedBytes(t, fmt, buf[start:start + n])
+
+
+# fsai_msgs/ConeLabel as the simulator writes it (msgtypes.CUSTOM_MSGS), field by field
+LABEL_FIELDS = (('cone_id', 'int32', 0), ('cone_class', 'uint8', 0), ('box_left', 'float32', 4),
+                ('box_right', 'float32', 4), ('keypoints_left', 'float32', 14),
+                ('keypoints_right', 'float32', 14), ('position', 'geometry_msgs/msg/Point', 0),
+                ('visible_fraction', 'float32', 0), ('knocked_over', 'bool', 0),
+                ('truncated', 'bool', 0), ('displaced', 'bool', 0))
+_LABEL_NAMES = ['cone_id', 'cone_class', 'box_left', 'box_right', 'keypoints_left',
+                'keypoints_right', 'x', 'y', 'z', 'visible_fraction', 'knocked_over',
+                'truncated', 'displaced']
+_LABEL_FORMATS = ['<i4', 'u1', ('<f4', 4), ('<f4', 4), ('<f4', 14), ('<f4', 14), '<f8', '<f8',
+                  '<f8', '<f4', 'u1', 'u1', 'u1']
+# A label whose start is 8-aligned in the payload: the position's doubles follow the
+# keypoints directly (184 bytes, and the next label is 8-aligned again); one 4 bytes past:
+# 4 bytes of padding before the position (188 bytes, the next one 8-aligned).
+_LABEL_AT_8 = np.dtype({'names': _LABEL_NAMES, 'formats': _LABEL_FORMATS, 'itemsize': 184,
+                        'offsets': [0, 4, 8, 24, 40, 96, 152, 160, 168, 176, 180, 181, 182]})
+_LABEL_AT_4 = np.dtype({'names': _LABEL_NAMES, 'formats': _LABEL_FORMATS, 'itemsize': 188,
+                        'offsets': [0, 4, 8, 24, 40, 96, 156, 164, 172, 180, 184, 185, 186]})
+LABEL_DTYPE = np.dtype(list(zip(_LABEL_NAMES, _LABEL_FORMATS)))   # packed: what readers get
+
+
+@dataclass(slots=True)
+class LabelRows:
+    """A ``fsai_msgs/ConeLabelArray``: header stamp and its labels as :data:`LABEL_DTYPE`
+    rows (position as x, y, z)."""
+
+    stamp_ns: int
+    rows: np.ndarray
+
+
+def label_fields(fielddefs: dict[str, Any]) -> tuple[tuple[str, str, int], ...] | None:
+    """A typestore's ConeLabel fields as (name, type, array length), to compare with
+    :data:`LABEL_FIELDS`; None if the store lacks the array or a field is not plain."""
+    try:
+        array = fielddefs[mt.LABEL_ARRAY][1]
+        if [(n, d[0].name) for n, d in array] != [('header', 'NAME'), ('labels', 'SEQUENCE')] \
+                or array[1][1][1][0][1] != 'fsai_msgs/msg/ConeLabel':
+            return None
+        point = fielddefs['geometry_msgs/msg/Point'][1]
+        if [(n, d[1][0]) for n, d in point] != [('x', 'float64'), ('y', 'float64'),
+                                                  ('z', 'float64')]:
+            return None
+        out = []
+        for name, (node, spec) in fielddefs['fsai_msgs/msg/ConeLabel'][1]:
+            if node.name == 'BASE':
+                out.append((name, spec[0], 0))
+            elif node.name == 'ARRAY' and spec[0][0].name == 'BASE':
+                out.append((name, spec[0][1][0], spec[1]))
+            elif node.name == 'NAME':
+                out.append((name, spec, 0))
+            else:
+                return None
+        return tuple(out)
+    except (KeyError, IndexError, TypeError, AttributeError):
+        return None
+
+
+def cone_labels(raw: memoryview) -> LabelRows | None:
+    """Stamp and label rows of a ConeLabelArray of :data:`LABEL_FIELDS`, or None."""
+    buf = _payload(raw)
+    if buf is None:
+        return None
+    try:
+        t, pos = _header(buf)
+        pos = (pos + 3) & ~3
+        (n,) = _U32.unpack_from(buf, pos)
+        pos += 4
+        first = _LABEL_AT_4 if n and pos % 8 == 4 else _LABEL_AT_8
+        size = first.itemsize + (n - 1) * _LABEL_AT_8.itemsize if n else 0
+        end = pos + size - 1 if n else pos      # the last label's padding is not written
+        if n > 100_000 or not _whole(buf, end):
+            return None
+        rows = np.empty(n, LABEL_DTYPE)
+        if n:
+            data = bytes(buf[pos:end]) + b'\0'
+            rows[:1] = np.frombuffer(data, first, 1, 0)
+            rows[1:] = np.frombuffer(data, _LABEL_AT_8, n - 1, first.itemsize)
+    except (struct.error, ValueError):
+        return None
+    return LabelRows(t, rows)
+
+
+def label_rows(labels: Any) -> np.ndarray:
+    """Labels as :data:`LABEL_DTYPE` rows: those of :func:`cone_labels`, or rosbags'
+    ConeLabel messages."""
+    if isinstance(labels, np.ndarray):
+        return labels
+    rows = np.zeros(len(labels), LABEL_DTYPE)
+    for i, lab in enumerate(labels):
+        p = lab.position
+        rows[i] = (lab.cone_id, lab.cone_class, lab.box_left, lab.box_right, lab.keypoints_left,
+                   lab.keypoints_right, p.x, p.y, p.z, lab.visible_fraction,
+                   lab.knocked_over, lab.truncated, lab.displaced)
+    return rows
 
 
 FAST: dict[str, Callable[[memoryview], Any]] = {mt.ODOMETRY: odometry,

@@ -237,6 +237,15 @@ class _BagIngest:
             return None
         return enc, arr
 
+    def _fast_readers(self) -> dict[str, Any]:
+        """The direct CDR readers for this bag (:mod:`cdr`): the label reader only where every
+        recording defines ConeLabel as the simulator does."""
+        fast = dict(cdr.FAST)
+        stores = self.source.typestores()
+        if stores and all(cdr.label_fields(ts.fielddefs) == cdr.LABEL_FIELDS for ts in stores):
+            fast[mt.LABEL_ARRAY] = cdr.cone_labels
+        return fast
+
     def _pose_sources(self) -> dict[str, str]:
         """Pose topics to their odometry source, where no earlier branch of
         :meth:`_on_message` takes the topic (the bulk of a bag's messages: tried first)."""
@@ -303,7 +312,10 @@ class _BagIngest:
         elif m.topic in (p.odom, p.truth_pose, p.stack_pose):
             self._on_pose(m)
         elif m.topic == p.labels:
-            self.label_msgs[decode.stamp_ns(msg.header)] = list(msg.labels)
+            if isinstance(msg, cdr.LabelRows):    # read directly from its bytes
+                self.label_msgs[msg.stamp_ns] = msg.rows
+            else:
+                self.label_msgs[decode.stamp_ns(msg.header)] = list(msg.labels)
         elif m.topic == p.truth_map:
             if m.msgtype == mt.FSDS_TRACK:
                 self.map_rows = [(cone_defs.class_from_fsds(c.color), c.location.x, c.location.y)
@@ -508,7 +520,7 @@ class _BagIngest:
             with self.source:
                 n = 0
                 start_ns = 0                # the recording's first message (set below)
-                for m in self.source.messages(self.plan.topics(), cdr.FAST):
+                for m in self.source.messages(self.plan.topics(), self._fast_readers()):
                     if n == 0:
                         start_ns = m.t_ns
                     self._on_message(m, sync)

@@ -79,9 +79,11 @@ class TruthBuilder:
                       ) -> dict[str, Any] | None:
         """:meth:`from_label_msgs` as columns (built column by column: a bag holds thousands
         of labels), or None when no label has a frame; ``frames`` has columns t_ns, frame."""
+        from fsai_tools.datasets.cdr import label_rows
+
         t = np.asarray(frames['t_ns'])
         frame_ids = np.asarray(frames['frame'])
-        labs: list[Any] = []
+        parts: list[np.ndarray] = []
         frame_of: list[int] = []
         for stamp, labels in msgs.items():
             i = int(np.searchsorted(t, stamp))
@@ -90,24 +92,24 @@ class TruthBuilder:
                 self.unmatched += 1
                 continue
             frame_of += [int(frame_ids[cand[0]])] * len(labels)
-            labs += labels
-        if not labs:
+            parts.append(label_rows(labels))
+        if not frame_of:
             return None
-        bl = np.array([lab.box_left for lab in labs], float).reshape(-1, 4)
-        br = np.array([lab.box_right for lab in labs], float).reshape(-1, 4)
-        kp = np.array([lab.keypoints_left for lab in labs], float).reshape(-1, 14)
-        vis = np.array([lab.visible_fraction for lab in labs], np.float32).astype(float)
+        lab = np.concatenate(parts)
+        bl = lab['box_left'].astype(float).reshape(-1, 4)
+        br = lab['box_right'].astype(float).reshape(-1, 4)
+        kp = lab['keypoints_left'].astype(float).reshape(-1, 14)
+        vis = lab['visible_fraction'].astype(np.float32).astype(float)
         cols: dict[str, Any] = {
             'frame': frame_of,
-            'cls': [CLASSES[min(int(lab.cone_class), 4)] for lab in labs],
+            'cls': [CLASSES[min(int(c), 4)] for c in lab['cone_class']],
             'x1': bl[:, 0], 'y1': bl[:, 1], 'x2': bl[:, 2], 'y2': bl[:, 3],
             'rx1': br[:, 0], 'ry1': br[:, 1], 'rx2': br[:, 2], 'ry2': br[:, 3],
-            'pos_x': [lab.position.x for lab in labs], 'pos_y': [lab.position.y for lab in labs],
-            'pos_z': [lab.position.z for lab in labs],
-            'cone_id': [int(lab.cone_id) for lab in labs], 'visible_fraction': vis,
-            'knocked_over': [bool(lab.knocked_over) for lab in labs],
-            'truncated': [bool(lab.truncated) for lab in labs], 'occluded': 1.0 - vis,
-            'displaced': [bool(lab.displaced) for lab in labs], 'source': 'bag'}
+            'pos_x': lab['x'].astype(float), 'pos_y': lab['y'].astype(float),
+            'pos_z': lab['z'].astype(float),
+            'cone_id': lab['cone_id'].astype(np.int64), 'visible_fraction': vis,
+            'knocked_over': lab['knocked_over'] != 0, 'truncated': lab['truncated'] != 0,
+            'occluded': 1.0 - vis, 'displaced': lab['displaced'] != 0, 'source': 'bag'}
         for k in range(7):
             cols[f'kp{k}_u'], cols[f'kp{k}_v'] = kp[:, 2 * k], kp[:, 2 * k + 1]
         return cols
