@@ -168,31 +168,48 @@ class LabelRows:
     rows: np.ndarray
 
 
-def label_fields(fielddefs: dict[str, Any]) -> tuple[tuple[str, str, int], ...] | None:
-    """A typestore's ConeLabel fields as (name, type, array length), to compare with
-    :data:`LABEL_FIELDS`; None if the store lacks the array or a field is not plain."""
+def flat_fields(fielddefs: dict[str, Any], name: str) -> tuple[tuple[str, str, int], ...] | None:
+    """A message type's fields in a typestore as (name, type, n): n the length of a fixed
+    array, -1 for a sequence, 0 for one value; None if the store lacks it or a field nests
+    arrays of messages in a way the direct readers do not read."""
     try:
-        array = fielddefs[mt.LABEL_ARRAY][1]
-        if [(n, d[0].name) for n, d in array] != [('header', 'NAME'), ('labels', 'SEQUENCE')] \
-                or array[1][1][1][0][1] != 'fsai_msgs/msg/ConeLabel':
-            return None
-        point = fielddefs['geometry_msgs/msg/Point'][1]
-        if [(n, d[1][0]) for n, d in point] != [('x', 'float64'), ('y', 'float64'),
-                                                  ('z', 'float64')]:
-            return None
         out = []
-        for name, (node, spec) in fielddefs['fsai_msgs/msg/ConeLabel'][1]:
-            if node.name == 'BASE':
-                out.append((name, spec[0], 0))
-            elif node.name == 'ARRAY' and spec[0][0].name == 'BASE':
-                out.append((name, spec[0][1][0], spec[1]))
-            elif node.name == 'NAME':
-                out.append((name, spec, 0))
+        for fname, (node, spec) in fielddefs[name][1]:
+            kind = node.name
+            if kind == 'BASE':
+                out.append((fname, spec[0], 0))
+            elif kind == 'NAME':
+                out.append((fname, spec, 0))
+            elif kind in ('ARRAY', 'SEQUENCE'):
+                inner = spec[0][1][0] if spec[0][0].name == 'BASE' else spec[0][1]
+                out.append((fname, inner, spec[1] if kind == 'ARRAY' else -1))
             else:
                 return None
         return tuple(out)
     except (KeyError, IndexError, TypeError, AttributeError):
         return None
+
+
+def label_fields(fielddefs: dict[str, Any]) -> tuple[tuple[str, str, int], ...] | None:
+    """A typestore's ConeLabel fields as (name, type, array length), to compare with
+    :data:`LABEL_FIELDS`; None if the store lacks the array or its layout differs."""
+    if (flat_fields(fielddefs, mt.LABEL_ARRAY) != _LABEL_ARRAY_FIELDS
+            or flat_fields(fielddefs, 'geometry_msgs/msg/Point') != _POINT_FIELDS
+            or not _header_ok(fielddefs)):
+        return None
+    return flat_fields(fielddefs, 'fsai_msgs/msg/ConeLabel')
+
+
+def _header_ok(fielddefs: dict[str, Any]) -> bool:
+    return (flat_fields(fielddefs, 'std_msgs/msg/Header') == (
+        ('stamp', 'builtin_interfaces/msg/Time', 0), ('frame_id', 'string', 0))
+        and flat_fields(fielddefs, 'builtin_interfaces/msg/Time') == (
+            ('sec', 'int32', 0), ('nanosec', 'uint32', 0)))
+
+
+_LABEL_ARRAY_FIELDS = (('header', 'std_msgs/msg/Header', 0),
+                       ('labels', 'fsai_msgs/msg/ConeLabel', -1))
+_POINT_FIELDS = (('x', 'float64', 0), ('y', 'float64', 0), ('z', 'float64', 0))
 
 
 def cone_labels(raw: memoryview) -> LabelRows | None:
@@ -232,6 +249,243 @@ def label_rows(labels: Any) -> np.ndarray:
                    lab.keypoints_right, p.x, p.y, p.z, lab.visible_fraction,
                    lab.knocked_over, lab.truncated, lab.displaced)
     return rows
+
+
+# ---------------------------------------------------------------- clouds, camera infos, cones
+
+@dataclass(slots=True)
+class Stamp:
+    """builtin_interfaces/Time."""
+
+    sec: int
+    nanosec: int
+
+
+@dataclass(slots=True)
+class Header:
+    """std_msgs/Header, as rosbags' message has it."""
+
+    stamp: Stamp
+    frame_id: str
+
+
+@dataclass(slots=True)
+class PointField:
+    """sensor_msgs/PointField."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+
+@dataclass(slots=True)
+class Cloud:
+    """sensor_msgs/PointCloud2 with its data as a view of the bag's bytes (what
+    :func:`decode.cloud_array` reads)."""
+
+    header: Header
+    height: int
+    width: int
+    fields: list[PointField]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: np.ndarray
+    is_dense: bool
+
+
+@dataclass(slots=True)
+class Roi:
+    """sensor_msgs/RegionOfInterest."""
+
+    x_offset: int
+    y_offset: int
+    height: int
+    width: int
+    do_rectify: bool
+
+
+@dataclass(slots=True)
+class CameraInfo:
+    """sensor_msgs/CameraInfo (what :func:`rig.camera_from_info` reads)."""
+
+    header: Header
+    height: int
+    width: int
+    distortion_model: str
+    d: np.ndarray
+    k: np.ndarray
+    r: np.ndarray
+    p: np.ndarray
+    binning_x: int
+    binning_y: int
+    roi: Roi
+
+
+@dataclass(slots=True)
+class ConeRows:
+    """An EUFS ConeArrayWithCovariance as ingest keeps it: its header and the (class, x, y)
+    of its cones in :func:`decode.cone_array_rows`' order."""
+
+    header: Header
+    rows: list[tuple[str, float, float]]
+
+
+_U8 = struct.Struct('<B')
+_CLOUD_FIELDS = (('header', 'std_msgs/msg/Header', 0), ('height', 'uint32', 0),
+                 ('width', 'uint32', 0), ('fields', 'sensor_msgs/msg/PointField', -1),
+                 ('is_bigendian', 'bool', 0), ('point_step', 'uint32', 0),
+                 ('row_step', 'uint32', 0), ('data', 'uint8', -1), ('is_dense', 'bool', 0))
+_POINT_FIELD_FIELDS = (('name', 'string', 0), ('offset', 'uint32', 0), ('datatype', 'uint8', 0),
+                       ('count', 'uint32', 0))
+_INFO_FIELDS = (('header', 'std_msgs/msg/Header', 0), ('height', 'uint32', 0),
+                ('width', 'uint32', 0), ('distortion_model', 'string', 0),
+                ('d', 'float64', -1), ('k', 'float64', 9), ('r', 'float64', 9),
+                ('p', 'float64', 12), ('binning_x', 'uint32', 0), ('binning_y', 'uint32', 0),
+                ('roi', 'sensor_msgs/msg/RegionOfInterest', 0))
+_ROI_FIELDS = (('x_offset', 'uint32', 0), ('y_offset', 'uint32', 0), ('height', 'uint32', 0),
+               ('width', 'uint32', 0), ('do_rectify', 'bool', 0))
+_CONE_ARRAYS = ('blue_cones', 'yellow_cones', 'orange_cones', 'big_orange_cones',
+                'unknown_color_cones')
+_CONES_FIELDS = (('header', 'std_msgs/msg/Header', 0),
+                 *((a, 'eufs_msgs/msg/ConeWithCovariance', -1) for a in _CONE_ARRAYS))
+_CONE_FIELDS = (('point', 'geometry_msgs/msg/Point', 0), ('covariance', 'float64', 4))
+
+
+def _string(buf: memoryview, pos: int) -> tuple[str, int]:
+    """A CDR string at ``pos`` (4-aligned first) and the position after it."""
+    start = (pos + 3) & ~3
+    end = _string_end(buf, start)
+    return bytes(buf[start + 4:end - 1]).decode(), end
+
+
+def _u32(buf: memoryview, pos: int) -> tuple[int, int]:
+    pos = (pos + 3) & ~3
+    return _U32.unpack_from(buf, pos)[0], pos + 4
+
+
+def _doubles(buf: memoryview, pos: int, n: int) -> tuple[np.ndarray, int]:
+    pos = (pos + 7) & ~7 if n else pos
+    if pos + 8 * n > len(buf):
+        raise ValueError('past the end')
+    return np.frombuffer(buf, '<f8', n, pos).copy(), pos + 8 * n
+
+
+def _head(buf: memoryview) -> tuple[Header, int]:
+    sec, nsec = _STAMP.unpack_from(buf, 0)
+    frame, pos = _string(buf, 8)
+    return Header(Stamp(sec, nsec), frame), pos
+
+
+def point_cloud(raw: memoryview) -> Cloud | None:
+    """A PointCloud2 with its data as a view of ``raw``, or None."""
+    buf = _payload(raw)
+    if buf is None:
+        return None
+    try:
+        header, pos = _head(buf)
+        height, pos = _u32(buf, pos)
+        width, pos = _u32(buf, pos)
+        n, pos = _u32(buf, pos)
+        if n > 1000:
+            return None
+        fields = []
+        for _ in range(n):
+            name, pos = _string(buf, pos)
+            offset, pos = _u32(buf, pos)
+            (datatype,) = _U8.unpack_from(buf, pos)
+            count, pos = _u32(buf, pos + 1)
+            fields.append(PointField(name, offset, datatype, count))
+        (big,) = _U8.unpack_from(buf, pos)
+        point_step, pos = _u32(buf, pos + 1)
+        row_step, pos = _u32(buf, pos)
+        size, pos = _u32(buf, pos)
+        if not _whole(buf, pos + size + 1):
+            return None
+        data = np.frombuffer(buf, np.uint8, size, pos)
+        (dense,) = _U8.unpack_from(buf, pos + size)
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
+    return Cloud(header, height, width, fields, bool(big), point_step, row_step, data,
+                 bool(dense))
+
+
+def camera_info(raw: memoryview) -> CameraInfo | None:
+    """A CameraInfo, or None."""
+    buf = _payload(raw)
+    if buf is None:
+        return None
+    try:
+        header, pos = _head(buf)
+        height, pos = _u32(buf, pos)
+        width, pos = _u32(buf, pos)
+        model, pos = _string(buf, pos)
+        n, pos = _u32(buf, pos)
+        if n > 1000:
+            return None
+        d, pos = _doubles(buf, pos, n)
+        k, pos = _doubles(buf, pos, 9)
+        r, pos = _doubles(buf, pos, 9)
+        p, pos = _doubles(buf, pos, 12)
+        bx, pos = _u32(buf, pos)
+        by, pos = _u32(buf, pos)
+        roi = [0] * 4
+        for i in range(4):
+            roi[i], pos = _u32(buf, pos)
+        if not _whole(buf, pos + 1):
+            return None
+        (rect,) = _U8.unpack_from(buf, pos)
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
+    return CameraInfo(header, height, width, model, d, k, r, p, bx, by,
+                      Roi(roi[0], roi[1], roi[2], roi[3], bool(rect)))
+
+
+def cone_array(raw: memoryview) -> ConeRows | None:
+    """An EUFS ConeArrayWithCovariance as its (class, x, y) rows, or None."""
+    from fsai_tools.cones import EUFS_ARRAYS
+
+    buf = _payload(raw)
+    if buf is None:
+        return None
+    try:
+        header, pos = _head(buf)
+        xy: dict[str, np.ndarray] = {}
+        for attr in _CONE_ARRAYS:
+            n, pos = _u32(buf, pos)
+            if n > 1_000_000:
+                return None
+            vals, pos = _doubles(buf, pos, 7 * n)      # point x, y, z and 4 covariances
+            xy[attr] = vals.reshape(n, 7)[:, :2]
+        if not _whole(buf, pos):
+            return None
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
+    rows = [(cls, float(x), float(y)) for cls, attr in EUFS_ARRAYS.items()
+            for x, y in xy.get(attr, np.zeros((0, 2))).tolist()]
+    return ConeRows(header, rows)
+
+
+def checked_readers(fielddefs: dict[str, Any]) -> dict[str, Callable[[memoryview], Any]]:
+    """The direct readers of the messages this typestore defines as they are read here."""
+    out: dict[str, Callable[[memoryview], Any]] = {}
+    if not _header_ok(fielddefs):
+        return out
+    f = fielddefs
+    if label_fields(f) == LABEL_FIELDS:
+        out[mt.LABEL_ARRAY] = cone_labels
+    if (flat_fields(f, mt.CLOUD) == _CLOUD_FIELDS
+            and flat_fields(f, 'sensor_msgs/msg/PointField') == _POINT_FIELD_FIELDS):
+        out[mt.CLOUD] = point_cloud
+    if (flat_fields(f, mt.CAMERA_INFO) == _INFO_FIELDS
+            and flat_fields(f, 'sensor_msgs/msg/RegionOfInterest') == _ROI_FIELDS):
+        out[mt.CAMERA_INFO] = camera_info
+    if (flat_fields(f, mt.CONE_ARRAY) == _CONES_FIELDS
+            and flat_fields(f, 'eufs_msgs/msg/ConeWithCovariance') == _CONE_FIELDS
+            and flat_fields(f, 'geometry_msgs/msg/Point') == _POINT_FIELDS):
+        out[mt.CONE_ARRAY] = cone_array
+    return out
 
 
 FAST: dict[str, Callable[[memoryview], Any]] = {mt.ODOMETRY: odometry,

@@ -187,8 +187,13 @@ def transform_matrix(tf: object) -> np.ndarray:
 
 
 def cone_array_rows(msg: object) -> list[tuple[str, float, float]]:
-    """(class, x, y) of every cone in an EUFS ``ConeArrayWithCovariance``."""
+    """(class, x, y) of every cone in an EUFS ``ConeArrayWithCovariance`` (rosbags' message,
+    or the rows :func:`cdr.cone_array` read from its bytes)."""
     from fsai_tools.cones import EUFS_ARRAYS
+    from fsai_tools.datasets.cdr import ConeRows
+
+    if isinstance(msg, ConeRows):
+        return msg.rows
 
     rows = []
     for cls, attr in EUFS_ARRAYS.items():

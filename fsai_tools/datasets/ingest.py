@@ -238,12 +238,13 @@ class _BagIngest:
         return enc, arr
 
     def _fast_readers(self) -> dict[str, Any]:
-        """The direct CDR readers for this bag (:mod:`cdr`): the label reader only where every
-        recording defines ConeLabel as the simulator does."""
+        """The direct CDR readers for this bag (:mod:`cdr`): those of labels, clouds, camera
+        infos and cone arrays only where every recording defines them as they are read."""
         fast = dict(cdr.FAST)
         stores = self.source.typestores()
-        if stores and all(cdr.label_fields(ts.fielddefs) == cdr.LABEL_FIELDS for ts in stores):
-            fast[mt.LABEL_ARRAY] = cdr.cone_labels
+        if stores:
+            checked = [cdr.checked_readers(ts.fielddefs) for ts in stores]
+            fast.update({k: v for k, v in checked[0].items() if all(k in c for c in checked)})
         return fast
 
     def _pose_sources(self) -> dict[str, str]:
