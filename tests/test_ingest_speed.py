@@ -154,3 +154,42 @@ def test_ingest_command_imports_none_of_the_heavy_libraries(sim_dataset: Path,
     for name in ('frames.parquet', 'labels.parquet', 'odometry.parquet', 'map.csv',
                  'recorded_cones.parquet'):
         assert (out / name).read_bytes() == (sim_dataset / name).read_bytes()
+
+
+@pytest.mark.parametrize('which', ['drive_mcap', 'sim'])
+def test_direct_readers_read_what_rosbags_reads(which: str, bag_dir: Path,
+                                                sim_dataset: Path) -> None:
+    """Clouds (as decoded), camera infos (as the rig reads them), cone arrays and labels."""
+    from fsai_tools.datasets import decode
+    from fsai_tools.rig import baseline_from_info, camera_from_info
+
+    bag = bag_dir / 'drive_mcap' if which == 'drive_mcap' else sim_dataset.parent / 'bag'
+    src = BagSource([bag])
+    readers = cdr.checked_readers(src.typestores()[0].fielddefs)
+    want = {mt.CLOUD, mt.CAMERA_INFO, mt.CONE_ARRAY} | (
+        {mt.LABEL_ARRAY} if which == 'sim' else set())
+    assert want <= set(readers)
+    seen: set[str] = set()
+    for _, _, typ, raw, ts, _ in src.groups[0].raw(set(src.topics)):
+        if typ not in readers:
+            continue
+        got, ref = readers[typ](memoryview(raw)), ts.deserialize_cdr(memoryview(raw), typ)
+        assert got is not None
+        seen.add(typ)
+        if typ == mt.CLOUD:
+            (a, na), (b, nb) = decode.cloud_array(got), decode.cloud_array(ref)
+            assert na == nb and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+            assert got.header.frame_id == ref.header.frame_id
+        elif typ == mt.CAMERA_INFO:
+            ca, cb = camera_from_info(got, np.eye(4), 'f'), camera_from_info(ref, np.eye(4), 'f')
+            assert (ca.width, ca.height, ca.distortion_model) == (
+                cb.width, cb.height, cb.distortion_model)
+            assert np.array_equal(ca.K, cb.K) and np.array_equal(ca.D, cb.D)
+            assert baseline_from_info(got) == baseline_from_info(ref)
+        elif typ == mt.CONE_ARRAY:
+            assert decode.cone_array_rows(got) == decode.cone_array_rows(ref)
+            assert decode.stamp_ns(got.header) == decode.stamp_ns(ref.header)
+        else:
+            assert got.rows.tobytes() == cdr.label_rows(list(ref.labels)).tobytes()
+        assert readers[typ](memoryview(raw[:len(raw) // 2])) is None    # cut: rosbags reads
+    assert seen == want
