@@ -111,8 +111,9 @@ def odometry(raw: memoryview) -> OdometryRow | None:
     except (struct.error, ValueError):
         return None
     q = v[3:7]
-    if not all(math.isfinite(c) for c in q) or q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + \
-            q[3] * q[3] < 1e-18:
+    fin = math.isfinite
+    if not (fin(q[0]) and fin(q[1]) and fin(q[2]) and fin(q[3])) or \
+            q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] < 1e-18:
         q = (0.0, 0.0, 0.0, 1.0)
     return OdometryRow(t, (v[0], v[1], v[2], *q, yaw_of_quat(q), v[43], v[44], v[48], v[7],
                            v[14], v[42]))

@@ -203,7 +203,7 @@ class DatasetWriter:
 
     def write_bytes(self, rel: str, data: object) -> None:
         """Write a byte buffer (bytes, memoryview or uint8 array) in the background."""
-        self._submit(_write_buffer, self.tmp / rel, data)
+        self._submit(_write_buffer, os.path.join(self.tmp, rel), data)
 
     def copy_file(self, rel: str, src: Path) -> None:
         """Copy a file in as it is, in the background (the kernel's copy, no Python buffer)."""
@@ -213,7 +213,7 @@ class DatasetWriter:
 
     def save_array(self, rel: str, arr: np.ndarray) -> None:
         """np.save an array in the background (the same bytes, in one write)."""
-        self._submit(_save_npy, self.tmp / rel, arr)
+        self._submit(_save_npy, os.path.join(self.tmp, rel), arr)
 
     def flush(self) -> None:
         """Wait for every background write; re-raise the first failure."""
@@ -504,7 +504,7 @@ class Dataset:
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
 
 
-def _write_all(path: Path, parts: list[Any]) -> None:
+def _write_all(path: Path | str, parts: list[Any]) -> None:
     """Create ``path`` and write the buffers into it, in one system call where it can."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
     try:
@@ -522,14 +522,14 @@ def _write_all(path: Path, parts: list[Any]) -> None:
         os.close(fd)
 
 
-def _write_buffer(path: Path, data: object) -> None:
+def _write_buffer(path: Path | str, data: object) -> None:
     if not isinstance(data, (bytes, memoryview)) or (
             isinstance(data, memoryview) and not data.c_contiguous):
         data = np.ascontiguousarray(data, dtype=np.uint8)
     _write_all(path, [data])
 
 
-def _save_npy(path: Path, arr: np.ndarray) -> None:
+def _save_npy(path: Path | str, arr: np.ndarray) -> None:
     """What ``np.save(path, arr)`` writes (format 1.0 header, C order), in one write."""
     import io
 
