@@ -19,7 +19,7 @@ import bz2
 import mmap
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -347,6 +347,29 @@ def index_mcap(path: Path) -> tuple[Recovered, list[tuple[int, int, memoryview, 
     return rec, items
 
 
+_RECORD = struct.Struct('<BQ')
+
+
+def _plain_messages(buf: Any, pos: int, stop: int, rec: Recovered, view: memoryview, at: int
+                    ) -> Generator[tuple[int, int, Any, int], None, int]:
+    """The run of well-formed message records of known channels from ``pos`` in a chunk
+    read in place, as views; returns where the first other record starts (the general
+    scan goes on from there, as it would have reached it)."""
+    conns = rec.connections
+    head, message = _RECORD.unpack_from, struct.Struct('<HIQ').unpack_from
+    while pos + 9 <= stop:
+        op, length = head(buf, pos)
+        end = pos + 9 + length
+        if op != 0x05 or end > stop or length < 22:
+            return pos
+        cid, _, log_time = message(buf, pos + 9)
+        if cid not in conns:
+            return pos
+        yield cid, log_time, view[pos + 31:end], at
+        pos = end
+    return pos
+
+
 def _scan_mcap(path: Path, rec: Recovered, keep: str) -> Iterator[tuple[int, int, Any, int]]:
     """(channel id, log time, data, chunk offset or -1) of every complete message.
 
@@ -378,7 +401,10 @@ def _scan_mcap(path: Path, rec: Recovered, keep: str) -> Iterator[tuple[int, int
             inner, i0, i1 = got
             where = f'chunk at byte {s - 9}:'
             in_file = inner is buf
-            for iop, a, b, _ in _mcap_records(inner, i0, i1, _MCAP_INNER, rec, not partial,
+            a0 = i0
+            if in_file and view is not None and not partial:
+                a0 = yield from _plain_messages(buf, i0, i1, rec, view, s - 9)
+            for iop, a, b, _ in _mcap_records(inner, a0, i1, _MCAP_INNER, rec, not partial,
                                               where, base=i0):
                 if iop in (0x03, 0x04):
                     _mcap_meta(inner, iop, a, rec, schemas)
