@@ -21,7 +21,8 @@ from fsai_tools import __version__
 from fsai_tools.datasets.decode import (ImageSizeError, as_sweep, check_size, decode_bounded,
                                         npy_shape, to_bgr)
 from fsai_tools.datasets.paths import contained
-from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS, KP_COLS,  # noqa: F401
+from fsai_tools.datasets.tables import KP_COLS as KP_COLS  # re-exported (pipelines import it)
+from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS,  # noqa: F401
                                         LABEL_COLUMNS, LABEL_KINDS, ODOM_COLUMNS, ODOM_KINDS,
                                         READABLE_VERSIONS, DatasetError, check_kinds, open_meta,
                                         read_json)
