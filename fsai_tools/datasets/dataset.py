@@ -13,16 +13,16 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from fsai_tools import __version__
 from fsai_tools.datasets.decode import (ImageSizeError, as_sweep, check_size, decode_bounded,
                                         npy_shape, to_bgr)
 from fsai_tools.datasets.paths import contained
-from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS, KP_COLS,  # noqa: F401
+from fsai_tools.datasets.tables import KP_COLS as KP_COLS  # re-exported (pipelines import it)
+from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS,  # noqa: F401
                                         LABEL_COLUMNS, LABEL_KINDS, ODOM_COLUMNS, ODOM_KINDS,
                                         READABLE_VERSIONS, DatasetError, check_kinds, open_meta,
                                         read_json)
@@ -31,6 +31,13 @@ from fsai_tools.rig import Rig, RigError, load_rig, save_rig
 
 SCHEMA_VERSION = 2        # 2: decoded sweeps carry return_type; frames_from (LiDAR-only)
 _AGAIN = AGAIN
+# how pandas stored the string columns (see tables.write_parquet)
+FRAME_STRINGS = {c: 'str' for c in ('left', 'left_encoding', 'right', 'right_encoding', 'cloud',
+                                     'nearest_cloud')}
+LABEL_STRINGS = {'cls': 'object', 'source': 'object'}
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def read_table(path: Path, kinds: dict[str, str] | None = None,
@@ -40,6 +47,7 @@ def read_table(path: Path, kinds: dict[str, str] | None = None,
     ``kinds`` maps each required column to its kind (i, f, b or O); ``hint`` says what
     to do about a bad file.
     """
+    import pandas as pd
     import pyarrow as pa
 
     path = Path(path)
@@ -58,11 +66,15 @@ def read_table(path: Path, kinds: dict[str, str] | None = None,
 
 def empty_labels() -> pd.DataFrame:
     """An empty labels table with the schema's columns and types."""
+    import pandas as pd
+
     return pd.DataFrame({c: pd.Series(dtype=t) for c, t in LABEL_COLUMNS.items()})
 
 
 def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
     """Fill missing label columns with their defaults and fix the types."""
+    import pandas as pd
+
     if isinstance(rows, pd.DataFrame) and list(rows.columns) == list(LABEL_COLUMNS) and all(
             str(rows[c].dtype) == t for c, t in LABEL_COLUMNS.items()):
         return rows
@@ -75,6 +87,26 @@ def normalize_labels(rows: list[dict[str, Any]] | pd.DataFrame) -> pd.DataFrame:
     if len(df):
         df['label'] = np.arange(len(df))
     return df.astype(LABEL_COLUMNS)
+
+
+def label_columns(cols: dict[str, Any]) -> dict[str, Any]:
+    """:func:`normalize_labels` on a dict of columns (equal lengths; a str fills its
+    column), without pandas: every schema column, in order, of its type."""
+    n = max((len(v) for v in cols.values() if not isinstance(v, str)), default=0)
+    defaults = {'int64': -1, 'float64': np.nan, 'bool': False, 'object': ''}
+    out: dict[str, Any] = {}
+    for col, typ in LABEL_COLUMNS.items():
+        v = cols.get(col, defaults[typ])
+        if typ == 'object':
+            out[col] = [v] * n if isinstance(v, str) else [x if isinstance(x, str) else None
+                                                            for x in v]
+        elif np.ndim(v) == 0:
+            out[col] = np.full(n, v, dtype=typ)
+        else:
+            out[col] = np.asarray(v).astype(typ)
+    if n:
+        out['label'] = np.arange(n, dtype=np.int64)
+    return out
 
 
 @dataclass
@@ -90,6 +122,7 @@ class DatasetWriter:
     inputs: tuple[Path, ...] = ()
     tmp: Path = field(init=False)
     max_pending: int = 48
+    background: bool = True     # False: each write done when asked (no thread hand-offs)
     _job: AtomicOutput = field(init=False, repr=False)
     _pool: ThreadPoolExecutor = field(init=False, repr=False)
     _pending: deque[Future] = field(init=False, repr=False)
@@ -115,14 +148,17 @@ class DatasetWriter:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._job.discard()
 
-    def _submit(self, fn: object, *args: object) -> None:
+    def _submit(self, fn: Any, *args: object) -> None:
+        if not self.background:
+            fn(*args)
+            return
         while len(self._pending) >= self.max_pending:
             self._pending.popleft().result()
         self._pending.append(self._pool.submit(fn, *args))
 
     def write_bytes(self, rel: str, data: object) -> None:
         """Write a byte buffer (bytes, memoryview or uint8 array) in the background."""
-        self._submit(_write_buffer, self.tmp / rel, data)
+        self._submit(_write_buffer, os.path.join(self.tmp, rel), data)
 
     def copy_file(self, rel: str, src: Path) -> None:
         """Copy a file in as it is, in the background (the kernel's copy, no Python buffer)."""
@@ -131,8 +167,8 @@ class DatasetWriter:
         self._submit(shutil.copyfile, src, self.tmp / rel)
 
     def save_array(self, rel: str, arr: np.ndarray) -> None:
-        """np.save an array in the background."""
-        self._submit(np.save, self.tmp / rel, arr)
+        """np.save an array in the background (the same bytes, in one write)."""
+        self._submit(_save_npy, os.path.join(self.tmp, rel), arr)
 
     def flush(self) -> None:
         """Wait for every background write; re-raise the first failure."""
@@ -143,15 +179,33 @@ class DatasetWriter:
         """Absolute path of a file inside the dataset being written."""
         return self.tmp / rel
 
-    def commit(self, meta: dict[str, Any], frames: pd.DataFrame, labels: pd.DataFrame,
-               odometry: pd.DataFrame, rig: Rig | None) -> Path:
-        """Write the tables and dataset.json, then rename into place."""
+    def commit(self, meta: dict[str, Any], frames: Any, labels: Any, odometry: Any,
+               rig: Rig | None) -> Path:
+        """Write the tables and dataset.json, then rename into place.
+
+        A table is a DataFrame, or a dict of columns (see :mod:`tables`) holding every
+        column of the schema (labels as :func:`label_columns` gives them), written without
+        pandas to the same bytes.
+        """
+        from fsai_tools.datasets import tables
+
         self.flush()
-        frames = frames.reindex(columns=FRAME_COLUMNS)
-        frames.to_parquet(self.tmp / 'frames.parquet', index=False)
-        normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
-        odometry.reindex(columns=ODOM_COLUMNS).to_parquet(self.tmp / 'odometry.parquet',
-                                                          index=False)
+        if isinstance(frames, dict):
+            tables.write_parquet(self.tmp / 'frames.parquet',
+                                 {c: frames[c] for c in FRAME_COLUMNS}, FRAME_STRINGS)
+        else:
+            frames = frames.reindex(columns=FRAME_COLUMNS)
+            frames.to_parquet(self.tmp / 'frames.parquet', index=False)
+        if isinstance(labels, dict):
+            tables.write_parquet(self.tmp / 'labels.parquet', labels, LABEL_STRINGS)
+        else:
+            normalize_labels(labels).to_parquet(self.tmp / 'labels.parquet', index=False)
+        if isinstance(odometry, dict):
+            tables.write_parquet(self.tmp / 'odometry.parquet',
+                                 {c: odometry[c] for c in ODOM_COLUMNS}, {'source': tables.STR})
+        else:
+            odometry.reindex(columns=ODOM_COLUMNS).to_parquet(self.tmp / 'odometry.parquet',
+                                                              index=False)
         if rig is not None:
             save_rig(rig, self.tmp / 'rig.yaml')
         # No clock time: the same input and options give the same bytes.
@@ -388,9 +442,44 @@ class Dataset:
                 'with_cloud': int((f['cloud'].fillna('') != '').sum()), 'labels': len(self.labels)}
 
 
-def _write_buffer(path: Path, data: object) -> None:
-    with path.open('wb') as fh:
-        fh.write(memoryview(np.ascontiguousarray(data, dtype=np.uint8)))
+def _write_all(path: Path | str, parts: list[Any]) -> None:
+    """Create ``path`` and write the buffers into it, in one system call where it can."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    try:
+        views = [memoryview(p).cast('B') for p in parts]
+        left = sum(len(v) for v in views)
+        while left:
+            done = os.writev(fd, views)
+            left -= done
+            while views and done >= len(views[0]):
+                done -= len(views[0])
+                views.pop(0)
+            if views and done:
+                views[0] = views[0][done:]
+    finally:
+        os.close(fd)
+
+
+def _write_buffer(path: Path | str, data: object) -> None:
+    if not isinstance(data, (bytes, memoryview)) or (
+            isinstance(data, memoryview) and not data.c_contiguous):
+        data = np.ascontiguousarray(data, dtype=np.uint8)
+    _write_all(path, [data])
+
+
+def _save_npy(path: Path | str, arr: np.ndarray) -> None:
+    """What ``np.save(path, arr)`` writes (format 1.0 header, C order), in one write."""
+    import io
+
+    head = io.BytesIO()
+    try:
+        if arr.dtype.hasobject or not arr.flags.c_contiguous:
+            raise ValueError('np.save writes it its own way')
+        np.lib.format.write_array_header_1_0(head, np.lib.format.header_data_from_array_1_0(arr))
+    except ValueError:             # (a header beyond format 1.0 too)
+        np.save(path, arr)
+        return
+    _write_all(path, [head.getbuffer(), arr.reshape(-1).view(np.uint8) if arr.size else b''])
 
 
 def read_image(path: Path, encoding: str, expect: tuple[int, int] | None = None) -> np.ndarray:
