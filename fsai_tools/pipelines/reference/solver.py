@@ -33,6 +33,7 @@ MAD = 1.4826
 SIGHTING_FLOOR_M = 0.01       # the least sighting sigma the auto fit gives
 START_SIGHTING_M = 0.05       # the auto fit's first guess
 MAX_INFLATION = 5.0           # the most the sweep-to-sweep correlation scales a sigma
+MAX_LAG = 30                  # sweeps: the longest lag of the correlation time
 
 
 @dataclass
@@ -60,39 +61,64 @@ class ReferenceResult:
     seconds: dict[str, float]          # association, solve, marginals
 
 
-def lag1_correlation(res: FloatArray, sweep: IntArray, landmark: IntArray) -> FloatArray:
-    """Per residual component, the correlation of a landmark's residuals in consecutive
-    sweeps (a cone seen from nearly the same place errs nearly the same way), >= 0."""
-    order = np.lexsort((sweep, landmark))
-    r, s, lm = res[order], sweep[order], landmark[order]
-    pair = (lm[1:] == lm[:-1]) & (s[1:] - s[:-1] == 1)
-    out = np.zeros(res.shape[1])
-    if pair.sum() < 20:
+def autocorrelation(res: FloatArray, sweep: IntArray, landmark: IntArray, lag: int
+                    ) -> FloatArray:
+    """Per residual component, the correlation of a landmark's residuals ``lag`` sweeps
+    apart (nan with fewer than 20 such pairs)."""
+    key = landmark.astype(np.int64) * (int(sweep.max(initial=0)) + lag + 1) + sweep
+    order = np.argsort(key)
+    k = key[order]
+    pos = np.searchsorted(k, k + lag)
+    hit = pos < len(k)
+    hit[hit] = k[pos[hit]] == k[hit] + lag
+    out = np.full(res.shape[1], np.nan)
+    if hit.sum() < 20:
         return out
-    for k in range(res.shape[1]):
-        a, b = r[:-1, k][pair], r[1:, k][pair]
-        den = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
-        out[k] = max(float(np.sum(a * b)) / den, 0.0) if den > 0 else 0.0
+    a, b = res[order][hit], res[order][pos[hit]]
+    den = np.sqrt(np.sum(a * a, axis=0) * np.sum(b * b, axis=0))
+    ok = den > 0
+    out[ok] = np.sum(a * b, axis=0)[ok] / den[ok]
     return out
+
+
+def correlation_time(res: FloatArray, sweep: IntArray, landmark: IntArray,
+                     max_lag: int = MAX_LAG) -> FloatArray:
+    """Per residual component, the integrated autocorrelation time
+    tau = 1 + 2 sum_k rho_k of a landmark's residuals over consecutive sweeps, summed
+    while rho_k stays positive (the initial positive sequence), at most ``max_lag`` lags.
+
+    ``tau`` sightings count as one independent one: the variance of a mean of n correlated
+    sightings is tau / n times a sighting's."""
+    tau = np.ones(res.shape[1])
+    live = np.ones(res.shape[1], bool)
+    for lag in range(1, max_lag + 1):
+        rho = autocorrelation(res, sweep, landmark, lag)
+        live &= np.isfinite(rho) & (rho > 0)
+        if not live.any():
+            break
+        tau[live] += 2 * rho[live]
+    return tau
 
 
 def fit_sighting_noise(res_rt: FloatArray, sweep: IntArray | None = None,
                        landmark: IntArray | None = None) -> SightingNoise:
     """Range and tangential sigmas of the residuals: robust (MAD about zero), inflated for
-    the correlation of consecutive sightings of a cone.
+    the correlation of a cone's sightings from sweep to sweep.
 
-    The graph takes sightings as independent; errors correlated from sweep to sweep (rho at
-    lag 1) carry less information. With an AR(1) model the variance of a mean grows by
-    (1 + rho) / (1 - rho), so each sigma is scaled by its square root (at most
-    :data:`MAX_INFLATION`). Fitted without any truth: only the solve's own residuals.
+    The graph takes sightings as independent; a cone seen from nearly the same place errs
+    nearly the same way for many sweeps (on the simulator's recordings the correlation is
+    still 0.1 five sweeps apart), so its sightings carry less information than their count.
+    Each sigma is scaled by sqrt(tau), tau the residuals' integrated autocorrelation time
+    (:func:`correlation_time`, at most :data:`MAX_INFLATION` on the sigma): the sightings of
+    a cone then weigh what n / tau independent ones would. Fitted without any truth: only
+    the solve's own residuals.
     """
     if len(res_rt) < 20:
         return SightingNoise(START_SIGHTING_M, 0.0, START_SIGHTING_M)
     sr = max(MAD * float(np.median(np.abs(res_rt[:, 0]))), SIGHTING_FLOOR_M)
     st = max(MAD * float(np.median(np.abs(res_rt[:, 1]))), SIGHTING_FLOOR_M)
-    if sweep is not None and landmark is not None:
-        rho = np.minimum(lag1_correlation(res_rt, sweep, landmark), 0.99)
-        inf = np.minimum(np.sqrt((1 + rho) / (1 - rho)), MAX_INFLATION)
+    if sweep is not None and landmark is not None and len(sweep):
+        inf = np.minimum(np.sqrt(correlation_time(res_rt, sweep, landmark)), MAX_INFLATION)
         sr, st = sr * float(inf[0]), st * float(inf[1])
     return SightingNoise(sr, 0.0, st)
 
