@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -20,6 +21,9 @@ from fsai_tools.rig import Camera
 MIN_PIXELS = 30          # fewer visible pixels: not labelled (the simulator's threshold)
 MATCH_IOU = 0.5          # a detector box matching the projection this well is the label's box
 CIRCLE = 16
+BEHIND_M = 1.0           # a cone's centre this far behind the near limit cannot be in view
+PLATE_MEAN_HALF_WIDTH = 4 / math.pi   # a square's mean width over all yaws / its side
+NEAR_M = 0.2             # an outline point nearer the camera plane than this: not labelled
 
 
 @dataclass
@@ -37,16 +41,29 @@ class ProjectedCone:
 def _silhouette_points(cls: str, xy: FloatArray) -> FloatArray:
     """3D points (base_link) whose convex hull is the cone model's outline: the plate's
     corners at its bottom and top, rings at the body's foot and top."""
+    pts: FloatArray = _silhouette(cls) + [xy[0], xy[1], 0.0]
+    return pts
+
+
+@cache
+def _silhouette(cls: str) -> FloatArray:
+    """The outline points of a cone class standing at the origin (read-only).
+
+    The square base plate's yaw is unknown (a cone stands however it was put down), so the
+    plate is a disc of the square's mean half-width over all yaws, (4 / pi) x half its side:
+    a plate at a random yaw reaches that far towards the camera on average, further than an
+    axis-aligned one (whose near edge made near boxes' bottoms too high: 2.8 px short at
+    0-5 m against the simulator's boxes, whose cones stand at random yaws)."""
     m = model_for(cls)
-    hw = m.base_width / 2
-    plate = np.array([[dx, dy, z] for dx in (-hw, hw) for dy in (-hw, hw)
-                      for z in (0.0, m.plate_thickness)])
+    r_plate = PLATE_MEAN_HALF_WIDTH * m.base_width / 2
     a = np.linspace(0, 2 * math.pi, CIRCLE, endpoint=False)
     rings = [np.column_stack([r * np.cos(a), r * np.sin(a), np.full(CIRCLE, z)])
-             for r, z in ((m.body_base_radius, m.plate_thickness),
+             for r, z in ((r_plate, 0.0), (r_plate, m.plate_thickness),
+                          (m.body_base_radius, m.plate_thickness),
                           (m.body_top_radius, m.body_top_z))]
     tip = np.array([[0.0, 0.0, m.height]])
-    pts: FloatArray = np.vstack([plate, *rings, tip]) + [xy[0], xy[1], 0.0]
+    pts: FloatArray = np.vstack([*rings, tip])
+    pts.flags.writeable = False
     return pts
 
 
@@ -59,11 +76,14 @@ def project_cones(cam: Camera, cls: list[str], xy: FloatArray, max_range: float
     rng = np.hypot(xy[:, 0] - cam_xy[0], xy[:, 1] - cam_xy[1]) if len(xy) else np.zeros(0)
     ids = np.zeros((cam.height, cam.width), np.int32)
     drawn: dict[int, tuple[FloatArray, IntArray, int]] = {}
+    # depth of each cone's foot in the camera: far behind the near limit, none of its
+    # outline (under 1 m across) can be in front of it, so it is skipped unprojected
+    depth = (xy @ t_cam_base[2, :2] + t_cam_base[2, 3]) if len(xy) else np.zeros(0)
     for i in np.argsort(-rng, kind='stable'):
-        if rng[i] > max_range:
+        if rng[i] > max_range or depth[i] < NEAR_M - BEHIND_M:
             continue
         pc = transform_points(t_cam_base, _silhouette_points(cls[i], xy[i]))
-        if pc[:, 2].min() < 0.2:
+        if pc[:, 2].min() < NEAR_M:
             continue
         uv, _ = project(cam.K, pc)
         full = np.array([*uv.min(axis=0), *uv.max(axis=0)])
