@@ -516,6 +516,8 @@ _REF = 'fsai_tools.evals.reference', 'ReferenceOptions'
 @click.option('--min-sightings', type=count(1, 100000), default=default_of(*_REF, 'min_sightings'), show_default=True, help='Cones seen in fewer sweeps are dropped from the map.')
 @click.option('--detector', default=default_of(*_REF, 'detector'), show_default=True, help='YOLOv5 weights (a file or a shipped name) for the colour vote and the label boxes, or none (colour unknown, every box the projected cone model).')
 @click.option('--detector-every', type=count(1, 100000), default=default_of(*_REF, 'detector_every'), show_default=True, help='Run the detector on every n-th camera frame only (its votes colour the map; those frames\' labels take its matching boxes, the others the projected cone model).')
+@click.option('--backend', type=click.Choice(['auto', 'torch', 'onnx']), default='auto', show_default=True, help='Runtime of the detector: auto is onnxruntime where installed (about half torch\'s CPU time at the default detector\'s 1280 px, reports/reference.md), else torch.')
+@click.option('--detections', type=click.Path(path_type=Path), help='Reuse a fsai detect run folder (detect.json, detections.parquet, labels/) of this dataset made with the default detector instead of running it: its frames vote and give boxes (boxes kept from score 0.25, NMS 0.45 applied again); anything else is refused.')
 @click.option('--max-label-range', type=FiniteFloat(0, 200, min_open=True), default=default_of(*_REF, 'max_label_range'), show_default=True, help='Map cones farther from the left camera get no label (m).')
 @click.option('--max-rounds', type=count(1, 100), default=default_of(*_REF, 'max_rounds'), show_default=True, help='Solve and re-associate at most this often (it stops when the association no longer changes).')
 @click.option('--no-gnss', is_flag=True, help='Leave a recorded GNSS fix out of the graph.')
@@ -523,8 +525,9 @@ _REF = 'fsai_tools.evals.reference', 'ReferenceOptions'
 @click.option('--json', 'json_path', type=click.Path(path_type=Path), help='Write reference.json here too.')
 @click.option('--quiet', is_flag=True, help='No progress bar.')
 def reference(dataset: Path, out: Path, noise: str, min_sightings: int, detector: str,
-              detector_every: int, max_label_range: float, max_rounds: int, no_gnss: bool, force: bool,
-              json_path: Path | None, quiet: bool) -> None:
+              detector_every: int, backend: str, detections: Path | None, max_label_range: float,
+              max_rounds: int, no_gnss: bool, force: bool, json_path: Path | None,
+              quiet: bool) -> None:
     """Truth from the car's own sensors: LiDAR cones and odometry of the whole recording in one
     GTSAM factor graph, written as a derived dataset that every evaluation command reads.
 
@@ -537,15 +540,17 @@ def reference(dataset: Path, out: Path, noise: str, min_sightings: int, detector
       fsai reference data/day1 --out data/day1-ref
       fsai reference data/day1 --out data/day1-ref --noise runs/slam0/noise.yaml --force
       fsai reference data/sim0 --out data/sim0-ref --detector none --min-sightings 5
+      fsai detect data/day1 --out runs/det && fsai reference data/day1 --out data/day1-ref --detections runs/det
     """
     from fsai_tools.evals.reference import ReferenceOptions, run_reference
     from fsai_tools.evals.reference_report import markdown
 
-    inputs = [dataset, noise if noise != 'auto' else None]
+    inputs = [dataset, noise if noise != 'auto' else None, detections]
     _check_files(force, inputs, [out], json=json_path)
     res = run_reference(ReferenceOptions(dataset=dataset, out=out, noise=noise,
                                          min_sightings=min_sightings, detector=detector,
-                                         detector_every=detector_every,
+                                         detector_every=detector_every, backend=backend,
+                                         detections=detections,
                                          max_label_range=max_label_range, max_rounds=max_rounds,
                                          gnss=not no_gnss, force=force, progress=not quiet),
                         log=click.echo)

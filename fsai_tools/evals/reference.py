@@ -58,6 +58,8 @@ from fsai_tools.pipelines.reference.solver import (
 from fsai_tools.pipelines.slam.noise import NoiseModel
 
 LABEL_SOURCE = 'reference'
+DET_CONF = 0.25               # the detector's boxes used for colour votes and label boxes
+DET_IOU = 0.45                # their NMS threshold
 EXTRA_LABEL_COLUMNS = ['pos_sigma', 'box_source']
 MAP_COLUMNS = ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy', 'n_sightings']
 
@@ -72,6 +74,8 @@ class ReferenceOptions:
     min_sightings: int = 3
     detector: str = 'yolov5n-fs'      # weights for boxes and colour, or 'none'
     detector_every: int = 10          # the detector runs on every n-th camera frame
+    backend: str = 'auto'             # the detector on onnxruntime where installed, else torch
+    detections: Path | None = None    # a fsai detect run of the default detector to reuse
     max_label_range: float = 40.0     # m
     max_rounds: int = 8
     gnss: bool = True                 # GNSS fixes as position factors, where the dataset has them
@@ -86,7 +90,8 @@ class Timing:
     segmentation: float = 0.0
     association: float = 0.0
     solve: float = 0.0
-    detector: float = 0.0
+    detector: float = 0.0             # its own wall time, beside segmentation and solve
+    detector_wait: float = 0.0        # how long the labels waited for it after the solve
     labels: float = 0.0
     write: float = 0.0
     total: float = 0.0
@@ -160,6 +165,22 @@ def _gnss(ds: Dataset, t_ns: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarr
     return out or None
 
 
+def _frames_in_span(ds: Dataset) -> pd.DataFrame:
+    """The frames inside the odometry's time span, in time order: one pose per sweep."""
+    pose_at = _pose_at(ds, 'odom')
+    assert pose_at is not None
+    frames = ds.frames.sort_values('t_ns').reset_index(drop=True)
+    odo = pose_at(frames['t_ns'].to_numpy())
+    out: pd.DataFrame = frames[np.isfinite(odo).all(axis=1)].reset_index(drop=True)
+    return out
+
+
+def _camera_frames(frames: pd.DataFrame) -> list[int]:
+    """The frames (in time order) that have a left image."""
+    return [int(f) for f, left in zip(frames['frame'], frames['left'])
+            if isinstance(left, str) and left]
+
+
 def _solve(ds: Dataset, opts: ReferenceOptions, log: Callable[[str], None]) -> _Run:
     from fsai_tools.progress import progress_bar
 
@@ -167,9 +188,7 @@ def _solve(ds: Dataset, opts: ReferenceOptions, log: Callable[[str], None]) -> _
     assert rig is not None and rig.lidar is not None
     pose_at = _pose_at(ds, 'odom')
     assert pose_at is not None
-    frames = ds.frames.sort_values('t_ns').reset_index(drop=True)
-    odo = pose_at(frames['t_ns'].to_numpy())
-    frames = frames[np.isfinite(odo).all(axis=1)].reset_index(drop=True)
+    frames = _frames_in_span(ds)
     if len(frames) < 2:
         raise DatasetError(f'{ds.root}: no two frames lie inside the odometry\'s time span; '
                            'fsai reference needs odometry over the recording')
@@ -216,20 +235,93 @@ def _solve(ds: Dataset, opts: ReferenceOptions, log: Callable[[str], None]) -> _
     return _Run(frames, t_ns, odo, sightings, res, poses, pc, lms, lc, timing)
 
 
+def _wants_detections(ds: Dataset, opts: ReferenceOptions) -> bool:
+    """Whether the labels step will use detections (a camera and a detector)."""
+    rig = ds.rig
+    return (opts.detector != 'none' or opts.detections is not None) and rig is not None \
+        and rig.left is not None and not ds.lidar_only
+
+
 def _detections(ds: Dataset, opts: ReferenceOptions, frames: list[int]
                 ) -> dict[int, np.ndarray] | None:
-    """Per frame (n, 6) x1 y1 x2 y2 score class of the detector at conf 0.25, or None."""
+    """Per frame (n, 6) x1 y1 x2 y2 score class of the detector at conf 0.25, or None.
+
+    With ``opts.detections`` the frames of that ``fsai detect`` run (checked to be of this
+    dataset and of the default detector, :func:`load_detections`), else the detector (on
+    ``opts.backend``) on ``frames``."""
+    if opts.detections is not None:
+        return load_detections(ds, Path(opts.detections))
     if opts.detector == 'none':
         return None
     from fsai_tools.pipelines.detection.data import as_bgr
     from fsai_tools.pipelines.detection.infer import Detector, InferConfig
+    from fsai_tools.pipelines.keypoints.infer import resolve_backend
     from fsai_tools.weights import resolve
 
-    det = Detector(resolve(opts.detector), InferConfig(conf=0.25, iou=0.45))
-    table = det.frames(lambda f: as_bgr(ds.load_image(f)), frames, opts.progress)
+    det = Detector(resolve(opts.detector), InferConfig(conf=DET_CONF, iou=DET_IOU),
+                   resolve_backend(opts.backend))
+    table = det.frames(lambda f: as_bgr(ds.load_image(f)), frames, False)
     out = {f: np.zeros((0, 6)) for f in frames}
     for f, g in table.groupby('frame'):
         out[int(f)] = g[['x1', 'y1', 'x2', 'y2', 'score', 'cls']].to_numpy()
+    return out
+
+
+def load_detections(ds: Dataset, run: Path) -> dict[int, np.ndarray]:
+    """The detections of a ``fsai detect`` run, as :func:`_detections` gives them.
+
+    The run must be of this dataset (detect.json's ``dataset``) and of the default detector
+    at its own image size (the same weights file, by its hash); its boxes are kept from
+    score :data:`DET_CONF` and class-aware NMS at :data:`DET_IOU` is applied again (a detect
+    run keeps boxes from conf 0.001 with NMS at 0.6). Its frames are those it wrote a
+    ``labels/<frame>.txt`` for (a frame without boxes has no row in detections.parquet).
+    """
+    import torch
+
+    from fsai_tools.pipelines.detection.nms import batched_nms
+    from fsai_tools.pipelines.detection.onnx import weights_hash
+    from fsai_tools.weights import DEFAULT_DETECTOR, resolve
+
+    meta_path, table = run / 'detect.json', run / 'detections.parquet'
+    if not meta_path.is_file() or not table.is_file():
+        raise UsageError(f'--detections {run}: not a fsai detect run (no detect.json and '
+                         'detections.parquet there); run fsai detect DATASET --out RUN first')
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError:
+        raise UsageError(f'--detections {run}: detect.json is not JSON; run fsai detect '
+                         'again') from None
+    if Path(str(meta.get('dataset', ''))).resolve() != Path(ds.root).resolve():
+        raise UsageError(f'--detections {run}: its detections are of {meta.get("dataset")}, '
+                         f'not of {ds.root}; run fsai detect on this dataset')
+    default = resolve(DEFAULT_DETECTOR)
+    weights = Path(str(meta.get('weights', '')))
+    same = weights.is_file() and default.is_file() and \
+        weights_hash(weights) == weights_hash(default)
+    if not same:
+        raise UsageError(f'--detections {run}: made with {weights}, not the default detector '
+                         f'{DEFAULT_DETECTOR} ({default}); rerun fsai detect without --weights '
+                         'or leave --detections out')
+    from fsai_tools.pipelines.detection.checkpoint import load_weights
+
+    _, wmeta = load_weights(default)
+    want = int(wmeta.get('imgsz') or 640)
+    if int(meta.get('imgsz', -1)) != want or float(meta.get('conf', 1.0)) > DET_CONF:
+        raise UsageError(f'--detections {run}: made at image size {meta.get("imgsz")} and conf '
+                         f'{meta.get("conf")}; the reference needs the default detector at '
+                         f'{want} and conf <= {DET_CONF}: rerun fsai detect without --imgsz '
+                         'and --conf')
+    frames = sorted(int(p.stem) for p in (run / 'labels').glob('*.txt') if p.stem.isdigit())
+    d = pd.read_parquet(table)
+    d = d[d['score'] >= DET_CONF]
+    out = {f: np.zeros((0, 6)) for f in frames}
+    for f in np.unique(d['frame'].to_numpy(int)):
+        g = d[d['frame'] == f]
+        v = g[['x1', 'y1', 'x2', 'y2', 'score']].to_numpy(float)
+        c = np.array([_class_index(x) for x in g['cls']], float)
+        k = batched_nms(torch.from_numpy(v[:, :4].copy()), torch.from_numpy(v[:, 4].copy()),
+                        torch.from_numpy(c), DET_IOU).numpy()
+        out[int(f)] = np.column_stack([v[k], c[k]])
     return out
 
 
@@ -239,23 +331,21 @@ def _class_index(v: object) -> int:
     return int(v)  # type: ignore[call-overload]
 
 
-def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions
-            ) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
+def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions,
+            dets: dict[int, np.ndarray] | None) -> tuple[pd.DataFrame, list[str], dict[str, Any]]:
     """Label rows for every camera frame, and the map's colours by vote."""
     rig = ds.rig
     assert rig is not None
     cam = rig.left
     m = len(run.landmarks)
     votes = np.zeros((m, len(CLASSES)))
-    stats: dict[str, Any] = {'frames_with_detections': 0, 'detector': opts.detector}
+    stats: dict[str, Any] = {'frames_with_detections': 0, 'detector': opts.detector,
+                             'detections_from': str(opts.detections) if opts.detections
+                             else 'the detector, run now'}
     if cam is None or ds.lidar_only or m == 0:
         stats['colour'] = 'no camera' if cam is None or ds.lidar_only else 'no map'
         return normalize_labels([]), ['unknown'] * m, stats
-    frames = [int(f) for f, left in zip(run.frames['frame'], run.frames['left'])
-              if isinstance(left, str) and left]
-    t0 = time.perf_counter()
-    dets = _detections(ds, opts, frames[::max(1, opts.detector_every)])
-    run.timing.detector = time.perf_counter() - t0
+    frames = _camera_frames(run.frames)
     t0 = time.perf_counter()
     index = {int(f): i for i, f in enumerate(run.frames['frame'])}
     lm_sigma2 = (run.landmark_cov[:, 0, 0] + run.landmark_cov[:, 1, 1]) / 2
@@ -369,10 +459,43 @@ def run_reference(opts: ReferenceOptions, log: Callable[[str], None] = print) ->
     check_output(Path(opts.out), opts.force, [opts.dataset], 'dir', DatasetError)
     if opts.min_sightings < 1:
         raise UsageError(f'--min-sightings {opts.min_sightings}: must be at least 1')
+    if opts.detections is not None and opts.detector != ReferenceOptions.detector:
+        raise UsageError(f'--detections reuses the default detector\'s boxes: leave --detector '
+                         f'{opts.detector} out, or --detections out to run {opts.detector}')
     ds = Dataset(opts.dataset)
     _require(ds)
-    run = _solve(ds, opts, lambda s: log(f'  {s}') if opts.progress else None)
-    labels, colour, colour_stats = _labels(ds, run, opts)
+    dets: dict[int, np.ndarray] | None = None
+    det_s = 0.0
+    if opts.detections is not None and _wants_detections(ds, opts):
+        t0 = time.perf_counter()
+        dets = load_detections(ds, Path(opts.detections))
+        det_s = time.perf_counter() - t0
+    pending = None
+    if opts.detections is None and _wants_detections(ds, opts):
+        # the detector needs no pose: it runs in a second thread beside the segmentation
+        # and the solve (onnxruntime and torch release the GIL), on the frames chosen now
+        from concurrent.futures import ThreadPoolExecutor
+
+        cam = _camera_frames(_frames_in_span(ds))[::max(1, opts.detector_every)]
+        pool = ThreadPoolExecutor(1)
+
+        def job() -> tuple[dict[int, np.ndarray] | None, float]:
+            t = time.perf_counter()
+            return _detections(ds, opts, cam), time.perf_counter() - t
+
+        pending = pool.submit(job)
+    try:
+        run = _solve(ds, opts, lambda s: log(f'  {s}') if opts.progress else None)
+        if pending is not None:
+            t0 = time.perf_counter()
+            dets, det_s = pending.result()
+            run.timing.detector_wait = time.perf_counter() - t0
+    finally:
+        if pending is not None:
+            pending.cancel()
+            pool.shutdown(wait=True)
+    run.timing.detector = det_s
+    labels, colour, colour_stats = _labels(ds, run, opts, dets)
     counts = run.result.assoc.counts()
     cones = pd.DataFrame({'cone_id': np.arange(len(run.landmarks)), 'class': colour,
                           'x': run.landmarks[:, 0] if len(run.landmarks) else [],
@@ -442,6 +565,7 @@ def _summary(opts: ReferenceOptions, run: _Run, cones: pd.DataFrame, colour: dic
         'options': {'noise': opts.noise, 'min_sightings': opts.min_sightings,
                     'detector': opts.detector,
                     'detector_every': opts.detector_every,
+                    'detections': str(opts.detections) if opts.detections else None,
                     'max_label_range_m': opts.max_label_range,
                     'max_rounds': opts.max_rounds, 'gnss': opts.gnss,
                     'lidar_config': asdict(LidarConfig())},
