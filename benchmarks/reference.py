@@ -9,6 +9,11 @@ Writes reports/reference.{json,md}.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --quick --cases random:701:1
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --quick --reuse-detections
+
+``--reuse-detections`` also times ``fsai reference --detections RUN`` on a ``fsai detect``
+run of the default detector over the same frames (made once into ``--work``, not timed).
+Each run records the machine's load average beside its wall and process CPU time.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -26,7 +32,10 @@ from fsai_tools.metrics import trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ['random:701:1', 'random:702:1', 'FSDS_Training:77']
-CAMERA_TIERS = ('mono-bbox', 'mono-pnp', 'stereo-slender-top1')
+CAMERA_TIERS = ('mono-bbox', 'stereo-slender-top1')
+# mono-pnp needs keypoints, which reference labels do not have: it is scored with RekTNet's
+# keypoints (the shipped rektnet-sim) on both datasets, the same model against both truths
+PNP = 'mono-pnp (rektnet-sim keypoints)'
 SLAM_VARIANTS = ('ekf-nn', 'ekf-jcbb')
 
 
@@ -59,6 +68,15 @@ def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None, tag: str 
         depth[k] = {row['tier']: {'avg_error_pct': row['avg_error_pct'],
                                   'pct_lt10_all': row['pct_lt10_all'], 'n': row['n']}
                     for row in r['rows']}
+    from fsai_tools.weights import resolve
+
+    for k, p in (('truth', parent), ('reference', ref)):
+        r = run_eval_depth(DepthOptions(p, d / f'depth-kp-{k}{tag}', tiers=('mono-pnp',),
+                                        keypoints=str(resolve('rektnet-sim')), force=True,
+                                        progress=False, max_frames=quick_frames))
+        for row in r['rows']:
+            depth[k][PNP] = {'avg_error_pct': row['avg_error_pct'],
+                             'pct_lt10_all': row['pct_lt10_all'], 'n': row['n']}
     out['depth'] = depth
     slam = {}
     for k, p in (('truth', parent), ('reference', ref)):
@@ -76,6 +94,31 @@ def _evals(parent: Path, ref: Path, d: Path, quick_frames: int | None, tag: str 
             same[k][v] = trajectory.stats(trajectory.ape(x_ref[i_ref], tum[i_est, 1:3]))['rmse']
     out['slam_same_run_ate_m'] = same
     return out
+
+
+def _with_detections(d: Path, tag: str) -> dict[str, Any]:
+    """fsai reference --detections on a fsai detect run (the default detector on the frames
+    the reference would run it on), timed; the detect run itself is made once, untimed."""
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.evals.reference import (
+        ReferenceOptions,
+        _camera_frames,
+        _frames_in_span,
+        run_reference,
+    )
+    from fsai_tools.pipelines.detection.infer import detect
+    from fsai_tools.weights import DEFAULT_DETECTOR, resolve
+
+    run = d / 'detect-default'
+    if not (run / 'detect.json').is_file():
+        ds = Dataset(d / 'dataset')
+        frames = _camera_frames(_frames_in_span(ds))[::ReferenceOptions.detector_every]
+        detect(ds, resolve(DEFAULT_DETECTOR), run, frames=frames, progress=False)
+    load0 = os.getloadavg()[0]
+    ref = run_reference(ReferenceOptions(d / 'dataset', d / f'ref-det{tag}', force=True,
+                                         progress=False, detections=run), log=lambda s: None)
+    return {'timing_s': ref['timing_s'], 'scores': ref['scores'],
+            'load_average': [round(load0, 2), round(os.getloadavg()[0], 2)]}
 
 
 def _truth_rows(ds_path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -106,6 +149,12 @@ def _checks(case: dict[str, Any]) -> list[dict[str, Any]]:
            case['reference']['timing_s']['total'] <= case['duration_s']),
           ('60 s in <= 60 s (process CPU time)', case['reference']['timing_s']['cpu'],
            case['reference']['timing_s']['cpu'] <= case['duration_s'])]
+    if 'with_detections' in case:
+        w = case['with_detections']['timing_s']
+        ch += [('--detections: 60 s in <= 60 s (wall, shared machine)', w['total'],
+                w['total'] <= case['duration_s']),
+               ('--detections: 60 s in <= 60 s (process CPU time)', w['cpu'],
+                w['cpu'] <= case['duration_s'])]
     if 'ekf_jcbb_ate_m' in case:
         ch.append(('ATE better than ekf-jcbb', case['ekf_jcbb_ate_m'],
                    t['ate_rmse_m'] < case['ekf_jcbb_ate_m']))
@@ -142,6 +191,8 @@ def main() -> None:
     ap.add_argument('--depth-frames', type=int, default=None,
                     help='eval-depth on the first N labelled frames only')
     ap.add_argument('--out', type=Path, default=ROOT / 'reports' / 'reference')
+    ap.add_argument('--reuse-detections', action='store_true',
+                    help='also time fsai reference --detections on a fsai detect run')
     ap.add_argument('--tag', default='', help='suffix of the per-case run folders in --work')
     ap.add_argument('--render', type=Path, nargs='+', default=None,
                     help='only re-render: merge these JSON files of earlier runs into --out')
@@ -160,12 +211,17 @@ def main() -> None:
     cases = []
     for case in args.cases.split(','):
         d = _dataset(case, args.work, args.duration)
+        load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         ref = run_reference(ReferenceOptions(d / 'dataset', d / f'ref{args.tag}', force=True,
                                              progress=False), log=lambda s: None)
         wall = time.perf_counter() - t0
         row: dict[str, Any] = {'case': case, 'duration_s': ref['duration_s'],
-                               'wall_s': round(wall, 2), 'reference': ref}
+                               'wall_s': round(wall, 2), 'reference': ref,
+                               'load_average': [round(load0, 2),
+                                                round(os.getloadavg()[0], 2)]}
+        if args.reuse_detections:
+            row['with_detections'] = _with_detections(d, args.tag)
         jc = run_eval_slam(SlamOptions(d / 'dataset', d / f'slam-jcbb{args.tag}',
                                        variants=('ekf-jcbb',),
                                        force=True))
@@ -215,18 +271,30 @@ def markdown(cases: list[dict[str, Any]], args: argparse.Namespace) -> str:
             cells.append(f'{_f(hit[0]["value"])} {"ok" if hit[0]["ok"] else "**missed**"}'
                          if hit else '')
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
-    lines += ['', '## Time split (s)', '', '| case | ' + ' | '.join(
-        cases[0]['reference']['timing_s']) + ' |', '|---|' + '---|' * len(
-        cases[0]['reference']['timing_s'])]
+    keys = list(dict.fromkeys(k for c in cases for k in c['reference']['timing_s']))
+    lines += ['', '## Time split (s)', '',
+              'detector: its own wall time, in a second thread beside the segmentation and '
+              'the solve; detector_wait: what the labels waited for it after the solve; '
+              '"--detections": the same case reusing a fsai detect run (loading it is the '
+              'detector figure). Load: the 1-minute load average at the start and the end '
+              '(2 cores: above 2 the wall times are those of a shared machine).', '',
+              '| case | ' + ' | '.join(keys) + ' | load |', '|---|' + '---|' * (len(keys) + 1)]
     for c in cases:
-        lines.append(f'| {c["case"]} | ' + ' | '.join(
-            f'{v:.2f}' for v in c['reference']['timing_s'].values()) + ' |')
+        runs = [('', c['reference']['timing_s'], c.get('load_average'))]
+        if 'with_detections' in c:
+            w = c['with_detections']
+            runs.append((' --detections', w['timing_s'], w.get('load_average')))
+        for tag, t, load in runs:
+            lines.append(f'| {c["case"]}{tag} | ' + ' | '.join(
+                f'{t[k]:.2f}' if k in t else '' for k in keys) + ' | '
+                + ('-'.join(f'{v:.1f}' for v in load) if load else 'n/a') + ' |')
     lines += ['', 'ekf-jcbb\'s ATE is eval-slam\'s (--cones gt, noise fitted on the first 20 %, '
               'scored after it); the reference\'s is over the whole run.',
               'Depth tiers: eval-depth on the parent and on the derived dataset (its own labels '
-              'and boxes), the first 150 labelled frames. mono-pnp cannot run against the '
-              'reference with --keypoints gt: reference labels have no keypoints (a RekTNet '
-              '--keypoints WEIGHTS run would give them).',
+              'and boxes), the first 150 labelled frames. mono-pnp: reference labels have no '
+              'keypoints, so both runs take RekTNet\'s (eval-depth --keypoints rektnet-sim, '
+              'on each dataset\'s own label boxes): the same keypoint model scored against '
+              'both truths.',
               'SLAM: "same run" scores the trajectories of eval-slam on the parent against both '
               'truths (the must-hold: what the reference\'s own error does to an ATE); '
               '"rerun" runs eval-slam on the derived dataset, a different experiment (its '

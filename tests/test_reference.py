@@ -229,3 +229,124 @@ def test_gnss_fixes_enter_as_position_factors() -> None:
     # at the last fix (pose 45) within its sigma; after it, 4 steps of 5 % too long
     assert abs(fixed.poses[45, 0] - true[45, 0]) < 0.05
     assert abs(fixed.poses[-1, 0] - true[-1, 0]) < 0.25
+
+
+def _ar1(n: int, rho: float, rng: np.random.Generator) -> np.ndarray:
+    e = np.zeros(n)
+    e[0] = rng.normal()
+    for i in range(1, n):
+        e[i] = rho * e[i - 1] + np.sqrt(1 - rho ** 2) * rng.normal()
+    return e
+
+
+def test_correlation_time_of_ar1_and_white_residuals() -> None:
+    """tau = (1 + rho) / (1 - rho) for AR(1) sightings of a cone, 1 for white ones."""
+    from fsai_tools.pipelines.reference.solver import correlation_time
+
+    rng = np.random.default_rng(5)
+    sweeps = np.tile(np.arange(200), 30)
+    cones = np.repeat(np.arange(30), 200)
+    res = np.column_stack([np.concatenate([_ar1(200, 0.5, rng) for _ in range(30)]),
+                           rng.normal(size=6000)])
+    tau = correlation_time(res, sweeps, cones)
+    assert abs(tau[0] - 3.0) < 0.6
+    assert tau[1] < 1.15
+
+
+def test_pose_sigma_covers_the_error_of_correlated_sightings() -> None:
+    """Each cone's sighting errors correlated over many sweeps (a slowly varying fit error,
+    as the LiDAR's): with the sighting sigma inflated by the residuals' correlation time the
+    poses' NEES lies in its 95 % bounds on most poses (0.88 measured; 0.54 with the lag-1
+    correlation alone, tau = 1 + 2 rho_1)."""
+    from fsai_tools.geometry import wrap_angle
+    from fsai_tools.metrics.trajectory import nees_in_bounds_share
+
+    rng = np.random.default_rng(3)
+    poses, cones = _loop(240)
+    n = len(poses)
+
+    def fit_error() -> np.ndarray:     # 40 % of the variance slow (rho 0.85), the rest white
+        return 0.02 * (np.sqrt(0.4) * _ar1(n, 0.85, rng) + np.sqrt(0.6) * rng.normal(size=n))
+
+    err = {j: np.column_stack([fit_error(), fit_error()]) for j in range(len(cones))}
+    sights = []
+    for i, p in enumerate(poses):
+        v = world_to_vehicle(p, cones)
+        keep = np.nonzero((v[:, 0] > 0) & (np.hypot(v[:, 0], v[:, 1]) < 10))[0]
+        sights.append(v[keep] + np.array([err[j][i] for j in keep]).reshape(-1, 2))
+    steps = se2_between(poses[:-1], poses[1:])
+    res = solve_reference(poses[0], steps, 10.0, sights, ReferenceConfig())
+    e = res.solution.poses - poses
+    e[:, 2] = wrap_angle(e[:, 2])
+    share = nees_in_bounds_share(e[1:], res.solution.pose_cov[1:])
+    assert share >= 0.8, share
+
+
+@pytest.fixture(scope='module')
+def detect_run(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """fsai detect's default detector (conf 0.001, NMS 0.6) on 4 frames of the short run."""
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.pipelines.detection.infer import detect
+    from fsai_tools.weights import DEFAULT_DETECTOR, resolve
+
+    out = tmp_path_factory.mktemp('det') / 'det'
+    frames = [int(f) for f in Dataset(sim_dataset).frames['frame'][20:50:20]]
+    detect(Dataset(sim_dataset), resolve(DEFAULT_DETECTOR), out, frames=frames, progress=False)
+    return out
+
+
+def test_a_detect_run_gives_the_boxes_the_detector_gives(sim_dataset: Path,
+                                                          detect_run: Path) -> None:
+    """Reused detections (score >= 0.25, NMS 0.45 again) are the boxes the reference's own
+    detector run (conf 0.25, NMS 0.45) finds on the same frames."""
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.evals.reference import (
+        ReferenceOptions,
+        _class_index,
+        _detections,
+        load_detections,
+    )
+
+    ds = Dataset(sim_dataset)
+    reused = load_detections(ds, detect_run)
+    own = _detections(ds, ReferenceOptions(sim_dataset, Path('unused'), backend='torch'),
+                      sorted(reused))
+    assert own is not None and sorted(own) == sorted(reused) and len(reused) == 2
+    assert sum(len(v) for v in reused.values()) > 0
+    for f in reused:
+        a = reused[f].astype(float)
+        b = np.column_stack([own[f][:, :5].astype(float),
+                             [_class_index(c) for c in own[f][:, 5]]]).reshape(-1, 6)
+        assert a.shape == b.shape, f
+        assert np.allclose(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])], atol=0.05)
+
+
+def test_reference_reuses_a_detect_run(sim_dataset: Path, detect_run: Path,
+                                       tmp_path: Path) -> None:
+    out = tmp_path / 'ref'
+    res = CliRunner().invoke(cli, ['reference', str(sim_dataset), '--out', str(out),
+                                   '--detections', str(detect_run), '--quiet'])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / 'reference.json').read_text())
+    assert rep['options']['detections'] == str(detect_run)
+    lab = pd.read_parquet(out / 'labels.parquet')
+    det_frames = set(lab.loc[lab['box_source'] == 'detector', 'frame'])
+    assert det_frames and det_frames <= {int(p.stem) for p in (detect_run / 'labels').glob('*.txt')}
+
+
+def test_refuses_detections_of_another_dataset_or_detector(
+        sim_dataset: Path, detect_run: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    other = _copy(detect_run, tmp_path / 'other')
+    meta = json.loads((other / 'detect.json').read_text())
+    (other / 'detect.json').write_text(json.dumps(dict(meta, dataset=str(tmp_path))))
+    weights = _copy(detect_run, tmp_path / 'weights')
+    (weights / 'detect.json').write_text(json.dumps(dict(meta, weights=str(tmp_path / 'w.pt'))))
+    (tmp_path / 'empty').mkdir()
+    for run, word in ((other, 'not of'), (weights, 'default detector'),
+                      (tmp_path / 'empty', 'not a fsai detect run')):
+        assert main(['reference', str(sim_dataset), '--out', str(tmp_path / 'r'),
+                     '--detections', str(run), '--quiet']) == 2
+        err = capsys.readouterr().err
+        assert word in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / 'r').exists()
