@@ -89,10 +89,25 @@ def test_changed_counts_reassigned_sightings() -> None:
 
 
 @pytest.fixture(scope='module')
-def referenced(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def detect_run(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """fsai detect's default detector (conf 0.001, NMS 0.6) on 2 frames of the short run."""
+    from fsai_tools.datasets.dataset import Dataset
+    from fsai_tools.pipelines.detection.infer import detect
+    from fsai_tools.weights import DEFAULT_DETECTOR, resolve
+
+    out = tmp_path_factory.mktemp('det') / 'det'
+    frames = [int(f) for f in Dataset(sim_dataset).frames['frame'][20:50:20]]
+    detect(Dataset(sim_dataset), resolve(DEFAULT_DETECTOR), out, frames=frames, progress=False)
+    return out
+
+
+@pytest.fixture(scope='module')
+def referenced(sim_dataset: Path, detect_run: Path,
+               tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The short run referenced, reusing the detect run's detections (2 frames)."""
     out = tmp_path_factory.mktemp('ref') / 'ref'
     res = CliRunner().invoke(cli, ['reference', str(sim_dataset), '--out', str(out),
-                                   '--detector', 'none', '--quiet'])
+                                   '--detections', str(detect_run), '--quiet'])
     assert res.exit_code == 0, res.output
     return out
 
@@ -106,7 +121,7 @@ def test_short_case_map_error_gate(referenced: Path) -> None:
     assert rep['scores']['trajectory']['ate_rmse_m'] <= 0.1
 
 
-def test_derived_dataset_layout(referenced: Path, sim_dataset: Path) -> None:
+def test_derived_dataset_layout(referenced: Path, sim_dataset: Path, detect_run: Path) -> None:
     from fsai_tools.datasets.dataset import Dataset
 
     ds = Dataset(referenced)
@@ -120,7 +135,11 @@ def test_derived_dataset_layout(referenced: Path, sim_dataset: Path) -> None:
     assert len(lab) and (lab['source'] == 'reference').all()
     raw = pd.read_parquet(referenced / 'labels.parquet')
     assert {'pos_sigma', 'box_source'} <= set(raw.columns)
-    assert set(raw['box_source']) == {'projected'}          # --detector none
+    # the detector's boxes only on the frames of the reused detect run
+    det_frames = {int(p.stem) for p in (detect_run / 'labels').glob('*.txt')}
+    assert set(raw.loc[raw['box_source'] == 'detector', 'frame']) <= det_frames
+    assert set(raw.loc[~raw['frame'].isin(det_frames), 'box_source']) == {'projected'}
+    assert meta['reference']['options']['detections'] == str(detect_run)
     mp = pd.read_parquet(referenced / 'reference_map.parquet')
     assert list(mp.columns) == ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy',
                                 'n_sightings']
@@ -282,19 +301,6 @@ def test_pose_sigma_covers_the_error_of_correlated_sightings() -> None:
     assert share >= 0.8, share
 
 
-@pytest.fixture(scope='module')
-def detect_run(sim_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """fsai detect's default detector (conf 0.001, NMS 0.6) on 4 frames of the short run."""
-    from fsai_tools.datasets.dataset import Dataset
-    from fsai_tools.pipelines.detection.infer import detect
-    from fsai_tools.weights import DEFAULT_DETECTOR, resolve
-
-    out = tmp_path_factory.mktemp('det') / 'det'
-    frames = [int(f) for f in Dataset(sim_dataset).frames['frame'][20:50:20]]
-    detect(Dataset(sim_dataset), resolve(DEFAULT_DETECTOR), out, frames=frames, progress=False)
-    return out
-
-
 def test_a_detect_run_gives_the_boxes_the_detector_gives(sim_dataset: Path,
                                                           detect_run: Path) -> None:
     """Reused detections (score >= 0.25, NMS 0.45 again) are the boxes the reference's own
@@ -319,19 +325,6 @@ def test_a_detect_run_gives_the_boxes_the_detector_gives(sim_dataset: Path,
                              [_class_index(c) for c in own[f][:, 5]]]).reshape(-1, 6)
         assert a.shape == b.shape, f
         assert np.allclose(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])], atol=0.05)
-
-
-def test_reference_reuses_a_detect_run(sim_dataset: Path, detect_run: Path,
-                                       tmp_path: Path) -> None:
-    out = tmp_path / 'ref'
-    res = CliRunner().invoke(cli, ['reference', str(sim_dataset), '--out', str(out),
-                                   '--detections', str(detect_run), '--quiet'])
-    assert res.exit_code == 0, res.output
-    rep = json.loads((out / 'reference.json').read_text())
-    assert rep['options']['detections'] == str(detect_run)
-    lab = pd.read_parquet(out / 'labels.parquet')
-    det_frames = set(lab.loc[lab['box_source'] == 'detector', 'frame'])
-    assert det_frames and det_frames <= {int(p.stem) for p in (detect_run / 'labels').glob('*.txt')}
 
 
 def test_refuses_detections_of_another_dataset_or_detector(
