@@ -251,16 +251,17 @@ def markdown(cases: list[dict[str, Any]], args: argparse.Namespace) -> str:
     """reports/reference.md."""
     if args.render:
         how = ('each case run alone (`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py '
-               '--cases CASE --tag=-full --depth-frames 150 --out FILE`, or with `--quick` where '
-               'the evaluations did not run), merged with `--render FILE...`')
+               '--cases CASE --depth-frames 150 --reuse-detections --out FILE`, or '
+               '`--cases CASE --quick --out FILE` where the evaluations did not run), merged '
+               'with `--render FILE...`')
     else:
         how = (f'`OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reference.py --cases '
                f'{args.cases}{" --quick" if args.quick else ""}`')
     lines = ['# fsai reference: must-holds on simulated recordings', '',
              f'{how}; {args.duration:.0f} s each, 10 laps allowed, the simulator\'s defaults. '
-             'The machine is a 2-core one shared with other jobs (load 7 to 14 during these '
-             'runs): wall times are upper bounds, the process CPU time is what one idle core '
-             'would take.', '']
+             'The machine is a 2-core one shared with other jobs (the load average of each '
+             'run is in the time table): wall times are upper bounds, the process CPU time is '
+             'what one idle core would take.', '']
     names = [c['case'] for c in cases]
     lines += ['| check | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
     checks = list(dict.fromkeys(ch['check'] for c in cases for ch in c['checks']))
