@@ -63,6 +63,7 @@ class Renderer:
         self._sky_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.centres = np.array([c.T_map_cone[:3, 3] for c in cones]) if cones else np.zeros((0, 3))
         self.world = []
+        self.face_centres: list[np.ndarray] = []
         for c in cones:
             verts, faces = cone_mesh(c.cls)
             r, t = c.T_map_cone[:3, :3], c.T_map_cone[:3, 3]
@@ -70,7 +71,10 @@ class Renderer:
             shade = 0.5 + 0.5 * np.clip(normals @ SUN, 0, 1)
             colours = np.array([f[1] for f in faces], float) * shade[:, None]
             idx = [np.array(f[0]) for f in faces]
-            self.world.append((verts @ r.T + t, idx, normals, colours))
+            world = verts @ r.T + t
+            self.world.append((world, idx, normals, colours))
+            # the faces' centres do not move: computed once here, not on every render
+            self.face_centres.append(np.array([world[f].mean(axis=0) for f in idx]))
 
     def _sky(self, cam: Camera, r_map_cam: np.ndarray, height: float
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +146,7 @@ class Renderer:
                 continue
             fixed = np.round((uv - lo) * 16).astype(np.int32)
             mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-            centres = np.array([verts[f].mean(axis=0) for f in faces])
+            centres = self.face_centres[i]
             facing = np.einsum('ij,ij->i', normals, centres - cam_pos) < 0
             depth = np.linalg.norm(centres - cam_pos, axis=1)
             for f in sorted(np.nonzero(facing)[0], key=lambda j: -depth[j]):

@@ -55,8 +55,10 @@ class SceneConfig:
     displacement_m: tuple[float, float] = (0.2, 0.5)
 
 
+@lru_cache(maxsize=16)
 def _levels(model: ConeModel) -> tuple[np.ndarray, np.ndarray, list[bool]]:
-    """Heights and radii of the body rings, and whether each band is a stripe."""
+    """Heights and radii of the body rings, and whether each band is a stripe (computed once
+    a model, read-only: every LiDAR ray test reads them)."""
     z = [model.plate_thickness]
     for lo, hi in model.stripes:
         z += [lo, hi]
@@ -69,6 +71,7 @@ def _levels(model: ConeModel) -> tuple[np.ndarray, np.ndarray, list[bool]]:
     for i in range(len(z) - 1):
         mid = (z[i] + z[i + 1]) / 2
         stripe.append(any(lo <= mid <= hi for lo, hi in model.stripes))
+    z.flags.writeable = r.flags.writeable = False      # shared by every caller
     return z, r, stripe
 
 
