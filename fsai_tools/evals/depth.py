@@ -266,11 +266,16 @@ def run_eval_depth(opts: DepthOptions) -> dict[str, Any]:
             raise EvalError(f'{opts.boxes}: no detection scored {opts.min_score:g} or more in the '
                             'evaluated frames; lower --min-score or check the detector')
         boxes, detection_counts = match_detections(det, lab)
+    keypoints = None
     if opts.keypoints != 'gt':
-        boxes = predict_keypoints(ds, boxes, Path(opts.keypoints), opts.progress,
-                                  opts.keypoint_backend)
+        # RekTNet runs in the workers, on each frame's image as the tiers decode it; the
+        # weights are loaded here first so that a bad file is refused before any work
+        from fsai_tools.pipelines.keypoints.infer import KeypointModel
+
+        model = KeypointModel(Path(opts.keypoints), opts.keypoint_backend)
+        keypoints = (str(opts.keypoints), model.backend)
     est, timing, n_frames = _run_tiers(ds, opts.tiers, curve, recorded, boxes, opts.workers,
-                                       opts.progress, opts.executor, opts.address)
+                                       opts.progress, opts.executor, opts.address, keypoints)
     result = _score(est, lab, boxes, ds, opts, curve_note, detection_counts, timing, n_frames)
     result['skipped_tiers'] = skipped
     result['wall_s'] = round(time.perf_counter() - t_start, 2)
@@ -369,12 +374,14 @@ def tier_estimates(ds: Dataset, tier: str, curve: Curve | None = None, *,
 
 def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
                recorded: pd.DataFrame | None, boxes: pd.DataFrame, workers: int | None,
-               progress: bool, executor: str = 'local', address: str | None = None
+               progress: bool, executor: str = 'local', address: str | None = None,
+               keypoints: tuple[str, str] | None = None
                ) -> tuple[pd.DataFrame, dict[str, float], int]:
     """Every tier on every box, frames in chunks over worker processes (or Ray tasks):
-    (estimate rows, seconds per tier, frames)."""
+    (estimate rows, seconds per tier, frames). With ``keypoints`` (RekTNet weights, backend)
+    each frame's boxes get RekTNet's keypoints first, in the worker that runs its tiers."""
     frame_ids = sorted(boxes['frame'].unique())
-    job = _Job(str(ds.root), list(names), curve, recorded)
+    job = _Job(str(ds.root), list(names), curve, recorded, keypoints)
     chunks = [frame_ids[i:i + 6] for i in range(0, len(frame_ids), 6)]
     tasks = [(c, boxes[boxes['frame'].isin(c)]) for c in chunks]
     rows: list[dict[str, Any]] = []
@@ -383,6 +390,8 @@ def _run_tiers(ds: Dataset, names: tuple[str, ...], curve: Curve | None,
     bar = progress_bar(total=len(frame_ids), desc='eval-depth', unit='frame', enabled=progress)
     if executor == 'ray' or (workers > 1 and len(chunks) > 1):
         from fsai_tools.runmany.executors import frame_map
+        # a worker process is one core's worth: RekTNet on one thread in each
+        job.threads = 1
         for r, tm, n in frame_map(_run_chunk, tasks, _init_worker, job, workers, executor,
                                   address):
             rows += r
@@ -409,6 +418,8 @@ class _Job:
     tiers: list[str]
     curve: Curve | None
     recorded: pd.DataFrame | None
+    keypoints: tuple[str, str] | None = None    # RekTNet weights and backend, or ground truth
+    threads: int | None = None                  # torch's threads in a worker process
 
 
 _WORKER: dict[str, Any] = {}
@@ -419,8 +430,17 @@ def _init_worker(job: _Job) -> None:
 
     cv2.setNumThreads(1)
     ds = Dataset(job.dataset)
+    model = None
+    if job.keypoints is not None:
+        from fsai_tools.pipelines.keypoints.infer import KeypointModel
+
+        if job.threads is not None:     # a worker process of ours (never the caller's)
+            import torch
+            torch.set_num_threads(job.threads)   # onnxruntime's session takes torch's count
+        model = KeypointModel(Path(job.keypoints[0]), job.keypoints[1])
     _WORKER.update(ds=ds, tiers=build_tiers(job.tiers, job.curve, job.recorded),
-                   frames=ds.frames.set_index('frame'), pose_at=odometry_interpolator(ds.odometry))
+                   frames=ds.frames.set_index('frame'), pose_at=odometry_interpolator(ds.odometry),
+                   keypoints=model)
 
 
 def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[str, float], int]:
@@ -435,13 +455,22 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
         dt = fr['dt_cloud_ms']
         inp = FrameInput(int(f), int(fr['t_ns']), ds.rig, fb, ds,
                          None if not np.isfinite(dt) else int(round(dt * 1e6)), _WORKER['pose_at'])
+        if _WORKER['keypoints'] is not None and len(fb):
+            # on the left image the tiers read next (decoded once for both)
+            fb = fb.copy()
+            fb[KP_COLS] = frame_keypoints(_WORKER['keypoints'], inp.left, fb)
+            inp.boxes = fb
+        # the two columns a row takes, read once a frame (itertuples per tier cost more
+        # than most tiers: it reads every column of the labels)
+        ids = [int(v) for v in fb['box_id'].to_numpy()]
+        matches = [int(v) for v in fb['label_match'].to_numpy()]
         for tier in tiers:
             t0 = time.perf_counter()
             ests = cached_estimates(inp, tier)
             timing[tier.name] += time.perf_counter() - t0
-            for b, e in zip(fb.itertuples(), ests):
-                rows.append({'frame': int(f), 'box_id': int(b.box_id),
-                             'label': int(b.label_match), 'tier': tier.name, 'x': e.x, 'y': e.y,
+            for box_id, label, e in zip(ids, matches, ests):
+                rows.append({'frame': int(f), 'box_id': box_id, 'label': label,
+                             'tier': tier.name, 'x': e.x, 'y': e.y,
                              'z': e.z, 'reason': e.reason, 'via': e.extra.get('via', ''),
                              'judged_bad': e.extra.get('judged_bad', np.nan)})
     return rows, timing, len(frame_ids)
@@ -457,11 +486,16 @@ def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
     kp = np.full((len(out), len(KP_COLS)), np.nan)
     pos = {ix: i for i, ix in enumerate(out.index)}
     for f, g in progress_bar(out.groupby('frame'), desc='keypoints', enabled=progress):
-        pred = model.predict(ds.load_image(int(f), 'left'),
-                             g[['x1', 'y1', 'x2', 'y2']].to_numpy(float))
-        kp[[pos[ix] for ix in g.index]] = pred.reshape(len(g), -1)
+        kp[[pos[ix] for ix in g.index]] = frame_keypoints(model, ds.load_image(int(f), 'left'), g)
     out[KP_COLS] = kp
     return out
+
+
+def frame_keypoints(model: Any, image: np.ndarray, boxes: pd.DataFrame) -> np.ndarray:
+    """(n, 14) RekTNet keypoints (KP_COLS order, image pixels) of one image's n boxes, in one
+    batch (a :class:`~fsai_tools.pipelines.keypoints.infer.KeypointModel`)."""
+    pred: np.ndarray = model.predict(image, boxes[['x1', 'y1', 'x2', 'y2']].to_numpy(float))
+    return pred.reshape(len(boxes), -1)
 
 
 def _read_detections(path: Path, ds: Dataset) -> pd.DataFrame:
