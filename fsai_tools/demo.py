@@ -9,48 +9,23 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Generator, Iterator
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
 
-from fsai_tools import __version__
+from fsai_tools import __version__, demo_side
 from fsai_tools.datasets.dataset import Dataset
 from fsai_tools.datasets.export import export
 from fsai_tools.datasets.ingest import IngestOptions, ingest
 from fsai_tools.datasets.sim.simulate import SimOptions, simulate
+from fsai_tools.demo_side import SideLane, SideResult, StepTimes, cpu_seconds, side_lane
 from fsai_tools.outputs import atomic_output, check_output
 from fsai_tools.overlay import show
 
 DEMO_TRACK = 'small_track'
 DEMO_SECONDS = 30.0
-
-
-class StepTimes:
-    """Wall time of each step of the demo, in the order they ran (``fsai demo --profile``)."""
-
-    def __init__(self) -> None:
-        self.times: list[tuple[str, float]] = []
-
-    @contextmanager
-    def step(self, name: str) -> Iterator[None]:
-        """Time the block as the step ``name``."""
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.times.append((name, time.perf_counter() - t0))
-
-    def lines(self, total_s: float) -> list[str]:
-        """A table of the steps, their wall time and share of the whole demo."""
-        out = ['| step | wall s | share |', '|---|---|---|']
-        out += [f'| {n} | {t:.1f} | {100 * t / total_s:.0f} % |' for n, t in self.times]
-        rest = total_s - sum(t for _, t in self.times)
-        out.append(f'| other (imports, tables, rename) | {rest:.1f} | '
-                   f'{100 * rest / total_s:.0f} % |')
-        out.append(f'| total | {total_s:.1f} | 100 % |')
-        return out
 
 
 def _label_table(ds: Dataset) -> list[str]:
@@ -75,39 +50,37 @@ def _checks_lines(depth: dict) -> list[str]:
     return out
 
 
-def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict, st: StepTimes
-             ) -> Iterator[str]:
+def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict, st: StepTimes, side: SideLane,
+             reference: Future[SideResult]) -> Generator[str, None, bool]:
     """detect -> RekTNet -> every tier on the frames the ground-truth Table 1 used; yields
-    lines, returns whether it ran (it needs the shipped weights)."""
+    lines (the reference's first, from the side lane), returns whether it ran (it needs the
+    shipped weights). eval-detect runs in the side lane while RekTNet runs here."""
     import pandas as pd
 
     from fsai_tools.evals.depth import DepthOptions, run_eval_depth
-    from fsai_tools.evals.detect import run_eval_detect
     from fsai_tools.pipelines.detection.infer import detect
     from fsai_tools.report import side_by_side_markdown
     from fsai_tools.weights import DEFAULT_DETECTOR, SHIPPED, WEIGHTS_DIR
 
     yolo, kp = (WEIGHTS_DIR / SHIPPED[k] for k in (DEFAULT_DETECTOR, 'rektnet-sim'))
     if not (yolo.is_file() and kp.is_file()):
+        yield from side.result(reference).lines
         yield ''
         yield f'no shipped weights in {WEIGHTS_DIR}: the learned pipeline is skipped'
         return False
     frames = sorted(int(f) for f in pd.read_parquet(tmp / 'depth' / 'estimates.parquet',
                                                     columns=['frame'])['frame'].unique())
-    yield ''
-    yield f'detect: shipped {yolo.stem} on the {len(frames)} frames Table 1 evaluated'
     with st.step('detect'):
         det = detect(ds, yolo, tmp / 'detect', frames=frames)
-    with st.step('eval-detect'):
-        m = run_eval_detect(data, det.drop(columns=['det_id']), frames=frames)
-    (tmp / 'detect' / 'metrics.json').write_text(json.dumps(
-        {k: v for k, v in m.items() if k != 'pr_curve'}, indent=2, default=float))
-    yield (f'eval-detect: mAP@0.5 {m["coco"]["map50"]:.3f}, mAP@0.5:0.95 '
-           f'{m["coco"]["map50_95"]:.3f} (COCO) on {m["n_labels"]} labelled cones')
+    scored = side.submit(demo_side.eval_detect, data, tmp, det, frames)
+    yield from side.result(reference).lines
+    yield ''
+    yield f'detect: shipped {yolo.stem} on the {len(frames)} frames Table 1 evaluated'
     with st.step('eval-depth --boxes --keypoints'):
         learned = run_eval_depth(DepthOptions(data, tmp / 'depth-learned', force=True,
                                               boxes=str(tmp / 'detect' / 'detections.parquet'),
                                               keypoints=str(kp)))
+    yield from side.result(scored).lines
     md = side_by_side_markdown(depth, learned)
     (tmp / 'table1_gt_vs_learned.md').write_text(md)
     yield ''
@@ -118,7 +91,7 @@ def _learned(ds: Dataset, data: Path, tmp: Path, depth: dict, st: StepTimes
 def run_demo(out: Path, work: Path, seed: int = 0, profile: bool = False) -> Iterator[str]:
     """Run the demo, yielding the lines it prints; with ``profile``, a table of each step's
     wall time at the end."""
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), cpu_seconds()
     st = StepTimes()
     check_output(Path(out), True, [work], 'dir', option='--out')
     cache = Path(work) / f'v{__version__}-{DEMO_TRACK}-seed{seed}'
@@ -139,9 +112,10 @@ def run_demo(out: Path, work: Path, seed: int = 0, profile: bool = False) -> Ite
     else:
         yield f'reusing the cached dataset {data}'
     ds = Dataset(data)
-    with atomic_output(out, force=True, inputs=[work]) as tmp:
-        yield from _reports(ds, data, tmp, st)
+    with atomic_output(out, force=True, inputs=[work]) as tmp, side_lane() as side:
+        yield from _reports(ds, data, tmp, st, side)
         _name_final_folder(tmp, Path(out))
+    st.times += side.times
     yield ''
     yield 'Labelled cones by range (ground truth of the simulated run):'
     yield from _label_table(ds)
@@ -150,8 +124,8 @@ def run_demo(out: Path, work: Path, seed: int = 0, profile: bool = False) -> Ite
     yield f'see it in Foxglove: fsai export {data} --format foxglove --out demo.mcap --runs {out}'
     if profile:
         yield ''
-        yield 'Wall time of each step (--profile):'
-        yield from st.lines(total)
+        yield 'Wall and CPU time of each step (--profile):'
+        yield from st.lines(total, cpu_seconds() - cpu0)
 
 
 def _name_final_folder(tmp: Path, out: Path) -> None:
@@ -163,9 +137,13 @@ def _name_final_folder(tmp: Path, out: Path) -> None:
                 f.write_text(text.replace(str(tmp), str(out)))
 
 
-def _reports(ds: Dataset, data: Path, tmp: Path, st: StepTimes) -> Iterator[str]:
-    """Every evaluation of the demo, written into the reports folder being built."""
+def _reports(ds: Dataset, data: Path, tmp: Path, st: StepTimes, side: SideLane
+             ) -> Iterator[str]:
+    """Every evaluation of the demo, written into the reports folder being built: eval-slam
+    with the drive, calib-check, the reference and eval-detect in the side lane, the rest
+    here; the lines come in the same order whichever lane made them."""
     frames = [int(f) for f in ds.frames['frame']]
+    drive = side.submit(demo_side.slam_and_drive, data, tmp)
     with st.step('show'):
         show(ds, frames[:: max(1, len(frames) // 4)][:4], tmp / 'overlays')
     with st.step('export tum'):
@@ -179,50 +157,24 @@ def _reports(ds: Dataset, data: Path, tmp: Path, st: StepTimes) -> Iterator[str]
         rep.curve.save(tmp / 'curve.json')
         from fsai_tools.evals.depth import plot_curve
         plot_curve(rep, tmp / 'curve.png')
+    calib = side.submit(demo_side.calib_check, data, tmp)
     c = rep.curve.small
     yield ''
     yield (f'fit-curve: z = {c.a:.4g} * h^{c.b:.4g} on {c.n} cones ({c.n_rejected} rejected); '
            f'held-out average error {rep.heldout["avg_error_pct"]:.2f} %')
     with st.step('eval-depth'):
         depth = run_eval_depth(DepthOptions(data, tmp / 'depth', force=True, progress=True))
+    reference = side.submit(demo_side.reference, data, tmp, depth)
     md = table1_markdown(depth)
     yield ''
     yield from md.split('\n## Average error')[0].rstrip().splitlines()
     yield from _checks_lines(depth)
-    from fsai_tools.demo_reference import reference_lines
-    with st.step('reference'):
-        yield from reference_lines(data, tmp, depth)
     evaluations = ['ingest', 'show', 'export tum', 'fit-curve', 'eval-depth', 'reference']
-    learned = yield from _learned(ds, data, tmp, depth, st)
+    learned = yield from _learned(ds, data, tmp, depth, st, side, reference)
     if learned:
         evaluations += ['detect', 'eval-detect', 'eval-depth --boxes --keypoints']
-    from fsai_tools.evals.slam import SlamOptions, run_eval_slam
-    from fsai_tools.report import slam_markdown
-
-    with st.step('eval-slam'):
-        slam = run_eval_slam(SlamOptions(data, tmp / 'slam', force=True))
-    yield ''
-    yield from [ln for ln in slam_markdown(slam).splitlines()[2:] if ln.strip()][:-1]
-    from fsai_tools.evals.control import demo_drive
-
-    t_drive = time.perf_counter()
-    with st.step('plan + eval-control'):
-        drive = demo_drive(data, tmp / 'slam', slam['rows'], tmp / 'drive')
-    yield ''
-    yield (f'plan + eval-control (trackdrive, 2 laps, lap 1 planned online; judged on the '
-           f'true cones; {time.perf_counter() - t_drive:.1f} s):')
-    yield from drive
-    from fsai_tools.evals.calib import CalibOptions, run_calib_check
-
-    with st.step('calib-check'):
-        cal = run_calib_check(CalibOptions(data, curve=tmp / 'curve.json')).to_json()
-    cal.pop('corrected_rig')
-    (tmp / 'calib.json').write_text(json.dumps(cal, indent=2, default=float))
-    yield ''
-    yield 'calib-check (the rig the run was recorded with):'
-    for c in cal['checks']:
-        yield f'  {c["status"].upper():12s} {c["name"]:13s} {c["value"]}'
-    yield f'  overall: {cal["overall"]}'
+    yield from side.result(drive).lines
+    yield from side.result(calib).lines
     summary = {'dataset': str(data), **ds.summary(), 'tool': __version__,
                'evaluations': evaluations + ['eval-slam', 'calib-check']}
     (tmp / 'summary.json').write_text(json.dumps(summary, indent=2))
