@@ -84,7 +84,12 @@ class SideResult:
 
 
 def _init_side() -> None:
-    """One thread for each library in the side process: the main line has the other core."""
+    """One thread for each library in the side process: the main line has the other core,
+    and Open3D's RANSAC (calib-check, the reference's LiDAR tier) draws its samples in the
+    same order on one OpenMP thread, whatever the machine's load (set before Open3D loads)."""
+    import os
+
+    os.environ['OMP_NUM_THREADS'] = '1'
     import cv2
 
     cv2.setNumThreads(1)
