@@ -20,7 +20,7 @@ association:
   ekf_ic_quantile: 0.99
   mrpt_ic_quantile: 0.999999
 source:
-  fitted_from: /tmp/demo-work/v0.1.0-small_track-seed0/dataset
+  fitted_from: /tmp/final-work/v0.1.0-small_track-seed0/dataset
   window_s:
   - 0.0
   - 5.228
