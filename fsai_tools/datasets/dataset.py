@@ -25,9 +25,9 @@ from fsai_tools.datasets.tables import KP_COLS as KP_COLS  # re-exported (pipeli
 from fsai_tools.datasets.tables import (AGAIN, FRAME_COLUMNS, FRAME_KINDS,  # noqa: F401
                                         LABEL_COLUMNS, LABEL_KINDS, ODOM_COLUMNS, ODOM_KINDS,
                                         READABLE_VERSIONS, DatasetError, check_kinds, open_meta,
-                                        read_json)
+                                        read_json, read_rig)
 from fsai_tools.outputs import AtomicOutput
-from fsai_tools.rig import Rig, RigError, load_rig, save_rig
+from fsai_tools.rig import Rig, save_rig
 
 SCHEMA_VERSION = 2        # 2: decoded sweeps carry return_type; frames_from (LiDAR-only)
 _AGAIN = AGAIN
@@ -262,11 +262,7 @@ class Dataset:
     def rig(self) -> Rig | None:
         """The rig the dataset was ingested with, or None for image sets without one."""
         if self._rig is False:
-            path = self.root / 'rig.yaml'
-            try:
-                self._rig = load_rig(path) if path.is_file() else None
-            except RigError as err:
-                raise DatasetError(str(err)) from None
+            self._rig = read_rig(self.root)
         return self._rig  # type: ignore[return-value]
 
     def recorded_cones(self) -> pd.DataFrame | None:

@@ -52,6 +52,18 @@ class DatasetError(FsaiError):
     """A dataset is missing, incomplete or of another schema."""
 
 
+def read_rig(root: Path) -> Any:
+    """The dataset's ``rig.yaml`` (a :class:`fsai_tools.rig.Rig`), or None for image sets
+    without one; a rig that does not load is a one-line :class:`DatasetError`."""
+    from fsai_tools.rig import RigError, load_rig
+
+    path = Path(root) / 'rig.yaml'
+    try:
+        return load_rig(path) if path.is_file() else None
+    except RigError as err:
+        raise DatasetError(str(err)) from None
+
+
 def read_json(path: Path, hint: str = 'write it again with fsai') -> Any:
     """A JSON file; unreadable or invalid JSON is a one-line error naming it."""
     path = Path(path)

@@ -27,6 +27,7 @@ from fsai_tools.datasets.tables import (
     DatasetError,
     open_meta,
     read_columns,
+    read_rig,
 )
 from fsai_tools.foxglove import csvs
 from fsai_tools.foxglove.mcapfile import FileRange
@@ -66,13 +67,7 @@ class Source:
     def rig(self) -> Any:
         """The rig (:class:`fsai_tools.rig.Rig`) or None for image sets without one."""
         if self._rig is False:
-            from fsai_tools.rig import RigError, load_rig
-
-            path = self.root / 'rig.yaml'
-            try:
-                self._rig = load_rig(path) if path.is_file() else None
-            except RigError as err:
-                raise DatasetError(str(err)) from None
+            self._rig = read_rig(self.root)
         return self._rig
 
     @property
