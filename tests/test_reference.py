@@ -142,7 +142,7 @@ def test_derived_dataset_layout(referenced: Path, sim_dataset: Path, detect_run:
     assert meta['reference']['options']['detections'] == str(detect_run)
     mp = pd.read_parquet(referenced / 'reference_map.parquet')
     assert list(mp.columns) == ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy',
-                                'n_sightings']
+                                'n_sightings', 'knocked_over', 'top_m']
     assert (mp['n_sightings'] >= 3).all()
     csv = pd.read_csv(referenced / 'map.csv')
     assert list(csv.columns) == ['tag', 'x', 'y', 'direction', 'x_variance', 'y_variance',
@@ -154,6 +154,32 @@ def test_derived_dataset_layout(referenced: Path, sim_dataset: Path, detect_run:
     assert (referenced / 'reference.md').is_file() and (referenced / 'reference.png').is_file()
     # the parent still holds its own truth
     assert (Dataset(sim_dataset).labels['source'] != 'reference').all()
+
+
+def test_knocked_over_cones_are_flagged_and_drawn_lying(referenced: Path,
+                                                        sim_dataset: Path) -> None:
+    """The simulator's knocked-over cones of the short run (seed 0) are the cones the
+    reference flags from their LiDAR tops, and their label boxes are a lying cone's."""
+    from scipy.spatial import cKDTree
+
+    from fsai_tools.datasets.mapcsv import read_map
+
+    truth = pd.read_parquet(sim_dataset / 'labels.parquet')
+    tm = read_map(sim_dataset / 'map.csv')
+    ref = pd.read_parquet(referenced / 'reference_map.parquet')
+    d, j = cKDTree(np.column_stack([tm['x'], tm['y']])).query(ref[['x', 'y']].to_numpy())
+    assert d.max() < 0.5
+    knocked = set(truth.loc[truth['knocked_over'], 'cone_id'].astype(int))
+    judged = ref['top_m'].notna().to_numpy()
+    want = np.array([int(k) in knocked for k in j])
+    assert want[judged].sum() >= 1                 # the run holds a judged knocked-over cone
+    assert (ref['knocked_over'].to_numpy(bool) == (want & judged)).all()
+    lab = pd.read_parquet(referenced / 'labels.parquet')
+    assert set(lab.loc[lab['knocked_over'], 'cone_id']) <= set(ref.index[ref['knocked_over']])
+    # a lying small cone's box is wider than tall, a standing one's taller than wide
+    proj = lab[(lab['box_source'] == 'projected') & ~lab['truncated'] & (lab['occluded'] < 0.1)]
+    hw = (proj['y2'] - proj['y1']) / (proj['x2'] - proj['x1'])
+    assert hw[proj['knocked_over']].median() < 1.0 < hw[~proj['knocked_over']].median()
 
 
 def test_fit_curve_runs_on_the_derived_dataset(referenced: Path) -> None:

@@ -46,8 +46,15 @@ from fsai_tools.geometry import (
 from fsai_tools.outputs import atomic_output, check_output
 from fsai_tools.pipelines.depth.lidar import LidarConfig
 from fsai_tools.pipelines.reference.graph import SightingNoise
+from fsai_tools.pipelines.reference.knocked import (
+    KNOCKED_TOP_M,
+    NEAR_M,
+    TOP_PERCENTILE,
+    KnockedOver,
+    knocked_over,
+)
 from fsai_tools.pipelines.reference.labels import colour_votes, match_detections, project_cones
-from fsai_tools.pipelines.reference.sightings import sweep_sightings
+from fsai_tools.pipelines.reference.sightings import Sightings, empty_sightings, sweep_sightings
 from fsai_tools.pipelines.reference.solver import (
     ReferenceConfig,
     ReferenceResult,
@@ -61,7 +68,8 @@ LABEL_SOURCE = 'reference'
 DET_CONF = 0.25               # the detector's boxes used for colour votes and label boxes
 DET_IOU = 0.45                # their NMS threshold
 EXTRA_LABEL_COLUMNS = ['pos_sigma', 'box_source']
-MAP_COLUMNS = ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy', 'n_sightings']
+MAP_COLUMNS = ['cone_id', 'class', 'x', 'y', 'cov_xx', 'cov_xy', 'cov_yy', 'n_sightings',
+               'knocked_over', 'top_m']
 
 
 @dataclass
@@ -108,6 +116,7 @@ class _Run:
     pose_cov: np.ndarray
     landmarks: np.ndarray
     landmark_cov: np.ndarray
+    knocked: KnockedOver
     timing: Timing = field(default_factory=Timing)
 
 
@@ -198,16 +207,19 @@ def _solve(ds: Dataset, opts: ReferenceOptions, log: Callable[[str], None]) -> _
     t0 = time.perf_counter()
     cfg = LidarConfig()
     sightings = []
+    full: list[Sightings] = []
     for row in progress_bar(list(frames.itertuples()), desc='segment', enabled=opts.progress,
                             unit='sweep'):
         cloud = ds.load_cloud(int(row.frame)) if isinstance(row.cloud, str) and row.cloud else None
         if cloud is None:
             sightings.append(np.zeros((0, 2)))
+            full.append(empty_sightings())
             continue
         dt = row.dt_cloud_ms if np.isfinite(row.dt_cloud_ms) else 0.0
         s = sweep_sightings(cloud, rig.lidar.T_base_lidar, int(row.t_ns + dt * 1e6),
                             int(row.t_ns), pose_at, cfg)
         sightings.append(s.xy)
+        full.append(s)
     timing.segmentation = time.perf_counter() - t0
     model, sn = _noise(opts)
     steps = se2_between(odo[:-1], odo[1:])
@@ -232,7 +244,12 @@ def _solve(ds: Dataset, opts: ReferenceOptions, log: Callable[[str], None]) -> _
             r3 = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
             pc = r3 @ pc @ r3.T
             lc = r3[:2, :2] @ lc @ r3[:2, :2].T
-    return _Run(frames, t_ns, odo, sightings, res, poses, pc, lms, lc, timing)
+    ko = knocked_over(len(lms), res.assoc.assign, [np.hypot(s.xy[:, 0], s.xy[:, 1]) for s in full],
+                      [s.height for s in full],
+                      [(s.axis if s.axis is not None else np.zeros(len(s.xy))) + poses[i, 2]
+                       for i, s in enumerate(full)],
+                      [s.spread if s.spread is not None else np.zeros(len(s.xy)) for s in full])
+    return _Run(frames, t_ns, odo, sightings, res, poses, pc, lms, lc, ko, timing)
 
 
 def _wants_detections(ds: Dataset, opts: ReferenceOptions) -> bool:
@@ -351,10 +368,16 @@ def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions,
     lm_sigma2 = (run.landmark_cov[:, 0, 0] + run.landmark_cov[:, 1, 1]) / 2
     # first pass: projections and colour votes
     per_frame = []
+    ko = np.asarray(run.knocked.knocked, bool)
     for f in frames:
         i = index[f]
         xy = world_to_vehicle(run.poses[i], run.landmarks)
-        proj = project_cones(cam, ['blue'] * m, xy, opts.max_label_range)
+        # a knocked-over cone lies along its clusters' long axis; where none was elongated,
+        # across the line of sight (its widest box)
+        lying = np.where(np.asarray(run.knocked.yaw_known, bool), run.knocked.yaw - run.poses[i, 2],
+                         np.arctan2(xy[:, 1], xy[:, 0]) + np.pi / 2)
+        lying = np.where(ko, lying, np.nan)
+        proj = project_cones(cam, ['blue'] * m, xy, opts.max_label_range, lying)
         d = dets.get(f, np.zeros((0, 6))) if dets is not None else np.zeros((0, 6))
         boxes = np.array([p.box for p in proj]).reshape(-1, 4)
         if len(d):
@@ -363,13 +386,13 @@ def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions,
             for p, k in zip(proj, v):
                 if k >= 0 and p.visible_fraction >= 0.5:
                     votes[p.index, _class_index(d[k, 5])] += float(d[k, 4])
-        per_frame.append((f, i, xy, proj, d))
+        per_frame.append((f, i, xy, proj, d, lying))
     colour = [CLASSES[int(np.argmax(v))] if v.sum() > 0 else 'unknown' for v in votes]
     # large orange cones are taller: project them with their own model
     rows: list[dict[str, Any]] = []
-    for f, i, xy, proj, d in per_frame:
+    for f, i, xy, proj, d, lying in per_frame:
         if any(colour[p.index] == 'large_orange' for p in proj):
-            proj = project_cones(cam, colour, xy, opts.max_label_range)
+            proj = project_cones(cam, colour, xy, opts.max_label_range, lying)
         boxes = np.array([p.box for p in proj]).reshape(-1, 4)
         match = match_detections(boxes, d[:, :4]) if len(d) else np.full(len(proj), -1)
         pose_s2 = (run.pose_cov[i, 0, 0] + run.pose_cov[i, 1, 1]) / 2
@@ -378,7 +401,8 @@ def _labels(ds: Dataset, run: _Run, opts: ReferenceOptions,
             rows.append({'frame': f, 'cls': colour[p.index], 'x1': box[0], 'y1': box[1],
                          'x2': box[2], 'y2': box[3], 'pos_x': xy[p.index, 0],
                          'pos_y': xy[p.index, 1], 'pos_z': 0.0, 'cone_id': p.index,
-                         'visible_fraction': p.visible_fraction, 'knocked_over': False,
+                         'visible_fraction': p.visible_fraction,
+                         'knocked_over': bool(ko[p.index]),
                          'truncated': p.truncated, 'occluded': 1.0 - p.visible_fraction,
                          'displaced': False, 'source': LABEL_SOURCE,
                          'pos_sigma': math.sqrt(max(lm_sigma2[p.index] + pose_s2, 0.0)),
@@ -501,7 +525,9 @@ def run_reference(opts: ReferenceOptions, log: Callable[[str], None] = print) ->
                           'x': run.landmarks[:, 0] if len(run.landmarks) else [],
                           'y': run.landmarks[:, 1] if len(run.landmarks) else [],
                           'cov_xx': run.landmark_cov[:, 0, 0], 'cov_xy': run.landmark_cov[:, 0, 1],
-                          'cov_yy': run.landmark_cov[:, 1, 1], 'n_sightings': counts})
+                          'cov_yy': run.landmark_cov[:, 1, 1], 'n_sightings': counts,
+                          'knocked_over': np.asarray(run.knocked.knocked, bool),
+                          'top_m': run.knocked.top_m})
     from fsai_tools.evals.reference_report import score, write_report
 
     summary = _summary(opts, run, cones, colour_stats, labels)
@@ -585,7 +611,10 @@ def _summary(opts: ReferenceOptions, run: _Run, cones: pd.DataFrame, colour: dic
         'graph': {'error_before': res.solution.error_before,
                   'error_after': res.solution.error_after,
                   'iterations': res.solution.iterations},
-        'map': {'cones': len(cones), 'sightings_per_cone': _stats(cones['n_sightings']),
+        'map': {'cones': len(cones), 'knocked_over': int(cones['knocked_over'].sum()),
+                'knocked_rule': (f'{TOP_PERCENTILE:g}th percentile of the cluster tops within '
+                                 f'{NEAR_M:g} m below {KNOCKED_TOP_M} m'),
+                'sightings_per_cone': _stats(cones['n_sightings']),
                 'sigma_median_m': ms['median'], 'sigma_p95_m': ms['p95'],
                 'classes': {c: int((cones['class'] == c).sum()) for c in CLASSES}},
         'trajectory': {'poses': len(run.poses), 'sigma_median_m': ps['median'],

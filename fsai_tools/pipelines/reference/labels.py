@@ -38,11 +38,34 @@ class ProjectedCone:
     range_m: float
 
 
-def _silhouette_points(cls: str, xy: FloatArray) -> FloatArray:
+def _silhouette_points(cls: str, xy: FloatArray, lying_yaw: float | None = None) -> FloatArray:
     """3D points (base_link) whose convex hull is the cone model's outline: the plate's
-    corners at its bottom and top, rings at the body's foot and top."""
+    corners at its bottom and top, rings at the body's foot and top; with ``lying_yaw``
+    (the long axis in base_link, rad) the cone lies on its side along it."""
+    if lying_yaw is not None:
+        out: FloatArray = _lying(cls, round(lying_yaw % math.pi, 3)) + [xy[0], xy[1], 0.0]
+        return out
     pts: FloatArray = _silhouette(cls) + [xy[0], xy[1], 0.0]
     return pts
+
+
+@cache
+def _lying(cls: str, yaw: float) -> FloatArray:
+    """The outline points of a cone lying on its side with its axis along ``yaw`` (rad),
+    resting on its plate's rim and its tip (the simulator's knocked-over pose), its
+    centroid (0.3 of the height up the axis, where the simulator puts a lying cone's
+    position) over the origin (read-only)."""
+    m = model_for(cls)
+    tilt = math.pi / 2 - math.atan2(m.base_width / 2, m.height)
+    c, s = math.cos(tilt), math.sin(tilt)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ \
+        np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    pts: FloatArray = _silhouette(cls) @ rot.T
+    centroid = rot @ np.array([0.0, 0.0, 0.3 * m.height])
+    out: FloatArray = np.asarray(pts - [centroid[0], centroid[1], pts[:, 2].min()], float)
+    out.flags.writeable = False
+    return out
 
 
 @cache
@@ -67,10 +90,11 @@ def _silhouette(cls: str) -> FloatArray:
     return pts
 
 
-def project_cones(cam: Camera, cls: list[str], xy: FloatArray, max_range: float
-                  ) -> list[ProjectedCone]:
+def project_cones(cam: Camera, cls: list[str], xy: FloatArray, max_range: float,
+                  lying_yaw: FloatArray | None = None) -> list[ProjectedCone]:
     """The cones (vehicle-frame ground points) in view, far to near drawn into an id buffer;
-    each one's visible box, visible fraction and truncation."""
+    each one's visible box, visible fraction and truncation. ``lying_yaw`` (per cone, NaN
+    standing) gives knocked-over cones' long axes in base_link: they are drawn lying."""
     t_cam_base = invert_T(cam.T_base_cam)
     cam_xy = cam.T_base_cam[:2, 3]
     rng = np.hypot(xy[:, 0] - cam_xy[0], xy[:, 1] - cam_xy[1]) if len(xy) else np.zeros(0)
@@ -82,7 +106,8 @@ def project_cones(cam: Camera, cls: list[str], xy: FloatArray, max_range: float
     for i in np.argsort(-rng, kind='stable'):
         if rng[i] > max_range or depth[i] < NEAR_M - BEHIND_M:
             continue
-        pc = transform_points(t_cam_base, _silhouette_points(cls[i], xy[i]))
+        ly = None if lying_yaw is None or not np.isfinite(lying_yaw[i]) else float(lying_yaw[i])
+        pc = transform_points(t_cam_base, _silhouette_points(cls[i], xy[i], ly))
         if pc[:, 2].min() < NEAR_M:
             continue
         uv, _ = project(cam.K, pc)

@@ -26,6 +26,8 @@ class Sightings:
     xy: FloatArray        # (k, 2) cone axis on the ground
     height: FloatArray    # (k,) cluster top above the ground
     points: IntArray      # (k,) cluster points
+    axis: FloatArray | None = None     # (k,) ground-plane long axis of the cluster (rad, mod pi)
+    spread: FloatArray | None = None   # (k,) its elongation, (l1 - l2) / (l1 + l2), 0 round
 
     @property
     def range_bearing(self) -> FloatArray:
@@ -37,7 +39,7 @@ class Sightings:
 
 def empty_sightings() -> Sightings:
     """A sweep with no cone."""
-    return Sightings(np.zeros((0, 2)), np.zeros(0), np.zeros(0, int))
+    return Sightings(np.zeros((0, 2)), np.zeros(0), np.zeros(0, int), np.zeros(0), np.zeros(0))
 
 
 def sweep_sightings(cloud: np.ndarray, t_base_lidar: FloatArray, sweep_ns: int, frame_ns: int,
@@ -64,7 +66,7 @@ def sweep_sightings(cloud: np.ndarray, t_base_lidar: FloatArray, sweep_ns: int, 
     normal, offset = seg.ground
     height = seg.points @ normal + offset
     sensor = t_base_lidar[:2, 3]
-    xy, top, npts = [], [], []
+    xy, top, npts, axis, spread = [], [], [], [], []
     for lab in np.unique(seg.labels):
         sel = seg.labels == lab
         pts = np.column_stack([seg.points[sel, :2], height[sel]])
@@ -73,5 +75,21 @@ def sweep_sightings(cloud: np.ndarray, t_base_lidar: FloatArray, sweep_ns: int, 
         xy.append(fit_axis(pts, cls, sensor))
         top.append(h)
         npts.append(int(sel.sum()))
+        a, e = ground_axis(pts[:, :2])
+        axis.append(a)
+        spread.append(e)
     return Sightings(np.array(xy, float).reshape(-1, 2), np.array(top, float),
-                     np.array(npts, int))
+                     np.array(npts, int), np.array(axis, float), np.array(spread, float))
+
+
+def ground_axis(xy: FloatArray) -> tuple[float, float]:
+    """A cluster's principal axis on the ground (rad, mod pi) and its elongation
+    (l1 - l2) / (l1 + l2) of the 2x2 point covariance's eigenvalues (0: round or too few)."""
+    if len(xy) < 3:
+        return 0.0, 0.0
+    c = np.cov(xy.T)
+    d = c[0, 0] - c[1, 1]
+    tr = c[0, 0] + c[1, 1]
+    if tr <= 0:
+        return 0.0, 0.0
+    return 0.5 * float(np.arctan2(2 * c[0, 1], d)), float(np.hypot(d, 2 * c[0, 1]) / tr)
