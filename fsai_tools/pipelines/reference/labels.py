@@ -54,14 +54,21 @@ def _lying(cls: str, yaw: float) -> FloatArray:
     """The outline points of a cone lying on its side with its axis along ``yaw`` (rad),
     resting on its plate's rim and its tip (the simulator's knocked-over pose), its
     centroid (0.3 of the height up the axis, where the simulator puts a lying cone's
-    position) over the origin (read-only)."""
+    position) over the origin (read-only). Its plate is the square itself: a lying cone's
+    plate stands on an edge."""
     m = model_for(cls)
     tilt = math.pi / 2 - math.atan2(m.base_width / 2, m.height)
     c, s = math.cos(tilt), math.sin(tilt)
     cy, sy = math.cos(yaw), math.sin(yaw)
     rot = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ \
         np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    pts: FloatArray = _silhouette(cls) @ rot.T
+    # the simulator lays a cone down with its square plate's edges level (no roll about
+    # its axis): the plate's own corners here, not the upright outline's yaw-mean disc
+    h = m.base_width / 2
+    sq = np.array([[x, y] for x in (-h, h) for y in (-h, h)])
+    plate = np.vstack([np.column_stack([sq, np.full(4, z)]) for z in (0.0, m.plate_thickness)])
+    body = _silhouette(cls)[2 * CIRCLE:]
+    pts: FloatArray = np.vstack([plate, body]) @ rot.T
     centroid = rot @ np.array([0.0, 0.0, 0.3 * m.height])
     out: FloatArray = np.asarray(pts - [centroid[0], centroid[1], pts[:, 2].min()], float)
     out.flags.writeable = False
