@@ -48,6 +48,8 @@ from fsai_tools.pipelines.depth.lidar import LidarConfig
 from fsai_tools.pipelines.reference.graph import SightingNoise
 from fsai_tools.pipelines.reference.knocked import (
     KNOCKED_TOP_M,
+    MIN_NEAR,
+    MIN_SPAN_M,
     NEAR_M,
     TOP_PERCENTILE,
     KnockedOver,
@@ -613,7 +615,8 @@ def _summary(opts: ReferenceOptions, run: _Run, cones: pd.DataFrame, colour: dic
                   'iterations': res.solution.iterations},
         'map': {'cones': len(cones), 'knocked_over': int(cones['knocked_over'].sum()),
                 'knocked_rule': (f'{TOP_PERCENTILE:g}th percentile of the cluster tops within '
-                                 f'{NEAR_M:g} m below {KNOCKED_TOP_M} m'),
+                                 f'{NEAR_M:g} m (at least {MIN_NEAR}, over {MIN_SPAN_M:g} m of '
+                                 f'range) below {KNOCKED_TOP_M} m'),
                 'sightings_per_cone': _stats(cones['n_sightings']),
                 'sigma_median_m': ms['median'], 'sigma_p95_m': ms['p95'],
                 'classes': {c: int((cones['class'] == c).sum()) for c in CLASSES}},
