@@ -121,6 +121,11 @@ class SideLane:
             self._pool.shutdown(wait=False, cancel_futures=True)
             for p in procs:
                 p.terminate()
+            for p in procs:          # a worker that handles SIGTERM (a toolkit signal
+                p.join(5)            # handler, a call that swallows it) is killed
+                if p.is_alive():
+                    p.kill()
+                    p.join(5)
             return
         self._pool.shutdown(wait=True)
 
