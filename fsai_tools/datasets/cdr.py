@@ -9,11 +9,12 @@ the caller then hands to rosbags, whose errors are the ones reported.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -334,6 +335,7 @@ class ConeRows:
 
 
 _U8 = struct.Struct('<B')
+_T = TypeVar('_T')
 _CLOUD_FIELDS = (('header', 'std_msgs/msg/Header', 0), ('height', 'uint32', 0),
                  ('width', 'uint32', 0), ('fields', 'sensor_msgs/msg/PointField', -1),
                  ('is_bigendian', 'bool', 0), ('point_step', 'uint32', 0),
@@ -379,89 +381,91 @@ def _head(buf: memoryview) -> tuple[Header, int]:
     return Header(Stamp(sec, nsec), frame), pos
 
 
-def point_cloud(raw: memoryview) -> Cloud | None:
+def _declining(parse: Callable[[memoryview], _T | None]) -> Callable[[memoryview], _T | None]:
+    """A direct reader from ``parse(payload)``: None (rosbags reads the message instead) where
+    the payload is not little-endian CDR or does not parse as the definition read here."""
+
+    @functools.wraps(parse)
+    def read(raw: memoryview) -> _T | None:
+        buf = _payload(raw)
+        if buf is None:
+            return None
+        try:
+            return parse(buf)
+        except (struct.error, ValueError, UnicodeDecodeError):
+            return None
+
+    return read
+
+
+@_declining
+def point_cloud(buf: memoryview) -> Cloud | None:
     """A PointCloud2 with its data as a view of ``raw``, or None."""
-    buf = _payload(raw)
-    if buf is None:
+    header, pos = _head(buf)
+    height, pos = _u32(buf, pos)
+    width, pos = _u32(buf, pos)
+    n, pos = _u32(buf, pos)
+    if n > 1000:
         return None
-    try:
-        header, pos = _head(buf)
-        height, pos = _u32(buf, pos)
-        width, pos = _u32(buf, pos)
-        n, pos = _u32(buf, pos)
-        if n > 1000:
-            return None
-        fields = []
-        for _ in range(n):
-            name, pos = _string(buf, pos)
-            offset, pos = _u32(buf, pos)
-            (datatype,) = _U8.unpack_from(buf, pos)
-            count, pos = _u32(buf, pos + 1)
-            fields.append(PointField(name, offset, datatype, count))
-        (big,) = _U8.unpack_from(buf, pos)
-        point_step, pos = _u32(buf, pos + 1)
-        row_step, pos = _u32(buf, pos)
-        size, pos = _u32(buf, pos)
-        if not _whole(buf, pos + size + 1):
-            return None
-        data = np.frombuffer(buf, np.uint8, size, pos)
-        (dense,) = _U8.unpack_from(buf, pos + size)
-    except (struct.error, ValueError, UnicodeDecodeError):
+    fields = []
+    for _ in range(n):
+        name, pos = _string(buf, pos)
+        offset, pos = _u32(buf, pos)
+        (datatype,) = _U8.unpack_from(buf, pos)
+        count, pos = _u32(buf, pos + 1)
+        fields.append(PointField(name, offset, datatype, count))
+    (big,) = _U8.unpack_from(buf, pos)
+    point_step, pos = _u32(buf, pos + 1)
+    row_step, pos = _u32(buf, pos)
+    size, pos = _u32(buf, pos)
+    if not _whole(buf, pos + size + 1):
         return None
+    data = np.frombuffer(buf, np.uint8, size, pos)
+    (dense,) = _U8.unpack_from(buf, pos + size)
     return Cloud(header, height, width, fields, bool(big), point_step, row_step, data,
                  bool(dense))
 
 
-def camera_info(raw: memoryview) -> CameraInfo | None:
+@_declining
+def camera_info(buf: memoryview) -> CameraInfo | None:
     """A CameraInfo, or None."""
-    buf = _payload(raw)
-    if buf is None:
+    header, pos = _head(buf)
+    height, pos = _u32(buf, pos)
+    width, pos = _u32(buf, pos)
+    model, pos = _string(buf, pos)
+    n, pos = _u32(buf, pos)
+    if n > 1000:
         return None
-    try:
-        header, pos = _head(buf)
-        height, pos = _u32(buf, pos)
-        width, pos = _u32(buf, pos)
-        model, pos = _string(buf, pos)
-        n, pos = _u32(buf, pos)
-        if n > 1000:
-            return None
-        d, pos = _doubles(buf, pos, n)
-        k, pos = _doubles(buf, pos, 9)
-        r, pos = _doubles(buf, pos, 9)
-        p, pos = _doubles(buf, pos, 12)
-        bx, pos = _u32(buf, pos)
-        by, pos = _u32(buf, pos)
-        roi = [0] * 4
-        for i in range(4):
-            roi[i], pos = _u32(buf, pos)
-        if not _whole(buf, pos + 1):
-            return None
-        (rect,) = _U8.unpack_from(buf, pos)
-    except (struct.error, ValueError, UnicodeDecodeError):
+    d, pos = _doubles(buf, pos, n)
+    k, pos = _doubles(buf, pos, 9)
+    r, pos = _doubles(buf, pos, 9)
+    p, pos = _doubles(buf, pos, 12)
+    bx, pos = _u32(buf, pos)
+    by, pos = _u32(buf, pos)
+    roi = [0] * 4
+    for i in range(4):
+        roi[i], pos = _u32(buf, pos)
+    if not _whole(buf, pos + 1):
         return None
+    (rect,) = _U8.unpack_from(buf, pos)
     return CameraInfo(header, height, width, model, d, k, r, p, bx, by,
                       Roi(roi[0], roi[1], roi[2], roi[3], bool(rect)))
 
 
-def cone_array(raw: memoryview) -> ConeRows | None:
+@_declining
+def cone_array(buf: memoryview) -> ConeRows | None:
     """An EUFS ConeArrayWithCovariance as its (class, x, y) rows, or None."""
     from fsai_tools.cones import EUFS_ARRAYS
 
-    buf = _payload(raw)
-    if buf is None:
-        return None
-    try:
-        header, pos = _head(buf)
-        xy: dict[str, np.ndarray] = {}
-        for attr in _CONE_ARRAYS:
-            n, pos = _u32(buf, pos)
-            if n > 1_000_000:
-                return None
-            vals, pos = _doubles(buf, pos, 7 * n)      # point x, y, z and 4 covariances
-            xy[attr] = vals.reshape(n, 7)[:, :2]
-        if not _whole(buf, pos):
+    header, pos = _head(buf)
+    xy: dict[str, np.ndarray] = {}
+    for attr in _CONE_ARRAYS:
+        n, pos = _u32(buf, pos)
+        if n > 1_000_000:
             return None
-    except (struct.error, ValueError, UnicodeDecodeError):
+        vals, pos = _doubles(buf, pos, 7 * n)      # point x, y, z and 4 covariances
+        xy[attr] = vals.reshape(n, 7)[:, :2]
+    if not _whole(buf, pos):
         return None
     rows = [(cls, float(x), float(y)) for cls, attr in EUFS_ARRAYS.items()
             for x, y in xy.get(attr, np.zeros((0, 2))).tolist()]
