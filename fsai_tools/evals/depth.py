@@ -476,21 +476,6 @@ def _run_chunk(task: tuple[list[int], pd.DataFrame]) -> tuple[list[dict], dict[s
     return rows, timing, len(frame_ids)
 
 
-def predict_keypoints(ds: Dataset, boxes: pd.DataFrame, weights: Path,
-                      progress: bool = True, backend: str = 'auto') -> pd.DataFrame:
-    """The boxes with RekTNet's keypoints (image pixels) in place of any they had."""
-    from fsai_tools.pipelines.keypoints.infer import KeypointModel
-
-    model = KeypointModel(weights, backend)
-    out = boxes.copy()
-    kp = np.full((len(out), len(KP_COLS)), np.nan)
-    pos = {ix: i for i, ix in enumerate(out.index)}
-    for f, g in progress_bar(out.groupby('frame'), desc='keypoints', enabled=progress):
-        kp[[pos[ix] for ix in g.index]] = frame_keypoints(model, ds.load_image(int(f), 'left'), g)
-    out[KP_COLS] = kp
-    return out
-
-
 def frame_keypoints(model: Any, image: np.ndarray, boxes: pd.DataFrame) -> np.ndarray:
     """(n, 14) RekTNet keypoints (KP_COLS order, image pixels) of one image's n boxes, in one
     batch (a :class:`~fsai_tools.pipelines.keypoints.infer.KeypointModel`)."""
